@@ -1,0 +1,299 @@
+"""The conventions of jaxgran, written once and used everywhere.
+
+Dimensions and degrees of freedom
+---------------------------------
+``d`` is the spatial dimension (2 or 3). ``r`` is the number of rotation components:
+``r = 1`` in 2D (the rotation ``omega_z`` about the out-of-plane axis) and ``r = 3`` in 3D.
+Each particle carries ``d + r`` degrees of freedom, stored particle by particle:
+2D ``[u_x, u_y, omega_z]`` (3 a particle), 3D ``[u_x, u_y, u_z, omega_x, omega_y, omega_z]``
+(6 a particle). A global vector ``q`` of length ``N (d + r)`` is ``q.reshape(N, d + r)``.
+
+Contacts and signs
+------------------
+A contact ``c`` joins particles ``a < b`` (``contacts[c] = (a, b)``). Its unit normal ``n``
+points from ``a`` to ``b``. The branch (fabric) vector is ``l = X^b - X^a``.
+Kinematics (Chang & Liao 1990, eqns 1-2)::
+
+    theta = omega^b - omega^a
+    delta = (u^b + omega^b x r^bc) - (u^a + omega^a x r^ac),   r^ac = X^c - X^a, r^bc = X^c - X^b
+
+The contact force ``f^c = K delta`` and couple ``m^c = G theta`` are those that act **on
+particle a** (the paper's ``f^ac = -f^bc = f^c``); particle b receives ``-f^c`` and ``-m^c``.
+A contact whose particles move apart has ``delta . n > 0`` and ``f^c . n > 0``: **tension is
+positive**, and so stresses under compression are negative.
+
+2D cross products
+-----------------
+A 2D rotation is the z-component of a 3D vector: ``omega x r = omega_z (-r_y, r_x)`` and the
+moment of a force ``r x f = r_x f_y - r_y f_x`` (a z-component, shape ``(..., 1)``).
+
+Positions
+---------
+``X`` always means positions measured from the packing's origin (its centroid by default),
+as in the paper. Units are the user's: jaxgran never converts. The paper uses inches,
+pounds, lb/in for ``kn, ks`` and lb-in/rad for ``G``.
+
+Strain vector (eqn 68) and its conjugate stress vector
+------------------------------------------------------
+The strain measures are the micro-strain ``eps_ij = u_i,j + e_ijm omega_m`` (eqn 26), the
+second-order micro-strain ``eps_ijk = u_i,jk + e_ijm omega_m,k + e_ikm omega_m,j`` (the
+symmetric form of eqn 27; ``eps_ijk = eps_ikj``) and the rotation gradient
+``kappa_ij = omega_i,j``. Their vector ``{eps}`` is ordered as:
+
+* 2D (12): ``eps_xx, eps_xy, eps_yx, eps_yy, eps_xxx, eps_xxy, eps_xyy, eps_yxx, eps_yxy,
+  eps_yyy, kappa_zx, kappa_zy``;
+* 3D (36): ``eps_ij`` row-major (9); ``eps_ijk`` for ``i = x, y, z`` each with
+  ``(j, k) = xx, xy, xz, yy, yz, zz`` (18); ``kappa_ij`` row-major (9).
+
+An ``eps_ijk`` with ``j != k`` is one entry that the field uses for both orders.
+The contact deformation in terms of the strains (eqns 21, 28, derived from the fields; the
+seed's eqn 28 drops the 1/2 on ``J``)::
+
+    delta_i = eps_ij l_j + 1/2 eps_ijk J_jk + e_ijn X^c_n l_k kappa_jk,     theta_i = kappa_ij l_j
+
+The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` relates to the paper's
+stress measures (eqns 45, 50, 58) entry by entry as::
+
+    conj(eps_ij)  = sigma_ji
+    conj(eps_ijk) = T_jki        (j != k)      and   T_jji / 2   (j == k)
+    conj(kappa_ij) = M_ji
+
+(see :func:`jaxgran.stress.paper_to_conjugate` and its inverse).
+
+Float64
+-------
+The mechanics runs in float64. jaxgran does not flip JAX's global configuration on import;
+every public entry point runs inside ``jax.enable_x64(True)`` (the :func:`float64`
+decorator below) and returns float64 arrays. To compose jaxgran's pure functions with your
+own ``jit``/``grad``/``vmap`` in float64, set ``jax.config.update("jax_enable_x64", True)``
+at the start of your program (or wrap your code in ``with jax.enable_x64(True):``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+from collections.abc import Callable
+from typing import TypeVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+F = TypeVar("F", bound=Callable)
+
+AXES = "xyz"
+
+
+# --------------------------------------------------------------------------- float64
+
+
+def float64(fn: F) -> F:
+    """Run ``fn`` with JAX's 64-bit mode enabled locally (the global config is untouched)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with jax.enable_x64(True):
+            return fn(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+# --------------------------------------------------------------------------- pytrees
+
+
+def pytree_dataclass(cls=None, *, static: tuple[str, ...] = ()):
+    """Freeze ``cls`` as a dataclass and register it as a JAX pytree.
+
+    Fields named in ``static`` are auxiliary data (hashable, not traced); all others are
+    leaves. Unflattening bypasses ``__init__``/``__post_init__``, so validation in
+    ``__post_init__`` runs only when users construct objects, never under a transformation.
+    """
+
+    def wrap(cls):
+        cls = dataclasses.dataclass(frozen=True)(cls)
+        names = [f.name for f in dataclasses.fields(cls)]
+        leaves = tuple(n for n in names if n not in static)
+        aux = tuple(n for n in names if n in static)
+
+        def flatten(obj):
+            return (
+                tuple(getattr(obj, n) for n in leaves),
+                tuple(getattr(obj, n) for n in aux),
+            )
+
+        def flatten_with_keys(obj):
+            return (
+                tuple((jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in leaves),
+                tuple(getattr(obj, n) for n in aux),
+            )
+
+        def unflatten(aux_data, children):
+            obj = object.__new__(cls)
+            for n, v in zip(leaves, children, strict=True):
+                object.__setattr__(obj, n, v)
+            for n, v in zip(aux, aux_data, strict=True):
+                object.__setattr__(obj, n, v)
+            return obj
+
+        jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+        return cls
+
+    return wrap if cls is None else wrap(cls)
+
+
+# --------------------------------------------------------------------------- dimensions
+
+
+def rotation_dim(d: int) -> int:
+    """Number of rotation components ``r``: 1 in 2D (omega_z), 3 in 3D."""
+    check_dim(d)
+    return 1 if d == 2 else 3
+
+
+def dofs_per_particle(d: int) -> int:
+    """``d + r``: 3 in 2D, 6 in 3D."""
+    return d + rotation_dim(d)
+
+
+def check_dim(d: int) -> None:
+    if d not in (2, 3):
+        from .errors import PackingError
+
+        raise PackingError(f"dimension must be 2 or 3, got {d}")
+
+
+def dof_labels(d: int) -> tuple[str, ...]:
+    """Labels of a particle's degrees of freedom in storage order."""
+    return ("u_x", "u_y", "omega_z") if d == 2 else ("u_x", "u_y", "u_z", "omega_x", "omega_y", "omega_z")
+
+
+# --------------------------------------------------------------------------- cross products
+
+
+def cross(w: jax.Array, r: jax.Array) -> jax.Array:
+    """``w x r``. 2D: ``w`` has shape (..., 1) (omega_z), ``r`` (..., 2); returns (..., 2).
+    3D: both (..., 3); returns (..., 3)."""
+    if r.shape[-1] == 2:
+        wz = w[..., 0]
+        return jnp.stack([-wz * r[..., 1], wz * r[..., 0]], axis=-1)
+    return jnp.cross(w, r)
+
+
+def moment(r: jax.Array, f: jax.Array) -> jax.Array:
+    """Moment ``r x f``. 2D: returns the z-component with shape (..., 1); 3D: (..., 3)."""
+    if r.shape[-1] == 2:
+        return (r[..., 0] * f[..., 1] - r[..., 1] * f[..., 0])[..., None]
+    return jnp.cross(r, f)
+
+
+def levi_civita() -> np.ndarray:
+    """The 3x3x3 permutation symbol ``e_ijk``."""
+    e = np.zeros((3, 3, 3))
+    for i, j, k in itertools.permutations(range(3)):
+        e[i, j, k] = np.linalg.det(np.eye(3)[[i, j, k]])
+    return e
+
+
+def levi_civita_2d() -> np.ndarray:
+    """``e_ijz`` restricted to the plane: shape (2, 2), ``e[x, y] = 1, e[y, x] = -1``."""
+    return np.array([[0.0, 1.0], [-1.0, 0.0]])
+
+
+# --------------------------------------------------------------------------- strain vector
+
+
+def strain_labels(d: int) -> tuple[str, ...]:
+    """Labels of the strain vector ``{eps}`` (eqn 68) in jaxgran's order (see module doc)."""
+    check_dim(d)
+    ax = AXES[:d]
+    first = [f"eps_{i}{j}" for i in ax for j in ax]
+    pairs = [(j, k) for jj, j in enumerate(ax) for k in ax[jj:]]
+    second = [f"eps_{i}{j}{k}" for i in ax for (j, k) in pairs]
+    if d == 2:
+        kappa = ["kappa_zx", "kappa_zy"]
+    else:
+        kappa = [f"kappa_{i}{j}" for i in ax for j in ax]
+    return tuple(first + second + kappa)
+
+
+def strain_size(d: int) -> int:
+    """12 in 2D, 36 in 3D."""
+    return len(strain_labels(d))
+
+
+def stress_labels(d: int) -> tuple[str, ...]:
+    """The paper's stress measure conjugate to each entry of ``{eps}`` (same order).
+
+    ``sigma_ji`` for ``eps_ij``, ``T_jki`` for ``eps_ijk`` and ``M_ji`` for ``kappa_ij``
+    (Table 1 of the paper lists the 2D case in this order)."""
+    out = []
+    for lab in strain_labels(d):
+        idx = lab.split("_")[1]
+        if lab.startswith("kappa"):
+            out.append(f"M_{idx[1]}{idx[0]}")
+        elif len(idx) == 2:
+            out.append(f"sigma_{idx[1]}{idx[0]}")
+        else:
+            out.append(f"T_{idx[1]}{idx[2]}{idx[0]}")
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=None)
+def _strain_expansion(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Constant matrices mapping {eps} to full tensors: eps2 = P2 @ v, eps3 = P3 @ v, kappa = Pk @ v.
+
+    Shapes: P2 (d*d, n), P3 (d*d*d, n), Pk (r*d, n) with n = strain_size(d)."""
+    labels = strain_labels(d)
+    n = len(labels)
+    r = rotation_dim(d)
+    P2 = np.zeros((d * d, n))
+    P3 = np.zeros((d * d * d, n))
+    Pk = np.zeros((r * d, n))
+    ax = AXES
+    for col, lab in enumerate(labels):
+        idx = [ax.index(ch) for ch in lab.split("_")[1]]
+        if lab.startswith("kappa"):
+            i, j = idx
+            row_i = 0 if d == 2 else i
+            Pk[row_i * d + j, col] = 1.0
+        elif len(idx) == 2:
+            i, j = idx
+            P2[i * d + j, col] = 1.0
+        else:
+            i, j, k = idx
+            P3[(i * d + j) * d + k, col] = 1.0
+            P3[(i * d + k) * d + j, col] = 1.0
+    return P2, P3, Pk
+
+
+def strain_vector_to_tensors(vec: jax.Array, d: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Split ``{eps}`` (n,) into ``eps_ij`` (d, d), full symmetric ``eps_ijk`` (d, d, d) and
+    ``kappa`` (r, d) (in 2D one row, ``kappa_z.``). Works under jit/vmap/grad."""
+    P2, P3, Pk = _strain_expansion(d)
+    r = rotation_dim(d)
+    eps2 = (jnp.asarray(P2) @ vec).reshape(d, d)
+    eps3 = (jnp.asarray(P3) @ vec).reshape(d, d, d)
+    kappa = (jnp.asarray(Pk) @ vec).reshape(r, d)
+    return eps2, eps3, kappa
+
+
+def tensors_to_strain_vector(eps2, eps3, kappa, d: int) -> jax.Array:
+    """Inverse of :func:`strain_vector_to_tensors` (``eps3`` is read at j <= k)."""
+    P2, P3, Pk = _strain_expansion(d)
+    # each column of P3 has one (diagonal) or two (off-diagonal) ones: average them.
+    P3n = P3 / np.maximum(P3.sum(axis=0, keepdims=True), 1.0)
+    return (
+        jnp.asarray(P2).T @ jnp.ravel(eps2)
+        + jnp.asarray(P3n).T @ jnp.ravel(eps3)
+        + jnp.asarray(Pk).T @ jnp.ravel(kappa)
+    )
+
+
+def strain_blocks(d: int) -> dict[str, slice]:
+    """Slices of ``{eps}``: ``"eps"`` (micro-strain), ``"eps2"`` (second order), ``"kappa"``."""
+    n1 = d * d
+    n2 = d * d * (d + 1) // 2
+    n3 = strain_size(d) - n1 - n2
+    return {"eps": slice(0, n1), "eps2": slice(n1, n1 + n2), "kappa": slice(n1 + n2, n1 + n2 + n3)}

@@ -1,0 +1,74 @@
+"""One exception family for jaxgran, so callers can catch precisely.
+
+Every error says what is wrong and where: which particle, which contact, which line of
+which file. Errors are raised from plain-numpy validation before any JAX tracing, so a
+user never sees a traceback from deep inside JAX for bad input.
+"""
+
+from __future__ import annotations
+
+
+class JaxgranError(Exception):
+    """Base class of every error jaxgran raises on purpose."""
+
+
+class PackingError(JaxgranError, ValueError):
+    """A packing is malformed: bad shapes, NaN, non-positive radii, bad contacts, ...
+
+    ``particles`` and ``contacts`` list the offending indices (possibly empty).
+    """
+
+    def __init__(self, message: str, *, particles=(), contacts=()):
+        super().__init__(message)
+        self.particles = tuple(int(i) for i in particles)
+        self.contacts = tuple(int(i) for i in contacts)
+
+
+class ContactLawError(JaxgranError, ValueError):
+    """Spring constants of the wrong shape, NaN, or negative where they must not be."""
+
+
+class LoadError(JaxgranError, ValueError):
+    """Loads or prescribed motions that do not fit the packing."""
+
+
+class SingularSystemError(JaxgranError):
+    """The discrete system cannot be solved uniquely.
+
+    Raised for rattlers (particles without contacts), unsupported clusters (a connected
+    group of particles with no constrained degree of freedom) and mechanisms (zero-stiffness
+    degrees of freedom). ``particles`` names the particles involved, ``kind`` says which.
+    """
+
+    def __init__(self, message: str, *, particles=(), kind: str = "singular"):
+        super().__init__(message)
+        self.particles = tuple(int(i) for i in particles)
+        self.kind = kind
+
+
+class ConvergenceError(JaxgranError):
+    """An iterative solve did not reach its tolerance (see the attached statistics)."""
+
+    def __init__(self, message: str, *, iterations: int = -1, residual: float = float("nan")):
+        super().__init__(message)
+        self.iterations = iterations
+        self.residual = residual
+
+
+class ParseError(JaxgranError, ValueError):
+    """A file could not be read: names the file and, where it applies, the line."""
+
+    def __init__(self, message: str, *, path=None, line: int | None = None):
+        where = ""
+        if path is not None:
+            where = f"{path}"
+            if line is not None:
+                where += f", line {line}"
+            where += ": "
+        super().__init__(where + message)
+        self.path = None if path is None else str(path)
+        self.line = line
+
+
+class OutputExistsError(JaxgranError, FileExistsError):
+    """Refusing to overwrite an existing file or folder without an explicit flag."""

@@ -1,0 +1,463 @@
+"""Packing: particles, contacts and the contact geometry of Chang & Liao (1990).
+
+Shapes: N particles, M contacts, d dimensions (2 or 3). See :mod:`jaxgran.conventions`
+for signs and the meaning of ``X`` (positions measured from the packing's origin).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from .conventions import check_dim, float64, pytree_dataclass
+from .errors import PackingError
+
+ContactPointRule = Literal["center_line", "gap_middle"]
+
+__all__ = ["Packing", "detect_contacts", "place_contact_points"]
+
+
+def _as_float_array(name: str, x, shape_desc: str) -> np.ndarray:
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise PackingError(f"{name} must be a numeric array of shape {shape_desc}: {exc}") from exc
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray, *, kind: str = "particles") -> None:
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        rows = np.unique(np.nonzero(bad.reshape(arr.shape[0], -1))[0]) if arr.ndim else [0]
+        what = "particle" if kind == "particles" else "contact"
+        raise PackingError(
+            f"{name} has NaN or infinite values at {what}(s) {rows[:20].tolist()}",
+            **{kind: rows},
+        )
+
+
+def detect_contacts(
+    positions: np.ndarray, radii: np.ndarray, gap_tolerance: float = 0.0
+) -> np.ndarray:
+    """Pairs ``(a, b)``, ``a < b``, whose surface gap ``|X^b - X^a| - r_a - r_b`` is at most
+    ``gap_tolerance`` (overlaps have negative gaps). O(N log N) with a KD-tree.
+
+    positions: (N, d); radii: (N,). Returns an int array (M, 2) sorted lexicographically.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    if len(radii) < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    tree = cKDTree(positions)
+    reach = 2.0 * float(radii.max()) + max(float(gap_tolerance), 0.0)
+    pairs = tree.query_pairs(reach, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = np.sort(pairs, axis=1)
+    dist = np.linalg.norm(positions[pairs[:, 1]] - positions[pairs[:, 0]], axis=1)
+    gap = dist - radii[pairs[:, 0]] - radii[pairs[:, 1]]
+    pairs = pairs[gap <= gap_tolerance]
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return pairs[order].astype(np.int64)
+
+
+def place_contact_points(
+    positions: np.ndarray,
+    radii: np.ndarray,
+    contacts: np.ndarray,
+    rule: ContactPointRule = "center_line",
+) -> np.ndarray:
+    """Contact points X^c, shape (M, d), by a documented rule.
+
+    * ``"center_line"``: on the center line at distance ``r_a`` from the center of ``a``
+      (the paper's picture of touching disks);
+    * ``"gap_middle"``: in the middle of the gap (or overlap) between the two surfaces,
+      ``X^a + (r_a + g/2) n`` with ``g = |l| - r_a - r_b`` (as DEM codes such as YADE do).
+
+    For touching particles both rules agree; with gaps they differ by ``g/2`` along ``n``.
+    """
+    a, b = contacts[:, 0], contacts[:, 1]
+    l = positions[b] - positions[a]
+    dist = np.linalg.norm(l, axis=1)
+    n = l / dist[:, None]
+    if rule == "center_line":
+        s = radii[a]
+    elif rule == "gap_middle":
+        s = radii[a] + 0.5 * (dist - radii[a] - radii[b])
+    else:
+        raise PackingError(f"unknown contact point rule {rule!r}: use 'center_line' or 'gap_middle'")
+    return positions[a] + s[:, None] * n
+
+
+def _hull_volume_and_centroid(positions: np.ndarray) -> tuple[float, np.ndarray]:
+    d = positions.shape[1]
+    try:
+        hull = ConvexHull(positions)
+    except (QhullError, ValueError) as exc:
+        raise PackingError(
+            "cannot take the convex hull of the particle centers (fewer than d+1 particles, or "
+            "all on a line/plane); pass volume= and origin= explicitly"
+        ) from exc
+    # centroid of the hull: decompose into simplices from an interior point
+    pts = positions[hull.vertices]
+    inner = pts.mean(axis=0)
+    vols, cents = [], []
+    for simplex in hull.simplices:
+        verts = np.vstack([positions[simplex], inner])
+        vols.append(abs(np.linalg.det(verts[:-1] - verts[-1])) / (2.0 if d == 2 else 6.0))
+        cents.append(verts.mean(axis=0))
+    vols = np.asarray(vols)
+    return float(hull.volume), (np.asarray(cents) * vols[:, None]).sum(0) / vols.sum()
+
+
+@pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
+class Packing:
+    """A packing of rigid disks (2D) or spheres (3D) and its contacts. A JAX pytree.
+
+    Construct with :meth:`Packing.from_arrays` (validates, detects contacts and places
+    contact points) or directly with every field (validated too).
+
+    Fields (N particles, M contacts, d = 2 or 3):
+        positions: (N, d) particle centers in the user's frame and units.
+        radii: (N,) particle radii (> 0).
+        contacts: (M, 2) int, pairs ``(a, b)`` with ``a < b``.
+        contact_points: (M, d) contact points ``X^c`` in the user's frame.
+        volume: () the assembly volume V (an area in 2D).
+        origin: (d,) the centroid from which ``X`` is measured.
+        contact_point_rule: how the contact points were placed (``"given"`` if by the user).
+        gap_tolerance: the gap up to which pairs counted as contacts (``None`` if given).
+    """
+
+    positions: jax.Array
+    radii: jax.Array
+    contacts: jax.Array
+    contact_points: jax.Array
+    volume: jax.Array
+    origin: jax.Array
+    contact_point_rule: str = "given"
+    gap_tolerance: float | None = None
+
+    def __post_init__(self):
+        if any(isinstance(v, jax.core.Tracer) for v in (self.positions, self.radii)):
+            return
+        validate(self)
+
+    # ------------------------------------------------------------------ constructors
+
+    @classmethod
+    def from_arrays(
+        cls,
+        positions,
+        radii,
+        contacts=None,
+        *,
+        contact_points=None,
+        contact_point_rule: ContactPointRule = "center_line",
+        gap_tolerance: float = 0.0,
+        volume: float | None = None,
+        origin=None,
+        max_overlap: float | None = None,
+    ) -> Packing:
+        """Build and validate a packing from arrays.
+
+        Args:
+            positions: (N, d) centers. radii: (N,) or a scalar for equal particles.
+            contacts: (M, 2) pairs; ``None`` detects pairs whose gap is at most
+                ``gap_tolerance`` (in length units; overlaps count as contacts).
+            contact_points: (M, d) given contact points; else placed by
+                ``contact_point_rule`` (see :func:`place_contact_points`).
+            volume: V; default the volume (area in 2D) of the convex hull of the centers.
+            origin: (d,) the centroid; default the centroid of that hull (or the mean of the
+                centers when ``volume`` is given).
+            max_overlap: if given, an overlap deeper than this raises, naming the pairs.
+        """
+        with jax.enable_x64(True):
+            pos = _as_float_array("positions", positions, "(N, d)")
+            if pos.ndim != 2:
+                raise PackingError(f"positions must have shape (N, d), got shape {pos.shape}")
+            check_dim(pos.shape[1])
+            _check_finite("positions", pos)
+            rad = _as_float_array("radii", radii, "(N,)")
+            if rad.ndim == 0:
+                rad = np.full(pos.shape[0], float(rad))
+            if rad.shape != (pos.shape[0],):
+                raise PackingError(
+                    f"radii must have shape ({pos.shape[0]},) to match positions, got {rad.shape}"
+                )
+            _check_finite("radii", rad)
+            bad = np.nonzero(rad <= 0)[0]
+            if len(bad):
+                raise PackingError(
+                    f"radii must be positive; particle(s) {bad[:20].tolist()} have "
+                    f"{rad[bad[:5]].tolist()}",
+                    particles=bad,
+                )
+            given_contacts = contacts is not None
+            if contacts is None:
+                con = detect_contacts(pos, rad, gap_tolerance)
+            else:
+                con = _check_contacts(np.asarray(contacts), pos.shape[0])
+            if contact_points is None:
+                _check_coincident(pos, con)
+                cp = place_contact_points(pos, rad, con, contact_point_rule)
+                rule = contact_point_rule
+            else:
+                cp = _as_float_array("contact_points", contact_points, "(M, d)")
+                if cp.shape != (len(con), pos.shape[1]):
+                    raise PackingError(
+                        f"contact_points must have shape ({len(con)}, {pos.shape[1]}), "
+                        f"got {cp.shape}"
+                    )
+                rule = "given"
+            if max_overlap is not None and len(con):
+                gap = contact_gaps_np(pos, rad, con)
+                deep = np.nonzero(gap < -max_overlap)[0]
+                if len(deep):
+                    raise PackingError(
+                        f"{len(deep)} contact(s) overlap by more than {max_overlap}: "
+                        f"contacts {deep[:10].tolist()} (pairs {con[deep[:10]].tolist()}), "
+                        f"deepest overlap {-gap.min():.4g}",
+                        contacts=deep,
+                    )
+            if volume is None:
+                vol, cen = _hull_volume_and_centroid(pos)
+            else:
+                vol = float(volume)
+                cen = pos.mean(axis=0)
+            if origin is not None:
+                cen = _as_float_array("origin", origin, "(d,)")
+            return cls(
+                positions=jnp.asarray(pos),
+                radii=jnp.asarray(rad),
+                contacts=jnp.asarray(con, dtype=jnp.int64) if len(con) else jnp.zeros((0, 2), jnp.int64),
+                contact_points=jnp.asarray(cp).reshape(len(con), pos.shape[1]),
+                volume=jnp.asarray(vol),
+                origin=jnp.asarray(cen),
+                contact_point_rule=rule,
+                gap_tolerance=None if given_contacts else float(gap_tolerance),
+            )
+
+    def replace(self, **changes) -> Packing:
+        """A copy with some fields changed (validated again)."""
+        import dataclasses
+
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------------ sizes
+
+    @property
+    def dim(self) -> int:
+        """d: 2 for disks, 3 for spheres."""
+        return int(self.positions.shape[1])
+
+    @property
+    def num_particles(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def num_contacts(self) -> int:
+        return int(self.contacts.shape[0])
+
+    # ------------------------------------------------------------------ geometry (eqns 21-28)
+
+    @property
+    def X(self) -> jax.Array:
+        """(N, d) particle centers measured from the origin (the paper's ``X^a``)."""
+        return self.positions - self.origin
+
+    @property
+    def contact_X(self) -> jax.Array:
+        """(M, d) contact points measured from the origin (``X^c``)."""
+        return self.contact_points - self.origin
+
+    @property
+    def branch_vector(self) -> jax.Array:
+        """(M, d) fabric (branch) vector ``l^c = X^b - X^a`` (eqn 21)."""
+        X = self.X
+        return X[self.contacts[:, 1]] - X[self.contacts[:, 0]]
+
+    @property
+    def normals(self) -> jax.Array:
+        """(M, d) unit contact normals from a to b (``l / |l|``)."""
+        l = self.branch_vector
+        return l / jnp.linalg.norm(l, axis=1, keepdims=True)
+
+    @property
+    def fabric_J(self) -> jax.Array:
+        """(M, d, d) second-order fabric ``J_jk = X^b_j X^b_k - X^a_j X^a_k`` (eqn 28)."""
+        X = self.X
+        Xa, Xb = X[self.contacts[:, 0]], X[self.contacts[:, 1]]
+        return Xb[:, :, None] * Xb[:, None, :] - Xa[:, :, None] * Xa[:, None, :]
+
+    @property
+    def r_ac(self) -> jax.Array:
+        """(M, d) ``r^ac = X^c - X^a`` (eqn 22)."""
+        return self.contact_points - self.positions[self.contacts[:, 0]]
+
+    @property
+    def r_bc(self) -> jax.Array:
+        """(M, d) ``r^bc = X^c - X^b`` (eqn 22)."""
+        return self.contact_points - self.positions[self.contacts[:, 1]]
+
+    @property
+    def gaps(self) -> jax.Array:
+        """(M,) surface gaps ``|l| - r_a - r_b`` (negative for overlaps)."""
+        l = self.branch_vector
+        return (
+            jnp.linalg.norm(l, axis=1)
+            - self.radii[self.contacts[:, 0]]
+            - self.radii[self.contacts[:, 1]]
+        )
+
+    # ------------------------------------------------------------------ statistics
+
+    def contacts_per_particle(self) -> np.ndarray:
+        """(N,) number of contacts of each particle."""
+        c = np.asarray(self.contacts)
+        return np.bincount(c.ravel(), minlength=self.num_particles)
+
+    def coordination_number(self) -> float:
+        """Mean coordination ``2 M / N``."""
+        return 2.0 * self.num_contacts / self.num_particles
+
+    def rattlers(self) -> np.ndarray:
+        """Indices of particles with no contact."""
+        return np.nonzero(self.contacts_per_particle() == 0)[0]
+
+    @float64
+    def fabric_tensor(self) -> np.ndarray:
+        """(d, d) fabric tensor ``phi_ij = (1/M) sum_c n_i n_j`` (trace 1; isotropic = I/d)."""
+        n = np.asarray(self.normals)
+        return n.T @ n / max(len(n), 1)
+
+    @float64
+    def packing_fraction(self) -> float:
+        """Solid volume of the particles over V (overlaps not subtracted)."""
+        r = np.asarray(self.radii)
+        solid = np.pi * r**2 if self.dim == 2 else 4.0 / 3.0 * np.pi * r**3
+        return float(solid.sum() / float(self.volume))
+
+    @float64
+    def normal_angles(self) -> np.ndarray:
+        """2D: (M,) contact-normal angles in [0, pi) (a direction and its opposite are one).
+        3D: (M, 2) polar angle in [0, pi/2] and azimuth in (-pi, pi] of the normal pointing
+        into the upper half space."""
+        n = np.asarray(self.normals)
+        if self.dim == 2:
+            return np.mod(np.arctan2(n[:, 1], n[:, 0]), np.pi)
+        n = np.where(n[:, 2:3] < 0, -n, n)
+        return np.stack([np.arccos(np.clip(n[:, 2], -1, 1)), np.arctan2(n[:, 1], n[:, 0])], 1)
+
+    def summary(self) -> dict:
+        """Particles, contacts, coordination, packing fraction, fabric tensor and rattlers."""
+        return {
+            "dimension": self.dim,
+            "particles": self.num_particles,
+            "contacts": self.num_contacts,
+            "mean_coordination": self.coordination_number(),
+            "volume": float(self.volume),
+            "packing_fraction": self.packing_fraction(),
+            "fabric_tensor": self.fabric_tensor().tolist(),
+            "rattlers": self.rattlers().tolist(),
+            "contact_point_rule": self.contact_point_rule,
+            "gap_tolerance": self.gap_tolerance,
+        }
+
+
+def contact_gaps_np(pos: np.ndarray, rad: np.ndarray, con: np.ndarray) -> np.ndarray:
+    l = pos[con[:, 1]] - pos[con[:, 0]]
+    return np.linalg.norm(l, axis=1) - rad[con[:, 0]] - rad[con[:, 1]]
+
+
+def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
+    if con.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    if con.ndim != 2 or con.shape[1] != 2:
+        raise PackingError(f"contacts must have shape (M, 2), got {con.shape}")
+    if not np.issubdtype(con.dtype, np.integer):
+        if not np.all(np.isfinite(con)) or np.any(con != np.round(con)):
+            rows = np.nonzero(~np.isfinite(con).all(1) | (con != np.round(con)).any(1))[0]
+            raise PackingError(
+                f"contacts must hold integer particle indices; contact(s) {rows[:20].tolist()} do not",
+                contacts=rows,
+            )
+    con = con.astype(np.int64)
+    out = np.nonzero((con < 0).any(1) | (con >= n).any(1))[0]
+    if len(out):
+        raise PackingError(
+            f"contact(s) {out[:20].tolist()} name particles out of range 0..{n - 1}: "
+            f"{con[out[:5]].tolist()}",
+            contacts=out,
+        )
+    selfc = np.nonzero(con[:, 0] == con[:, 1])[0]
+    if len(selfc):
+        raise PackingError(
+            f"contact(s) {selfc[:20].tolist()} join a particle to itself "
+            f"(particles {con[selfc[:20], 0].tolist()})",
+            contacts=selfc,
+            particles=con[selfc, 0],
+        )
+    swapped = con[:, 0] > con[:, 1]
+    if swapped.any():
+        rows = np.nonzero(swapped)[0]
+        raise PackingError(
+            f"contacts must be ordered a < b; contact(s) {rows[:20].tolist()} are not "
+            f"(e.g. {con[rows[0]].tolist()}); sort each pair with np.sort(contacts, axis=1)",
+            contacts=rows,
+        )
+    _, first, counts = np.unique(con, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup_pairs = np.unique(con, axis=0)[counts > 1]
+        rows = [int(i) for p in dup_pairs[:10] for i in np.nonzero((con == p).all(1))[0]]
+        raise PackingError(
+            f"duplicate contacts: pair(s) {dup_pairs[:10].tolist()} appear more than once "
+            f"(contacts {rows[:20]})",
+            contacts=rows,
+        )
+    return con
+
+
+def _check_coincident(pos: np.ndarray, con: np.ndarray) -> None:
+    if len(con) == 0:
+        return
+    dist = np.linalg.norm(pos[con[:, 1]] - pos[con[:, 0]], axis=1)
+    bad = np.nonzero(dist <= 1e-12 * max(1.0, float(np.abs(pos).max())))[0]
+    if len(bad):
+        raise PackingError(
+            f"contact(s) {bad[:20].tolist()} join particles at the same position "
+            f"(pairs {con[bad[:5]].tolist()}): duplicate particles?",
+            contacts=bad,
+            particles=con[bad].ravel(),
+        )
+
+
+def validate(p: Packing) -> None:
+    """Check a packing's fields; raise :class:`PackingError` naming what is wrong and where."""
+    pos = np.asarray(p.positions, dtype=np.float64)
+    if pos.ndim != 2:
+        raise PackingError(f"positions must have shape (N, d), got {pos.shape}")
+    check_dim(pos.shape[1])
+    _check_finite("positions", pos)
+    rad = np.asarray(p.radii, dtype=np.float64)
+    if rad.shape != (pos.shape[0],):
+        raise PackingError(f"radii must have shape ({pos.shape[0]},), got {rad.shape}")
+    _check_finite("radii", rad)
+    bad = np.nonzero(rad <= 0)[0]
+    if len(bad):
+        raise PackingError(f"radii must be positive; particle(s) {bad[:20].tolist()}", particles=bad)
+    con = _check_contacts(np.asarray(p.contacts), pos.shape[0])
+    _check_coincident(pos, con)
+    cp = np.asarray(p.contact_points, dtype=np.float64)
+    if cp.shape != (len(con), pos.shape[1]):
+        raise PackingError(f"contact_points must have shape ({len(con)}, {pos.shape[1]}), got {cp.shape}")
+    _check_finite("contact_points", cp, kind="contacts")
+    vol = float(np.asarray(p.volume))
+    if not np.isfinite(vol) or vol <= 0:
+        raise PackingError(f"volume must be positive and finite, got {vol}")
+    org = np.asarray(p.origin, dtype=np.float64)
+    if org.shape != (pos.shape[1],) or not np.all(np.isfinite(org)):
+        raise PackingError(f"origin must be a finite ({pos.shape[1]},) vector, got {org}")
