@@ -93,25 +93,36 @@ def place_contact_points(
     return positions[a] + s[:, None] * n
 
 
-def _hull_volume_and_centroid(positions: np.ndarray) -> tuple[float, np.ndarray]:
+def _sphere_samples(d: int) -> np.ndarray:
+    if d == 2:
+        t = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+        return np.stack([np.cos(t), np.sin(t)], 1)
+    g = np.array(np.meshgrid(*[[-1, 0, 1]] * 3)).reshape(3, -1).T
+    g = g[np.abs(g).sum(1) > 0].astype(float)
+    return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+def _hull_volume_and_centroid(positions: np.ndarray, radii: np.ndarray) -> tuple[float, np.ndarray]:
+    """Volume (area in 2D) and centroid of the convex hull of the particle centers.
+
+    When the centers are degenerate (fewer than d + 1, or all on a line/plane) the hull of
+    the particles themselves (sampled surfaces) is used instead."""
     d = positions.shape[1]
     try:
         hull = ConvexHull(positions)
-    except (QhullError, ValueError) as exc:
-        raise PackingError(
-            "cannot take the convex hull of the particle centers (fewer than d+1 particles, or "
-            "all on a line/plane); pass volume= and origin= explicitly"
-        ) from exc
-    # centroid of the hull: decompose into simplices from an interior point
-    pts = positions[hull.vertices]
-    inner = pts.mean(axis=0)
-    vols, cents = [], []
-    for simplex in hull.simplices:
-        verts = np.vstack([positions[simplex], inner])
-        vols.append(abs(np.linalg.det(verts[:-1] - verts[-1])) / (2.0 if d == 2 else 6.0))
-        cents.append(verts.mean(axis=0))
-    vols = np.asarray(vols)
-    return float(hull.volume), (np.asarray(cents) * vols[:, None]).sum(0) / vols.sum()
+        pts = positions
+    except (QhullError, ValueError):
+        pts = (positions[:, None, :] + radii[:, None, None] * _sphere_samples(d)[None]).reshape(-1, d)
+        try:
+            hull = ConvexHull(pts)
+        except (QhullError, ValueError) as exc:
+            raise PackingError("cannot form a volume for this packing; pass volume=") from exc
+    inner = pts[hull.vertices].mean(axis=0)
+    simp = pts[hull.simplices]  # (F, d, d)
+    edges = simp - inner[None, None, :]
+    vols = np.abs(np.linalg.det(edges)) / (2.0 if d == 2 else 6.0)
+    cents = (simp.sum(axis=1) + inner) / (d + 1)
+    return float(hull.volume), (cents * vols[:, None]).sum(0) / vols.sum()
 
 
 @pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
@@ -224,7 +235,7 @@ class Packing:
                         contacts=deep,
                     )
             if volume is None:
-                vol, cen = _hull_volume_and_centroid(pos)
+                vol, cen = _hull_volume_and_centroid(pos, rad)
             else:
                 vol = float(volume)
                 cen = pos.mean(axis=0)
