@@ -1,0 +1,114 @@
+"""Command line: ``jaxgran reproduce | info | homogenize | calibrate | sweep``.
+
+Errors that jaxgran raises on purpose (:class:`jaxgran.errors.JaxgranError`) are printed as
+one line naming what is wrong, with exit status 2; anything else is a bug and shows its
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def _load_packing(path: str):
+    from .io import load_any
+
+    return load_any(path)
+
+
+def cmd_reproduce(args) -> int:
+    from .reproduce import format_tables, reproduce
+
+    packing = _load_packing(args.packing) if args.packing else None
+    res = reproduce(
+        args.out,
+        packing=packing,
+        n_particles=args.particles,
+        kn=args.kn,
+        ks=args.ks,
+        G=args.G,
+        seed=args.seed,
+        overwrite=args.overwrite,
+        figures=not args.no_figures,
+        progress=not args.quiet,
+    )
+    print(format_tables(res))
+    print(f"results in {Path(args.out).resolve()}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    import json
+
+    from .conventions import float64
+
+    packing = _load_packing(args.packing)
+    summary = float64(packing.summary)()
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for k, v in summary.items():
+            if k == "rattlers":
+                v = f"{len(v)} {v[:20]}"
+            print(f"{k:20s} {v}")
+    if args.plots:
+        from . import plot
+
+        out = Path(args.plots)
+        out.mkdir(parents=True, exist_ok=True)
+        plot.save_figure(plot.plot_packing(packing), out / "packing.png", overwrite=args.overwrite)
+        if packing.dim == 2:
+            plot.save_figure(
+                plot.plot_normal_rose(packing), out / "contact_normals.png", overwrite=args.overwrite
+            )
+        print(f"plots in {out.resolve()}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .paper import EXAMPLE
+
+    p = argparse.ArgumentParser(prog="jaxgran", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("reproduce", help="the paper's example end to end (Tables 1-3, Figures 2-7)")
+    r.add_argument("--out", default="jaxgran-out", help="output folder (default ./jaxgran-out)")
+    r.add_argument("--packing", help="packing file (.npz, .json, .csv, LAMMPS dump, YADE text)")
+    r.add_argument("--particles", type=int, default=EXAMPLE["particles"], help="generated disks")
+    r.add_argument("--kn", type=float, default=EXAMPLE["kn"], help="normal spring (lb/in)")
+    r.add_argument("--ks", type=float, default=EXAMPLE["ks"], help="shear spring (lb/in)")
+    r.add_argument("--G", type=float, default=EXAMPLE["G"], help="rotation spring (lb-in/rad)")
+    r.add_argument("--seed", type=int, default=0, help="seed of the generated packing")
+    r.add_argument("--overwrite", action="store_true", help="replace files in --out")
+    r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.set_defaults(func=cmd_reproduce)
+
+    i = sub.add_parser("info", help="summary of a packing file and its plots")
+    i.add_argument("packing")
+    i.add_argument("--json", action="store_true", help="print JSON")
+    i.add_argument("--plots", metavar="FOLDER", help="save Figure 2/3 style plots there")
+    i.add_argument("--overwrite", action="store_true")
+    i.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .errors import JaxgranError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except JaxgranError as exc:
+        print(f"jaxgran {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

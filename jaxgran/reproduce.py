@@ -1,0 +1,280 @@
+"""The paper's example end to end (Chang & Liao 1990, section 4): ``jaxgran reproduce``.
+
+Steps: a paper-like random packing (or the user's), spring constants kn, ks, G, loading
+cases I and II with the stresses of Table 1 (loads on the boundary particles found by
+:func:`jaxgran.loads.loads_for_stress`), the discrete method, the polynomial fit of its
+fields, the microstructural continuum method, and Tables 1-3 beside the paper's values,
+Figures 2, 3, 5, 6, 7 and every number in one JSON file.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .conventions import float64, strain_labels, stress_labels
+from .continuum import solve_continuum
+from .discrete import solve_discrete
+from .errors import OutputExistsError
+from .fit import fit_polynomial_fields
+from .io.atomic import atomic_write
+from .law import LinearContactLaw
+from .loads import loads_for_stress, stress_from_table
+from .packing import Packing
+from .packings import random_disks
+from .paper import EXAMPLE, paper_tables
+
+__all__ = ["reproduce", "format_tables"]
+
+CASES = ("I", "II")
+
+
+class _Progress:
+    def __init__(self, total: int, stream=None, enabled: bool = True):
+        self.total, self.step, self.t0 = total, 0, time.perf_counter()
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+
+    def __call__(self, msg: str) -> None:
+        self.step += 1
+        if self.enabled:
+            dt = time.perf_counter() - self.t0
+            print(f"[{self.step}/{self.total}] {dt:6.1f} s  {msg}", file=self.stream, flush=True)
+
+
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    if out.exists():
+        if not out.is_dir():
+            raise OutputExistsError(f"{out} exists and is not a folder")
+        if any(out.iterdir()) and not overwrite:
+            raise OutputExistsError(
+                f"output folder {out} exists and is not empty; choose another with --out "
+                "or pass --overwrite to replace the files jaxgran writes there"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+
+
+@float64
+def reproduce(
+    out: str | Path = "jaxgran-out",
+    *,
+    packing: Packing | None = None,
+    n_particles: int = EXAMPLE["particles"],
+    radius: float = EXAMPLE["radius"],
+    kn: float = EXAMPLE["kn"],
+    ks: float = EXAMPLE["ks"],
+    G: float = EXAMPLE["G"],
+    seed: int = 0,
+    overwrite: bool = False,
+    figures: bool = True,
+    progress: bool | Callable[[str], None] = True,
+) -> dict:
+    """Run the paper's example and write Tables 1-3, Figures 2, 3, 5, 6, 7 and
+    ``results.json`` into ``out`` (never overwriting an existing non-empty folder unless
+    ``overwrite``). Returns the results dictionary that the JSON holds."""
+    from . import plot
+
+    out = Path(out)
+    _prepare_out(out, overwrite)
+    tick = progress if callable(progress) else _Progress(9 if figures else 8, enabled=bool(progress))
+    tables = paper_tables()
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+
+    if packing is None:
+        gen = random_disks(
+            n_particles,
+            radius,
+            target_coordination=EXAMPLE["mean_coordination"],
+            aspect=EXAMPLE["box"][0] / EXAMPLE["box"][1],
+            seed=seed,
+        )
+        packing = gen.packing
+        packing_info = {"source": "generated", "generator": gen.describe()}
+        packing_info["box"] = np.asarray(gen.box).tolist()
+        packing_info["gap_tolerance"] = float(gen.gap_tolerance)
+        packing_info["gap_tolerance_over_radius"] = float(gen.gap_tolerance_over_radius)
+        packing_info["removed_rattlers"] = list(map(int, gen.removed_rattlers))
+        tick(gen.describe())
+    else:
+        packing_info = {"source": "user"}
+        tick(f"packing given: {packing.num_particles} particles, {packing.num_contacts} contacts")
+    packing_info.update(packing.summary())
+    timings["packing"] = time.perf_counter() - t
+
+    law = LinearContactLaw(kn, ks, G)
+    table1 = tables["table1_applied_stress"]
+    results: dict = {
+        "paper": "Chang & Liao (1990), section 4",
+        "packing": packing_info,
+        "spring_constants": {"kn": kn, "ks": ks, "G": G},
+        "strain_labels": list(strain_labels(2)),
+        "stress_labels": list(stress_labels(2)),
+        "cases": {},
+    }
+    solutions = {}
+    for case in CASES:
+        t = time.perf_counter()
+        target = stress_from_table(np.asarray(table1[f"case_{case}"], dtype=float), 2)
+        loads = loads_for_stress(packing, target, moments=True)
+        tick(
+            f"case {case}: loads on {len(loads.particles)} boundary particles "
+            f"(stress residual {loads.residual:.1e})"
+        )
+        sol = solve_discrete(packing, law, forces=loads.forces, moments=loads.moments)
+        fit = fit_polynomial_fields(packing, sol.u, sol.omega)
+        cont = solve_continuum(packing, law, loads.achieved)
+        ref = int(np.flatnonzero(np.asarray(sol.constrained).all(axis=1))[0])
+        u_c, w_c = cont.fields_relative_to(ref)
+        tick(
+            f"case {case}: discrete solve ({sol.stats.solver}, residual {sol.residual:.1e}), "
+            "fit and continuum solve"
+        )
+        timings[f"case_{case}"] = time.perf_counter() - t
+        applied = loads.achieved.table()
+        from_contacts = sol.stress_measures().table()
+        paper_t2 = tables["table2_strains_times_1e-4"]
+        eps_d = np.asarray(fit.strain) * 1e4
+        eps_c = np.asarray(cont.strain) * 1e4
+        R = {k: float(v) for k, v in fit.goodness_of_fit.items()}
+        ws, wr = float(sol.energy_stretch), float(sol.energy_rotation)
+        results["cases"][case] = {
+            "table1_applied_stress": {
+                lab: {
+                    "jaxgran_applied": applied[lab],
+                    "jaxgran_from_contact_forces": from_contacts[lab],
+                    "paper": table1[f"case_{case}"][i],
+                }
+                for i, lab in enumerate(stress_labels(2))
+            },
+            "table2_strains_times_1e-4": {
+                lab: {
+                    "jaxgran_continuum": float(eps_c[i]),
+                    "jaxgran_discrete_fit": float(eps_d[i]),
+                    "paper_continuum": paper_t2[f"case_{case}_continuum"][i],
+                    "paper_discrete": paper_t2[f"case_{case}_discrete"][i],
+                    "paper_label": paper_t2["rows"][i],
+                }
+                for i, lab in enumerate(strain_labels(2))
+            },
+            "table3": {
+                "goodness_of_fit_R": {
+                    k: {"jaxgran": R[k], "paper": tables["table3"]["goodness_of_fit_R"][f"case_{case}"][i]}
+                    for i, k in enumerate(("u_x", "u_y", "omega_z"))
+                },
+                "work": {
+                    "stretch_springs": {"jaxgran": ws, "paper": tables["table3"]["work_lb_in"][f"case_{case}"][0]},
+                    "rotation_springs": {"jaxgran": wr, "paper": tables["table3"]["work_lb_in"][f"case_{case}"][1]},
+                    "total": {"jaxgran": ws + wr, "paper": tables["table3"]["work_lb_in"][f"case_{case}"][2]},
+                    "external_work": {"jaxgran": float(sol.external_work)},
+                    "stretch_fraction": {"jaxgran": ws / (ws + wr)},
+                },
+            },
+            "discrete": {
+                "solver": sol.stats.solver,
+                "relative_residual": float(sol.residual),
+                "reference_particle": ref,
+                "reaction_at_reference": np.asarray(sol.reactions)[ref].tolist(),
+                "loaded_particles": list(map(int, loads.particles)),
+            },
+            "continuum": {
+                "energy": float(cont.energy),
+                "relative_displacement_difference": float(
+                    np.linalg.norm(np.asarray(u_c) - np.asarray(sol.u))
+                    / max(np.linalg.norm(np.asarray(sol.u)), 1e-300)
+                ),
+            },
+        }
+        solutions[case] = (sol, u_c, w_c)
+
+    results["timings_s"] = timings
+    if figures:
+        t = time.perf_counter()
+        figs = {
+            "figure2_packing.png": plot.plot_packing(packing),
+            "figure3_contact_normals.png": plot.plot_normal_rose(packing),
+            "figure5_displacements_case_I.png": plot.plot_displacement_fields(
+                packing, solutions["I"][0].u, solutions["I"][1], title="Loading case I"
+            ),
+            "figure6_displacements_case_II.png": plot.plot_displacement_fields(
+                packing, solutions["II"][0].u, solutions["II"][1], title="Loading case II"
+            ),
+            "figure7_rotations_case_II.png": plot.plot_rotation_fields(
+                packing, solutions["II"][0].omega, solutions["II"][2], title="Loading case II"
+            ),
+        }
+        for name, fig in figs.items():
+            plot.save_figure(fig, out / name, overwrite=True)
+        results["figures"] = sorted(figs)
+        timings["figures"] = time.perf_counter() - t
+        tick(f"figures: {', '.join(sorted(figs))}")
+    text = format_tables(results)
+    atomic_write(out / "tables.txt", text, overwrite=True)
+    atomic_write(out / "results.json", json.dumps(results, indent=2), overwrite=True)
+    tick(f"wrote {out / 'results.json'} and {out / 'tables.txt'}")
+    return results
+
+
+def format_tables(results: dict) -> str:
+    """Tables 1, 2 and 3 of the run beside the paper's values, as text."""
+    lines = []
+    pk = results["packing"]
+    lines.append("jaxgran reproduce: Chang & Liao (1990), section 4")
+    if "generator" in pk:
+        lines.append(pk["generator"])
+    lines.append(
+        f"packing: {pk['particles']} particles, {pk['contacts']} contacts, "
+        f"z = {pk['mean_coordination']:.3f}, V = {pk['volume']:.4g}"
+    )
+    sc = results["spring_constants"]
+    lines.append(f"springs: kn = {sc['kn']:g}, ks = {sc['ks']:g}, G = {sc['G']:g}")
+    lines.append("")
+    lines.append("Table 1. Applied stress (applied = this run's loads; paper = Table 1)")
+    lines.append(f"{'':10s}" + "".join(f"{'case ' + c + ' applied':>16s}{'paper':>10s}" for c in CASES))
+    for lab in results["stress_labels"]:
+        row = f"{lab:10s}"
+        for c in CASES:
+            e = results["cases"][c]["table1_applied_stress"][lab]
+            row += f"{e['jaxgran_applied']:16.4f}{e['paper']:10.4f}"
+        lines.append(row)
+    lines.append("")
+    lines.append("Table 2. Strains x 1e-4: continuum (C) and discrete fit (D); paper values in brackets")
+    lines.append(
+        f"{'':10s}{'paper row':>18s}"
+        + "".join(f"{c + ' C':>9s}{'[paper]':>9s}{c + ' D':>9s}{'[paper]':>9s}" for c in CASES)
+    )
+    for lab in results["strain_labels"]:
+        e0 = results["cases"]["I"]["table2_strains_times_1e-4"][lab]
+        row = f"{lab:10s}{e0['paper_label']:>18s}"
+        for c in CASES:
+            e = results["cases"][c]["table2_strains_times_1e-4"][lab]
+            row += (
+                f"{e['jaxgran_continuum']:9.2f}{e['paper_continuum']:9.2f}"
+                f"{e['jaxgran_discrete_fit']:9.2f}{e['paper_discrete']:9.2f}"
+            )
+        lines.append(row)
+    lines.append("")
+    lines.append("Table 3. Goodness of fit R and work done")
+    lines.append(f"{'':18s}" + "".join(f"{'case ' + c:>12s}{'paper':>10s}" for c in CASES))
+    for k in ("u_x", "u_y", "omega_z"):
+        row = f"R {k:16s}"
+        for c in CASES:
+            e = results["cases"][c]["table3"]["goodness_of_fit_R"][k]
+            row += f"{e['jaxgran']:12.4f}{e['paper']:10.4f}"
+        lines.append(row)
+    for k in ("stretch_springs", "rotation_springs", "total"):
+        row = f"W {k:16s}"
+        for c in CASES:
+            e = results["cases"][c]["table3"]["work"][k]
+            row += f"{e['jaxgran']:12.4f}{e['paper']:10.4f}"
+        lines.append(row)
+    row = f"{'external work':18s}"
+    for c in CASES:
+        row += f"{results['cases'][c]['table3']['work']['external_work']['jaxgran']:12.4f}{'':10s}"
+    lines.append(row)
+    return "\n".join(lines) + "\n"
