@@ -1,0 +1,62 @@
+"""The discrete method of Chang & Liao (1990), section 2: particle equilibrium (eqns 7-10).
+
+* :mod:`.assembly` — the stiffness matrix as the Hessian of the strain energy: sparse
+  (:func:`stiffness_pattern`, :func:`assemble`), dense (:func:`dense_stiffness`) and
+  matrix-free (:func:`stiffness_matvec`);
+* :mod:`.solvers` — operators and solvers (SuperLU direct, CG in JAX), :class:`SolveStats`,
+  and the differentiable :func:`solve_linear`;
+* :mod:`.solve` — :func:`solve_discrete` (supports, prescribed motions, singularity
+  diagnosis, reactions, energies, stresses) and the pure-JAX :func:`solve_displacements`.
+"""
+
+from .assembly import (
+    StiffnessPattern,
+    assemble,
+    contact_blocks,
+    dense_stiffness,
+    stiffness_diagonal,
+    stiffness_matvec,
+    stiffness_pattern,
+)
+from .ordering import nested_dissection
+from .solve import (
+    DiscreteSolution,
+    LoadImbalance,
+    LoadImbalanceWarning,
+    solve_discrete,
+    solve_displacements,
+)
+from .solvers import (
+    CGSolver,
+    DirectSolver,
+    MatrixFreeOperator,
+    SolveStats,
+    SparseOperator,
+    get_solver,
+    linear_solve,
+    solve_linear,
+)
+
+__all__ = [
+    "CGSolver",
+    "DirectSolver",
+    "DiscreteSolution",
+    "LoadImbalance",
+    "LoadImbalanceWarning",
+    "MatrixFreeOperator",
+    "SolveStats",
+    "SparseOperator",
+    "StiffnessPattern",
+    "assemble",
+    "contact_blocks",
+    "dense_stiffness",
+    "get_solver",
+    "linear_solve",
+    "nested_dissection",
+    "solve_discrete",
+    "solve_displacements",
+    "solve_linear",
+    "stiffness_diagonal",
+    "stiffness_matvec",
+    "stiffness_pattern",
+]

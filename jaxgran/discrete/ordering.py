@@ -1,0 +1,71 @@
+"""Fill-reducing orderings of the particles for sparse direct solves.
+
+The stiffness matrix of a packing has the sparsity of its contact graph (one ``k x k`` block
+a particle and a contact, ``k = d + r``). The particles have positions, so a geometric
+nested dissection orders them well at the particle (block) level, which is both cheaper to
+compute than a minimum-degree ordering of the scalar matrix and gives less fill: for a 2D
+packing of 1e5 disks SuperLU's ``MMD_AT_PLUS_A`` on the scalar matrix fills about 25 % more
+and takes several times longer to factor (see ``benchmarks/discrete_scaling.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["nested_dissection"]
+
+
+def nested_dissection(
+    positions: np.ndarray, contacts: np.ndarray, leaf_size: int = 32
+) -> np.ndarray:
+    """A geometric nested-dissection order of the particles, (N,) int (a permutation).
+
+    Each domain (all particles at first) is split at the median of its longer bounding-box
+    axis; the particles of one side that touch the other side form the separator (the side
+    with fewer such particles is taken) and are numbered after both halves, recursively.
+    All domains of a level are split at once (vectorized; a loop over the ``log2(N /
+    leaf_size)`` levels only). The order is the post-order of the dissection tree.
+
+    positions: (N, d); contacts: (M, 2) int.
+    """
+    X = np.asarray(positions, dtype=np.float64)
+    con = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
+    N, d = X.shape
+    depth = max(0, int(np.ceil(np.log2(max(N / max(leaf_size, 1), 1.0)))))
+    label = np.zeros(N, dtype=np.int64)  # index of a particle's node within its level
+    sep_depth = np.full(N, -1, dtype=np.int64)  # level at which it became a separator
+    a, b = con[:, 0], con[:, 1]
+    for lev in range(depth):
+        nlab = 1 << lev
+        idx = np.nonzero(sep_depth < 0)[0]
+        if len(idx) == 0:
+            break
+        lab = label[idx]
+        lo = np.full((nlab, d), np.inf)
+        hi = np.full((nlab, d), -np.inf)
+        np.minimum.at(lo, lab, X[idx])
+        np.maximum.at(hi, lab, X[idx])
+        ext = np.where(np.isfinite(hi - lo), hi - lo, 0.0)
+        axis = np.argmax(ext, axis=1)[lab]
+        order = np.lexsort((X[idx, axis], lab))
+        slab = lab[order]
+        cnt = np.bincount(slab, minlength=nlab)
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        rank = np.arange(len(order)) - start[slab]
+        side = np.full(N, -1, dtype=np.int64)
+        side[idx[order]] = (rank >= cnt[slab] // 2).astype(np.int64)
+        cross = (side[a] >= 0) & (side[b] >= 0) & (side[a] != side[b]) & (label[a] == label[b])
+        ca, cb = a[cross], b[cross]
+        left = np.unique(np.where(side[ca] == 0, ca, cb))
+        right = np.unique(np.where(side[ca] == 0, cb, ca))
+        nl = np.bincount(label[left], minlength=nlab)
+        nr = np.bincount(label[right], minlength=nlab)
+        use_left = nl <= nr
+        sep = np.concatenate([left[use_left[label[left]]], right[~use_left[label[right]]]])
+        sep_depth[sep] = lev
+        act = sep_depth < 0
+        label[act] = 2 * label[act] + side[act]
+    sep_depth[sep_depth < 0] = depth
+    size = (np.int64(1) << (depth - sep_depth + 1)) - 1  # size of the subtree of the node
+    post = label * size + size - 1  # post-order index of the node of each particle
+    return np.argsort(post, kind="stable")

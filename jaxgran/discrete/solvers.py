@@ -1,0 +1,438 @@
+"""Linear operators and linear solvers for the discrete method, kept apart (lineax-style).
+
+Operators say what ``A`` is; solvers say how ``A x = b`` is solved. Every solve returns the
+solution and a :class:`SolveStats` (solver, status, iterations, relative residual
+``||A x - b|| / ||b||``, wall time). A solver that does not reach its tolerance raises
+:class:`jaxgran.errors.ConvergenceError` (or, with ``raise_on_failure=False``, returns
+status ``"failed"``): never a silent approximation.
+
+Operators
+    :class:`SparseOperator` — a scipy sparse matrix (symmetric positive definite here).
+    :class:`MatrixFreeOperator` — ``x -> fn(args, x)`` in JAX, e.g. a Hessian-vector
+    product, with an optional diagonal for Jacobi preconditioning.
+
+Solvers
+    :class:`DirectSolver` — SuperLU (``scipy.sparse.linalg.splu``) with a symmetric mode
+    (diagonal pivots) and one step of iterative refinement when it helps.
+    :class:`CGSolver` — preconditioned conjugate gradients in JAX (``lax.while_loop``,
+    Jacobi preconditioner), matrix-free.
+
+:func:`solve_linear` is the differentiable route: CG inside ``jax.lax.custom_linear_solve``
+so that gradients flow through the solve by implicit differentiation (the adjoint system is
+solved with the same CG) and not through the iterations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..conventions import float64
+from ..errors import ConvergenceError
+
+__all__ = [
+    "CGSolver",
+    "DirectSolver",
+    "LUFactorization",
+    "MatrixFreeOperator",
+    "SolveStats",
+    "SparseOperator",
+    "get_solver",
+    "linear_solve",
+    "solve_linear",
+]
+
+
+# --------------------------------------------------------------------------- stats
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveStats:
+    """What a linear solve did.
+
+    solver: ``"direct"`` or ``"cg"``. status: ``"converged"`` or ``"failed"``.
+    iterations: CG iterations (direct: the number of triangular solves, 1 + refinements).
+    residual: relative residual ``||A x - b|| / ||b||`` of the solved system (0 for b = 0).
+    wall_time: seconds. info: a short note (ordering, factor size, reason for failure).
+    """
+
+    solver: str
+    status: str
+    iterations: int
+    residual: float
+    wall_time: float
+    info: str = ""
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+
+def _rel(res_norm: float, b_norm: float) -> float:
+    if b_norm == 0.0:
+        return 0.0 if res_norm == 0.0 else float("inf")
+    return float(res_norm / b_norm)
+
+
+# --------------------------------------------------------------------------- operators
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SparseOperator:
+    """A (symmetric) scipy sparse matrix ``A`` (n, n) as an operator."""
+
+    matrix: sp.spmatrix
+
+    @property
+    def size(self) -> int:
+        return int(self.matrix.shape[0])
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        return self.matrix @ x
+
+    def diagonal(self) -> np.ndarray:
+        return self.matrix.diagonal()
+
+    def jax_matvec(self) -> tuple[Callable, Any]:
+        """``(fn, args)`` with ``fn(args, x) = A x`` in JAX (a CSR segment sum)."""
+        A = sp.csr_matrix(self.matrix)
+        rows = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+        args = (jnp.asarray(A.data), jnp.asarray(A.indices), jnp.asarray(rows))
+        return _csr_matvec, args
+
+
+def _csr_matvec(args, x):
+    data, cols, rows = args
+    return jax.ops.segment_sum(data * x[cols], rows, num_segments=x.shape[0])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MatrixFreeOperator:
+    """``A x = fn(args, x)`` for flat (n,) vectors, in JAX.
+
+    ``fn`` should be a module-level function (jitted solvers are cached on it) and ``args``
+    a pytree of arrays. ``diag`` (n,), if given, is A's diagonal (for Jacobi)."""
+
+    fn: Callable
+    args: Any
+    size: int
+    diag: np.ndarray | None = None
+
+    def matvec(self, x):
+        return self.fn(self.args, x)
+
+    def diagonal(self) -> np.ndarray:
+        if self.diag is None:
+            raise ValueError("this operator has no diagonal; pass diag= to build it")
+        return np.asarray(self.diag)
+
+    def jax_matvec(self) -> tuple[Callable, Any]:
+        return self.fn, self.args
+
+
+# --------------------------------------------------------------------------- direct
+
+
+class LUFactorization:
+    """A SuperLU factorization of an SPD matrix with diagonal pivots, ``A = L U``.
+
+    ``pivots()`` gives U's diagonal in the order of A's columns: for a symmetric positive
+    definite matrix these are positive, and one that is tiny relative to the diagonal of
+    A marks a (near) mechanism at that column."""
+
+    def __init__(self, A: sp.spmatrix, *, permc_spec: str, relax: int, panel_size: int):
+        self.A = sp.csc_matrix(A)
+        self.permc_spec = permc_spec
+        self.lu = spla.splu(
+            self.A,
+            permc_spec=permc_spec,
+            diag_pivot_thresh=0.0,
+            relax=relax,
+            panel_size=panel_size,
+            options=dict(SymmetricMode=True),
+        )
+
+    @property
+    def nnz(self) -> int:
+        return int(self.lu.nnz)
+
+    def pivots(self) -> np.ndarray:
+        """(n,) U's diagonal entry for each column of A."""
+        u = self.lu.U.diagonal()
+        out = np.empty_like(u)
+        out[self.lu.perm_c] = u
+        return out
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self.lu.solve(b)
+
+
+@dataclasses.dataclass(frozen=True)
+class DirectSolver:
+    """Sparse direct solve with SuperLU (``scipy.sparse.linalg.splu``).
+
+    Args:
+        permc_spec: SuperLU column ordering. ``"auto"`` (default): ``"NATURAL"`` for a
+            matrix already in a fill-reducing order (``factor(A, preordered=True)``), else
+            ``"MMD_AT_PLUS_A"``. ``"NATURAL"`` when the matrix is already in a
+            fill-reducing order (what :func:`jaxgran.discrete.solve_discrete` does, with a
+            nested-dissection pattern); ``"MMD_AT_PLUS_A"`` (symmetric minimum degree) is
+            the best of SuperLU's own orderings for SPD matrices; ``"COLAMD"`` is for
+            unsymmetric matrices and fills much more here.
+        refine: at most this many steps of iterative refinement, taken while the relative
+            residual is above ``tol``.
+        tol: the residual below which refinement stops (it does not make the solve fail).
+        relax, panel_size: SuperLU's supernode relaxation and panel size.
+    """
+
+    permc_spec: str = "auto"
+    refine: int = 2
+    tol: float = 1e-12
+    relax: int = 20
+    panel_size: int = 20
+    name: str = "direct"
+
+    def factor(self, A: sp.spmatrix, *, preordered: bool = False) -> LUFactorization:
+        """Factor A (SuperLU raises ``RuntimeError`` for an exactly singular matrix)."""
+        spec = self.permc_spec
+        if spec == "auto":
+            spec = "NATURAL" if preordered else "MMD_AT_PLUS_A"
+        return LUFactorization(A, permc_spec=spec, relax=self.relax, panel_size=self.panel_size)
+
+    def solve_factored(
+        self, fact: LUFactorization, b: np.ndarray, *, t0: float | None = None
+    ) -> tuple[np.ndarray, SolveStats]:
+        t0 = time.perf_counter() if t0 is None else t0
+        b = np.asarray(b, dtype=np.float64)
+        bn = float(np.linalg.norm(b))
+        x = fact.solve(b)
+        res = _rel(float(np.linalg.norm(fact.A @ x - b)), bn)
+        steps = 1
+        while res > self.tol and steps <= self.refine and np.isfinite(res):
+            x2 = x + fact.solve(b - fact.A @ x)
+            res2 = _rel(float(np.linalg.norm(fact.A @ x2 - b)), bn)
+            steps += 1
+            if not res2 < res:
+                break
+            x, res = x2, res2
+        status = "converged" if np.isfinite(res) else "failed"
+        return x, SolveStats(
+            solver=self.name,
+            status=status,
+            iterations=steps,
+            residual=res,
+            wall_time=time.perf_counter() - t0,
+            info=f"SuperLU permc_spec={fact.permc_spec}, nnz(L+U)={fact.nnz}",
+        )
+
+    def solve(self, op: SparseOperator, b: np.ndarray) -> tuple[np.ndarray, SolveStats]:
+        """Factor and solve; a singular factorization raises ``RuntimeError`` from SuperLU."""
+        t0 = time.perf_counter()
+        fact = self.factor(op.matrix)
+        return self.solve_factored(fact, b, t0=t0)
+
+
+# --------------------------------------------------------------------------- CG
+
+
+def _pcg_loop(matvec, b, x0, minv, tol, maxiter):
+    """Jacobi-preconditioned CG in a ``lax.while_loop``. Returns ``(x, iterations,
+    recursive relative residual, breakdown)``; stops when ``||r|| <= tol ||b||``."""
+    bnorm = jnp.linalg.norm(b)
+    r = b - matvec(x0)
+    z = minv * r
+    rz = jnp.vdot(r, z)
+    thresh = tol * bnorm
+
+    def cond(s):
+        k, x, r, p, rz, rn, bad = s
+        return (k < maxiter) & (rn > thresh) & jnp.logical_not(bad)
+
+    def body(s):
+        k, x, r, p, rz, rn, bad = s
+        Ap = matvec(p)
+        pAp = jnp.vdot(p, Ap)
+        bad = jnp.logical_not(pAp > 0)
+        alpha = jnp.where(bad, 0.0, rz / jnp.where(bad, 1.0, pAp))
+        x = x + alpha * p
+        r = r - alpha * Ap
+        z = minv * r
+        rz_new = jnp.vdot(r, z)
+        beta = rz_new / jnp.where(rz == 0, 1.0, rz)
+        p = z + beta * p
+        return k + 1, x, r, p, rz_new, jnp.linalg.norm(r), bad
+
+    init = (jnp.asarray(0), x0, r, z, rz, jnp.linalg.norm(r), jnp.asarray(False))
+    k, x, r, _, _, rn, bad = jax.lax.while_loop(cond, body, init)
+    rel = jnp.where(bnorm > 0, rn / jnp.where(bnorm > 0, bnorm, 1.0), 0.0)
+    return x, k, rel, bad
+
+
+def _pcg_impl(fn, args, b, x0, minv, tol, maxiter):
+    mv = lambda x: fn(args, x)
+    x, k, rel, bad = _pcg_loop(mv, b, x0, minv, tol, maxiter)
+    true = jnp.linalg.norm(b - mv(x))
+    return x, k, rel, bad, true
+
+
+_pcg_jit = jax.jit(_pcg_impl, static_argnums=(0,))
+
+
+@dataclasses.dataclass(frozen=True)
+class CGSolver:
+    """Jacobi-preconditioned conjugate gradients in JAX (matrix-free).
+
+    Args:
+        tol: stop when ``||b - A x|| <= tol ||b||`` (the recursive residual; the reported
+            residual is the true one, recomputed at the end).
+        maxiter: iteration cap (default ``10 n``).
+        jacobi: precondition with A's diagonal (the operator must provide it).
+        raise_on_failure: raise :class:`ConvergenceError` when the tolerance is not met
+            (default); else return status ``"failed"``.
+    """
+
+    tol: float = 1e-10
+    maxiter: int | None = None
+    jacobi: bool = True
+    raise_on_failure: bool = True
+    name: str = "cg"
+
+    @float64
+    def solve(self, op, b, x0=None) -> tuple[np.ndarray, SolveStats]:
+        t0 = time.perf_counter()
+        n = op.size
+        b = jnp.asarray(b, dtype=jnp.float64)
+        x0 = jnp.zeros(n, jnp.float64) if x0 is None else jnp.asarray(x0, jnp.float64)
+        if self.jacobi:
+            dg = np.asarray(op.diagonal(), dtype=np.float64)
+            minv = np.where(dg > 0, 1.0 / np.where(dg > 0, dg, 1.0), 1.0)
+        else:
+            minv = np.ones(n)
+        maxiter = 10 * n if self.maxiter is None else int(self.maxiter)
+        fn, args = op.jax_matvec()
+        x, k, rel, bad, true = _pcg_jit(
+            fn, args, b, x0, jnp.asarray(minv), jnp.asarray(self.tol), jnp.asarray(maxiter)
+        )
+        x = np.asarray(x)
+        bn = float(jnp.linalg.norm(b))
+        res = _rel(float(true), bn)
+        k = int(k)
+        ok = (float(rel) <= self.tol) and not bool(bad) and np.isfinite(res)
+        # the true residual may sit a little above the recursive one: accept up to 10 tol
+        ok = ok and res <= 10 * self.tol
+        why = ""
+        if not ok:
+            why = (
+                "CG broke down (p.Ap <= 0: the matrix is not positive definite, a mechanism?)"
+                if bool(bad)
+                else f"CG did not reach tol={self.tol:g} in {k} iterations "
+                f"(relative residual {res:.3g})"
+            )
+        stats = SolveStats(
+            solver=self.name,
+            status="converged" if ok else "failed",
+            iterations=k,
+            residual=res,
+            wall_time=time.perf_counter() - t0,
+            info=why or ("Jacobi-preconditioned CG" if self.jacobi else "CG"),
+        )
+        if not ok and self.raise_on_failure:
+            raise ConvergenceError(
+                why + "; raise maxiter, loosen tol or use solver='direct'",
+                iterations=k,
+                residual=res,
+            )
+        return x, stats
+
+
+# --------------------------------------------------------------------------- selection
+
+
+def get_solver(solver="auto", *, tol: float = 1e-10, maxiter: int | None = None):
+    """A solver from a name: ``"direct"``, ``"cg"`` or ``"auto"`` (direct on CPU, CG on an
+    accelerator), or a solver instance (returned as is)."""
+    if not isinstance(solver, str):
+        if not hasattr(solver, "solve"):
+            raise ValueError(f"solver must be 'direct', 'cg', 'auto' or a solver, got {solver!r}")
+        return solver
+    if solver == "auto":
+        solver = "direct" if jax.default_backend() == "cpu" else "cg"
+    if solver == "direct":
+        return DirectSolver()
+    if solver == "cg":
+        return CGSolver(tol=tol, maxiter=maxiter)
+    raise ValueError(f"unknown solver {solver!r}: use 'direct', 'cg' or 'auto'")
+
+
+def linear_solve(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:
+    """Solve ``A x = b`` for an operator with a solver (name or instance)."""
+    s = get_solver(solver, **kwargs)
+    if isinstance(s, DirectSolver) and not isinstance(op, SparseOperator):
+        raise ValueError("the direct solver needs a SparseOperator (an assembled matrix)")
+    return s.solve(op, b)
+
+
+# --------------------------------------------------------------------------- differentiable
+
+
+def solve_linear(
+    matvec: Callable,
+    b: jax.Array,
+    *,
+    tol: float = 1e-10,
+    maxiter: int | None = None,
+    preconditioner: jax.Array | None = None,
+    x0: jax.Array | None = None,
+    return_info: bool = False,
+):
+    """Solve the SPD system ``matvec(x) = b`` with CG, differentiably (implicit diff).
+
+    ``jax.lax.custom_linear_solve`` wraps the CG so that derivatives of ``x`` with respect
+    to anything ``matvec`` or ``b`` depend on (spring constants, loads, positions) come
+    from solving the (symmetric) adjoint system, not from differentiating the iterations.
+
+    Args:
+        matvec: ``x -> A x`` on flat (n,) arrays, pure JAX (e.g.
+            :func:`jaxgran.discrete.stiffness_matvec`, with constrained dofs masked).
+        b: (n,) right-hand side.
+        tol, maxiter: CG tolerance on ``||r|| / ||b||`` and cap (default ``10 n``).
+        preconditioner: (n,) inverse diagonal (Jacobi) or ``None``.
+        return_info: also return ``(iterations, relative residual)`` (arrays).
+
+    Returns ``x`` (n,), or ``(x, (iterations, residual))``. Outside transformations a
+    solve that misses ``tol`` raises :class:`ConvergenceError`; under ``jit``/``grad`` it
+    cannot raise, so check the info (or call once without transformations).
+    """
+    b = jnp.asarray(b)
+    n = b.shape[0]
+    minv = jnp.ones_like(b) if preconditioner is None else jnp.asarray(preconditioner, b.dtype)
+    cap = 10 * n if maxiter is None else int(maxiter)
+    start = jnp.zeros_like(b) if x0 is None else jnp.asarray(x0, b.dtype)
+
+    def _solve(mv, rhs):
+        x, k, rel, bad = _pcg_loop(mv, rhs, start, minv, tol, cap)
+        return x, (k, rel)
+
+    def _solve_adjoint(mv, rhs):  # the adjoint system starts from zero, not from x0
+        x, k, rel, bad = _pcg_loop(mv, rhs, jnp.zeros_like(rhs), minv, tol, cap)
+        return x, (k, rel)
+
+    x, (k, rel) = jax.lax.custom_linear_solve(
+        matvec, b, _solve, transpose_solve=_solve_adjoint, symmetric=True, has_aux=True
+    )
+    if not isinstance(rel, jax.core.Tracer) and not float(rel) <= tol:
+        raise ConvergenceError(
+            f"CG in solve_linear did not reach tol={tol:g} in {int(k)} iterations "
+            f"(relative residual {float(rel):.3g})",
+            iterations=int(k),
+            residual=float(rel),
+        )
+    return (x, (k, rel)) if return_info else x
