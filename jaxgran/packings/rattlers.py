@@ -1,0 +1,90 @@
+"""Rattler removal: particles held by too few contacts.
+
+A rattler is a particle with fewer than ``min_contacts`` contacts. Removing one lowers its
+neighbours' counts, so removal is repeated until no particle is left below the threshold.
+
+How many contacts hold a particle depends on the contact law. With jaxgran's linear law
+(normal stiffness ``kn``, tangential ``ks`` and rolling ``G`` all > 0) one contact already
+fixes all ``d + r`` degrees of freedom of a particle relative to its neighbour (in 2D and
+3D), so the default ``min_contacts=1`` removes exactly the particles the stiffness matrix
+cannot hold. With ``G = 0`` a single contact leaves the particle free to roll around its
+neighbour, and with ``ks = 0`` (frictionless) a particle needs ``d + 1`` contacts (3 in 2D,
+4 in 3D) not all on one side to be held: pass ``min_contacts`` accordingly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import PackingError
+from ..packing import Packing
+
+__all__ = ["rattler_mask", "remove_rattlers"]
+
+
+def rattler_mask(contacts: np.ndarray, n: int, min_contacts: int = 1) -> tuple[np.ndarray, int]:
+    """Which particles iterative removal drops, and in how many rounds.
+
+    contacts: (M, 2) int; n: the number of particles N. Returns ``(removed, rounds)`` with
+    ``removed`` a bool (N,) mask and ``rounds`` the number of removal rounds that removed
+    something (0 if none)."""
+    if min_contacts < 0:
+        raise PackingError(f"min_contacts must be >= 0, got {min_contacts}")
+    con = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
+    removed = np.zeros(n, dtype=bool)
+    alive = np.ones(len(con), dtype=bool)
+    rounds = 0
+    while True:
+        counts = np.bincount(con[alive].ravel(), minlength=n)
+        drop = (counts < min_contacts) & ~removed
+        if not drop.any():
+            return removed, rounds
+        rounds += 1
+        removed |= drop
+        alive &= ~(removed[con[:, 0]] | removed[con[:, 1]])
+
+
+def remove_rattlers(packing: Packing, min_contacts: int = 1) -> tuple[Packing, dict]:
+    """Drop particles with fewer than ``min_contacts`` contacts, iteratively.
+
+    Contacts of removed particles go too; the rest are renumbered (order kept). The
+    volume, origin, contact points, contact-point rule and gap tolerance are kept.
+
+    Returns ``(packing, report)``; ``report`` has ``"removed"`` (the removed particles'
+    indices in the input numbering, sorted), ``"rounds"`` (removal rounds that removed
+    something), ``"kept"`` (the kept particles' input indices: new index ``i`` is old
+    ``kept[i]``) and ``"removed_contacts"`` (input indices of the dropped contacts).
+    """
+    n = packing.num_particles
+    con = np.asarray(packing.contacts, dtype=np.int64)
+    removed, rounds = rattler_mask(con, n, min_contacts)
+    kept = np.nonzero(~removed)[0]
+    report = {
+        "removed": np.nonzero(removed)[0],
+        "rounds": rounds,
+        "kept": kept,
+        "removed_contacts": np.zeros(0, dtype=np.int64),
+    }
+    if not removed.any():
+        return packing, report
+    if len(kept) == 0:
+        raise PackingError(
+            f"every particle has fewer than {min_contacts} contact(s) after removal: "
+            "nothing would be left",
+            particles=np.arange(n),
+        )
+    keep_c = ~(removed[con[:, 0]] | removed[con[:, 1]])
+    new_index = np.full(n, -1, dtype=np.int64)
+    new_index[kept] = np.arange(len(kept))
+    report["removed_contacts"] = np.nonzero(~keep_c)[0]
+    out = Packing(
+        positions=packing.positions[kept],
+        radii=packing.radii[kept],
+        contacts=new_index[con[keep_c]].reshape(-1, 2),
+        contact_points=packing.contact_points[np.nonzero(keep_c)[0]],
+        volume=packing.volume,
+        origin=packing.origin,
+        contact_point_rule=packing.contact_point_rule,
+        gap_tolerance=packing.gap_tolerance,
+    )
+    return out, report
