@@ -328,14 +328,21 @@ def _flat_energy(packing: Packing, law: LinearContactLaw):
     return W
 
 
+def _dense_impl(packing: Packing, law: LinearContactLaw) -> jax.Array:
+    n = packing.num_particles * dofs_per_particle(packing.dim)
+    q0 = jnp.zeros(n, dtype=packing.positions.dtype)
+    return jax.hessian(_flat_energy(packing, law))(q0)
+
+
+_dense_jit = jax.jit(_dense_impl)
+
+
 @float64
 def dense_stiffness(packing: Packing, law: LinearContactLaw) -> np.ndarray:
     """K (n, n) as ``jax.hessian`` of :func:`jaxgran.energy.strain_energy` over the flat dof
-    vector. O(n^2) memory and O(n^2 M) work: for small packings and cross-checks only."""
+    vector (jitted). O(n^2) memory and O(n^2 M) work: for small packings and cross-checks."""
     law.check_size(packing.num_contacts)
-    n = packing.num_particles * dofs_per_particle(packing.dim)
-    q0 = jnp.zeros(n, dtype=jnp.float64)
-    return np.asarray(jax.hessian(_flat_energy(packing, law))(q0))
+    return np.asarray(_dense_jit(packing, _law_arrays(law)))
 
 
 @float64

@@ -31,7 +31,7 @@ from ..conventions import (
 )
 from ..energy import contact_forces as _contact_forces
 from ..energy import energy_split, strain_energy
-from ..errors import LoadError, SingularSystemError
+from ..errors import ConvergenceError, LoadError, SingularSystemError
 from ..kinematics import split_dofs
 from ..law import LinearContactLaw
 from ..packing import Packing
@@ -67,6 +67,10 @@ ZERO_STIFFNESS = 1e-12
 MAX_RESIDUAL = 1e-8
 #: a factorization pivot below this times the dof's own stiffness marks a mechanism
 MIN_PIVOT = 1e-12
+
+
+_stress_contacts_jit = jax.jit(stress_measures)
+_stress_loads_jit = jax.jit(stress_from_loads)
 
 
 class LoadImbalanceWarning(UserWarning):
@@ -132,7 +136,7 @@ class DiscreteSolution:
     @float64
     def stress_measures(self) -> StressMeasures:
         """sigma, T, M from the contact forces and couples (eqns 45, 50, 58)."""
-        return stress_measures(
+        return _stress_contacts_jit(
             self.packing, jnp.asarray(self.contact_forces), jnp.asarray(self.contact_couples)
         )
 
@@ -140,7 +144,7 @@ class DiscreteSolution:
     def stress_from_loads(self) -> StressMeasures:
         """sigma, T, M from the external forces and moments, reactions included (eqns 43,
         48, 56). Equal to :meth:`stress_measures` at equilibrium."""
-        return stress_from_loads(
+        return _stress_loads_jit(
             self.packing, jnp.asarray(self.external_forces), jnp.asarray(self.external_moments)
         )
 
@@ -587,6 +591,33 @@ def solve_discrete(
 # --------------------------------------------------------------------------- differentiable
 
 
+def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, tol, maxiter):
+    d = packing.dim
+    N = packing.num_particles
+    free = jnp.logical_not(constrained).reshape(-1)
+    F = jnp.concatenate([forces, moments.reshape(N, -1)], 1).reshape(-1)
+    qc = jnp.where(free, 0.0, qv.reshape(-1))
+    args = (packing, law, free)
+    b = jnp.where(free, F - _hvp(args, qc), 0.0)
+    # Jacobi from the diagonal of the blocks (no gradient needed through the preconditioner)
+    diag = jax.lax.stop_gradient(_diag_jax(packing, law))
+    minv = jnp.where(free & (diag > 0), 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)
+    x, (k, rel) = solve_linear(
+        lambda v: _masked_hvp(args, v),
+        b,
+        tol=tol,
+        maxiter=maxiter,
+        preconditioner=minv,
+        return_info=True,
+    )
+    q = jnp.where(free, x, qc)
+    u, omega = split_dofs(q, d)
+    return u, omega, k, rel
+
+
+_solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(6, 7))
+
+
 def solve_displacements(
     packing: Packing,
     law: LinearContactLaw,
@@ -598,33 +629,44 @@ def solve_displacements(
     tol: float = 1e-10,
     maxiter: int | None = None,
 ):
-    """The discrete solve in pure JAX, differentiable with respect to the law, the loads,
-    the prescribed values and the positions (implicit differentiation through
-    :func:`jaxgran.discrete.solve_linear`).
+    """The discrete solve (eqns 7-10) in pure JAX, differentiable with respect to the law,
+    the loads, the prescribed values and the positions: CG inside
+    ``jax.lax.custom_linear_solve`` (:func:`jaxgran.discrete.solve_linear`), so gradients
+    come from one adjoint solve (implicit differentiation). Jitted (cached on shapes).
 
-    forces (N, d), moments (N, r), constrained (N, k) bool, prescribed_values (N, k) (used
-    at constrained dofs; default 0). No singularity checks: validate with
-    :func:`solve_discrete` first. Run in float64 (``jax.enable_x64``). Returns u (N, d),
-    omega (N, r)."""
-    d = packing.dim
-    N = packing.num_particles
-    free = jnp.logical_not(jnp.asarray(constrained)).reshape(-1)
-    F = jnp.concatenate([jnp.asarray(forces), jnp.asarray(moments).reshape(N, -1)], 1).reshape(-1)
-    qc = (
-        jnp.zeros_like(F)
+    Args:
+        forces (N, d), moments (N, r): applied loads. constrained: (N, k) bool.
+        prescribed_values: (N, k), used at constrained dofs (default 0).
+        tol, maxiter: CG tolerance and cap (default 10 n).
+
+    No singularity checks: validate the set-up with :func:`solve_discrete` first. Run in
+    float64 (``jax.enable_x64`` or ``jax_enable_x64``). Returns u (N, d), omega (N, r).
+    Called outside transformations, a CG that misses ``tol`` raises ConvergenceError.
+    """
+    F = jnp.asarray(forces)
+    qv = (
+        jnp.zeros(np.shape(constrained), F.dtype)
         if prescribed_values is None
-        else jnp.where(free, 0.0, jnp.asarray(prescribed_values).reshape(-1))
+        else jnp.asarray(prescribed_values)
     )
-    args = (packing, law, free)
-    b = jnp.where(free, F - _hvp(args, qc), 0.0)
-    # Jacobi from the diagonal of the blocks (no gradient needed through the preconditioner)
-    diag = jax.lax.stop_gradient(_diag_jax(packing, law))
-    minv = jnp.where(free & (diag > 0), 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)
-    x = solve_linear(
-        lambda v: _masked_hvp(args, v), b, tol=tol, maxiter=maxiter, preconditioner=minv
+    u, omega, k, rel = _solve_displacements_jit(
+        packing,
+        law,
+        F,
+        jnp.asarray(moments),
+        jnp.asarray(constrained, dtype=bool),
+        qv,
+        float(tol),
+        None if maxiter is None else int(maxiter),
     )
-    q = jnp.where(free, x, qc)
-    return split_dofs(q, d)
+    if not isinstance(rel, jax.core.Tracer) and not float(rel) <= tol:
+        raise ConvergenceError(
+            f"CG did not reach tol={tol:g} in {int(k)} iterations (relative residual "
+            f"{float(rel):.3g})",
+            iterations=int(k),
+            residual=float(rel),
+        )
+    return u, omega
 
 
 def _diag_jax(packing: Packing, law: LinearContactLaw) -> jax.Array:
