@@ -9,8 +9,18 @@ import pytest
 from scipy.spatial import cKDTree
 
 from jaxgran.errors import PackingError
-from jaxgran.packing import Packing, detect_contacts
-from jaxgran.packings import random_disks, random_spheres
+from jaxgran.packing import Packing, contact_gaps_np, detect_contacts
+from jaxgran.packings import (
+    fcc,
+    hcp,
+    hexagonal_disks,
+    random_disks,
+    random_spheres,
+    rattler_mask,
+    remove_rattlers,
+    simple_cubic,
+    square_disks,
+)
 
 # --------------------------------------------------------------------------- helpers
 
@@ -20,6 +30,11 @@ def _all_pair_gaps(pos: np.ndarray, rad: np.ndarray) -> np.ndarray:
     pairs = cKDTree(pos).query_pairs(3 * rad.max(), output_type="ndarray")
     d = np.linalg.norm(pos[pairs[:, 1]] - pos[pairs[:, 0]], axis=1)
     return d - rad[pairs[:, 0]] - rad[pairs[:, 1]]
+
+
+def _gaps(p: Packing) -> np.ndarray:
+    """(M,) contact gaps in numpy (as Packing.gaps, without JAX dispatch)."""
+    return contact_gaps_np(np.asarray(p.positions), np.asarray(p.radii), np.asarray(p.contacts))
 
 
 def _wall_gaps(g) -> np.ndarray:
@@ -79,7 +94,7 @@ def test_gap_tolerance_reproduces_contacts(paper_like):
     p = g.packing
     assert g.gap_tolerance > 0
     assert g.gap_tolerance_over_radius == pytest.approx(g.gap_tolerance / 0.25, rel=1e-15)
-    assert np.max(np.asarray(p.gaps)) == pytest.approx(g.gap_tolerance, rel=1e-12)
+    assert np.max(_gaps(p)) == pytest.approx(g.gap_tolerance, rel=1e-12)
     again = detect_contacts(np.asarray(p.positions), np.asarray(p.radii), g.gap_tolerance)
     np.testing.assert_array_equal(again, np.asarray(p.contacts))
 
@@ -118,7 +133,7 @@ def test_default_gap_tolerance_and_rattlers():
     assert g.gap_tolerance == pytest.approx(0.05 * 0.5)
     assert g.gap_tolerance_over_radius == pytest.approx(0.05)
     p = g.packing
-    assert np.all(np.asarray(p.gaps) <= g.gap_tolerance)
+    assert np.all(_gaps(p) <= g.gap_tolerance)
     again = detect_contacts(np.asarray(p.positions), np.asarray(p.radii), g.gap_tolerance)
     np.testing.assert_array_equal(again, np.asarray(p.contacts))
     # with removal, exactly the contact-less particles go and the rest is unchanged
@@ -211,3 +226,121 @@ def test_random_spheres():
     size = h.box[1] - h.box[0]
     np.testing.assert_allclose(size / size[0], [1.0, 2.0, 3.0], rtol=1e-12)
     assert "spheres" in h.describe()
+
+
+# --------------------------------------------------------------------------- lattices
+
+
+def _interior(p: Packing, margin: float) -> np.ndarray:
+    """Particles farther than ``margin`` from every face of the centres' bounding box."""
+    pos = np.asarray(p.positions)
+    lo, hi = pos.min(0), pos.max(0)
+    return np.nonzero(np.all((pos - lo > margin) & (hi - pos > margin), axis=1))[0]
+
+
+def _brute_force_contacts(p: Packing) -> int:
+    pos, r = np.asarray(p.positions), np.asarray(p.radii)
+    d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    gap = d - r[:, None] - r[None, :]
+    iu = np.triu_indices(len(r), 1)
+    return int(np.sum(np.abs(gap[iu]) < 1e-9 * r[0]))
+
+
+@pytest.mark.parametrize(
+    ("make", "args", "z_inner", "phi", "contacts", "margin"),
+    [
+        (square_disks, (5, 6), 4, math.pi / 4, 4 * 6 + 5 * 5, 1.5),
+        (hexagonal_disks, (6, 7), 6, math.pi / (2 * math.sqrt(3)), 7 * 5 + 6 * 11, 1.5),
+        (simple_cubic, (4, 5, 6), 6, math.pi / 6, 3 * 30 + 4 * 4 * 6 + 4 * 5 * 5, 1.5),
+        (fcc, (3, 3, 4), 12, math.pi / (3 * math.sqrt(2)), 2 * (5 * 5 * 4 + 2 * 5 * 7 * 3), 1.5),
+        (hcp, (5, 5, 5), 12, math.pi / (3 * math.sqrt(2)), None, 2.5),
+    ],
+)
+def test_lattices(make, args, z_inner, phi, contacts, margin):
+    r = 0.37
+    p = make(*args, radius=r)
+    assert p.packing_fraction() == pytest.approx(phi, rel=1e-12)
+    np.testing.assert_allclose(_gaps(p), 0.0, atol=1e-12)
+    assert p.num_contacts == _brute_force_contacts(p)
+    if contacts is not None:
+        assert p.num_contacts == contacts
+    inner = _interior(p, margin * r)  # margin: beyond the boundary layer
+    assert len(inner) >= 1
+    np.testing.assert_array_equal(p.contacts_per_particle()[inner], z_inner)
+    assert p.contacts_per_particle().max() == z_inner
+    np.testing.assert_allclose(
+        np.asarray(p.origin), np.asarray(p.positions).mean(0), rtol=1e-14, atol=1e-14
+    )
+    assert p.gap_tolerance == pytest.approx(1e-9 * r)
+
+
+def test_lattice_sizes_and_small_counts():
+    assert fcc(1, 1, 1).num_particles == 4 and fcc(1, 1, 1).num_contacts == 6
+    assert fcc(2, 3, 4).num_particles == 96
+    assert hcp(2, 2, 2).num_contacts == 18  # 5 + 5 in the layers, 3 + 2 + 2 + 1 between
+    assert hcp(2, 3, 4).num_particles == 24
+    assert hexagonal_disks(2, 2).num_contacts == 5
+    assert square_disks(1, 2).num_contacts == 1
+    p = hexagonal_disks(4, 4, radius=2.0)
+    assert float(p.volume) == pytest.approx(16 * 2 * math.sqrt(3) * 4.0)
+    with pytest.raises(PackingError):
+        square_disks(0, 3)
+    with pytest.raises(PackingError):
+        fcc(1, 1, 1, radius=0.0)
+    with pytest.raises(PackingError):
+        simple_cubic(2, 2, 2.5)
+    with pytest.raises(PackingError):
+        square_disks(1, 1)
+
+
+# --------------------------------------------------------------------------- rattlers
+
+
+def _toy_packing() -> Packing:
+    # triangle 0-1-2, a chain 2-3-4 hanging off it, and particle 5 alone
+    pos = np.array([[0, 0], [2, 0], [1, 1.7], [1, 3.7], [1, 5.7], [6, 6]], dtype=float)
+    con = np.array([[0, 1], [0, 2], [1, 2], [2, 3], [3, 4]])
+    return Packing.from_arrays(pos, 1.0, con, volume=40.0, origin=[1.0, 2.0])
+
+
+def test_remove_rattlers_iterates():
+    p = _toy_packing()
+    q, rep = remove_rattlers(p, min_contacts=2)
+    np.testing.assert_array_equal(rep["removed"], [3, 4, 5])
+    assert rep["rounds"] == 2  # 4 and 5 first, then 3
+    np.testing.assert_array_equal(rep["kept"], [0, 1, 2])
+    np.testing.assert_array_equal(rep["removed_contacts"], [3, 4])
+    np.testing.assert_array_equal(np.asarray(q.contacts), [[0, 1], [0, 2], [1, 2]])
+    np.testing.assert_array_equal(np.asarray(q.positions), np.asarray(p.positions)[:3])
+    np.testing.assert_array_equal(np.asarray(q.contact_points), np.asarray(p.contact_points)[:3])
+    assert float(q.volume) == 40.0
+    np.testing.assert_array_equal(np.asarray(q.origin), [1.0, 2.0])
+    assert q.contact_point_rule == p.contact_point_rule
+
+
+def test_remove_rattlers_default_and_renumbering():
+    p = _toy_packing()
+    q, rep = remove_rattlers(p)  # min_contacts=1: only the isolated particle goes
+    np.testing.assert_array_equal(rep["removed"], [5])
+    assert rep["rounds"] == 1 and q.num_particles == 5 and q.num_contacts == 5
+    # nothing to remove: the same object comes back
+    r, rep2 = remove_rattlers(q)
+    assert r is q and rep2["rounds"] == 0 and len(rep2["removed"]) == 0
+    # a removal in the middle renumbers the later particles
+    pos = np.array([[0, 0], [10, 10], [2, 0], [4, 0]], dtype=float)
+    s = Packing.from_arrays(pos, 1.0, gap_tolerance=1e-9, volume=30.0)
+    assert s.num_contacts == 2
+    t, rep3 = remove_rattlers(s)
+    np.testing.assert_array_equal(rep3["removed"], [1])
+    np.testing.assert_array_equal(np.asarray(t.contacts), [[0, 1], [1, 2]])
+    assert t.gap_tolerance == s.gap_tolerance
+    with pytest.raises(PackingError, match="nothing would be left"):
+        remove_rattlers(_toy_packing(), min_contacts=4)
+    with pytest.raises(PackingError):
+        rattler_mask(np.zeros((0, 2), int), 3, min_contacts=-1)
+
+
+def test_rattler_mask_matches_generator(paper_like):
+    p = paper_like.packing
+    removed, rounds = rattler_mask(np.asarray(p.contacts), p.num_particles)
+    assert removed.sum() == len(p.rattlers()) and rounds == int(removed.any())

@@ -4,13 +4,19 @@ These are numpy/scipy edges of the library (not differentiated); they return
 :class:`jaxgran.Packing` objects (or a :class:`GeneratedPacking` that holds one).
 """
 
+from .lattices import fcc, hcp, hexagonal_disks, simple_cubic, square_disks
 from .random import GeneratedPacking, random_disks, random_spheres
 from .rattlers import rattler_mask, remove_rattlers
 
 __all__ = [
     "GeneratedPacking",
+    "fcc",
+    "hcp",
+    "hexagonal_disks",
     "random_disks",
     "random_spheres",
     "rattler_mask",
     "remove_rattlers",
+    "simple_cubic",
+    "square_disks",
 ]
