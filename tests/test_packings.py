@@ -95,6 +95,7 @@ def test_gap_tolerance_reproduces_contacts(paper_like):
     assert g.gap_tolerance > 0
     assert g.gap_tolerance_over_radius == pytest.approx(g.gap_tolerance / 0.25, rel=1e-15)
     assert np.max(_gaps(p)) == pytest.approx(g.gap_tolerance, rel=1e-12)
+    assert p.gap_tolerance == g.gap_tolerance
     again = detect_contacts(np.asarray(p.positions), np.asarray(p.radii), g.gap_tolerance)
     np.testing.assert_array_equal(again, np.asarray(p.contacts))
 

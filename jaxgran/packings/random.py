@@ -59,7 +59,9 @@ class GeneratedPacking:
     """A generated packing and how it was made.
 
     Fields (N particles kept, d dimensions):
-        packing: the :class:`~jaxgran.Packing` (volume = box volume, origin = box centre).
+        packing: the :class:`~jaxgran.Packing` (volume = box volume, origin = box centre;
+            its ``gap_tolerance`` is set too, since its contacts are exactly the pairs with a
+            gap up to it).
         box: ``(lo, hi)``, two (d,) arrays: the box that holds every particle.
         gap_tolerance: the largest surface gap admitted as a contact (length units).
         gap_tolerance_over_radius: ``gap_tolerance / radius`` (``radius`` the mean radius).
@@ -495,7 +497,7 @@ def _generate(
         contact_point_rule=contact_point_rule,
         volume=float(np.prod(hi_out - lo)),
         origin=0.5 * (lo + hi_out),
-    )
+    ).replace(gap_tolerance=float(tol))  # the contacts are exactly the pairs with gap <= tol
     return GeneratedPacking(
         packing=packing,
         box=(lo.copy(), hi_out),
