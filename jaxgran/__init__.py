@@ -3,9 +3,20 @@
 Public names only; see README.md and :mod:`jaxgran.conventions` for the conventions.
 """
 
-from . import conventions, errors
+from . import conventions, errors, packings
+from .continuum import (
+    ConstitutiveTensors,
+    ContinuumSolution,
+    constitutive_matrix,
+    constitutive_tensors,
+    solve_continuum,
+    stress_vector,
+)
+from .discrete import DiscreteSolution, SolveStats, solve_discrete
 from .energy import contact_forces, energy_split, strain_energy, strain_energy_of_strain
+from .fit import FitResult, fit_polynomial_fields
 from .law import LinearContactLaw
+from .loads import Loads, boundary_particles, loads_for_stress, stress_from_table
 from .packing import Packing
 from .stress import (
     StressMeasures,
@@ -18,6 +29,22 @@ from .stress import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "ConstitutiveTensors",
+    "ContinuumSolution",
+    "DiscreteSolution",
+    "FitResult",
+    "Loads",
+    "SolveStats",
+    "boundary_particles",
+    "constitutive_matrix",
+    "constitutive_tensors",
+    "fit_polynomial_fields",
+    "loads_for_stress",
+    "packings",
+    "solve_continuum",
+    "solve_discrete",
+    "stress_from_table",
+    "stress_vector",
     "LinearContactLaw",
     "Packing",
     "StressMeasures",

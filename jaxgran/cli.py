@@ -64,7 +64,9 @@ def cmd_info(args) -> int:
         plot.save_figure(plot.plot_packing(packing), out / "packing.png", overwrite=args.overwrite)
         if packing.dim == 2:
             plot.save_figure(
-                plot.plot_normal_rose(packing), out / "contact_normals.png", overwrite=args.overwrite
+                plot.plot_normal_rose(packing),
+                out / "contact_normals.png",
+                overwrite=args.overwrite,
             )
         print(f"plots in {out.resolve()}")
     return 0

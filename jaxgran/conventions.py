@@ -166,7 +166,11 @@ def check_dim(d: int) -> None:
 
 def dof_labels(d: int) -> tuple[str, ...]:
     """Labels of a particle's degrees of freedom in storage order."""
-    return ("u_x", "u_y", "omega_z") if d == 2 else ("u_x", "u_y", "u_z", "omega_x", "omega_y", "omega_z")
+    return (
+        ("u_x", "u_y", "omega_z")
+        if d == 2
+        else ("u_x", "u_y", "u_z", "omega_x", "omega_y", "omega_z")
+    )
 
 
 # --------------------------------------------------------------------------- cross products
@@ -240,7 +244,7 @@ def stress_labels(d: int) -> tuple[str, ...]:
     return tuple(out)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _strain_expansion(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Constant matrices mapping {eps} to full tensors: eps2 = P2 @ v, eps3 = P3 @ v, kappa = Pk @ v.
 

@@ -105,11 +105,7 @@ def evaluate_fields(fields: PolynomialFields, X: jax.Array):
     """u and omega of the fields at points X (P, d) measured from the origin (eqns 19-20).
 
     Returns u (P, d) and omega (P, r)."""
-    u = (
-        fields.a
-        + X @ fields.grad_u.T
-        + 0.5 * jnp.einsum("ijk,pj,pk->pi", fields.hess_u, X, X)
-    )
+    u = fields.a + X @ fields.grad_u.T + 0.5 * jnp.einsum("ijk,pj,pk->pi", fields.hess_u, X, X)
     omega = fields.omega_mean + X @ fields.grad_omega.T
     return u, omega
 
@@ -122,7 +118,9 @@ def strain_from_fields(fields: PolynomialFields) -> jax.Array:
         wz = fields.omega_mean[0]
         eps2 = fields.grad_u + e2 * wz
         gz = fields.grad_omega[0]  # omega_z,k
-        eps3 = fields.hess_u + e2[:, :, None] * gz[None, None, :] + e2[:, None, :] * gz[None, :, None]
+        eps3 = (
+            fields.hess_u + e2[:, :, None] * gz[None, None, :] + e2[:, None, :] * gz[None, :, None]
+        )
     else:
         e = jnp.asarray(levi_civita())
         eps2 = fields.grad_u + jnp.einsum("ijm,m->ij", e, fields.omega_mean)

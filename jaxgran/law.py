@@ -85,7 +85,9 @@ class LinearContactLaw:
             except (TypeError, ValueError) as exc:
                 raise ContactLawError(f"{name} must be a number or an array: {exc}") from exc
             if arr.ndim > 1:
-                raise ContactLawError(f"{name} must be a scalar or a (M,) array, got shape {arr.shape}")
+                raise ContactLawError(
+                    f"{name} must be a scalar or a (M,) array, got shape {arr.shape}"
+                )
             bad = ~np.isfinite(np.atleast_1d(arr))
             if bad.any():
                 raise ContactLawError(
@@ -138,7 +140,9 @@ def _flatten(law):
 
 
 def _flatten_with_keys(law):
-    return tuple((jax.tree_util.GetAttrKey(k), getattr(law, k)) for k in _FIELDS), law.allow_negative
+    return tuple(
+        (jax.tree_util.GetAttrKey(k), getattr(law, k)) for k in _FIELDS
+    ), law.allow_negative
 
 
 def _unflatten(aux, children):

@@ -89,7 +89,9 @@ def place_contact_points(
     elif rule == "gap_middle":
         s = radii[a] + 0.5 * (dist - radii[a] - radii[b])
     else:
-        raise PackingError(f"unknown contact point rule {rule!r}: use 'center_line' or 'gap_middle'")
+        raise PackingError(
+            f"unknown contact point rule {rule!r}: use 'center_line' or 'gap_middle'"
+        )
     return positions[a] + s[:, None] * n
 
 
@@ -112,7 +114,9 @@ def _hull_volume_and_centroid(positions: np.ndarray, radii: np.ndarray) -> tuple
         hull = ConvexHull(positions)
         pts = positions
     except (QhullError, ValueError):
-        pts = (positions[:, None, :] + radii[:, None, None] * _sphere_samples(d)[None]).reshape(-1, d)
+        pts = (positions[:, None, :] + radii[:, None, None] * _sphere_samples(d)[None]).reshape(
+            -1, d
+        )
         try:
             hull = ConvexHull(pts)
         except (QhullError, ValueError) as exc:
@@ -244,7 +248,9 @@ class Packing:
             return cls(
                 positions=jnp.asarray(pos),
                 radii=jnp.asarray(rad),
-                contacts=jnp.asarray(con, dtype=jnp.int64) if len(con) else jnp.zeros((0, 2), jnp.int64),
+                contacts=jnp.asarray(con, dtype=jnp.int64)
+                if len(con)
+                else jnp.zeros((0, 2), jnp.int64),
                 contact_points=jnp.asarray(cp).reshape(len(con), pos.shape[1]),
                 volume=jnp.asarray(vol),
                 origin=jnp.asarray(cen),
@@ -459,12 +465,16 @@ def validate(p: Packing) -> None:
     _check_finite("radii", rad)
     bad = np.nonzero(rad <= 0)[0]
     if len(bad):
-        raise PackingError(f"radii must be positive; particle(s) {bad[:20].tolist()}", particles=bad)
+        raise PackingError(
+            f"radii must be positive; particle(s) {bad[:20].tolist()}", particles=bad
+        )
     con = _check_contacts(np.asarray(p.contacts), pos.shape[0])
     _check_coincident(pos, con)
     cp = np.asarray(p.contact_points, dtype=np.float64)
     if cp.shape != (len(con), pos.shape[1]):
-        raise PackingError(f"contact_points must have shape ({len(con)}, {pos.shape[1]}), got {cp.shape}")
+        raise PackingError(
+            f"contact_points must have shape ({len(con)}, {pos.shape[1]}), got {cp.shape}"
+        )
     _check_finite("contact_points", cp, kind="contacts")
     vol = float(np.asarray(p.volume))
     if not np.isfinite(vol) or vol <= 0:

@@ -124,7 +124,9 @@ def plot_displacement_fields(
     ud, uc = np.asarray(u_discrete)[:, :2], np.asarray(u_continuum)[:, :2]
     umax = max(np.abs(ud).max(), np.abs(uc).max(), 1e-300)
     amp = scale or (3.0 * float(np.mean(r)) / umax)
-    for ax, u, lab in zip(axes, (ud, uc), ("(A) discrete method", "(B) continuum method"), strict=True):
+    for ax, u, lab in zip(
+        axes, (ud, uc), ("(A) discrete method", "(B) continuum method"), strict=True
+    ):
         _disks(ax, pos, r, edgecolor="0.8", lw=0.4)
         ax.quiver(
             pos[:, 0], pos[:, 1], u[:, 0] * amp, u[:, 1] * amp,
@@ -147,7 +149,9 @@ def plot_rotation_fields(packing: Packing, w_discrete, w_continuum, *, title: st
     wd = np.asarray(w_discrete).reshape(len(r), -1)[:, -1]
     wc = np.asarray(w_continuum).reshape(len(r), -1)[:, -1]
     vmax = max(np.abs(wd).max(), np.abs(wc).max(), 1e-300)
-    for ax, w, lab in zip(axes, (wd, wc), ("(A) discrete method", "(B) continuum method"), strict=True):
+    for ax, w, lab in zip(
+        axes, (wd, wc), ("(A) discrete method", "(B) continuum method"), strict=True
+    ):
         coll = _disks(ax, pos, r, facecolors="none", edgecolor="0.3", lw=0.3, cmap="RdBu_r")
         coll.set_array(w)
         coll.set_clim(-vmax, vmax)

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .conventions import float64, strain_labels, stress_labels
 from .continuum import solve_continuum
+from .conventions import float64, strain_labels, stress_labels
 from .discrete import solve_discrete
 from .errors import OutputExistsError
 from .fit import fit_polynomial_fields
@@ -32,6 +32,27 @@ from .paper import EXAMPLE, paper_tables
 __all__ = ["reproduce", "format_tables"]
 
 CASES = ("I", "II")
+
+TABLE2_ROWS = (
+    "eps_xx", "eps_xy", "eps_yx", "eps_yy",
+    "u_x,xx", "u_x,xy", "u_x,yy", "u_y,xx", "u_y,xy", "u_y,yy",
+    "kappa_zx", "kappa_zy",
+)  # fmt: skip
+"""Table 2's quantities as the paper's text names them: the micro-strain eps_ij (e.g.
+``eps_xy = u_x,y + omega_z``), the second derivatives of the displacement ``u_i,jk``
+(obtained from eqns 26-27 -- the text says so) and the rotation gradient."""
+
+
+def table2_quantities(eps) -> np.ndarray:
+    """The 12 quantities of Table 2 (``TABLE2_ROWS``) from a 2D strain vector (12,):
+    ``u_i,jk = eps_ijk - e_ijz kappa_zk - e_ikz kappa_zj`` (true second derivatives; the
+    paper's eqn 69 writes the x^2 coefficient as u_x,xx, which may hide a factor 2)."""
+    from .kinematics import fields_from_strain
+
+    eps = np.asarray(eps, dtype=np.float64)
+    h = np.asarray(fields_from_strain(eps, 2).hess_u)
+    second = [h[i, j, k] for i in range(2) for (j, k) in ((0, 0), (0, 1), (1, 1))]
+    return np.concatenate([eps[:4], second, eps[10:]])
 
 
 class _Progress:
@@ -81,7 +102,9 @@ def reproduce(
 
     out = Path(out)
     _prepare_out(out, overwrite)
-    tick = progress if callable(progress) else _Progress(9 if figures else 8, enabled=bool(progress))
+    tick = (
+        progress if callable(progress) else _Progress(9 if figures else 8, enabled=bool(progress))
+    )
     tables = paper_tables()
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -114,13 +137,15 @@ def reproduce(
         "packing": packing_info,
         "spring_constants": {"kn": kn, "ks": ks, "G": G},
         "strain_labels": list(strain_labels(2)),
+        "table2_rows": list(TABLE2_ROWS),
         "stress_labels": list(stress_labels(2)),
         "cases": {},
     }
     solutions = {}
     for case in CASES:
         t = time.perf_counter()
-        target = stress_from_table(np.asarray(table1[f"case_{case}"], dtype=float), 2)
+        paper_t1 = dict(zip(table1["rows"], table1[f"case_{case}"], strict=True))
+        target = stress_from_table(paper_t1, 2)
         loads = loads_for_stress(packing, target, moments=True)
         tick(
             f"case {case}: loads on {len(loads.particles)} boundary particles "
@@ -139,8 +164,10 @@ def reproduce(
         applied = loads.achieved.table()
         from_contacts = sol.stress_measures().table()
         paper_t2 = tables["table2_strains_times_1e-4"]
-        eps_d = np.asarray(fit.strain) * 1e4
-        eps_c = np.asarray(cont.strain) * 1e4
+        eps_d = table2_quantities(fit.strain) * 1e4
+        eps_c = table2_quantities(cont.strain) * 1e4
+        vec_d = np.asarray(fit.strain) * 1e4
+        vec_c = np.asarray(cont.strain) * 1e4
         R = {k: float(v) for k, v in fit.goodness_of_fit.items()}
         ws, wr = float(sol.energy_stretch), float(sol.energy_rotation)
         results["cases"][case] = {
@@ -148,29 +175,44 @@ def reproduce(
                 lab: {
                     "jaxgran_applied": applied[lab],
                     "jaxgran_from_contact_forces": from_contacts[lab],
-                    "paper": table1[f"case_{case}"][i],
+                    "paper": paper_t1[lab],
                 }
-                for i, lab in enumerate(stress_labels(2))
+                for lab in stress_labels(2)
             },
             "table2_strains_times_1e-4": {
-                lab: {
+                qlab: {
                     "jaxgran_continuum": float(eps_c[i]),
                     "jaxgran_discrete_fit": float(eps_d[i]),
+                    "strain_vector_entry": lab,
+                    "strain_vector_continuum": float(vec_c[i]),
+                    "strain_vector_discrete_fit": float(vec_d[i]),
                     "paper_continuum": paper_t2[f"case_{case}_continuum"][i],
                     "paper_discrete": paper_t2[f"case_{case}_discrete"][i],
                     "paper_label": paper_t2["rows"][i],
                 }
-                for i, lab in enumerate(strain_labels(2))
+                for i, (lab, qlab) in enumerate(zip(strain_labels(2), TABLE2_ROWS, strict=True))
             },
             "table3": {
                 "goodness_of_fit_R": {
-                    k: {"jaxgran": R[k], "paper": tables["table3"]["goodness_of_fit_R"][f"case_{case}"][i]}
+                    k: {
+                        "jaxgran": R[k],
+                        "paper": tables["table3"]["goodness_of_fit_R"][f"case_{case}"][i],
+                    }
                     for i, k in enumerate(("u_x", "u_y", "omega_z"))
                 },
                 "work": {
-                    "stretch_springs": {"jaxgran": ws, "paper": tables["table3"]["work_lb_in"][f"case_{case}"][0]},
-                    "rotation_springs": {"jaxgran": wr, "paper": tables["table3"]["work_lb_in"][f"case_{case}"][1]},
-                    "total": {"jaxgran": ws + wr, "paper": tables["table3"]["work_lb_in"][f"case_{case}"][2]},
+                    "stretch_springs": {
+                        "jaxgran": ws,
+                        "paper": tables["table3"]["work_lb_in"][f"case_{case}"][0],
+                    },
+                    "rotation_springs": {
+                        "jaxgran": wr,
+                        "paper": tables["table3"]["work_lb_in"][f"case_{case}"][1],
+                    },
+                    "total": {
+                        "jaxgran": ws + wr,
+                        "paper": tables["table3"]["work_lb_in"][f"case_{case}"][2],
+                    },
                     "external_work": {"jaxgran": float(sol.external_work)},
                     "stretch_fraction": {"jaxgran": ws / (ws + wr)},
                 },
@@ -235,7 +277,9 @@ def format_tables(results: dict) -> str:
     lines.append(f"springs: kn = {sc['kn']:g}, ks = {sc['ks']:g}, G = {sc['G']:g}")
     lines.append("")
     lines.append("Table 1. Applied stress (applied = this run's loads; paper = Table 1)")
-    lines.append(f"{'':10s}" + "".join(f"{'case ' + c + ' applied':>16s}{'paper':>10s}" for c in CASES))
+    lines.append(
+        f"{'':10s}" + "".join(f"{'case ' + c + ' applied':>16s}{'paper':>10s}" for c in CASES)
+    )
     for lab in results["stress_labels"]:
         row = f"{lab:10s}"
         for c in CASES:
@@ -243,12 +287,14 @@ def format_tables(results: dict) -> str:
             row += f"{e['jaxgran_applied']:16.4f}{e['paper']:10.4f}"
         lines.append(row)
     lines.append("")
-    lines.append("Table 2. Strains x 1e-4: continuum (C) and discrete fit (D); paper values in brackets")
+    lines.append(
+        "Table 2. Strains x 1e-4: continuum (C) and discrete fit (D); paper values in brackets"
+    )
     lines.append(
         f"{'':10s}{'paper row':>18s}"
         + "".join(f"{c + ' C':>9s}{'[paper]':>9s}{c + ' D':>9s}{'[paper]':>9s}" for c in CASES)
     )
-    for lab in results["strain_labels"]:
+    for lab in TABLE2_ROWS:
         e0 = results["cases"]["I"]["table2_strains_times_1e-4"][lab]
         row = f"{lab:10s}{e0['paper_label']:>18s}"
         for c in CASES:

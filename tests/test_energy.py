@@ -27,7 +27,9 @@ def test_forces_are_K_delta_and_energy_splits(rng, d):
     W = strain_energy(p, law, u, w)
     assert float(ws + wr) == pytest.approx(float(W), rel=1e-13)
     # W = 1/2 sum (f.delta + m.theta)
-    assert float(W) == pytest.approx(0.5 * float(jnp.sum(f * delta) + jnp.sum(m * theta)), rel=1e-12)
+    assert float(W) == pytest.approx(
+        0.5 * float(jnp.sum(f * delta) + jnp.sum(m * theta)), rel=1e-12
+    )
 
 
 def test_force_on_particle_a_is_minus_gradient(rng):
@@ -47,13 +49,20 @@ def test_force_on_particle_a_is_minus_gradient(rng):
     for a in range(15):
         for i in range(2):
             e = jnp.zeros((15, 2)).at[a, i].set(h)
-            fd[a, i] = -(strain_energy(p, law, u + e, w) - strain_energy(p, law, u - e, w)) / (2 * h)
+            fd[a, i] = -(strain_energy(p, law, u + e, w) - strain_energy(p, law, u - e, w)) / (
+                2 * h
+            )
     np.testing.assert_allclose(internal, fd, rtol=1e-6, atol=1e-8)
 
 
 def test_tension_positive():
     p = Packing.from_arrays([[0.0, 0.0], [2.0, 0.0]], 1.0)
-    f, _ = contact_forces(p, LinearContactLaw(1000.0, 100.0, 1.0), jnp.array([[0.0, 0.0], [1e-3, 0.0]]), jnp.zeros((2, 1)))
+    f, _ = contact_forces(
+        p,
+        LinearContactLaw(1000.0, 100.0, 1.0),
+        jnp.array([[0.0, 0.0], [1e-3, 0.0]]),
+        jnp.zeros((2, 1)),
+    )
     assert float(f[0, 0]) == pytest.approx(1.0)  # b moves away: tension, pulls a toward b (+x)
 
 

@@ -21,7 +21,9 @@ def test_3d_frame_is_orthonormal_and_tensors_spectral(rng):
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     s, t = local_frame(jnp.asarray(n))
     frame = np.stack([n, np.asarray(s), np.asarray(t)], 1)
-    np.testing.assert_allclose(frame @ frame.transpose(0, 2, 1), np.broadcast_to(np.eye(3), (50, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        frame @ frame.transpose(0, 2, 1), np.broadcast_to(np.eye(3), (50, 3, 3)), atol=1e-12
+    )
     np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=1e-12)  # right-handed
     law = LinearContactLaw(10.0, 3.0, 2.0, kt=1.0, Gn=0.5, Gs=0.25)
     K, G = stiffness_tensors(law, jnp.asarray(n))
@@ -38,7 +40,9 @@ def test_per_contact_constants_and_pytree():
     K, _ = stiffness_tensors(law, jnp.array([[1.0, 0.0], [0.0, 1.0]]))
     np.testing.assert_allclose([K[0, 0, 0], K[1, 1, 1]], [1.0, 2.0])
     # differentiable in the constants
-    g = jax.grad(lambda kn: stiffness_tensors(law.replace(kn=kn), jnp.array([[1.0, 0.0]]))[0].sum())(3.0)
+    g = jax.grad(
+        lambda kn: stiffness_tensors(law.replace(kn=kn), jnp.array([[1.0, 0.0]]))[0].sum()
+    )(3.0)
     assert float(g) == pytest.approx(1.0)
     with pytest.raises(ContactLawError, match="shape"):
         law.check_size(3)

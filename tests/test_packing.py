@@ -64,7 +64,10 @@ def test_degenerate_centers_fall_back_to_particle_hull():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(positions=[[0.0, np.nan], [2.0, 0.0]], radii=1.0), r"NaN or infinite .*particle\(s\) \[0\]"),
+        (
+            dict(positions=[[0.0, np.nan], [2.0, 0.0]], radii=1.0),
+            r"NaN or infinite .*particle\(s\) \[0\]",
+        ),
         (dict(positions=[[0.0, 0.0], [2.0, 0.0]], radii=[1.0, -1.0]), r"particle\(s\) \[1\]"),
         (dict(positions=[[0.0, 0.0], [2.0, 0.0]], radii=1.0, contacts=[[0, 0]]), "itself"),
         (dict(positions=[[0.0, 0.0], [2.0, 0.0]], radii=1.0, contacts=[[0, 5]]), "out of range"),

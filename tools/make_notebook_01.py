@@ -45,8 +45,9 @@ cells = [
     nbf.v4.new_code_cell(
         "law = jaxgran.LinearContactLaw(kn=1000.0, ks=100.0, G=100.0)\n"
         "t1 = paper_tables()['table1_applied_stress']\n"
-        "loads = {c: loads_for_stress(packing, stress_from_table(np.array(t1[f'case_{c}']), 2), moments=True)\n"
-        "         for c in ('I', 'II')}\n"
+        "# Table 1's rows are labelled (sigma_xx, sigma_yx, ..., M_xz, M_yz, T_xxx, ...)\n"
+        "targets = {c: stress_from_table(dict(zip(t1['rows'], t1[f'case_{c}'])), 2) for c in ('I', 'II')}\n"
+        "loads = {c: loads_for_stress(packing, targets[c], moments=True) for c in ('I', 'II')}\n"
         "{c: len(l.particles) for c, l in loads.items()}"
     ),
     nbf.v4.new_markdown_cell("## Discrete method, fit and continuum method"),
