@@ -431,14 +431,21 @@ def test_rotations_without_stiffness_are_a_mechanism():
 
 def test_hidden_mechanism_is_caught_by_the_factorization():
     # a square of four disks with normal springs only (ks = 0) and rolling springs: every
-    # dof has stiffness, but the square shears freely (a mechanism the pivots reveal)
-    pos = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]
-    p = Packing.from_arrays(pos, 0.5)
+    # dof has stiffness, but the square shears (and turns about the held disk) freely, a
+    # mechanism the factorization reveals: exactly singular for the perfect square, nearly
+    # singular (the random-load probe) for a jittered one, which names the moving disks
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
     law = LinearContactLaw(KN, 0.0, G)
-    assert (stiffness_diagonal(p, law) > 0).all()
-    with pytest.raises(SingularSystemError) as e:
-        solve_discrete(p, law, forces={3: [1.0, 0.0]}, fixed=[0], solver="direct")
-    assert e.value.kind == "mechanism"
+    for jitter in (0.0, 0.01):
+        pos = square + np.random.default_rng(0).uniform(-jitter, jitter, (4, 2))
+        p = Packing.from_arrays(pos, 0.5, [[0, 1], [0, 2], [1, 3], [2, 3]])
+        assert (stiffness_diagonal(p, law) > 0).all()
+        with pytest.raises(SingularSystemError, match="singular") as e:
+            solve_discrete(p, law, forces={3: [1.0, 0.0]}, fixed=[0], solver="direct")
+        assert e.value.kind == "mechanism"
+        assert set(e.value.particles) <= {1, 2, 3}
+        if jitter:
+            assert len(e.value.particles) >= 2 and "u_y" in str(e.value)
 
 
 @pytest.mark.parametrize(

@@ -65,8 +65,10 @@ __all__ = [
 ZERO_STIFFNESS = 1e-12
 #: a direct solve whose relative residual stays above this is singular (a mechanism)
 MAX_RESIDUAL = 1e-8
-#: a factorization pivot below this times the dof's own stiffness marks a mechanism
-MIN_PIVOT = 1e-12
+#: a random load whose solution is this many times larger than load / stiffness reveals a
+#: (near) mechanism: condition numbers of real packings are far smaller, a zero pivot gives
+#: about 1 / machine epsilon
+MAX_GAIN = 1e13
 
 
 _stress_contacts_jit = jax.jit(stress_measures)
@@ -431,8 +433,8 @@ def solve_discrete(
         ContactLawError: per-contact constants of the wrong length.
         SingularSystemError: before solving, for rattlers (``kind="rattler"``), clusters
             whose rigid-body motions are not all stopped (``"unsupported"``) and free dofs
-            without stiffness (``"mechanism"``); after solving, for a tiny factorization
-            pivot or a residual above 1e-8 (``"mechanism"``).
+            without stiffness (``"mechanism"``); after factoring, for a (nearly) singular
+            factor or a residual above 1e-8 (``"mechanism"``).
         ConvergenceError: CG did not converge (unless the solver has
             ``raise_on_failure=False``).
     """
@@ -474,10 +476,13 @@ def solve_discrete(
 
     # topology: rattlers and unsupported clusters (numpy only)
     _check_supports(packing, constrained)
+    phases = {"checks": time.perf_counter() - t_start}
+    tp = time.perf_counter()
 
     # the solver
     slv = get_solver(solver, tol=tol)
     blocks = contact_blocks(packing, law)
+    phases["blocks"] = time.perf_counter() - tp
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
     scale = float(np.max(np.abs(diag))) if n else 0.0
@@ -491,9 +496,12 @@ def solve_discrete(
 
     if isinstance(slv, DirectSolver):
         if pattern is None:
+            tp = time.perf_counter()
             pattern = stiffness_pattern(packing, ordering="nested_dissection")
+            phases["pattern"] = time.perf_counter() - tp
         else:
             _check_pattern(pattern, packing)
+        tp = time.perf_counter()
         K = assemble(pattern, packing, law, blocks=blocks)  # in the pattern's order
         o = pattern.dof_order
 
@@ -504,10 +512,13 @@ def solve_discrete(
 
         fp = free[o]
         rows = pattern.row_indices()
-        A = K.copy()
-        A.data = A.data * (fp[rows] & fp[pattern.indices])
-        A.data[pattern.diagonal_positions[~free]] = 1.0
+        # K_ff in place, the identity on constrained dofs; K is symmetric, so its CSR arrays
+        # read as CSC are the same matrix (no transposition for SuperLU)
+        data = K.data * (fp[rows] & fp[pattern.indices])
+        data[pattern.diagonal_positions[~free]] = 1.0
+        A = sp.csc_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - Kmul(qc), 0.0)
+        phases["assembly"] = time.perf_counter() - tp
         t0 = time.perf_counter()
         try:
             fact = slv.factor(A, preordered=not pattern.is_natural)
@@ -518,16 +529,25 @@ def solve_discrete(
                 "ks and G (rotations need ks > 0 or G > 0), and the supports.",
                 kind="mechanism",
             ) from exc
-        piv = fact.pivots()  # in pattern order
-        own = A.diagonal()
-        small = np.nonzero(piv <= MIN_PIVOT * np.maximum(own, 1e-300))[0]
-        if len(small):
+        phases["factor"] = time.perf_counter() - t0
+        # near-singularity probe: solve for a random load on the free dofs; a mechanism
+        # (a ~zero pivot) blows the answer up by ~1/eps, and its largest entries show where
+        tp = time.perf_counter()
+        w = np.where(fp, np.random.default_rng(0).standard_normal(n), 0.0)
+        y = fact.solve(w)
+        gain = np.abs(y).max() * np.abs(A.diagonal()).max() / np.abs(w).max()
+        phases["probe"] = time.perf_counter() - tp
+        if not np.isfinite(gain) or gain > MAX_GAIN:
+            big = np.nonzero(~np.isfinite(y) | (np.abs(y) >= 0.1 * np.nanmax(np.abs(y))))[0]
             raise _mechanism_error(
-                np.sort(o[small]),
+                np.sort(o[big]),
                 d,
-                "the factorization found (near) zero pivots, a mechanism involving",
+                f"the factorization is (nearly) singular (a random load gives displacements "
+                f"{gain:.2g} times too large), a mechanism moving mostly",
             )
+        tp = time.perf_counter()
         xp, stats = slv.solve_factored(fact, b[o], t0=t0)
+        phases["solve"] = time.perf_counter() - tp
         q = np.empty(n)
         q[o] = xp
         if stats.residual > MAX_RESIDUAL:
@@ -544,7 +564,9 @@ def solve_discrete(
         Kqc = np.asarray(_hvp_jit(args, jnp.asarray(qc)))
         b = np.where(free, F - Kqc, 0.0)
         op = MatrixFreeOperator(_masked_hvp, args, n, np.where(free, diag, 1.0))
+        tp = time.perf_counter()
         x, stats = slv.solve(op, b)
+        phases["solve"] = time.perf_counter() - tp
         q = np.where(free, x, qc)
         Kq = np.asarray(_hvp_jit(args, jnp.asarray(q)))
 
@@ -556,8 +578,10 @@ def solve_discrete(
     residual = 0.0 if rn == 0.0 else (rn / fn if fn > 0 else float("inf"))
     qq = q.reshape(N, k)
     u, omega = qq[:, :d], qq[:, d:]
+    tp = time.perf_counter()
     f, m, ws, wr = _post_jit(packing, law_a, jnp.asarray(u), jnp.asarray(omega))
     ws, wr = float(ws), float(wr)
+    phases["post"] = time.perf_counter() - tp
     Ft = Ftot.reshape(N, k)
     stats = SolveStats(
         solver=stats.solver,
@@ -566,6 +590,7 @@ def solve_discrete(
         residual=stats.residual,
         wall_time=time.perf_counter() - t_start,
         info=stats.info,
+        phases=tuple((k_, float(v)) for k_, v in phases.items()),
     )
     return DiscreteSolution(
         packing=packing,

@@ -62,6 +62,9 @@ class SolveStats:
     iterations: CG iterations (direct: the number of triangular solves, 1 + refinements).
     residual: relative residual ``||A x - b|| / ||b||`` of the solved system (0 for b = 0).
     wall_time: seconds. info: a short note (ordering, factor size, reason for failure).
+    phases: ``((name, seconds), ...)``; :func:`jaxgran.discrete.solve_discrete` records
+    ``checks``, ``blocks``, ``pattern``, ``assembly``, ``factor``, ``solve`` and ``post``
+    (its ``wall_time`` is then the whole call).
     """
 
     solver: str
@@ -70,10 +73,14 @@ class SolveStats:
     residual: float
     wall_time: float
     info: str = ""
+    phases: tuple[tuple[str, float], ...] = ()
 
     @property
     def converged(self) -> bool:
         return self.status == "converged"
+
+    def phase_times(self) -> dict[str, float]:
+        return dict(self.phases)
 
 
 def _rel(res_norm: float, b_norm: float) -> float:
