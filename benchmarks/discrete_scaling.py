@@ -74,16 +74,22 @@ def boundary_loads(p: Packing, seed: int = 0):
     return f, m
 
 
+CPU_TIMES: dict[int, float] = {}
+
+
 def timed(fn, repeats: int):
-    """(first-call seconds, median of `repeats` further calls, last result)."""
+    """(first-call seconds, median of `repeats` further calls, last result). The median CPU
+    time of this process over the repeats is left in ``CPU_TIMES[id(fn)]``."""
     t = time.perf_counter()
     out = fn()
     first = time.perf_counter() - t
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    CPU_TIMES[id(fn)] = statistics.median(cpu) if cpu else float("nan")
     return first, (statistics.median(times) if times else float("nan")), out
 
 
@@ -127,8 +133,10 @@ def bench_size(n: int, repeats: int, do_dense: bool, do_cg: bool, orderings: boo
     blk_first, blk_med, _ = timed(lambda: contact_blocks(p, law), repeats)
     row["blocks_s"] = blk_med
 
-    sol_first, sol_med, sol = timed(lambda: solve_discrete(p, law, forces=f, moments=m), repeats)
+    run = lambda: solve_discrete(p, law, forces=f, moments=m)
+    sol_first, sol_med, sol = timed(run, repeats)
     row["solve_discrete_first_s"], row["solve_discrete_s"] = sol_first, sol_med
+    row["solve_discrete_cpu_s"] = CPU_TIMES[id(run)]
     row["phases_s"] = sol.stats.phase_times()
     row["residual"] = float(sol.residual)
     row["solver_info"] = sol.stats.info
@@ -203,7 +211,7 @@ def main(argv=None) -> int:
 
     hdr = (
         f"{'N':>7} {'M':>7} {'pattern':>8} {'assemble':>9} {'solve 1st':>10} {'solve':>8} "
-        f"{'reuse':>8} {'factor':>8} {'dense':>8} {'x dense':>8} {'residual':>9}"
+        f"{'cpu':>7} {'reuse':>8} {'factor':>8} {'dense':>8} {'x dense':>8} {'residual':>9}"
     )
     print(hdr)
     for r in rows:
@@ -213,7 +221,8 @@ def main(argv=None) -> int:
         print(
             f"{r['particles']:>7} {r['contacts']:>7} {r['pattern_s']:>8.3f} "
             f"{r['assemble_s']:>9.3f} {r['solve_discrete_first_s']:>10.3f} "
-            f"{r['solve_discrete_s']:>8.3f} {r['solve_discrete_reused_pattern_s']:>8.3f} "
+            f"{r['solve_discrete_s']:>8.3f} {r['solve_discrete_cpu_s']:>7.3f} "
+            f"{r['solve_discrete_reused_pattern_s']:>8.3f} "
             f"{ph.get('factor', float('nan')):>8.3f} {dense:>8.3f} {sp:>8.1f} "
             f"{r['residual']:>9.1e}"
         )
@@ -237,7 +246,12 @@ def main(argv=None) -> int:
         "jax": jax.__version__,
         "backend": jax.default_backend(),
         "repeats": args.repeats,
-        "note": "times in seconds; *_first_s include JIT compilation; others are medians",
+        "note": (
+            "times in seconds; *_first_s include JIT compilation; others are medians of "
+            "wall time; solve_discrete_cpu_s is this process's CPU time (SuperLU is single-"
+            "threaded, so on a shared, loaded machine it estimates the unloaded wall time "
+            "of the factorization; JAX parts may use both cores)"
+        ),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))

@@ -503,13 +503,13 @@ def test_gradient_through_the_solve_matches_finite_differences():
 
     with jax.enable_x64(True):
         args = (jnp.asarray(1000.0), jnp.asarray(ks0), jnp.asarray(10.0))
-        g_kn, g_ks, g_g = jax.grad(objective, argnums=(0, 1, 2))(*args)
+        g_kn, g_ks, g_g = jax.jit(jax.grad(objective, argnums=(0, 1, 2)))(*args)
         for h, fd_of, ad in (
             (1e-2, lambda e: objective(args[0] + e, args[1], args[2]), g_kn),
             (1e-4, lambda e: objective(args[0], args[1], args[2] + e), g_g),
             (1e-3, lambda e: objective(args[0], args[1].at[4].add(e), args[2]), g_ks[4]),
         ):
-            fd = (fd_of(h) - fd_of(-h)) / (2 * h)
+            fd = (float(fd_of(h)) - float(fd_of(-h))) / (2 * h)
             assert float(ad) == pytest.approx(float(fd), rel=1e-6, abs=1e-14)
 
 
@@ -526,3 +526,28 @@ def test_solve_linear_reports_and_raises():
 
 def test_dof_labels_in_mechanism_message_are_the_conventions():
     assert dof_labels(2)[2] == "omega_z"
+
+
+def test_solution_is_a_pytree_with_documented_shapes():
+    p = hex_patch()
+    f, m = balanced_loads(p)
+    sol = solve_discrete(p, law_for(p), forces=f, moments=m)
+    N, M = p.num_particles, p.num_contacts
+    shapes = {
+        "u": (N, 2),
+        "omega": (N, 1),
+        "contact_forces": (M, 2),
+        "contact_couples": (M, 1),
+        "reactions": (N, 3),
+        "constrained": (N, 3),
+        "external_forces": (N, 2),
+        "external_moments": (N, 1),
+        "residual": (),
+        "energy_total": (),
+    }
+    for name, shape in shapes.items():
+        assert np.shape(getattr(sol, name)) == shape, name
+    leaves, tree = jax.tree_util.tree_flatten(sol)
+    back = jax.tree_util.tree_unflatten(tree, leaves)
+    assert back.stats == sol.stats and np.array_equal(back.u, sol.u)
+    assert set(sol.stats.phase_times()) >= {"checks", "blocks", "assembly", "factor", "solve"}

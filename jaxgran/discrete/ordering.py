@@ -16,7 +16,7 @@ __all__ = ["nested_dissection"]
 
 
 def nested_dissection(
-    positions: np.ndarray, contacts: np.ndarray, leaf_size: int = 32
+    positions: np.ndarray, contacts: np.ndarray, leaf_size: int = 8
 ) -> np.ndarray:
     """A geometric nested-dissection order of the particles, (N,) int (a permutation).
 
