@@ -242,8 +242,15 @@ def stress_vector(packing: Packing, law: LinearContactLaw, eps) -> jax.Array:
     50, 58) of the contact forces of the fields: see :func:`jaxgran.stress.paper_to_conjugate`
     and :func:`jaxgran.stress.conjugate_to_paper`. Equal to ``constitutive_matrix @ eps``."""
     _check_inputs(packing, law)
-    eps = jnp.asarray(eps, jnp.float64)
+    return _stress_vector(packing, law, jnp.asarray(eps, jnp.float64))
+
+
+@jax.jit
+def _stress_vector(packing, law, eps):
     return jax.grad(lambda e: strain_energy_of_strain(packing, law, e))(eps) / packing.volume
+
+
+_evaluate_fields = jax.jit(evaluate_fields)
 
 
 @float64
@@ -295,8 +302,11 @@ class ConstitutiveTensors:
     @float64
     def stress(self, eps) -> StressMeasures:
         """sigma, T, M of eqns 59-61 at the strain vector ``eps`` (n,)."""
+        return _tensor_stress(self, jnp.asarray(eps, jnp.float64))
+
+    def _stress(self, eps) -> StressMeasures:
         d = self.dim
-        e2, e3, k = strain_vector_to_tensors(jnp.asarray(eps, jnp.float64), d)
+        e2, e3, k = strain_vector_to_tensors(eps, d)
         sigma = (
             jnp.einsum("ijkl,kl->ij", self.A, e2)
             + jnp.einsum("ijklm,klm->ij", self.B, e3)
@@ -318,8 +328,7 @@ class ConstitutiveTensors:
     def matrix(self) -> jax.Array:
         """[C] (n, n) rebuilt from the tensors: ``paper_to_conjugate(stress(eps))`` is linear
         in ``eps`` and its Jacobian is [C]."""
-        n = strain_size(self.dim)
-        return jax.jacfwd(lambda e: paper_to_conjugate(self.stress(e)))(jnp.zeros(n))
+        return _tensor_matrix(self)
 
     def max_abs_difference(self, other: ConstitutiveTensors) -> float:
         return float(
@@ -330,11 +339,23 @@ class ConstitutiveTensors:
         )
 
 
+@jax.jit
+def _tensor_stress(t: ConstitutiveTensors, eps: jax.Array) -> StressMeasures:
+    return t._stress(eps)
+
+
+@jax.jit
+def _tensor_matrix(t: ConstitutiveTensors) -> jax.Array:
+    n = strain_size(t.dim)
+    return jax.jacfwd(lambda e: paper_to_conjugate(t._stress(e)))(jnp.zeros(n, t.A.dtype))
+
+
 def _full_index_sizes(d: int) -> tuple[int, int, int]:
     r = rotation_dim(d)
     return d * d, d * d * d, r * d
 
 
+@partial(jax.jit, static_argnames=("d",))
 def _tensors_from_matrix(Cmat: jax.Array, d: int) -> ConstitutiveTensors:
     """Blocks of the Hessian of ``W~(eps_kl, eps_klm, kappa_kl) = W({eps}(full))`` (/V),
     rescaled: ``sigma_ij = (1/V) dW/d eps_ji``, ``T_ijp = (2/V) dW/d eps_pij``,
@@ -421,10 +442,10 @@ def constitutive_tensors(
     _check_inputs(packing, law)
     d = packing.dim
     if method == "hessian":
-        return _tensors_from_matrix(constitutive_matrix(packing, law, chunk=chunk), d)
+        return _tensors_from_matrix(constitutive_matrix(packing, law, chunk=chunk), d=d)
     if method == "sums":
         if packing.num_contacts == 0:
-            return _tensors_from_matrix(jnp.zeros((strain_size(d),) * 2), d)
+            return _tensors_from_matrix(jnp.zeros((strain_size(d),) * 2), d=d)
         return _tensors_sums(packing, law, int(max(1, chunk)))
     raise ValueError(f"method must be 'hessian' or 'sums', got {method!r}")
 
@@ -521,26 +542,25 @@ class ContinuumSolution:
         A rigid motion is ``u -> u + a + phi x X``, ``omega -> omega + phi``: subtracting only
         ``u(X_p)`` and ``omega(X_p)`` would change ``eps_ij`` (its skew part, eqn 32) by
         ``e_ijm omega_m(X_p)``; the rigid motion keeps every strain."""
-        d = self.packing.dim
+        n = self.packing.num_particles
+        if not 0 <= int(particle) < n:
+            raise IndexError(f"particle {particle} out of range 0..{n - 1}")
         Xp = jnp.asarray(self.packing.X)[int(particle)]
-        w = -(self.fields.grad_omega @ Xp)  # omega(X_p) = 0
-        f0 = _fields_from_strain(self.strain, d, omega_mean=w)
-        u_p, _ = evaluate_fields(f0, Xp[None, :])
-        return _fields_from_strain(self.strain, d, omega_mean=w, a=-u_p[0])
+        return _relative_fields(self.strain, self.fields.grad_omega, Xp)
 
     @float64
     def fields_relative_to(self, particle: int) -> tuple[jax.Array, jax.Array]:
         """u (N, d) and omega (N, r) at the particle centers relative to ``particle``
         (see :meth:`relative_fields`): compare with the discrete solution that
         fixes that particle."""
-        return evaluate_fields(self.relative_fields(particle), self.packing.X)
+        return _evaluate_fields(self.relative_fields(particle), self.packing.X)
 
 
 def _as_conjugate(stress, d: int) -> jax.Array:
     if isinstance(stress, StressMeasures):
         if stress.dim != d:
             raise ValueError(f"stress measures are {stress.dim}D, the packing is {d}D")
-        return paper_to_conjugate(stress)
+        return _paper_to_conjugate(stress)
     vec = jnp.asarray(stress, jnp.float64)
     n = strain_size(d)
     if vec.shape != (n,):
@@ -590,13 +610,8 @@ def solve_continuum(
         eps = jnp.asarray(np.linalg.lstsq(Cn, np.asarray(sig), rcond=rtol)[0])
     else:
         _check_nonsingular(Cn, d, rtol)
-        # Jacobi scaling: the blocks carry different length units
-        s = 1.0 / jnp.sqrt(jnp.abs(jnp.diag(Cm)))
-        y = jnp.linalg.solve(s[:, None] * Cm * s[None, :], s * sig)
-        eps = s * y
-    res = jnp.max(jnp.abs(Cm @ eps - sig)) / jnp.maximum(jnp.max(jnp.abs(sig)), 1e-300)
-    fields = _fields_from_strain(eps, d)
-    u, omega = evaluate_fields(fields, packing.X)
+        eps = _solve_scaled(Cm, sig)
+    fields, u, omega, energy, res = _solution_parts(Cm, sig, eps, packing.X, packing.volume)
     return ContinuumSolution(
         packing=packing,
         C=Cm,
@@ -605,6 +620,34 @@ def solve_continuum(
         fields=fields,
         u=u,
         omega=omega,
-        energy=continuum_energy(Cm, eps, packing.volume),
+        energy=energy,
         residual=res,
     )
+
+
+@jax.jit
+def _solve_scaled(Cm, sig):
+    # Jacobi scaling: the blocks carry different length units
+    s = 1.0 / jnp.sqrt(jnp.abs(jnp.diag(Cm)))
+    return s * jnp.linalg.solve(s[:, None] * Cm * s[None, :], s * sig)
+
+
+@jax.jit
+def _solution_parts(Cm, sig, eps, X, volume):
+    d = X.shape[1]
+    res = jnp.max(jnp.abs(Cm @ eps - sig)) / jnp.maximum(jnp.max(jnp.abs(sig)), 1e-300)
+    fields = _fields_from_strain(eps, d)
+    u, omega = evaluate_fields(fields, X)
+    return fields, u, omega, 0.5 * volume * eps @ Cm @ eps, res
+
+
+@jax.jit
+def _relative_fields(eps, kappa, Xp):
+    d = Xp.shape[0]
+    w = -(kappa @ Xp)  # omega(X_p) = 0
+    f0 = _fields_from_strain(eps, d, omega_mean=w)
+    u_p, _ = evaluate_fields(f0, Xp[None, :])
+    return _fields_from_strain(eps, d, omega_mean=w, a=-u_p[0])
+
+
+_paper_to_conjugate = jax.jit(paper_to_conjugate)

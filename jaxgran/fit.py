@@ -153,7 +153,10 @@ def fit_fields(X: jax.Array, u: jax.Array, omega: jax.Array, w: jax.Array):
     return fields, R, R2, rms, uf, wf
 
 
-_fit_fields_jit = jax.jit(fit_fields)
+@jax.jit
+def _fit_fields_jit(X, u, omega, w):
+    out = fit_fields(X, u, omega, w)
+    return (*out, strain_from_fields(out[0]))
 
 
 def _as_array(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
@@ -220,12 +223,12 @@ def fit_polynomial_fields(packing: Packing, u, omega, *, weights=None) -> FitRes
             f"quadratic field in {d}D (smallest/largest singular value {sv[-1] / sv[0]:.2e}): "
             "are they all on a line (2D) / plane (3D) or a conic?"
         )
-    fields, R, R2, rms, uf, wf = _fit_fields_jit(
+    fields, R, R2, rms, uf, wf, strain = _fit_fields_jit(
         jnp.asarray(X), jnp.asarray(un), jnp.asarray(wn), jnp.asarray(w)
     )
     return FitResult(
         fields=fields,
-        strain=strain_from_fields(fields),
+        strain=strain,
         R=R,
         R2=R2,
         rms=rms,

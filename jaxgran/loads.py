@@ -46,7 +46,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from .conventions import AXES, float64, levi_civita, moment, rotation_dim, stress_labels
 from .errors import LoadError
 from .packing import Packing
-from .stress import StressMeasures, conjugate_to_paper, paper_to_conjugate, stress_from_loads
+from .stress import StressMeasures, stress_from_loads
 
 __all__ = [
     "PAPER_TABLE1_ROWS",
@@ -232,17 +232,12 @@ class Loads:
     net_moment: np.ndarray
 
 
-def _net(packing: Packing, F: np.ndarray, Mo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    X = np.asarray(packing.X)
-    return F.sum(axis=0), (Mo + np.asarray(moment(jnp.asarray(X), jnp.asarray(F)))).sum(axis=0)
-
-
 def _make_loads(packing, F, Mo, particles, target: StressMeasures) -> Loads:
     F = np.asarray(F, dtype=np.float64)
     Mo = np.asarray(Mo, dtype=np.float64)
-    ach = stress_from_loads(packing, jnp.asarray(F), jnp.asarray(Mo))
-    res = float(jnp.max(jnp.abs(paper_to_conjugate(ach) - paper_to_conjugate(target))))
-    nf, nm = _net(packing, F, Mo)
+    ach, nf, nm, _ = _loads_stress(packing, jnp.asarray(F), jnp.asarray(Mo))
+    res = float(np.max(np.abs(_conj_np(ach) - _conj_np(target))))
+    nf, nm = np.asarray(nf), np.asarray(nm)
     return Loads(
         forces=jnp.asarray(F),
         moments=jnp.asarray(Mo),
@@ -288,7 +283,7 @@ def _as_target(packing: Packing, target, vector: str) -> StressMeasures:
             f"got shape {vec.shape}"
         )
     if vector == "conjugate":
-        return conjugate_to_paper(jnp.asarray(vec), d)
+        return _paper_np(vec, d)
     if vector == "paper":
         return stress_from_table(vec, d)
     raise LoadError(f"vector must be 'conjugate' or 'paper', got {vector!r}")
@@ -308,11 +303,16 @@ def _forces_only_conditions(t: StressMeasures, d: int) -> list[str]:
             )
     e = levi_civita()
     if d == 2:
+
+        def tl(a, b, c):  # the independent label of T_abc = T_bac
+            return f"T_{ax[min(a, b)]}{ax[max(a, b)]}{ax[c]}"
+
         for i in range(2):
             want = T[i, 0, 1] - T[i, 1, 0]
             if abs(M[i, 0] - want) > _RTOL * scale:
                 out.append(
-                    f"M_{ax[i]}z == T_{ax[i]}xy - T_{ax[i]}yx (target {M[i, 0]:.6g} vs {want:.6g})"
+                    f"M_{ax[i]}z == {tl(i, 0, 1)} - {tl(i, 1, 0)} "
+                    f"(target {M[i, 0]:.6g} vs {want:.6g})"
                 )
     else:
         want = np.einsum("jkl,ikl->ij", e, T)
@@ -323,6 +323,80 @@ def _forces_only_conditions(t: StressMeasures, d: int) -> list[str]:
                     f"(target {M[i, j]:.6g} vs {want[i, j]:.6g})"
                 )
     return out
+
+
+def _conj_map(d: int) -> list[tuple[str, tuple[int, ...], float]]:
+    """For each entry of the conjugate vector: (measure, paper indices, factor) with
+    ``conj = factor * paper`` (read off :func:`jaxgran.conventions.stress_labels`:
+    ``T_jji`` enters as ``T_jji / 2``; see :func:`jaxgran.stress.paper_to_conjugate`)."""
+    out = []
+    for lab in stress_labels(d):
+        name, ii = _parse_label(lab, d)
+        out.append((name, ii, 0.5 if name == "T" and ii[0] == ii[1] else 1.0))
+    return out
+
+
+def _conj_np(sm: StressMeasures) -> np.ndarray:
+    """:func:`jaxgran.stress.paper_to_conjugate` in numpy (no JAX dispatch)."""
+    parts = {"sigma": np.asarray(sm.sigma), "T": np.asarray(sm.T), "M": np.asarray(sm.M)}
+    return np.array([f * parts[k][ii] for k, ii, f in _conj_map(sm.dim)])
+
+
+def _paper_np(vec: np.ndarray, d: int) -> StressMeasures:
+    """:func:`jaxgran.stress.conjugate_to_paper` in numpy (T symmetric in i, j)."""
+    r = rotation_dim(d)
+    parts = {"sigma": np.zeros((d, d)), "T": np.zeros((d, d, d)), "M": np.zeros((d, r))}
+    for v, (k, ii, f) in zip(vec, _conj_map(d), strict=True):
+        parts[k][ii] = v / f
+        if k == "T":
+            parts[k][ii[1], ii[0], ii[2]] = v / f
+    return StressMeasures(**{k: jnp.asarray(x) for k, x in parts.items()})
+
+
+def _load_matrix(packing: Packing, parts: np.ndarray, L: float, moments: bool) -> np.ndarray:
+    """The linear map (n + d + r, Nb (d + [r])) from ``z = (f, m / L)`` of the loaded
+    particles to [conjugate stress vector of the loads (eqns 43, 48, 56), net force, net
+    moment]. Written out in numpy; :func:`loads_for_stress` checks its result with
+    :func:`jaxgran.stress.stress_from_loads`."""
+    d = packing.dim
+    r = rotation_dim(d)
+    V = float(packing.volume)
+    X = np.asarray(packing.X)[parts]  # (nb, d)
+    nb = len(parts)
+    e = levi_civita()
+    rot = [2] if d == 2 else [0, 1, 2]
+    e_rtt = e[np.ix_(rot, range(d), range(d))]  # e_bkl, b a rotation axis
+    I = np.eye(d)
+    dsig = np.einsum("pa,bl->abpl", X, I) / V  # d sigma_ab / d f_pl
+    dT = np.einsum("pa,pb,cl->abcpl", X, X, I) / V  # d T_abc / d f_pl
+    dMf = np.einsum("pa,bkl,pk->abpl", X, e_rtt, X) / V  # d M_ab / d f_pl
+    dMm = L * np.einsum("pa,bq->abpq", X, np.eye(r)) / V  # d M_ab / d (m_pq / L)
+    rows = []
+    for k, ii, fac in _conj_map(d):
+        if k == "sigma":
+            rf, rm = dsig[ii], np.zeros((nb, r))
+        elif k == "T":
+            rf, rm = dT[ii], np.zeros((nb, r))
+        else:
+            rf, rm = dMf[ii], dMm[ii]
+        rows.append(fac * np.concatenate([rf.ravel(), rm.ravel()]))
+    for k in range(d):  # net force
+        rows.append(np.concatenate([np.tile(I[k], nb), np.zeros(nb * r)]))
+    for b in range(r):  # net moment sum (m_b + e_bkl X_k f_l)
+        rows.append(
+            np.concatenate(
+                [np.einsum("kl,pk->pl", e_rtt[b], X).ravel(), L * np.tile(np.eye(r)[b], nb)]
+            )
+        )
+    A = np.asarray(rows)
+    return A if moments else A[:, : nb * d]
+
+
+@jax.jit
+def _loads_stress(packing: Packing, F: jax.Array, Mo: jax.Array):
+    sm = stress_from_loads(packing, F, Mo)
+    mom = moment(packing.X, F)
+    return sm, F.sum(axis=0), (Mo + mom).sum(axis=0), jnp.abs(mom).sum()
 
 
 def _row_labels(d: int) -> list[str]:
@@ -370,9 +444,9 @@ def loads_for_stress(
 
     The problem is linear and underdetermined: ``A z = b`` with ``z = (f, m / L)`` of the
     loaded particles and ``b`` the target conjugate vector with zero net force and moment;
-    ``A`` (the Jacobian of :func:`~jaxgran.stress.stress_from_loads` and the equilibrium
-    sums, rows equilibrated) is solved by the SVD pseudo-inverse and the achieved residual
-    is checked.
+    ``A`` (eqns 43, 48, 56 and the equilibrium sums written out, rows equilibrated) is
+    solved by the SVD pseudo-inverse, and the achieved stress is checked with
+    :func:`~jaxgran.stress.stress_from_loads`.
     """
     if not isinstance(packing, Packing):
         raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
@@ -386,22 +460,10 @@ def loads_for_stress(
         raise LoadError(f"length_scale must be positive, got {length_scale}")
     N = packing.num_particles
     kw = r if moments else 0
-    idx = jnp.asarray(parts)
-
-    def system(z):
-        f = z[: nb * d].reshape(nb, d)
-        F = jnp.zeros((N, d)).at[idx].set(f)
-        Mo = jnp.zeros((N, r))
-        if moments:
-            Mo = Mo.at[idx].set(L * z[nb * d :].reshape(nb, r))
-        sm = stress_from_loads(packing, F, Mo)
-        X = packing.X
-        net_m = (Mo + moment(X, F)).sum(axis=0)
-        return jnp.concatenate([paper_to_conjugate(sm), F.sum(axis=0), net_m])
-
     nz = nb * (d + kw)
-    A = np.asarray(jax.jacfwd(system)(jnp.zeros(nz)))
-    b = np.concatenate([np.asarray(paper_to_conjugate(tgt)), np.zeros(d + r)])
+    A = _load_matrix(packing, parts, L, bool(moments))
+    tconj = _conj_np(tgt)
+    b = np.concatenate([tconj, np.zeros(d + r)])
     rn = np.linalg.norm(A, axis=1)
     rn = np.where(rn > 0, rn, 1.0)
     As, bs = A / rn[:, None], b / rn
@@ -415,10 +477,10 @@ def loads_for_stress(
         Mo[parts] = L * z[nb * d :].reshape(nb, r)
     loads = _make_loads(packing, F, Mo, parts, tgt)
 
-    scale = max(float(np.abs(paper_to_conjugate(tgt)).max()), 1e-300)
-    mom_scale = float(
-        np.abs(Mo).sum() + np.abs(np.asarray(moment(packing.X, jnp.asarray(F)))).sum()
-    )
+    scale = max(float(np.abs(tconj).max()), 1e-300)
+    X = np.asarray(packing.X)
+    arm = X[:, 0] * F[:, 1] - X[:, 1] * F[:, 0] if d == 2 else np.cross(X, F)
+    mom_scale = float(np.abs(Mo).sum() + np.abs(arm).sum())
     bad_eq = np.abs(loads.net_force).max() > _RTOL * max(np.abs(F).sum(), 1e-300) or np.abs(
         loads.net_moment
     ).max() > _RTOL * max(mom_scale, 1e-300)
@@ -528,13 +590,18 @@ def _surface_samples(hull: ConvexHull, points: np.ndarray, h: float):
 
 
 def _area_vectors(
-    packing: Packing, parts: np.ndarray, spacing: float | None
+    packing: Packing, parts: np.ndarray, spacing: float | None, order: int
 ) -> tuple[np.ndarray, dict]:
-    """Tributary area vectors (Nb, d) of the loaded particles: the hull of the centers cut
-    into pieces of size ``spacing``, each piece's outward area vector given to the nearest
-    loaded particle, then corrected (least norm) so that the sums ``sum_a phi(X_a) a_a``
-    equal the surface integrals ``int_S phi n dS`` of every monomial phi of degree <= 3
-    (divergence theorem over the hull), scaled by ``V / V_hull``."""
+    """Tributary area vectors (Nb, d) of the loaded particles.
+
+    The hull of the centers is cut into pieces of size ``spacing`` (subsegments in 2D,
+    sub-triangles in 3D); each piece's outward area vector ``n dS`` goes to the nearest
+    loaded particle (``a0``). The particles sit up to ``width`` inside the hull, so the
+    discrete surface moments ``sum_a phi(X_a) a_a`` fall short of the exact ones; a
+    correction, least norm weighted by each particle's tributary area (particles without
+    area stay nearly unloaded), makes them equal ``int_S phi n dS = int_V grad phi dV`` for
+    every monomial ``phi`` of degree ``<= order`` (divergence theorem over the hull; exact
+    volume moments of the hull), scaled by ``V / V_hull``."""
     pos = np.asarray(packing.positions)
     X = np.asarray(packing.X)
     org = np.asarray(packing.origin)
@@ -542,6 +609,8 @@ def _area_vectors(
     hull = _hull(pos)
     rad = np.asarray(packing.radii)
     h = 0.5 * float(rad.mean()) if spacing is None else float(spacing)
+    if not np.isfinite(h) or h <= 0:
+        raise LoadError(f"spacing must be a positive length, got {spacing}")
     xs, avec = _surface_samples(hull, pos, h)
     owner = cKDTree(pos[parts]).query(xs)[1]
     a0 = np.zeros((len(parts), d))
@@ -549,7 +618,7 @@ def _area_vectors(
     Vh, first, second = _hull_moments(hull, pos - org)
     V = float(packing.volume)
     # targets: int_S X^alpha n_k dS = int_V d_k X^alpha dV = alpha_k int_V X^(alpha - e_k) dV
-    exps = _exponents(d, 3)
+    exps = _exponents(d, order)
     Lx = max(float(np.abs(X).max()), 1e-300)
 
     def vol_moment(beta):
@@ -562,7 +631,7 @@ def _area_vectors(
         return second[ij[0], ij[1]]
 
     tgt = np.zeros((len(exps), d))
-    for q, al in enumerate(exps):
+    for q, al in enumerate(exps):  # monomials, not particles
         for k in range(d):
             if al[k]:
                 beta = list(al)
@@ -571,10 +640,19 @@ def _area_vectors(
     tgt *= V / Vh
     Xs = X[parts] / Lx
     Phi = np.stack([np.prod(Xs ** np.asarray(al), axis=1) for al in exps], axis=1)  # (Nb, nq)
-    rhs = tgt - Phi.T @ a0
-    corr = np.linalg.lstsq(Phi.T, rhs, rcond=1e-12)[0]
-    info = {"hull_volume": Vh, "hull_first": first, "hull_second": second, "samples": len(xs)}
-    return a0 + corr, info
+    area = np.linalg.norm(a0, axis=1)
+    w = area + 1e-2 * max(area.mean(), 1e-300)
+    # min sum_a |da_a|^2 / w_a  subject to  Phi^T (a0 + da) = tgt
+    lam = np.linalg.lstsq(Phi.T @ (w[:, None] * Phi), tgt - Phi.T @ a0, rcond=1e-13)[0]
+    a = a0 + w[:, None] * (Phi @ lam)
+    info = {
+        "hull_volume": Vh,
+        "hull_first": first,
+        "hull_second": second,
+        "samples": len(xs),
+        "correction": float(np.linalg.norm(a - a0) / max(np.linalg.norm(a0), 1e-300)),
+    }
+    return a, info
 
 
 def _symmetric_divfree(sigma0: np.ndarray, g: np.ndarray, d: int) -> None:
@@ -628,6 +706,7 @@ def linear_traction_loads(
     *,
     particles=None,
     spacing: float | None = None,
+    exact_order: int = 3,
 ) -> Loads:
     """Forces from the tractions ``t_j = sigma_kj(X) n_k`` of a linearly varying stress field
     ``sigma_kj(X) = sigma_kj + g_kjm X_m`` on the hull of the particle centers.
@@ -640,11 +719,18 @@ def linear_traction_loads(
         particles: loaded particles (default :func:`boundary_particles`).
         spacing: size of the pieces the hull surface is cut into (default half the mean
             radius).
+        exact_order: the discrete surface moments of the area vectors are made exact up to
+            this polynomial degree (see ``_area_vectors``): 3 (default) makes sigma, T and M
+            of the loads exactly those of the linear field; 2 makes sigma exact and T, M
+            approximate, with a smaller correction of the tributary areas (the cubic
+            moments need corrections of some 20-50 % for random packings whose boundary
+            particles sit inside the hull, the quadratic ones some 5-10 %).
 
     Each loaded particle gets ``f^a = sigma(X^a)^T a^a`` with ``a^a`` its tributary area
     vector (the hull pieces nearest to it, corrected so that the discrete surface moments up
-    to cubic order equal the exact ones; see ``_area_vectors``). The loads then reproduce
-    exactly the stress measures of the continuum field on the hull (``Loads.target``):
+    to ``exact_order`` equal the exact ones; see ``_area_vectors``). The loads are in force
+    and moment equilibrium, and (``exact_order=3``) reproduce exactly the stress measures of
+    the continuum field on the hull (``Loads.target``):
     ``sigma = <sigma(X)>``, ``T_ijk = <X_i sigma_jk + X_j sigma_ik>``, ``M_ij = e_jkl T_ikl``
     (averages over the hull, scaled by ``V_hull / V``).
 
@@ -662,8 +748,10 @@ def linear_traction_loads(
     if s0.shape != (d, d) or not np.isfinite(s0).all():
         raise LoadError(f"sigma must be a finite ({d}, {d}) array, got shape {s0.shape}")
     _symmetric_divfree(s0, g, d)
+    if exact_order not in (2, 3):
+        raise LoadError(f"exact_order must be 2 or 3 (equilibrium needs 2), got {exact_order}")
     parts = _check_particles(packing, particles)
-    a, info = _area_vectors(packing, parts, spacing)
+    a, info = _area_vectors(packing, parts, spacing, int(exact_order))
     X = np.asarray(packing.X)[parts]
     sig_at = s0[None] + np.einsum("kjm,am->akj", g, X)  # (Nb, d, d)
     f = np.einsum("akj,ak->aj", sig_at, a)
@@ -684,8 +772,9 @@ def uniform_stress_loads(
     ``sigma`` (d, d) must be symmetric. The loads are in equilibrium and reproduce exactly
     ``sigma`` through eqn 43, with ``T_ijk = sigma_jk xbar_i + sigma_ik xbar_j`` (``xbar``
     the hull centroid from the origin: zero for the default origin) and ``M_ij =
-    e_jkl T_ikl``."""
+    e_jkl T_ikl`` (surface moments exact to degree 2, which is all a uniform stress needs).
+    """
     d = packing.dim
     return linear_traction_loads(
-        packing, np.zeros((d, d, d)), sigma, particles=particles, spacing=spacing
+        packing, np.zeros((d, d, d)), sigma, particles=particles, spacing=spacing, exact_order=2
     )
