@@ -169,8 +169,10 @@ def test_requested_packing_fraction():
 
 
 def test_given_box():
-    with pytest.raises(PackingError, match="do not fit"):  # the paper's literal box
+    with pytest.raises(PackingError, match="densest"):  # the paper's literal box: 0.956
         random_disks(276, 0.25, box=((0, 0), (7.0, 8.1)))
+    with pytest.raises(PackingError, match="denser than the jammed"):  # 0.88: not random
+        random_disks(50, 1.0, box=((0, 0), (13.4, 13.4)), seed=0)
     lo, hi = np.array([-5.0, 1.0]), np.array([5.0, 13.0])
     g = random_disks(100, 0.5, box=(lo, hi), target_coordination=4.0, seed=0)
     np.testing.assert_array_equal(g.box[0], lo)

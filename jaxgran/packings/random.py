@@ -5,16 +5,19 @@ The generator (numpy/scipy; not part of the differentiable JAX core):
 1. draws ``n`` random centres in a box of the requested aspect ratio, with radii ``s r_i``
    inflated so the area (volume) fraction is well above jamming;
 2. minimizes a soft harmonic overlap energy, particle-particle
-   ``1/2 sum (s(r_i + r_j) - |x_j - x_i|)^2`` and particle-wall ``1/2 sum (s r_i - gap)^2``
-   (overlapping pairs only), by FIRE (Bitzek et al. 2006, with the FIRE 2.0 back-step of
+   ``1/2 sum (s(r_i + r_j) - |x_j - x_i|)^2`` and particle-wall ``2 sum (s r_i - gap)^2``
+   (overlapping pairs only; the walls are 4 times stiffer, so that step 4 is set by a pair
+   rather than a wall), by FIRE (Bitzek et al. 2006, with the FIRE 2.0 back-step of
    Guenole et al. 2020), vectorized over a KD-tree neighbour list refreshed when some
    particle has moved more than half the list's skin;
-3. deflates the radii a few times, each time by the mean relative overlap, re-minimizing,
-   until the mean overlap of the jammed configuration is about ``1e-3`` of the contact
-   distance (just above jamming, so the contact network is the jammed one);
+3. deflates (or inflates) the radii a few times, by the mean relative overlap and then by
+   secant steps, re-minimizing each time, until the mean overlap of the jammed
+   configuration is 2.5e-4 to 1e-3 of the contact distance (just above jamming, so the
+   contact network is the jammed one; the largest overlaps are about ten times the mean);
 4. scales the whole configuration (centres and box, about the box's lower corner) so that,
-   at the true radii, the closest pair or particle-wall pair just touches: no overlaps and
-   no particle outside the box;
+   at the true radii, the closest pair (or particle and wall) just touches, to a relative
+   1e-12: no overlaps and no particle outside the box. This dilates the jammed state by its
+   largest overlap, about 1% (the packing fraction drops by about 2%);
 5. chooses the contacts from the surface gaps: the ``round(z N / 2)`` pairs with the smallest
    gaps for a ``target_coordination`` z, or every pair with a gap up to ``gap_tolerance``;
    particles left without contacts (rattlers) are removed.
@@ -42,19 +45,21 @@ from ..packing import ContactPointRule, Packing
 __all__ = ["GeneratedPacking", "random_disks", "random_spheres"]
 
 # packing fraction of the first (overcompressed) minimization, and the mean relative overlap
-# aimed at when deflating (the jammed state is then at about 1e-3 above jamming).
+# aimed at when deflating (accepted within a factor 2). Smaller is closer to jamming but
+# slower: 1e-4 costs twice the FIRE steps of 5e-4 for a packing fraction higher by 0.01.
 _PHI_START = {2: 0.88, 3: 0.70}
-_TARGET_OVERLAP = 1e-3
+_TARGET_OVERLAP = 5e-4
 # walls are stiffer than particles (whose overlap is shared by two radii), so that after
 # the final scaling the closest pair, rather than a particle and a wall, touches.
 _WALL_STIFFNESS = 4.0
 _MAX_ROUNDS = 20
+_PHI_MAX = {2: math.pi / (2.0 * math.sqrt(3.0)), 3: math.pi / (3.0 * math.sqrt(2.0))}
 
 
 # --------------------------------------------------------------------------- result
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class GeneratedPacking:
     """A generated packing and how it was made.
 
@@ -122,7 +127,7 @@ class _SoftSystem:
     """Harmonic soft spheres in a walled box [0, L]; unit stiffness, unit mass.
 
     x (N, d) centres, rad (N,) radii (already inflated), L (d,) box edges. The neighbour
-    list holds the pairs closer than ``2 max(rad) + skin``; forces are gathered with
+    list holds the pairs whose surface gap is below ``skin``; forces are gathered with
     ``np.take`` and scattered with a sparse (N, M) incidence matrix (no BLAS calls, which
     are slow for these sizes when threads compete)."""
 
@@ -141,6 +146,10 @@ class _SoftSystem:
         n = len(x)
         cutoff = 2.0 * float(self.rad.max()) + self.skin
         pairs = cKDTree(x).query_pairs(cutoff, output_type="ndarray").astype(np.intp)
+        if self.rad.max() > self.rad.min():  # polydisperse: keep pairs within their own reach
+            gap = np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1)
+            gap -= self.rad[pairs[:, 0]] + self.rad[pairs[:, 1]]
+            pairs = pairs[gap < self.skin]
         pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
         self.i, self.j = pairs[:, 0].copy(), pairs[:, 1].copy()
         self.sig = self.rad[self.i] + self.rad[self.j]
@@ -153,35 +162,49 @@ class _SoftSystem:
         self.x_ref = x.copy()
         self.rebuilds += 1
 
-    def forces(self, x: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-        """Forces (N, d), energy and the relative overlaps ``h / sigma`` of overlapping pairs."""
+    def _pair_geometry(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """dx (M, d), distances (M,) and overlaps h >= 0 (M,) of the listed pairs."""
         if self.x_ref is None:
             self._rebuild(x)
         else:
-            dx_ref = x - self.x_ref
-            if np.einsum("ij,ij->i", dx_ref, dx_ref).max() > (0.5 * self.skin) ** 2:
+            moved = x - self.x_ref
+            if np.einsum("ij,ij->i", moved, moved).max() > (0.5 * self.skin) ** 2:
                 self._rebuild(x)
         dx = np.take(x, self.j, axis=0)
         dx -= np.take(x, self.i, axis=0)
         dist = np.sqrt(np.einsum("ij,ij->i", dx, dx))
         h = self.sig - dist
         np.maximum(h, 0.0, out=h)
-        on = h > 0
+        return dx, dist, h
+
+    def forces(self, x: np.ndarray) -> np.ndarray:
+        """Forces (N, d) on the particles (minus the gradient of the soft energy)."""
+        dx, dist, h = self._pair_geometry(x)
         # force on j is +h n (pushed away from i), on i it is -h n
-        F = self.scatter @ (dx * (h / np.maximum(dist, 1e-300))[:, None])
-        energy = 0.5 * float(np.einsum("i,i->", h, h))
-        rel = h[on] / self.sig[on]
-        # walls: lower at 0, upper at L
+        h /= np.maximum(dist, 1e-300)
+        dx *= h[:, None]
+        F = self.scatter @ dx
+        r = self.rad[:, None]
+        wall = np.maximum(r - x, 0.0)
+        wall -= np.maximum(x + r - self.L, 0.0)  # the two walls never both overlap
+        wall *= _WALL_STIFFNESS
+        F += wall
+        return F
+
+    def overlaps(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """The soft energy and the relative overlaps ``h / sigma`` of the overlapping pairs."""
+        _, _, h = self._pair_geometry(x)
+        on = h > 0
         r = self.rad[:, None]
         lo = np.maximum(r - x, 0.0)
         hi = np.maximum(x + r - self.L, 0.0)
-        F += _WALL_STIFFNESS * (lo - hi)
+        energy = 0.5 * float(np.einsum("i,i->", h, h))
         energy += (
             0.5
             * _WALL_STIFFNESS
             * float(np.einsum("ij,ij->", lo, lo) + np.einsum("ij,ij->", hi, hi))
         )
-        return F, energy, rel
+        return energy, h[on] / self.sig[on]
 
 
 def _fire(
@@ -195,13 +218,14 @@ def _fire(
 ) -> tuple[np.ndarray, float, np.ndarray, int]:
     """FIRE minimization of the soft energy; returns (x, energy, rel. overlaps, steps)."""
     n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
+    x = x.copy()
     v = np.zeros_like(x)
+    tmp = np.empty_like(x)
     dt, alpha, n_pos = dt_start, a0, 0
-    F, energy, rel = system.forces(x)
+    F = system.forces(x)
     step = 0
     for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
-        fmax2 = np.einsum("ij,ij->i", F, F).max()
-        if fmax2 < ftol * ftol:
+        if np.einsum("ij,ij->i", F, F).max() < ftol * ftol:
             break
         power = float(np.einsum("ij,ij->", F, v))
         if power > 0:
@@ -211,17 +235,23 @@ def _fire(
                 alpha *= f_a
         else:
             n_pos = 0
-            x = x - 0.5 * dt * v
+            np.multiply(v, 0.5 * dt, out=tmp)
+            x -= tmp
             v[:] = 0.0
             dt *= f_dec
             alpha = a0
-        v += dt * F
+        np.multiply(F, dt, out=tmp)
+        v += tmp
         vn = math.sqrt(float(np.einsum("ij,ij->", v, v)))
         fn = math.sqrt(float(np.einsum("ij,ij->", F, F)))
         if fn > 0:
-            v = (1.0 - alpha) * v + (alpha * vn / fn) * F
-        x = x + dt * v
-        F, energy, rel = system.forces(x)
+            v *= 1.0 - alpha
+            np.multiply(F, alpha * vn / fn, out=tmp)
+            v += tmp
+        np.multiply(v, dt, out=tmp)
+        x += tmp
+        F = system.forces(x)
+    energy, rel = system.overlaps(x)
     return x, energy, rel, step
 
 
@@ -247,11 +277,11 @@ def _jam(
     rounds = 0
     while True:
         rounds += 1
-        ftol = 2e-2 * target * float(np.mean(rad))
+        ftol = 5e-2 * target * float(np.mean(rad))
         x, _, rel, steps = _fire(system, x, ftol=ftol, max_steps=max_steps)
         steps_total += steps
         m = float(rel.mean()) if rel.size else 0.0
-        if 0.3 * target <= m <= 3.0 * target or rounds == _MAX_ROUNDS:
+        if 0.5 * target <= m <= 2.0 * target or rounds == _MAX_ROUNDS:
             break
         if m < 0.1 * target:  # unjammed: grow
             s_lo = max(s_lo, s)
@@ -446,16 +476,25 @@ def _generate(
     if shape is None or shape.shape != (d,) or not np.all(np.isfinite(shape)) or np.any(shape <= 0):
         raise PackingError(f"aspect must give {d} positive edge ratios, got {shape!r}")
     shape = shape / shape.max()
+    unit = math.pi if d == 2 else 4.0 / 3.0 * math.pi
+    kind = "disks" if d == 2 else "spheres"
+    if box is not None and poly == 0:  # fail fast if even the densest lattice cannot hold them
+        phi_box = unit * n * radius**d / float(np.prod(hi - lo))
+        if phi_box > _PHI_MAX[d]:
+            raise PackingError(
+                f"{n} {kind} of radius {radius:g} do not fit in the box {lo.tolist()}..."
+                f"{hi.tolist()}: their packing fraction would be {phi_box:.4f}, more "
+                f"than the densest packing ({_PHI_MAX[d]:.4f}); use a larger box, or box=None "
+                "to let the generator choose it"
+            )
 
     rng = np.random.default_rng(seed)
     rr = 1.0 + poly * rng.uniform(-1.0, 1.0, size=n) if poly > 0 else np.ones(n)
     P, L, info = _jam(rr, shape, rng, max_steps=max_steps)
     k_min = _touching_scale(P, rr, L, info["inflation"])
 
-    unit = math.pi if d == 2 else 4.0 / 3.0 * math.pi
     solid = unit * float(np.sum(rr**d))  # in units of radius**d
     phi_jammed = solid / float(np.prod(k_min * L))
-    kind = "disks" if d == 2 else "spheres"
     if box is not None:
         k = float(shape[0] / L[0]) * float((hi - lo).max()) / radius
         if k < k_min:

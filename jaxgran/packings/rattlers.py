@@ -77,14 +77,13 @@ def remove_rattlers(packing: Packing, min_contacts: int = 1) -> tuple[Packing, d
     new_index = np.full(n, -1, dtype=np.int64)
     new_index[kept] = np.arange(len(kept))
     report["removed_contacts"] = np.nonzero(~keep_c)[0]
-    out = Packing(
-        positions=packing.positions[kept],
-        radii=packing.radii[kept],
-        contacts=new_index[con[keep_c]].reshape(-1, 2),
-        contact_points=packing.contact_points[np.nonzero(keep_c)[0]],
-        volume=packing.volume,
-        origin=packing.origin,
-        contact_point_rule=packing.contact_point_rule,
-        gap_tolerance=packing.gap_tolerance,
-    )
+    # index in numpy (indexing JAX arrays compiles a gather for every new shape)
+    out = Packing.from_arrays(
+        np.asarray(packing.positions)[kept],
+        np.asarray(packing.radii)[kept],
+        new_index[con[keep_c]].reshape(-1, 2),
+        contact_points=np.asarray(packing.contact_points)[keep_c],
+        volume=float(np.asarray(packing.volume)),
+        origin=np.asarray(packing.origin),
+    ).replace(contact_point_rule=packing.contact_point_rule, gap_tolerance=packing.gap_tolerance)
     return out, report
