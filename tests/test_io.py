@@ -599,7 +599,8 @@ def test_yade_text(tmp_path):
 
 
 def test_write_vtk_round_trip(tmp_path):
-    meshio = pytest.importorskip("meshio", reason="meshio is the optional vtk extra")
+    import meshio  # the optional "vtk" extra, part of the test requirements
+
     p = fcc(1, 1, 2, radius=0.5)
     rng = np.random.default_rng(0)
     forces = rng.normal(size=(p.num_contacts, 3))

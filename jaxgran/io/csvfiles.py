@@ -318,6 +318,9 @@ def write_csv(
     points) as CSV, atomically. Floats are written with 17 significant digits, so reading
     them back gives the same numbers. ``flags``: optional (N,) integers, a ``flags`` column.
 
+    Without ``contacts_path`` only the particles are written, and :func:`read_csv` detects
+    the contacts again (with the recorded gap tolerance, if there is one).
+
     Raises :class:`~jaxgran.errors.OutputExistsError` (before writing anything) if a file
     exists and ``overwrite`` is false."""
     d = packing.dim
