@@ -27,21 +27,20 @@ TENSORS = ("A", "B", "C", "E", "F", "H")
 
 
 @jax.jit
-def energy_of_fields(p, law, eps, w0, a):
+def of_fields(p, law, eps, w0, a):
+    """Energy, stress measures of the contact forces and the loads that hold the fields."""
     u, w = evaluate_fields(fields_from_strain(eps, p.dim, omega_mean=w0, a=a), p.X)
-    return strain_energy(p, law, u, w)
+    W, (F, Mo) = jax.value_and_grad(lambda uu, ww: strain_energy(p, law, uu, ww), argnums=(0, 1))(
+        u, w
+    )
+    return W, stress_measures(p, *contact_forces(p, law, u, w)), u, F, Mo
 
 
-@jax.jit
-def stress_of_fields(p, law, eps):
-    u, w = evaluate_fields(fields_from_strain(eps, p.dim), p.X)
-    return stress_measures(p, *contact_forces(p, law, u, w)), u, strain_energy(p, law, u, w)
-
-
-@jax.jit
-def loads_of_fields(p, law, eps):
-    u, w = evaluate_fields(fields_from_strain(eps, p.dim), p.X)
-    return jax.grad(lambda uu, ww: strain_energy(p, law, uu, ww), argnums=(0, 1))(u, w)
+def fields_quantities(p, law, eps, w0=None, a=None):
+    d = p.dim
+    w0 = jnp.zeros(rotation_dim(d)) if w0 is None else jnp.asarray(w0)
+    a = jnp.zeros(d) if a is None else jnp.asarray(a)
+    return of_fields(p, law, jnp.asarray(eps), w0, a)
 
 
 def random_packing(rng, d, n=None):
@@ -80,15 +79,15 @@ def test_quadratic_form_is_the_energy_of_the_fields(packs, rng, d):
     for _ in range(3):
         eps = rng.normal(size=strain_size(d))
         w0, a = rng.normal(size=rotation_dim(d)), rng.normal(size=d)
-        W = float(energy_of_fields(p, law, jnp.asarray(eps), jnp.asarray(w0), jnp.asarray(a)))
+        W = float(fields_quantities(p, law, eps, w0, a)[0])
         assert 0.5 * float(p.volume) * eps @ C @ eps == pytest.approx(W, rel=1e-12)
     # the conjugate stress vector is [C] eps
     np.testing.assert_allclose(stress_vector(p, law, eps), C @ eps, rtol=1e-11, atol=1e-9)
 
 
-@pytest.mark.parametrize("d", [2, 3])
-def test_matrix_methods_and_chunking_agree(packs, d):
-    p, law = packs[d], law_for(d)
+def test_matrix_methods_and_chunking_agree(packs):
+    # the code paths are dimension-agnostic; 3D is covered through the tensors (sums vs [C])
+    p, law = packs[2], law_for(2)
     C = np.asarray(constitutive_matrix(p, law))
     scale = np.abs(C).max()
     for kw in ({"method": "hessian"}, {"chunk": 7}):
@@ -109,7 +108,7 @@ def test_C_symmetric_positive_definite(packs, d):
 
 
 def test_C_positive_semidefinite_without_tangential_springs():
-    p = hex_lattice(4)
+    p = hex_lattice(5)
     C = np.asarray(constitutive_matrix(p, LinearContactLaw(1.0, 0.0, 0.0)))
     w = np.linalg.eigvalsh(C)
     assert w.min() >= -1e-10 * w.max()
@@ -158,7 +157,7 @@ def test_tensors_reproduce_the_stress_of_contact_forces(packs, rng, d):
     t = constitutive_tensors(p, law)
     for _ in range(3):
         eps = rng.normal(size=strain_size(d))
-        sm = stress_of_fields(p, law, jnp.asarray(eps))[0]
+        sm = fields_quantities(p, law, eps)[1]
         got = t.stress(eps)
         for name in ("sigma", "T", "M"):
             a, b = np.asarray(getattr(got, name)), np.asarray(getattr(sm, name))
@@ -180,19 +179,19 @@ def _sym_part(A):
 
 @pytest.mark.parametrize("ks", [0.0, 0.3])
 def test_hex_lattice_A_is_isotropic(ks):
-    p = hex_lattice(4)
-    assert p.num_particles == 61 and p.num_contacts == 156
+    p = hex_lattice(5)
+    assert p.num_particles == 91 and p.num_contacts == 240
     A = np.asarray(constitutive_tensors(p, LinearContactLaw(1.0, ks, 0.2)).A)
     (lam, mu), rest = _isotropic_fit(_sym_part(A))
     assert np.abs(rest).max() <= 1e-12 * np.abs(A).max()
-    # A_ijkl = (|l|^2 / V) sum n_i (kn n_j n_k + ks s_j s_k) n_l over 156 unit bonds
+    # A_ijkl = (|l|^2 / V) sum n_i (kn n_j n_k + ks s_j s_k) n_l over 240 unit bonds
     V = float(p.volume)
-    assert lam == pytest.approx(156 * (1 - ks) / 8 / V, rel=1e-12)
-    assert mu == pytest.approx(156 * (1 + ks) / 8 / V, rel=1e-12)
+    assert lam == pytest.approx(240 * (1 - ks) / 8 / V, rel=1e-12)
+    assert mu == pytest.approx(240 * (1 + ks) / 8 / V, rel=1e-12)
 
 
 def test_hex_lattice_central_springs_poisson_ratio_one_third():
-    p = hex_lattice(4)
+    p = hex_lattice(5)
     A = _sym_part(np.asarray(constitutive_tensors(p, LinearContactLaw(1.0, 0.0, 0.0)).A))
     # Voigt stiffness [sigma_xx, sigma_yy, sigma_xy] = D [eps_xx, eps_yy, 2 eps_xy]
     v = [(0, 0), (1, 1), (0, 1)]
@@ -214,12 +213,9 @@ def _rotation(d, rng):
 def test_tensors_are_frame_invariant(packs, rng, d):
     p, law = packs[d], law_for(d)
     Q = _rotation(d, rng)
-    pr = Packing(
+    pr = p.replace(
         positions=jnp.asarray(np.asarray(p.positions) @ Q.T),
-        radii=p.radii,
-        contacts=p.contacts,
         contact_points=jnp.asarray(np.asarray(p.contact_points) @ Q.T),
-        volume=p.volume,
         origin=jnp.asarray(Q @ np.asarray(p.origin)),
     )
     t, tr = constitutive_tensors(p, law, "sums"), constitutive_tensors(pr, law, "hessian")
@@ -237,7 +233,7 @@ def test_tensors_are_frame_invariant(packs, rng, d):
 def test_solve_continuum_residual_and_round_trip(packs, rng, d):
     p, law = packs[d], law_for(d)
     eps = rng.normal(size=strain_size(d))
-    sm, u, W = stress_of_fields(p, law, jnp.asarray(eps))
+    W, sm, u, _, _ = fields_quantities(p, law, eps)
     sol = solve_continuum(p, law, sm)
     C = np.asarray(sol.C)
     sig = np.asarray(paper_to_conjugate(sm))
@@ -253,7 +249,8 @@ def test_solve_continuum_residual_and_round_trip(packs, rng, d):
     assert np.abs(ur[5]).max() < 1e-12 and np.abs(wr[5]).max() < 1e-12
     from jaxgran.kinematics import strain_from_fields
 
-    np.testing.assert_allclose(strain_from_fields(sol.relative_fields(5)), sol.strain, atol=1e-12)
+    rel = jax.jit(strain_from_fields)(sol.relative_fields(5))
+    np.testing.assert_allclose(rel, sol.strain, atol=1e-12)
     # a rigid motion apart: same contact deformations, same energy
     assert float(jax.jit(strain_energy)(p, law, ur, wr)) == pytest.approx(
         float(sol.energy), rel=1e-10
@@ -261,7 +258,7 @@ def test_solve_continuum_residual_and_round_trip(packs, rng, d):
 
 
 def test_singular_C_names_the_undetermined_strains():
-    p = hex_lattice(4)
+    p = hex_lattice(5)
     law = LinearContactLaw(1.0, 0.0, 0.0)
     with pytest.raises(SingularSystemError) as exc:
         solve_continuum(p, law, np.zeros(12))
@@ -274,7 +271,7 @@ def test_singular_C_names_the_undetermined_strains():
 
 
 def _affine_loads(p, law, eps):
-    F, Mo = loads_of_fields(p, law, jnp.asarray(eps))
+    _, _, _, F, Mo = fields_quantities(p, law, eps)
     return np.asarray(F), np.asarray(Mo)
 
 
@@ -288,7 +285,7 @@ def test_hex_lattice_discrete_fit_equals_continuum_under_uniform_strain_loading(
     eps[[0, 1, 2, 3]] = [-2e-4, 1e-4, 1e-4, 3e-4]  # symmetric micro-strain, no net spin
     F, Mo = _affine_loads(p, law, eps)
     interior = np.setdiff1d(np.arange(p.num_particles), np.flatnonzero(np.abs(F).sum(1) > 1e-12))
-    assert len(interior) == 61  # the lattice is centrosymmetric: only the rim is loaded
+    assert len(interior) == 61  # the lattice is centrosymmetric: only the rim (30) is loaded
     sol = discrete.solve_discrete(p, law, forces=F, moments=Mo)
     fit = fit_polynomial_fields(p, sol.u, sol.omega)
     cont = solve_continuum(p, law, stress_from_loads(p, jnp.asarray(F), jnp.asarray(Mo)))
@@ -305,7 +302,7 @@ def test_hex_lattice_discrete_fit_near_continuum_under_uniform_stress_tractions(
     from jaxgran.fit import fit_polynomial_fields
     from jaxgran.loads import uniform_stress_loads
 
-    p = hex_lattice(8)
+    p = hex_lattice(5)
     law = LinearContactLaw(1000.0, 100.0, 100.0)
     sigma = np.array([[-1.0, 0.4], [0.4, -2.0]])
     loads = uniform_stress_loads(p, sigma)
@@ -317,4 +314,4 @@ def test_hex_lattice_discrete_fit_near_continuum_under_uniform_stress_tractions(
     assert np.asarray(fit.R)[:2].min() > 0.99
 
 
-REL_TRACTION = 0.05
+REL_TRACTION = 0.02  # measured 0.0142 for this lattice (0.0104 for side 8: boundary layer)
