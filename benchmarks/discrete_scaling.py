@@ -7,9 +7,9 @@ apart from the median of a few repeats. Baseline, in the same run where memory a
 naive dense route, ``jax.hessian`` of the strain energy over all dofs and a dense solve.
 Optionally also the matrix-free CG and SuperLU's own orderings.
 
-Packings: a jittered hexagonal lattice of unit-diameter disks, contacts within a 0.1 gap
-(coordination about 6: about 3 contacts a particle, more than the paper's 2.5), kn = 1000,
-ks = 100, G = 100; loads: random self-equilibrated forces on the boundary particles; the
+Packings: a jittered hexagonal lattice of unit-diameter disks, contacts within a 0.1 gap,
+thinned at random to a mean coordination of 5 (2.5 contacts a particle, as in the paper;
+``--coordination 6`` keeps the full lattice), kn = 1000, ks = 100, G = 100; loads: random self-equilibrated forces on the boundary particles; the
 particle nearest the centroid held.
 
 Usage::
@@ -43,19 +43,46 @@ from jaxgran.discrete import (
     stiffness_pattern,
 )
 from jaxgran.law import LinearContactLaw
-from jaxgran.packing import Packing
+from jaxgran.packing import Packing, detect_contacts
 
 RESULTS = Path(__file__).resolve().parent / "results" / "discrete_scaling.json"
 
 
-def hex_packing(n: int, seed: int = 0, jitter: float = 0.02) -> Packing:
-    """n disks of radius 0.5 on a jittered hexagonal lattice (nearly square patch)."""
+def hex_packing(
+    n: int, seed: int = 0, jitter: float = 0.02, coordination: float | None = 5.0
+) -> Packing:
+    """n disks of radius 0.5 on a jittered hexagonal lattice (nearly square patch), contacts
+    within a 0.1 gap (coordination about 6). With ``coordination`` below that, random
+    disjoint sets of contacts between particles that keep at least 4 contacts are removed
+    (a few vectorized rounds) until the mean coordination ``2 M / N`` is about that value
+    (5: about 2.5 contacts a particle, as in the paper's packing)."""
+    rng = np.random.default_rng(seed)
     nx = int(np.ceil(np.sqrt(n / (np.sqrt(3) / 2))))
     ny = int(np.ceil(n / nx))
     j, i = np.meshgrid(np.arange(ny), np.arange(nx), indexing="ij")
     pos = np.stack([(i + 0.5 * (j % 2)).ravel(), (j * np.sqrt(3) / 2).ravel()], 1)[:n]
-    pos = pos + np.random.default_rng(seed).uniform(-jitter, jitter, pos.shape)
-    return Packing.from_arrays(pos, 0.5, gap_tolerance=0.1)
+    pos = pos + rng.uniform(-jitter, jitter, pos.shape)
+    con = detect_contacts(pos, np.full(n, 0.5), 0.1)
+    if coordination is not None:
+        target = int(round(coordination * n / 2))
+        for _ in range(20):
+            excess = len(con) - target
+            if excess <= 0:
+                break
+            deg = np.bincount(con.ravel(), minlength=n)
+            perm = rng.permutation(len(con))
+            c = con[perm]
+            ok = (deg[c[:, 0]] > 4) & (deg[c[:, 1]] > 4)
+            # keep a matching: each particle loses at most one contact a round
+            ends = np.where(ok[:, None], c, -1 - np.arange(len(c))[:, None] * 2 - [0, 1])
+            _, first = np.unique(ends.ravel(), return_index=True)
+            firsts = np.zeros(ends.size, bool)
+            firsts[first] = True
+            drop = ok & firsts.reshape(-1, 2).all(axis=1)
+            drop &= np.cumsum(drop) <= excess
+            con = c[~drop]
+        con = con[np.lexsort((con[:, 1], con[:, 0]))]
+    return Packing.from_arrays(pos, 0.5, con)
 
 
 def boundary_loads(p: Packing, seed: int = 0):
@@ -114,9 +141,11 @@ def dense_baseline(p: Packing, law, f, m, repeats: int) -> dict:
     return {"first_s": first, "median_s": med, "hessian_s": hess, "q": q}
 
 
-def bench_size(n: int, repeats: int, do_dense: bool, do_cg: bool, orderings: bool) -> dict:
+def bench_size(
+    n: int, repeats: int, do_dense: bool, do_cg: bool, orderings: bool, coordination
+) -> dict:
     t = time.perf_counter()
-    p = hex_packing(n)
+    p = hex_packing(n, coordination=coordination)
     gen = time.perf_counter() - t
     law = LinearContactLaw(1000.0, 100.0, 100.0)
     f, m = boundary_loads(p)
@@ -193,6 +222,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cg-max", type=int, default=10000)
     ap.add_argument("--orderings", action="store_true", help="SuperLU's own orderings too")
     ap.add_argument("--orderings-max", type=int, default=10000)
+    ap.add_argument(
+        "--coordination", type=float, default=5.0, help="mean coordination (6: full lattice)"
+    )
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
 
@@ -206,6 +238,7 @@ def main(argv=None) -> int:
                 do_dense=n <= args.dense_max,
                 do_cg=args.cg and n <= args.cg_max,
                 orderings=args.orderings and n <= args.orderings_max,
+                coordination=None if args.coordination >= 6 else args.coordination,
             )
         )
 
@@ -246,6 +279,7 @@ def main(argv=None) -> int:
         "jax": jax.__version__,
         "backend": jax.default_backend(),
         "repeats": args.repeats,
+        "coordination": args.coordination,
         "note": (
             "times in seconds; *_first_s include JIT compilation; others are medians of "
             "wall time; solve_discrete_cpu_s is this process's CPU time (SuperLU is single-"

@@ -237,9 +237,12 @@ def _blocks_impl(positions, contacts, contact_points, law):
 _blocks_jit = jax.jit(_blocks_impl)
 
 
-def _law_arrays(law: LinearContactLaw) -> LinearContactLaw:
-    """The law with its leaves as float64 arrays (so jit caches by shape, not by value type)."""
-    return jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype=jnp.float64), law)
+def _law_arrays(law: LinearContactLaw, num_contacts: int) -> LinearContactLaw:
+    """The law with every constant a float64 (M,) array, so that jitted functions compile
+    once per packing shape, whether the constants are scalars or per-contact arrays."""
+    return jax.tree_util.tree_map(
+        lambda v: jnp.broadcast_to(jnp.asarray(v, dtype=jnp.float64), (num_contacts,)), law
+    )
 
 
 @float64
@@ -257,7 +260,7 @@ def contact_blocks(packing: Packing, law: LinearContactLaw) -> np.ndarray:
         jnp.asarray(packing.positions, jnp.float64),
         jnp.asarray(packing.contacts),
         jnp.asarray(packing.contact_points, jnp.float64),
-        _law_arrays(law),
+        _law_arrays(law, packing.num_contacts),
     )
     return np.asarray(H)
 
@@ -342,7 +345,7 @@ def dense_stiffness(packing: Packing, law: LinearContactLaw) -> np.ndarray:
     """K (n, n) as ``jax.hessian`` of :func:`jaxgran.energy.strain_energy` over the flat dof
     vector (jitted). O(n^2) memory and O(n^2 M) work: for small packings and cross-checks."""
     law.check_size(packing.num_contacts)
-    return np.asarray(_dense_jit(packing, _law_arrays(law)))
+    return np.asarray(_dense_jit(packing, _law_arrays(law, packing.num_contacts)))
 
 
 @float64

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 import warnings
+import weakref
 from collections.abc import Mapping
 
 import jax
@@ -356,6 +357,30 @@ def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
     )
 
 
+# --------------------------------------------------------------------------- pattern cache
+
+# the nested-dissection pattern of the last packing solved, keyed by its contacts array (a
+# weak reference: a packing that is gone frees its pattern at the next solve)
+_LAST_PATTERN: list = []
+
+
+def _cached_pattern(packing: Packing) -> StiffnessPattern:
+    """The nested-dissection stiffness pattern of ``packing``, reused while the same
+    contacts array (the same packing, or one made by ``replace`` of other fields) is solved
+    again, e.g. in a sweep over spring constants or loads."""
+    con = packing.contacts
+    if _LAST_PATTERN:
+        ref, pos_ref, pat = _LAST_PATTERN[0]
+        if ref() is con and pos_ref() is packing.positions and pat.matches(packing):
+            return pat
+    pat = stiffness_pattern(packing, ordering="nested_dissection")
+    try:
+        _LAST_PATTERN[:] = [(weakref.ref(con), weakref.ref(packing.positions), pat)]
+    except TypeError:  # arrays that do not support weak references: no caching
+        _LAST_PATTERN.clear()
+    return pat
+
+
 # --------------------------------------------------------------------------- JAX pieces
 
 
@@ -423,6 +448,8 @@ def solve_discrete(
             an accelerator) or a solver instance (:class:`DirectSolver`, :class:`CGSolver`).
         tol: CG tolerance (relative residual).
         pattern: a :class:`StiffnessPattern` of this packing to reuse (direct solver).
+            By default the nested-dissection pattern is computed, and reused by the next
+            call on the same packing (a one-entry cache).
         warn_imbalance: warn (:class:`LoadImbalanceWarning`) when the loads are not
             self-equilibrated and the only support is ``fixed="centroid"``.
 
@@ -492,12 +519,12 @@ def solve_discrete(
 
     F = np.concatenate([F_u, F_w], axis=1).reshape(-1)
     qc = np.where(constrained, values, 0.0).reshape(-1)
-    law_a = _law_arrays(law)
+    law_a = _law_arrays(law, M)
 
     if isinstance(slv, DirectSolver):
         if pattern is None:
             tp = time.perf_counter()
-            pattern = stiffness_pattern(packing, ordering="nested_dissection")
+            pattern = _cached_pattern(packing)
             phases["pattern"] = time.perf_counter() - tp
         else:
             _check_pattern(pattern, packing)
@@ -530,11 +557,14 @@ def solve_discrete(
                 kind="mechanism",
             ) from exc
         phases["factor"] = time.perf_counter() - t0
-        # near-singularity probe: solve for a random load on the free dofs; a mechanism
-        # (a ~zero pivot) blows the answer up by ~1/eps, and its largest entries show where
+        # near-singularity probe: solve for a random load on the free dofs too (one solve
+        # with two right-hand sides); a mechanism (a ~zero pivot) blows the answer up by
+        # ~1/eps, and its largest entries show where
         tp = time.perf_counter()
         w = np.where(fp, np.random.default_rng(0).standard_normal(n), 0.0)
-        y = fact.solve(w)
+        bo = b[o]
+        Y = fact.solve(np.column_stack([bo, w]))
+        y = Y[:, 1]
         gain = np.abs(y).max() * np.abs(A.diagonal()).max() / np.abs(w).max()
         phases["probe"] = time.perf_counter() - tp
         if not np.isfinite(gain) or gain > MAX_GAIN:
@@ -546,7 +576,7 @@ def solve_discrete(
                 f"{gain:.2g} times too large), a mechanism moving mostly",
             )
         tp = time.perf_counter()
-        xp, stats = slv.solve_factored(fact, b[o], t0=t0)
+        xp, stats = slv.solve_factored(fact, bo, t0=t0, x=np.ascontiguousarray(Y[:, 0]))
         phases["solve"] = time.perf_counter() - tp
         q = np.empty(n)
         q[o] = xp

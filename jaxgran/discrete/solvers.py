@@ -215,12 +215,18 @@ class DirectSolver:
         return LUFactorization(A, permc_spec=spec, relax=self.relax, panel_size=self.panel_size)
 
     def solve_factored(
-        self, fact: LUFactorization, b: np.ndarray, *, t0: float | None = None
+        self,
+        fact: LUFactorization,
+        b: np.ndarray,
+        *,
+        t0: float | None = None,
+        x: np.ndarray | None = None,
     ) -> tuple[np.ndarray, SolveStats]:
+        """Solve with a factorization (``x``: a first solve already done), refine, report."""
         t0 = time.perf_counter() if t0 is None else t0
         b = np.asarray(b, dtype=np.float64)
         bn = float(np.linalg.norm(b))
-        x = fact.solve(b)
+        x = fact.solve(b) if x is None else x
         res = _rel(float(np.linalg.norm(fact.A @ x - b)), bn)
         steps = 1
         while res > self.tol and steps <= self.refine and np.isfinite(res):
