@@ -72,3 +72,12 @@ class ParseError(JaxgranError, ValueError):
 
 class OutputExistsError(JaxgranError, FileExistsError):
     """Refusing to overwrite an existing file or folder without an explicit flag."""
+
+
+class FormatError(JaxgranError, ValueError):
+    """An unsupported file format or a bad argument to a reader or writer."""
+
+
+class MissingDependencyError(JaxgranError, ImportError):
+    """An optional dependency needed for this feature is not installed (the message names
+    the extra to install, e.g. ``pip install jaxgran[vtk]``)."""

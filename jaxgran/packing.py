@@ -245,15 +245,14 @@ class Packing:
                 cen = pos.mean(axis=0)
             if origin is not None:
                 cen = _as_float_array("origin", origin, "(d,)")
+            put = jax.device_put  # no per-shape compile, unlike jnp.asarray
             return cls(
-                positions=jnp.asarray(pos),
-                radii=jnp.asarray(rad),
-                contacts=jnp.asarray(con, dtype=jnp.int64)
-                if len(con)
-                else jnp.zeros((0, 2), jnp.int64),
-                contact_points=jnp.asarray(cp).reshape(len(con), pos.shape[1]),
-                volume=jnp.asarray(vol),
-                origin=jnp.asarray(cen),
+                positions=put(pos),
+                radii=put(rad),
+                contacts=put(np.asarray(con, dtype=np.int64).reshape(-1, 2)),
+                contact_points=put(np.asarray(cp, dtype=np.float64).reshape(len(con), pos.shape[1])),
+                volume=put(np.float64(vol)),
+                origin=put(np.asarray(cen, dtype=np.float64)),
                 contact_point_rule=rule,
                 gap_tolerance=None if given_contacts else float(gap_tolerance),
             )

@@ -196,8 +196,8 @@ def test_bad_arguments():
         random_disks(10, box=((0, 0), (1, 1)), packing_fraction=0.5)
     with pytest.raises(PackingError):
         random_disks(10, target_coordination=100.0)
-    with pytest.raises(NotImplementedError):
-        random_disks(10, periodic=True)
+    with pytest.raises(TypeError):
+        random_disks(10, periodic=True)  # periodic packings live in jaxgran.periodic
 
 
 def test_describe_mentions_the_numbers(paper_like):

@@ -19,7 +19,7 @@ is not a number, NaN or infinity, a radius <= 0, two particles at the same posit
 contact naming a missing particle, a truncated or crafted file.
 """
 
-from ._common import FormatError, MissingDependencyError
+from ..errors import FormatError, MissingDependencyError
 from .atomic import atomic_open, atomic_path, atomic_write
 from .csvfiles import read_csv, write_csv
 from .dem import read_lammps_dump, read_yade_text

@@ -9,16 +9,8 @@ from typing import BinaryIO
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import JaxgranError, PackingError, ParseError
+from ..errors import PackingError, ParseError
 from ..packing import Packing
-
-
-class FormatError(JaxgranError, ValueError):
-    """An unsupported file format or a bad argument to a reader or writer."""
-
-
-class MissingDependencyError(JaxgranError, ImportError):
-    """An optional dependency needed for this format is not installed."""
 
 
 def open_binary(path: str | os.PathLike) -> BinaryIO:

@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import OutputExistsError, ParseError
+from ..errors import FormatError, OutputExistsError, ParseError
 from ..packing import ContactPointRule, Packing
 from ._common import (
-    FormatError,
     build_packing,
     check_particles,
     data_lines,

@@ -13,10 +13,9 @@ from typing import BinaryIO
 
 import numpy as np
 
-from ..errors import ParseError
+from ..errors import FormatError, ParseError
 from ..packing import ContactPointRule, Packing
 from ._common import (
-    FormatError,
     build_packing,
     check_particles,
     data_lines,

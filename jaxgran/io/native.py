@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import PackingError, ParseError
+from ..errors import FormatError, PackingError, ParseError
 from ..packing import Packing
-from ._common import FormatError, open_binary
+from ._common import open_binary
 from .atomic import atomic_write
 
 __all__ = ["load_packing", "save_packing"]

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import FormatError, MissingDependencyError
 from ..packing import Packing
-from ._common import FormatError, MissingDependencyError
 from .atomic import atomic_path
 
 __all__ = ["write_vtk"]

@@ -25,6 +25,9 @@ The generator (numpy/scipy; not part of the differentiable JAX core):
 Everything is deterministic by ``seed`` (``np.random.default_rng(seed)``).
 Units are the user's (``radius`` sets the length unit of the result).
 
+Periodic packings (contacts through the cell's images) are :mod:`jaxgran.periodic`'s
+(:func:`jaxgran.periodic.random_jammed`).
+
 Wall contacts are not particles, so they are not contacts of the :class:`~jaxgran.Packing`:
 a particle that touches a wall holds only its particle-particle contacts.
 """
@@ -423,16 +426,10 @@ def _generate(
     seed: int,
     polydispersity: float,
     box,
-    periodic: bool,
     remove_rattlers: bool,
     contact_point_rule: ContactPointRule,
     max_steps: int = 50_000,
 ) -> GeneratedPacking:
-    if periodic:
-        raise NotImplementedError(
-            "periodic=True is not supported: a jaxgran Packing has no periodic images, so "
-            "contacts across the boundary would get wrong branch vectors"
-        )
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
         raise PackingError(f"n must be an integer >= 2, got {n!r}")
     n = int(n)
@@ -571,8 +568,6 @@ _COMMON_DOC = """
             jammed in this box with inflated radii, then the radii are set back to the true
             ones. Raises :class:`~jaxgran.errors.PackingError` if they do not fit (the box is
             denser than the jammed packing). Excludes ``packing_fraction``.
-        periodic: not supported (raises ``NotImplementedError``): a Packing has no periodic
-            images.
         remove_rattlers: remove the particles left without contacts (their original
             indices are in ``removed_rattlers``).
         contact_point_rule: passed to :meth:`jaxgran.Packing.from_arrays`.
@@ -594,7 +589,6 @@ def random_disks(
     seed: int = 0,
     polydispersity: float = 0.0,
     box: tuple[Sequence[float], Sequence[float]] | None = None,
-    periodic: bool = False,
     remove_rattlers: bool = True,
     contact_point_rule: ContactPointRule = "center_line",
 ) -> GeneratedPacking:
@@ -619,7 +613,6 @@ def random_disks(
         seed=seed,
         polydispersity=polydispersity,
         box=box,
-        periodic=periodic,
         remove_rattlers=remove_rattlers,
         contact_point_rule=contact_point_rule,
     )
@@ -636,7 +629,6 @@ def random_spheres(
     seed: int = 0,
     polydispersity: float = 0.0,
     box: tuple[Sequence[float], Sequence[float]] | None = None,
-    periodic: bool = False,
     remove_rattlers: bool = True,
     contact_point_rule: ContactPointRule = "center_line",
 ) -> GeneratedPacking:
@@ -657,7 +649,6 @@ def random_spheres(
         seed=seed,
         polydispersity=polydispersity,
         box=box,
-        periodic=periodic,
         remove_rattlers=remove_rattlers,
         contact_point_rule=contact_point_rule,
     )
