@@ -1,0 +1,1046 @@
+"""Measurements for calibration: the data model and its file format (JSON and CSV).
+
+Three kinds of measurement, one class each, one calibration route each
+(:func:`jaxgran.calibrate.calibrate`):
+
+* :class:`StrainCase` — route (a), Table-2-like data: a loading case's applied stress measures
+  and the measured strain measures (any subset of the 12 (2D) or 36 (3D) components of
+  ``{eps}``). Forward model: the continuum method, ``{eps} = [C]^-1 {sigma}``.
+* :class:`DisplacementCase` — route (b): known particle loads and measured displacements and
+  rotations of all or some particles (tracked markers). Forward model: the discrete method.
+* :class:`StressStrainCase` — route (c): a specimen's macroscopic stress-strain pair. Forward
+  model: ``{sigma} = [C] {eps}`` (``block="full"``) or the uniform-strain block,
+  ``sigma = A eps`` over the micro-strain only (``block="A"``).
+
+Every measured value may carry a standard deviation (``std``) or a relative weight
+(``weight``); a missing component is ``NaN`` (or absent from a labelled mapping). Shapes: N
+particles, d dimensions, r rotation components (1 in 2D, 3 in 3D), n = 12 (2D) or 36 (3D)
+strain components in jaxgran's order (:func:`jaxgran.conventions.strain_labels`).
+
+Stress vectors
+--------------
+A stress is given as the paper's measures — ``StressMeasures``; ``"paper"``: the values in
+the order of :func:`jaxgran.conventions.stress_labels` (jaxgran's order); ``"table1"`` (2D):
+the values in the order Table 1 prints them (``sigma_xx, sigma_yx, sigma_xy, sigma_yy, M_xz,
+M_yz, T_xxx, T_xyx, T_yyx, T_xxy, T_xyy, T_yyy``); or labelled paper values such as
+``{"sigma_xy": 1.08, "T_xxy": 0.12, "M_xz": 0.16}`` (``T_ijk = T_jik``) — or as the
+energy-conjugate vector ``{sigma} = (1/V) dW/d{eps}`` (``"conjugate"``). The two differ only
+on the entries ``T_jji``: ``conj(eps_ijj) = T_jji / 2`` (:mod:`jaxgran.conventions`).
+
+JSON format (``"format": "jaxgran-measurements", "version": 1``)
+-----------------------------------------------------------------
+::
+
+    {
+      "format": "jaxgran-measurements", "version": 1,
+      "description": "free text",
+      "packing": {"file": "packing.npz"}                       # relative to this file; any
+                                                                # format jaxgran.io.load_any reads
+               | {"generate": "random_disks", "n": 60, "radius": 0.5,
+                  "target_coordination": 4.6, "seed": 0, "aspect": 1.0}
+               | {"positions": [[x, y], ...], "radii": [...],  # inline, as Packing.from_arrays
+                  "contacts": [[a, b], ...], "volume": V, "origin": [x0, y0]},
+      "cases": [
+        {"name": "I", "route": "strain",                        # route (a)
+         "stress": {"table1": [12 numbers]} | {"paper": [...]} | {"conjugate": [...]}
+                 | {"sigma_xx": ..., ...} | {"sigma": [[..]], "T": [[[..]]], "M": [[..]]},
+                 # optional "scale" multiplies the values
+         "strain": {"values": {"eps_xx": -4.25, ...} | [12 numbers or null],
+                    "std": 0.1 | {"eps_xx": 0.1, ...} | [...],     # optional
+                    "weight": ... ,                                 # optional, like std
+                    "scale": 1e-4}},                                # optional: values, std x scale
+        {"name": "markers", "route": "displacement",           # route (b)
+         "loads": {"forces": [[particle, fx, fy], ...],          # sparse rows
+                   "moments": [[particle, mz], ...]}
+               | {"stress": {...as above...}},                  # loads_for_stress(moments=True)
+         "observed": {"particles": [3, 17, ...],                 # default: all, in order
+                      "u": [[ux, uy], ...], "omega": [[wz], ...],   # null = not measured
+                      "std_u": 1e-6, "std_omega": 1e-5,             # scalar or per entry
+                      "scale": 1.0},
+         "frame": "reference" | "free"},                        # see DisplacementCase
+        {"name": "specimen", "route": "stress_strain",         # route (c)
+         "block": "full" | "A",
+         "strain": {"values": ...},                              # imposed strain (no std)
+         "stress": {"table1" | "paper" | "conjugate" | labels ..., "std": ..., "weight": ...}}
+      ]
+    }
+
+A case without ``"route"`` is inferred: ``observed`` means displacement; ``block`` means
+stress_strain; otherwise strain.
+
+CSV format
+----------
+One measured value a row, with the header ``case,route,quantity,particle,component,value,std``
+(``std`` may be empty). ``route`` is ``strain``, ``displacement``, ``displacement:free``,
+``stress_strain`` or ``stress_strain:A``. ``quantity`` and ``component``:
+
+* ``stress``: a paper stress label (``sigma_xy``, ``T_xxy``, ``M_xz``; missing ones are 0 for
+  applied stresses and unmeasured for measured ones);
+* ``strain``: a strain label (``eps_xx``, ``eps_xxy``, ``kappa_zx``, ...);
+* ``force``, ``moment``, ``u``, ``omega``: ``particle`` is the particle index and
+  ``component`` one of ``x, y, z``.
+
+Lines starting with ``#`` are comments, except ``# packing: FILE`` (relative to the CSV) and
+``# generate: random_disks n=60 radius=0.5 target_coordination=4.6 seed=0``, which name the
+packing (else pass it on the command line).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from .conventions import rotation_dim, strain_labels, strain_size, stress_labels
+from .errors import LoadError, ParseError
+
+__all__ = [
+    "DisplacementCase",
+    "Measurements",
+    "StrainCase",
+    "StressStrainCase",
+    "TABLE1_ROWS",
+    "conjugate_from_paper_table",
+    "load_packing_file",
+    "read_measurements",
+    "write_measurements",
+]
+
+Route = Literal["strain", "displacement", "stress_strain"]
+
+
+# --------------------------------------------------------------------------- stress vectors
+
+
+def _table_factors(d: int) -> np.ndarray:
+    """conj = factor * paper value, entry by entry in stress_labels order (0.5 on T_jji)."""
+    out = []
+    for lab in stress_labels(d):
+        name, idx = lab.split("_")
+        out.append(0.5 if name == "T" and idx[0] == idx[1] else 1.0)
+    return np.asarray(out)
+
+
+def conjugate_from_paper_table(values, d: int) -> np.ndarray:
+    """The conjugate stress vector (n,) from the paper's values in jaxgran's order
+    (:func:`jaxgran.conventions.stress_labels`): ``T_jji`` entries are halved."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.shape != (strain_size(d),):
+        raise LoadError(f"a stress table in {d}D has {strain_size(d)} entries, got shape {v.shape}")
+    return v * _table_factors(d)
+
+
+def _stress_vector(stress, d: int, *, what: str = "stress") -> np.ndarray:
+    """(n,) conjugate vector from StressMeasures, a conjugate array, or a dict (see module)."""
+    n = strain_size(d)
+    if hasattr(stress, "sigma") and hasattr(stress, "T") and hasattr(stress, "M"):
+        from .stress import paper_to_conjugate
+
+        return np.asarray(paper_to_conjugate(stress), dtype=np.float64)
+    if isinstance(stress, Mapping):
+        return _stress_from_mapping(stress, d, what=what)[0]
+    v = np.asarray(stress, dtype=np.float64)
+    if v.shape != (n,):
+        raise LoadError(
+            f"{what}: a conjugate stress vector in {d}D has shape ({n},), got {v.shape}"
+        )
+    return v
+
+
+def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0):
+    """(values (n,), std (n,) | None, weight (n,) | None) from a JSON stress mapping."""
+    n = strain_size(d)
+    labels = stress_labels(d)
+    factors = _table_factors(d)
+    m = dict(m)
+    scale = float(m.pop("scale", 1.0))
+    std = m.pop("std", None)
+    weight = m.pop("weight", None)
+    if "conjugate" in m:
+        vals = _vector(m.pop("conjugate"), n, what=f"{what}.conjugate")
+        conj_factor = np.ones(n)
+    elif "paper" in m:
+        vals = _vector(m.pop("paper"), n, what=f"{what}.paper") * factors
+        conj_factor = factors
+    elif "table1" in m:
+        if d != 2:
+            raise LoadError(f"{what}: 'table1' (the paper's printed order) is 2D only")
+        printed = _vector(m.pop("table1"), n, what=f"{what}.table1")
+        order = [TABLE1_ROWS.index(lab) for lab in labels]
+        vals = printed[order] * factors
+        conj_factor = factors
+    elif "sigma" in m:
+        from .stress import StressMeasures, paper_to_conjugate
+
+        try:
+            sm = StressMeasures(
+                sigma=np.asarray(m.pop("sigma"), dtype=np.float64),
+                T=np.asarray(m.pop("T"), dtype=np.float64),
+                M=np.asarray(m.pop("M"), dtype=np.float64),
+            )
+            vals = np.asarray(paper_to_conjugate(sm), dtype=np.float64)
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            raise LoadError(f"{what}: sigma, T and M tensors expected: {exc}") from exc
+        conj_factor = factors
+    else:
+        vals = np.full(n, missing)
+        for k in list(m):
+            i = _stress_label_index(k, labels)
+            if i is not None:
+                vals[i] = float(m.pop(k)) * factors[i]
+        conj_factor = factors
+    if m:
+        raise LoadError(f"{what}: unknown key(s) {sorted(m)}; stress labels are {list(labels)}")
+
+    def per_entry(x, name):
+        if x is None:
+            return None
+        if isinstance(x, Mapping):
+            arr = np.full(n, np.nan)
+            for k, v in x.items():
+                if k not in labels:
+                    raise LoadError(f"{what}.{name}: unknown stress label {k!r}")
+                arr[labels.index(k)] = float(v)
+        else:
+            arr = np.broadcast_to(np.asarray(x, dtype=np.float64), (n,)).copy()
+        return arr
+
+    std_a = per_entry(std, "std")
+    if std_a is not None:
+        std_a = std_a * conj_factor * scale
+    return vals * scale, std_a, per_entry(weight, "weight")
+
+
+TABLE1_ROWS = (
+    "sigma_xx", "sigma_yx", "sigma_xy", "sigma_yy", "M_xz", "M_yz",
+    "T_xxx", "T_xyx", "T_yyx", "T_xxy", "T_xyy", "T_yyy",
+)  # fmt: skip
+"""The order in which the paper's Table 1 prints the 2D stress measures."""
+
+
+def _stress_label_index(label: str, labels: Sequence[str]) -> int | None:
+    """Position of a paper stress label in ``labels``; ``T_ijk`` also matches ``T_jik``."""
+    if label in labels:
+        return labels.index(label)
+    name, _, idx = label.partition("_")
+    if name == "T" and len(idx) == 3:
+        alt = f"T_{idx[1]}{idx[0]}{idx[2]}"
+        if alt in labels:
+            return labels.index(alt)
+    return None
+
+
+def _vector(x, n: int, *, what: str) -> np.ndarray:
+    arr = np.asarray([np.nan if v is None else v for v in x] if isinstance(x, list) else x, float)
+    if arr.shape != (n,):
+        raise LoadError(f"{what}: expected {n} numbers, got shape {arr.shape}")
+    return arr
+
+
+def _strain_vector(x, d: int, *, what: str, fill=np.nan) -> np.ndarray:
+    """(n,) strain vector from an array (NaN = unmeasured) or a ``{label: value}`` mapping."""
+    n = strain_size(d)
+    labels = strain_labels(d)
+    if isinstance(x, Mapping):
+        out = np.full(n, fill)
+        for k, v in x.items():
+            if k not in labels:
+                raise LoadError(f"{what}: unknown strain label {k!r}; labels are {list(labels)}")
+            out[labels.index(k)] = np.nan if v is None else float(v)
+        return out
+    return _vector(x if not isinstance(x, np.ndarray) else x.astype(float), n, what=what)
+
+
+def _per_entry(x, shape: tuple[int, ...], *, what: str, labels=None) -> np.ndarray | None:
+    if x is None:
+        return None
+    if isinstance(x, Mapping):
+        if labels is None:
+            raise LoadError(f"{what}: a mapping is not accepted here")
+        arr = np.full(shape, np.nan)
+        for k, v in x.items():
+            if k not in labels:
+                raise LoadError(f"{what}: unknown label {k!r}")
+            arr[labels.index(k)] = float(v)
+        return arr
+    try:
+        arr = np.broadcast_to(np.asarray(x, dtype=np.float64), shape).copy()
+    except ValueError as exc:
+        raise LoadError(f"{what}: cannot broadcast shape {np.shape(x)} to {shape}") from exc
+    return arr
+
+
+def _check_positive(arr: np.ndarray | None, what: str) -> None:
+    if arr is None:
+        return
+    bad = np.isfinite(arr) & (arr <= 0)
+    if bad.any():
+        raise LoadError(
+            f"{what} must be positive; entries {np.flatnonzero(bad)[:10].tolist()} are not"
+        )
+
+
+# --------------------------------------------------------------------------- cases
+
+
+@dataclasses.dataclass(frozen=True)
+class StrainCase:
+    """Route (a): applied stress measures and measured strain measures of one loading case.
+
+    Fields (n = 12 in 2D, 36 in 3D):
+        stress: (n,) applied conjugate stress vector (built from StressMeasures, a conjugate
+            vector or a labelled mapping by :meth:`make`).
+        strain: (n,) measured strain vector; ``NaN`` marks a component not measured.
+        std: (n,) standard deviations, or ``None`` (then the calibration estimates one
+            residual variance from the fit).
+        weight: (n,) relative weights (used when ``std`` is ``None``), or ``None`` (1).
+        name: a label for reports.
+    """
+
+    stress: np.ndarray
+    strain: np.ndarray
+    std: np.ndarray | None = None
+    weight: np.ndarray | None = None
+    name: str = ""
+    route: Route = dataclasses.field(default="strain", init=False)
+
+    @classmethod
+    def make(cls, stress, strain, *, d: int | None = None, std=None, weight=None, name: str = ""):
+        """Build a case from StressMeasures / conjugate vectors / labelled mappings.
+
+        ``strain`` may be an (n,) array (NaN unmeasured) or ``{"eps_xx": value, ...}``;
+        ``std`` and ``weight`` scalars, (n,) arrays or labelled mappings."""
+        if d is None:
+            d = _infer_dim(stress, strain)
+        labels = strain_labels(d)
+        n = strain_size(d)
+        return cls(
+            stress=_stress_vector(stress, d, what=f"case {name!r} stress"),
+            strain=_strain_vector(strain, d, what=f"case {name!r} strain"),
+            std=_per_entry(std, (n,), what=f"case {name!r} std", labels=labels),
+            weight=_per_entry(weight, (n,), what=f"case {name!r} weight", labels=labels),
+            name=name,
+        )
+
+    def __post_init__(self):
+        n = np.shape(self.stress)[0] if np.ndim(self.stress) == 1 else -1
+        if n not in (12, 36):
+            raise LoadError(f"case {self.name!r}: stress must be a (12,) or (36,) vector")
+        for fld in ("strain", "std", "weight"):
+            v = getattr(self, fld)
+            if v is not None and np.shape(v) != (n,):
+                raise LoadError(
+                    f"case {self.name!r}: {fld} must have shape ({n},), got {np.shape(v)}"
+                )
+        if not np.all(np.isfinite(self.stress)):
+            raise LoadError(f"case {self.name!r}: the applied stress must be finite")
+        if not np.isfinite(self.strain).any():
+            raise LoadError(f"case {self.name!r}: no strain component is measured")
+        _check_positive(self.std, f"case {self.name!r}: std")
+        _check_positive(self.weight, f"case {self.name!r}: weight")
+
+    @property
+    def dim(self) -> int:
+        return 2 if len(self.stress) == 12 else 3
+
+
+@dataclasses.dataclass(frozen=True)
+class DisplacementCase:
+    """Route (b): known loads and measured motions of some particles.
+
+    Fields (N particles, P observed):
+        forces: (N, d) forces on the particles; moments: (N, r) moments.
+        particles: (P,) indices of the observed particles.
+        u: (P, d) measured displacements (``NaN`` = not measured) or ``None``.
+        omega: (P, r) measured rotations (``NaN`` = not measured) or ``None``.
+        std_u, std_omega: standard deviations (scalars or arrays like u, omega) or ``None``.
+        weight_u, weight_omega: relative weights (used without stds) or ``None``.
+        frame: ``"reference"`` — the measured motions are relative to the reference particle
+            that the model holds fixed (the particle nearest the packing's origin, as
+            :func:`jaxgran.solve_discrete` with ``fixed="centroid"``); ``"free"`` — they
+            are in an arbitrary frame (markers): the rigid-body part of the mismatch
+            (d + r modes: translations and rotation(s)) is projected out.
+        name: a label for reports.
+    """
+
+    forces: np.ndarray
+    moments: np.ndarray
+    particles: np.ndarray
+    u: np.ndarray | None = None
+    omega: np.ndarray | None = None
+    std_u: Any = None
+    std_omega: Any = None
+    weight_u: Any = None
+    weight_omega: Any = None
+    frame: Literal["reference", "free"] = "reference"
+    name: str = ""
+    route: Route = dataclasses.field(default="displacement", init=False)
+
+    def __post_init__(self):
+        f = np.asarray(self.forces, dtype=np.float64)
+        m = np.asarray(self.moments, dtype=np.float64)
+        if f.ndim != 2 or f.shape[1] not in (2, 3):
+            raise LoadError(f"case {self.name!r}: forces must have shape (N, d), got {f.shape}")
+        N, d = f.shape
+        r = rotation_dim(d)
+        if m.shape != (N, r):
+            raise LoadError(
+                f"case {self.name!r}: moments must have shape ({N}, {r}), got {m.shape}"
+            )
+        p = np.asarray(self.particles)
+        if p.ndim != 1 or not np.issubdtype(p.dtype, np.integer):
+            raise LoadError(f"case {self.name!r}: particles must be a 1-D integer array")
+        if p.size and (p.min() < 0 or p.max() >= N):
+            raise LoadError(f"case {self.name!r}: observed particle index out of range 0..{N - 1}")
+        if len(np.unique(p)) != len(p):
+            raise LoadError(f"case {self.name!r}: an observed particle is listed twice")
+        if self.u is None and self.omega is None:
+            raise LoadError(f"case {self.name!r}: neither u nor omega is measured")
+        for fld, k in (("u", d), ("omega", r)):
+            v = getattr(self, fld)
+            if v is not None and np.shape(v) != (len(p), k):
+                raise LoadError(
+                    f"case {self.name!r}: {fld} must have shape ({len(p)}, {k}), got {np.shape(v)}"
+                )
+        if self.frame not in ("reference", "free"):
+            raise LoadError(f"case {self.name!r}: frame must be 'reference' or 'free'")
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(m))):
+            raise LoadError(f"case {self.name!r}: loads must be finite")
+        for fld in ("std_u", "std_omega", "weight_u", "weight_omega"):
+            v = getattr(self, fld)
+            if v is not None:
+                _check_positive(np.atleast_1d(np.asarray(v, float)), f"case {self.name!r}: {fld}")
+
+    @property
+    def dim(self) -> int:
+        return int(np.shape(self.forces)[1])
+
+
+@dataclasses.dataclass(frozen=True)
+class StressStrainCase:
+    """Route (c): a macroscopic stress-strain pair of a specimen.
+
+    Fields:
+        strain: (n,) the imposed (exactly known) strain vector; for ``block="A"`` only its
+            micro-strain part (the first d*d entries) is used, and a (d*d,) vector is
+            accepted.
+        stress: measured conjugate stresses, (n,) for ``"full"`` or (d*d,) for ``"A"``;
+            ``NaN`` = not measured.
+        std, weight: like ``stress``, or ``None``.
+        block: ``"full"`` — ``{sigma} = [C] {eps}``; ``"A"`` — the uniform-strain block,
+            ``sigma_ji = A_ijkl eps_kl`` (higher-order strains zero, only the stretch stress
+            measured). The A block does not involve the rotation springs at all, so G is
+            not determined by it.
+        name: a label for reports.
+    """
+
+    strain: np.ndarray
+    stress: np.ndarray
+    std: np.ndarray | None = None
+    weight: np.ndarray | None = None
+    block: Literal["full", "A"] = "full"
+    name: str = ""
+    route: Route = dataclasses.field(default="stress_strain", init=False)
+
+    def __post_init__(self):
+        if self.block not in ("full", "A"):
+            raise LoadError(f"case {self.name!r}: block must be 'full' or 'A', got {self.block!r}")
+        s = np.asarray(self.stress, dtype=np.float64)
+        if s.ndim != 1 or s.shape[0] not in ((4, 9) if self.block == "A" else (12, 36)):
+            raise LoadError(
+                f"case {self.name!r}: stress has shape {s.shape}; block {self.block!r} needs "
+                + ("(4,) or (9,)" if self.block == "A" else "(12,) or (36,)")
+            )
+        e = np.asarray(self.strain, dtype=np.float64)
+        d = self.dim
+        if e.shape not in ((strain_size(d),), (d * d,)) or (
+            self.block == "full" and e.shape != (strain_size(d),)
+        ):
+            raise LoadError(f"case {self.name!r}: strain has shape {e.shape}")
+        if not np.all(np.isfinite(e)):
+            raise LoadError(f"case {self.name!r}: the imposed strain must be finite")
+        if not np.isfinite(s).any():
+            raise LoadError(f"case {self.name!r}: no stress component is measured")
+        for fld in ("std", "weight"):
+            v = getattr(self, fld)
+            if v is not None and np.shape(v) != s.shape:
+                raise LoadError(f"case {self.name!r}: {fld} must have shape {s.shape}")
+        _check_positive(self.std, f"case {self.name!r}: std")
+        _check_positive(self.weight, f"case {self.name!r}: weight")
+
+    @property
+    def dim(self) -> int:
+        k = len(self.stress)
+        return 2 if k in (4, 12) else 3
+
+
+Case = StrainCase | DisplacementCase | StressStrainCase
+
+
+def _infer_dim(*xs) -> int:
+    for x in xs:
+        if hasattr(x, "sigma"):
+            return int(np.shape(x.sigma)[0])
+        if isinstance(x, Mapping):
+            keys = [k for k in x if isinstance(k, str)]
+            if any("z" in k.split("_")[-1] and not k.startswith(("M_", "kappa_z")) for k in keys):
+                return 3
+            continue
+        n = np.shape(x)[0] if np.ndim(x) == 1 else 0
+        if n in (12, 36):
+            return 2 if n == 12 else 3
+    return 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Measurements:
+    """A set of measured cases and, when the file names one, the packing.
+
+    Fields:
+        cases: the cases (StrainCase, DisplacementCase, StressStrainCase), in file order.
+        packing: the :class:`~jaxgran.Packing` or ``None`` (then the caller supplies it).
+        packing_source: how the packing was given (the JSON's ``"packing"`` entry).
+        description: free text.
+        path: the file read, if any.
+    """
+
+    cases: tuple
+    packing: Any = None
+    packing_source: dict | None = None
+    description: str = ""
+    path: str | None = None
+
+    @property
+    def routes(self) -> tuple[str, ...]:
+        return tuple(sorted({c.route for c in self.cases}))
+
+
+# --------------------------------------------------------------------------- packing spec
+
+
+def load_packing_file(path: str | Path):
+    """Read a packing file with :mod:`jaxgran.io` (``load_any`` if present, else the native
+    ``.npz``/``.json`` reader)."""
+    try:
+        from .io import load_any
+    except ImportError:
+        from .io.native import load_packing as load_any
+    return load_any(str(path))
+
+
+def _packing_from_spec(spec: Mapping, base: Path, path) -> Any:
+    spec = dict(spec)
+    if "file" in spec:
+        f = Path(spec["file"])
+        if not f.is_absolute():
+            f = base / f
+        if not f.exists():
+            raise ParseError(f"packing file {f} does not exist", path=path)
+        return load_packing_file(f)
+    if "generate" in spec:
+        kind = spec.pop("generate")
+        from . import packings as gen_mod
+
+        fn = getattr(gen_mod, str(kind), None)
+        if fn is None:
+            raise ParseError(f"unknown packing generator {kind!r}", path=path)
+        n = int(spec.pop("n"))
+        radius = float(spec.pop("radius"))
+        try:
+            return fn(n, radius, **spec).packing
+        except TypeError as exc:
+            raise ParseError(f"generator {kind!r}: {exc}", path=path) from exc
+    if "positions" in spec:
+        from .packing import Packing
+
+        return Packing.from_arrays(
+            np.asarray(spec["positions"], float),
+            np.asarray(spec["radii"], float),
+            None if spec.get("contacts") is None else np.asarray(spec["contacts"]),
+            volume=spec.get("volume"),
+            origin=spec.get("origin"),
+            gap_tolerance=float(spec.get("gap_tolerance", 0.0)),
+        )
+    raise ParseError("packing: give 'file', 'generate' or 'positions'", path=path)
+
+
+# --------------------------------------------------------------------------- JSON
+
+
+def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
+    name = str(c.get("name", f"case {i}"))
+    route = c.get("route")
+    if route is None:
+        route = "displacement" if "observed" in c else "stress_strain" if "block" in c else "strain"
+    where = f"case {name!r}"
+    try:
+        if route == "strain":
+            st = c["strain"]
+            scale = float(st.get("scale", 1.0))
+            strain = _strain_vector(st["values"], d, what=f"{where} strain") * scale
+            std = _per_entry(
+                st.get("std"), (strain_size(d),), what=f"{where} std", labels=strain_labels(d)
+            )
+            weight = _per_entry(
+                st.get("weight"), (strain_size(d),), what=f"{where} weight", labels=strain_labels(d)
+            )
+            stress = _stress_from_mapping(c["stress"], d, what=f"{where} stress")[0]
+            return StrainCase(
+                stress=stress,
+                strain=strain,
+                std=None if std is None else std * scale,
+                weight=weight,
+                name=name,
+            )
+        if route == "stress_strain":
+            block = c.get("block", "full")
+            st = c["strain"]
+            scale = float(st.get("scale", 1.0))
+            strain = _strain_vector(st["values"], d, what=f"{where} strain", fill=0.0) * scale
+            vals, std, weight = _stress_from_mapping(
+                c["stress"], d, what=f"{where} stress", missing=np.nan
+            )
+            if block == "A":
+                k = d * d
+                vals, std, weight = (None if a is None else a[:k] for a in (vals, std, weight))
+                strain = strain[:k]
+            return StressStrainCase(
+                strain=strain, stress=vals, std=std, weight=weight, block=block, name=name
+            )
+        if route == "displacement":
+            if packing is None:
+                raise ParseError(f"{where}: a displacement case needs the packing", path=path)
+            N = packing.num_particles
+            r = rotation_dim(d)
+            loads = c.get("loads", {})
+            if "stress" in loads:
+                from .loads import loads_for_stress
+
+                target = _stress_from_mapping(loads["stress"], d, what=f"{where} loads.stress")[0]
+                lf = loads_for_stress(packing, target, moments=True, vector="conjugate")
+                forces, moments = np.asarray(lf.forces), np.asarray(lf.moments)
+            else:
+                forces = _sparse_rows(loads.get("forces", []), N, d, what=f"{where} loads.forces")
+                moments = _sparse_rows(
+                    loads.get("moments", []), N, r, what=f"{where} loads.moments"
+                )
+            ob = c["observed"]
+            parts = np.asarray(ob.get("particles", np.arange(N)), dtype=np.int64)
+            scale = float(ob.get("scale", 1.0))
+
+            def arr(key, k):
+                v = ob.get(key)
+                if v is None:
+                    return None
+                a = np.asarray(
+                    [[np.nan if x is None else x for x in row] for row in v], dtype=np.float64
+                )
+                if a.shape != (len(parts), k):
+                    raise ParseError(
+                        f"{where}: observed.{key} must have shape ({len(parts)}, {k})", path=path
+                    )
+                return a * scale
+
+            def sc(key):
+                v = ob.get(key)
+                return None if v is None else np.asarray(v, float) * scale
+
+            return DisplacementCase(
+                forces=forces,
+                moments=moments,
+                particles=parts,
+                u=arr("u", d),
+                omega=arr("omega", r),
+                std_u=sc("std_u"),
+                std_omega=sc("std_omega"),
+                weight_u=ob.get("weight_u"),
+                weight_omega=ob.get("weight_omega"),
+                frame=c.get("frame", "reference"),
+                name=name,
+            )
+    except (KeyError, TypeError) as exc:
+        raise ParseError(f"{where}: missing or malformed entry {exc}", path=path) from exc
+    except LoadError as exc:
+        raise ParseError(str(exc), path=path) from exc
+    raise ParseError(f"{where}: unknown route {route!r}", path=path)
+
+
+def _sparse_rows(rows, N: int, k: int, *, what: str) -> np.ndarray:
+    out = np.zeros((N, k))
+    for j, row in enumerate(rows):
+        if len(row) != k + 1:
+            raise LoadError(f"{what}: row {j} must be [particle, {k} components], got {row}")
+        p = int(row[0])
+        if not 0 <= p < N:
+            raise LoadError(f"{what}: row {j}: particle {p} out of range 0..{N - 1}")
+        out[p] += np.asarray(row[1:], float)
+    return out
+
+
+def _read_json(path: Path, packing) -> Measurements:
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ParseError(f"invalid JSON: {exc.msg}", path=path, line=exc.lineno) from exc
+    if (
+        not isinstance(doc, dict)
+        or doc.get("format", "jaxgran-measurements") != "jaxgran-measurements"
+    ):
+        raise ParseError('not a jaxgran-measurements file ("format" key)', path=path)
+    if int(doc.get("version", 1)) != 1:
+        raise ParseError(f"unsupported version {doc.get('version')}", path=path)
+    source = doc.get("packing")
+    if packing is None and source is not None:
+        packing = _packing_from_spec(source, path.parent, path)
+    cases_doc = doc.get("cases")
+    if not cases_doc:
+        raise ParseError("no cases", path=path)
+    d = packing.dim if packing is not None else _json_dim(cases_doc)
+    cases = tuple(_case_from_json(c, i, packing, d, path) for i, c in enumerate(cases_doc))
+    return Measurements(
+        cases=cases,
+        packing=packing,
+        packing_source=source,
+        description=str(doc.get("description", "")),
+        path=str(path),
+    )
+
+
+def _json_dim(cases) -> int:
+    for c in cases:
+        for key in ("stress", "strain"):
+            v = c.get(key, {})
+            for sub in ("table", "conjugate", "values"):
+                x = v.get(sub) if isinstance(v, Mapping) else None
+                if isinstance(x, list) and len(x) in (12, 36):
+                    return 2 if len(x) == 12 else 3
+                if isinstance(x, Mapping) and any(
+                    k.endswith("z") and k.startswith("eps") for k in x
+                ):
+                    return 3
+    return 2
+
+
+# --------------------------------------------------------------------------- CSV
+
+_CSV_HEADER = ["case", "route", "quantity", "particle", "component", "value", "std"]
+
+
+def _read_csv(path: Path, packing) -> Measurements:
+    lines = path.read_text().splitlines()
+    source = None
+    body = []
+    for lineno, line in enumerate(lines, start=1):
+        s = line.strip()
+        if s.startswith("#"):
+            key, _, rest = s[1:].partition(":")
+            key = key.strip().lower()
+            if key == "packing":
+                source = {"file": rest.strip()}
+            elif key == "generate":
+                toks = rest.split()
+                if not toks:
+                    raise ParseError("'# generate:' needs a generator name", path=path, line=lineno)
+                source = {"generate": toks[0]}
+                for t in toks[1:]:
+                    k, _, v = t.partition("=")
+                    try:
+                        source[k] = json.loads(v)
+                    except json.JSONDecodeError:
+                        source[k] = v
+            continue
+        if s:
+            body.append((lineno, line))
+    if not body:
+        raise ParseError("empty CSV", path=path)
+    header = [h.strip() for h in next(csv.reader([body[0][1]]))]
+    if header[: len(_CSV_HEADER) - 1] != _CSV_HEADER[:-1]:
+        raise ParseError(f"CSV header must be {','.join(_CSV_HEADER)}", path=path, line=body[0][0])
+    if packing is None and source is not None:
+        packing = _packing_from_spec(source, path.parent, path)
+    groups: dict[str, dict] = {}
+    order: list[str] = []
+    for lineno, line in body[1:]:
+        row = [x.strip() for x in next(csv.reader([line]))]
+        row += [""] * (len(_CSV_HEADER) - len(row))
+        case, route, qty, part, comp, val, std = row[:7]
+        try:
+            value = float(val)
+            sd = float(std) if std else None
+            pi = int(part) if part else None
+        except ValueError as exc:
+            raise ParseError(f"bad number: {exc}", path=path, line=lineno) from exc
+        if case not in groups:
+            groups[case] = {"route": route, "rows": []}
+            order.append(case)
+        elif groups[case]["route"] != route:
+            raise ParseError(f"case {case!r} has two routes", path=path, line=lineno)
+        groups[case]["rows"].append((lineno, qty, pi, comp, value, sd))
+    d = (
+        packing.dim
+        if packing is not None
+        else (
+            3
+            if any(
+                r[3].endswith("z") or r[3] == "z"
+                for g in groups.values()
+                for r in g["rows"]
+                if r[1] != "stress"
+            )
+            else 2
+        )
+    )
+    cases = tuple(_case_from_csv(name, groups[name], packing, d, path) for name in order)
+    return Measurements(cases=cases, packing=packing, packing_source=source, path=str(path))
+
+
+def _case_from_csv(name: str, g: dict, packing, d: int, path) -> Case:
+    route, _, option = g["route"].partition(":")
+    n = strain_size(d)
+    slabels, elabels = stress_labels(d), strain_labels(d)
+    factors = _table_factors(d)
+    r = rotation_dim(d)
+    ax = "xyz"
+    if route in ("strain", "stress_strain"):
+        stress = np.full(n, np.nan)
+        stress_std = np.full(n, np.nan)
+        strain = np.full(n, np.nan)
+        strain_std = np.full(n, np.nan)
+        for lineno, qty, _, comp, value, sd in g["rows"]:
+            if qty == "stress":
+                i = _stress_label_index(comp, slabels)
+                if i is None:
+                    raise ParseError(f"unknown stress label {comp!r}", path=path, line=lineno)
+                stress[i] = value * factors[i]
+                stress_std[i] = np.nan if sd is None else sd * factors[i]
+            elif qty == "strain":
+                if comp not in elabels:
+                    raise ParseError(f"unknown strain label {comp!r}", path=path, line=lineno)
+                i = elabels.index(comp)
+                strain[i] = value
+                strain_std[i] = np.nan if sd is None else sd
+            else:
+                raise ParseError(
+                    f"quantity {qty!r} does not belong to route {route!r}", path=path, line=lineno
+                )
+        try:
+            if route == "strain":
+                std = strain_std if np.isfinite(strain_std[np.isfinite(strain)]).all() else None
+                return StrainCase(
+                    stress=np.nan_to_num(stress, nan=0.0), strain=strain, std=std, name=name
+                )
+            block = option or "full"
+            std = stress_std if np.isfinite(stress_std[np.isfinite(stress)]).all() else None
+            strain = np.nan_to_num(strain, nan=0.0)
+            if block == "A":
+                return StressStrainCase(
+                    strain=strain[: d * d],
+                    stress=stress[: d * d],
+                    std=None if std is None else std[: d * d],
+                    block="A",
+                    name=name,
+                )
+            return StressStrainCase(strain=strain, stress=stress, std=std, block="full", name=name)
+        except LoadError as exc:
+            raise ParseError(str(exc), path=path) from exc
+    if route == "displacement":
+        if packing is None:
+            raise ParseError(f"case {name!r}: a displacement case needs the packing", path=path)
+        N = packing.num_particles
+        forces, moments = np.zeros((N, d)), np.zeros((N, r))
+        obs: dict[int, dict] = {}
+        for lineno, qty, pi, comp, value, sd in g["rows"]:
+            if pi is None or not 0 <= pi < N:
+                raise ParseError(
+                    f"particle index {pi} out of range 0..{N - 1}", path=path, line=lineno
+                )
+            if comp not in ax[:d] and not (qty in ("moment", "omega") and comp in ax):
+                raise ParseError(f"bad component {comp!r}", path=path, line=lineno)
+            k = ax.index(comp)
+            if qty in ("moment", "omega"):
+                k = 0 if d == 2 else k
+            if qty == "force":
+                forces[pi, k] += value
+            elif qty == "moment":
+                moments[pi, k] += value
+            elif qty in ("u", "omega"):
+                o = obs.setdefault(
+                    pi,
+                    {
+                        "u": np.full(d, np.nan),
+                        "omega": np.full(r, np.nan),
+                        "su": np.full(d, np.nan),
+                        "sw": np.full(r, np.nan),
+                    },
+                )
+                o[qty][k] = value
+                o["su" if qty == "u" else "sw"][k] = np.nan if sd is None else sd
+            else:
+                raise ParseError(
+                    f"quantity {qty!r} does not belong to route displacement",
+                    path=path,
+                    line=lineno,
+                )
+        parts = np.asarray(sorted(obs), dtype=np.int64)
+        u = np.stack([obs[p]["u"] for p in parts]) if len(parts) else np.zeros((0, d))
+        w = np.stack([obs[p]["omega"] for p in parts]) if len(parts) else np.zeros((0, r))
+        su = np.stack([obs[p]["su"] for p in parts]) if len(parts) else None
+        sw = np.stack([obs[p]["sw"] for p in parts]) if len(parts) else None
+        has_w = np.isfinite(w).any()
+        std_u = su if su is not None and np.isfinite(su[np.isfinite(u)]).all() else None
+        std_w = sw if sw is not None and has_w and np.isfinite(sw[np.isfinite(w)]).all() else None
+        try:
+            return DisplacementCase(
+                forces=forces,
+                moments=moments,
+                particles=parts,
+                u=u if np.isfinite(u).any() else None,
+                omega=w if has_w else None,
+                std_u=std_u,
+                std_omega=std_w,
+                frame="free" if option == "free" else "reference",
+                name=name,
+            )
+        except LoadError as exc:
+            raise ParseError(str(exc), path=path) from exc
+    raise ParseError(f"case {name!r}: unknown route {g['route']!r}", path=path)
+
+
+# --------------------------------------------------------------------------- public
+
+
+def read_measurements(path: str | Path, *, packing=None) -> Measurements:
+    """Read a measurement file (``.json`` or ``.csv``; see the module docstring).
+
+    ``packing`` overrides the packing the file names (and is needed when it names none
+    and a case is a displacement case). Raises :class:`jaxgran.errors.ParseError` naming the
+    file (and line, for CSV) on malformed input."""
+    path = Path(path)
+    if not path.exists():
+        raise ParseError("no such file", path=path)
+    if path.suffix.lower() == ".csv":
+        return _read_csv(path, packing)
+    return _read_json(path, packing)
+
+
+def _nan_list(a) -> list:
+    a = np.asarray(a, dtype=np.float64)
+    return (
+        [None if not np.isfinite(x) else float(x) for x in a.ravel()]
+        if a.ndim <= 1
+        else [_nan_list(row) for row in a]
+    )
+
+
+def write_measurements(
+    cases: Sequence[Case],
+    path: str | Path,
+    *,
+    packing_source: dict | None = None,
+    description: str = "",
+    overwrite: bool = False,
+) -> Path:
+    """Write cases as a JSON measurement file that :func:`read_measurements` reads back.
+
+    ``packing_source`` is the ``"packing"`` entry (e.g. ``{"file": "packing.npz"}`` or a
+    generator spec). Refuses to replace an existing file unless ``overwrite``."""
+    from .errors import OutputExistsError
+
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OutputExistsError(f"{path} exists; pass overwrite=True to replace it")
+    docs = []
+    for c in cases:
+        if isinstance(c, StrainCase):
+            e = {"values": _nan_list(c.strain)}
+            if c.std is not None:
+                e["std"] = _nan_list(c.std)
+            if c.weight is not None:
+                e["weight"] = _nan_list(c.weight)
+            docs.append(
+                {
+                    "name": c.name,
+                    "route": "strain",
+                    "stress": {"conjugate": _nan_list(c.stress)},
+                    "strain": e,
+                }
+            )
+        elif isinstance(c, StressStrainCase):
+            k = len(c.stress)
+            strain = np.zeros(12 if k in (4, 12) else 36)
+            strain[: len(c.strain)] = c.strain
+            s: dict = {
+                "conjugate": _nan_list(np.concatenate([c.stress, np.full(len(strain) - k, np.nan)]))
+            }
+            for fld in ("std", "weight"):
+                v = getattr(c, fld)
+                if v is not None:
+                    s[fld] = _nan_list(np.concatenate([v, np.full(len(strain) - k, np.nan)]))
+            docs.append(
+                {
+                    "name": c.name,
+                    "route": "stress_strain",
+                    "block": c.block,
+                    "strain": {"values": _nan_list(strain)},
+                    "stress": s,
+                }
+            )
+        elif isinstance(c, DisplacementCase):
+            f = np.asarray(c.forces)
+            m = np.asarray(c.moments)
+            nzf = np.flatnonzero(np.abs(f).sum(1))
+            nzm = np.flatnonzero(np.abs(m).sum(1))
+            ob: dict = {"particles": np.asarray(c.particles).tolist()}
+            for key in ("u", "omega"):
+                if getattr(c, key) is not None:
+                    ob[key] = _nan_list(getattr(c, key))
+            for key in ("std_u", "std_omega", "weight_u", "weight_omega"):
+                v = getattr(c, key)
+                if v is not None:
+                    ob[key] = np.asarray(v, float).tolist()
+            docs.append(
+                {
+                    "name": c.name,
+                    "route": "displacement",
+                    "frame": c.frame,
+                    "loads": {
+                        "forces": [[int(i), *map(float, f[i])] for i in nzf],
+                        "moments": [[int(i), *map(float, m[i])] for i in nzm],
+                    },
+                    "observed": ob,
+                }
+            )
+        else:
+            raise LoadError(f"cannot write {type(c).__name__}")
+    doc = {"format": "jaxgran-measurements", "version": 1, "description": description}
+    if packing_source is not None:
+        doc["packing"] = packing_source
+    doc["cases"] = docs
+    text = json.dumps(doc, indent=1)
+    try:
+        from .io.atomic import atomic_write
+
+        atomic_write(path, text, overwrite=True)
+    except ImportError:
+        _atomic_write_text(path, text)
+    return path
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
