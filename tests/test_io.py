@@ -638,3 +638,18 @@ def test_write_vtk_without_meshio(tmp_path, monkeypatch):
         write_vtk(square_disks(2, 2), tmp_path / "p.vtu")
     assert isinstance(err.value, JaxgranError)
     assert not (tmp_path / "p.vtu").exists()
+
+
+def test_load_any_dispatches_by_suffix(tmp_path):
+    from jaxgran.errors import FormatError
+    from jaxgran.io import load_any, save_packing
+    from jaxgran.packings import hexagonal_disks
+
+    p = hexagonal_disks(3, 3, 0.5)
+    save_packing(p, tmp_path / "p.npz")
+    q = load_any(tmp_path / "p.npz")
+    np.testing.assert_array_equal(np.asarray(q.contacts), np.asarray(p.contacts))
+    (tmp_path / "p.yade").write_text("0 0 0 0.5\n1 0 0 0.5\n0.5 0.8660254037844386 0 0.5\n")
+    assert load_any(tmp_path / "p.yade", dim=2).num_particles == 3
+    with pytest.raises(FormatError, match="unknown packing format"):
+        load_any(tmp_path / "p.xyz")

@@ -26,7 +26,33 @@ from .dem import read_lammps_dump, read_yade_text
 from .native import load_packing, save_packing
 from .vtk import write_vtk
 
+
+def load_any(path, **kwargs):
+    """Read a packing, choosing the reader by the file's suffix: ``.npz``/``.json``
+    (:func:`load_packing`), ``.csv`` (:func:`read_csv`), ``.dump``/``.lammpstrj``/``.lmp``
+    (:func:`read_lammps_dump`, last frame), ``.txt``/``.yade`` (:func:`read_yade_text`).
+    Keyword arguments go to that reader."""
+    from pathlib import Path
+
+    from ..errors import FormatError as _FormatError
+
+    suffix = Path(path).suffix.lower()
+    if suffix in (".npz", ".json"):
+        return load_packing(path, **kwargs)
+    if suffix == ".csv":
+        return read_csv(path, **kwargs)
+    if suffix in (".dump", ".lammpstrj", ".lmp") or Path(path).name.startswith("dump."):
+        return read_lammps_dump(path, **kwargs)
+    if suffix in (".txt", ".yade", ".dat"):
+        return read_yade_text(path, **kwargs)
+    raise _FormatError(
+        f"{path}: unknown packing format {suffix!r}; use .npz, .json, .csv, a LAMMPS dump "
+        "(.dump, .lammpstrj) or YADE text (.txt)"
+    )
+
+
 __all__ = [
+    "load_any",
     "FormatError",
     "MissingDependencyError",
     "atomic_open",
