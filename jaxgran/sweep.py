@@ -1,0 +1,686 @@
+"""Parameter sweeps: vmapped (and sharded) evaluation over many spring constants or packings.
+
+* :func:`law_grid` / :func:`law_samples` — a batch of contact laws (a
+  :class:`~jaxgran.LinearContactLaw` whose constants have a leading batch axis B) from a grid
+  (Cartesian product) or from samples;
+* :func:`sweep_constitutive` — [C] (B, n, n) for every law (one jitted ``vmap``);
+* :func:`sweep_moduli` / :func:`moduli_from_C` — macroscopic moduli from the symmetric part
+  of the uniform-strain block A of [C] (and "relaxed" ones, with the higher-order stresses
+  zero: the Schur complement of A);
+* :func:`sweep_discrete` — the discrete method for every law (dense Cholesky; small packings);
+* :func:`stack_packings` / :func:`sweep_packings` — the same over a batch of packings
+  (equal sizes; for [C] and the moduli, unequal ones padded with massless dummy contacts);
+* :func:`batched_map` — the machinery: ``jit(vmap(fn))`` over chunks of the batch, sharded
+  over every JAX device with ``jax.sharding`` (a 1-D ``Mesh`` over all devices and a
+  ``NamedSharding`` of the batch axis, the batch padded to a multiple of the device count)
+  when more than one device is present. The same code runs on one CPU, several GPUs, or
+  several hosts after ``jax.distributed.initialize()`` (global arrays are made with
+  ``jax.make_array_from_callback`` and gathered with ``process_allgather``).
+
+Moduli (2D, plane): with the Voigt matrix ``D = P^T A P`` (P maps ``(e_xx, e_yy, gamma_xy)``
+to ``(eps_xx, eps_xy, eps_yx, eps_yy)`` with ``eps_xy = eps_yx = gamma/2``; for an isotropic
+medium ``D = [[l + 2m, l, 0], [l, l + 2m, 0], [0, 0, m]]``): bulk ``K = (D11 + D22 + 2 D12)/4``,
+shear ``mu_xy = D33``, ``mu_pure = (D11 + D22 - 2 D12)/4``, ``shear = (mu_xy + mu_pure)/2``,
+2D Young's modulus ``E = 4 K mu / (K + mu)`` and Poisson's ratio ``nu = (K - mu)/(K + mu)``.
+3D: ``D`` (6x6, Voigt ``xx, yy, zz, yz, xz, xy``), ``K = sum_{i,j<3} D_ij / 9``, Voigt-average
+shear ``(D11 + D22 + D33 - D12 - D13 - D23 + 3 (D44 + D55 + D66)) / 15``. A involves only
+the stretch springs (kn, ks), so the A-moduli do not depend on G; the relaxed moduli do.
+
+Shapes: B batch, N particles, M contacts, d, r, n = 12 (2D) or 36 (3D).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .calibrate import (
+    DiscreteModel,
+    cached_model,
+    constitutive_from_operator,
+    spring_matrices,
+    strain_operator,
+)
+from .conventions import float64, rotation_dim
+from .errors import LoadError, OutputExistsError, PackingError
+from .law import LinearContactLaw
+from .packing import Packing
+
+__all__ = [
+    "LAST_RUN",
+    "LawGrid",
+    "add_sweep_command",
+    "batched_map",
+    "law_grid",
+    "law_samples",
+    "moduli_from_C",
+    "parse_range",
+    "stack_packings",
+    "sweep_constitutive",
+    "sweep_discrete",
+    "sweep_moduli",
+    "sweep_packings",
+]
+
+_LAW_NAMES = ("kn", "ks", "kt", "Gn", "Gs", "Gt")
+MODULI_NAMES_2D = ("bulk", "shear", "shear_xy", "shear_pure", "young", "poisson")
+MODULI_NAMES_3D = ("bulk", "shear")
+
+
+# --------------------------------------------------------------------------- batches of laws
+
+
+@dataclasses.dataclass(frozen=True)
+class LawGrid:
+    """A batch of B contact laws and the constants that made them.
+
+    Fields:
+        law: a :class:`~jaxgran.LinearContactLaw` whose six constants are (B,) arrays (or
+            (B, M) for per-contact fields).
+        shape: the grid's shape (``(B,)`` for samples); ``B = prod(shape)``.
+        axes: ``{name: values}`` the axes of the grid, in order (empty for samples).
+        points: ``{name: (B,) values}`` of every named input (``kn``, ``ks``, ``G``,
+            ``ks_over_kn``, ...) at every point, in C order of ``shape``.
+    """
+
+    law: LinearContactLaw
+    shape: tuple[int, ...]
+    axes: dict
+    points: dict
+
+    def __len__(self) -> int:
+        return int(np.prod(self.shape))
+
+
+def _law_from_points(pts: Mapping[str, np.ndarray], d: int) -> LinearContactLaw:
+    B = len(next(iter(pts.values())))
+    kn = np.asarray(pts["kn"], float)
+    if "ks" in pts:
+        ks = np.asarray(pts["ks"], float)
+    elif "ks_over_kn" in pts:
+        ks = np.asarray(pts["ks_over_kn"], float) * kn
+    else:
+        ks = np.zeros(B)
+    G = np.asarray(pts.get("G", np.zeros(B)), float)
+    if "G_over_kn" in pts:
+        G = np.asarray(pts["G_over_kn"], float) * kn
+    kt = np.asarray(pts.get("kt", ks), float)
+    Gn = np.asarray(pts.get("Gn", G), float)
+    Gs = np.asarray(pts.get("Gs", G), float)
+    Gt = np.asarray(pts.get("Gt", G), float)
+    if d == 2:
+        kt, Gn, Gs = ks, G, G
+    return LinearContactLaw(kn, ks, kt=kt, Gn=Gn, Gs=Gs, Gt=Gt)
+
+
+_ALLOWED = ("kn", "ks", "ks_over_kn", "kt", "G", "G_over_kn", "Gn", "Gs", "Gt")
+
+
+def _check_names(values: Mapping) -> None:
+    bad = [k for k in values if k not in _ALLOWED]
+    if bad:
+        raise LoadError(f"unknown constant(s) {bad}; use {list(_ALLOWED)}")
+    if "ks" in values and "ks_over_kn" in values:
+        raise LoadError("give ks or ks_over_kn, not both")
+    if "G" in values and "G_over_kn" in values:
+        raise LoadError("give G or G_over_kn, not both")
+
+
+def law_grid(*, d: int = 2, **values) -> LawGrid:
+    """The Cartesian product of the given values of the constants.
+
+    Keywords (each a number or a 1-D sequence): ``kn`` (default 1), ``ks`` or ``ks_over_kn``
+    (ks = ratio * kn), ``G`` or ``G_over_kn`` (G = ratio * kn, in length^2 units), and in
+    3D ``kt`` (default ks), ``Gn, Gs, Gt`` (default G). The grid's axes are the keywords with
+    more than one value, in the order given; ``d`` is the packing's dimension.
+
+    Example: ``law_grid(kn=1000.0, ks_over_kn=np.linspace(0.05, 1, 10), G=[0, 10, 100])``
+    has shape (10, 3)."""
+    _check_names(values)
+    values = {"kn": 1.0, **values} if "kn" not in values else values
+    arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    for k, a in arrays.items():
+        if a.ndim != 1 or a.size == 0:
+            raise LoadError(f"{k}: give a number or a non-empty 1-D sequence")
+    axes = {k: a for k, a in arrays.items() if a.size > 1}
+    shape = tuple(a.size for a in axes.values()) or (1,)
+    mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []
+    B = int(np.prod(shape))
+    pts = {}
+    for k, a in arrays.items():
+        if k in axes:
+            pts[k] = mesh[list(axes).index(k)].reshape(-1)
+        else:
+            pts[k] = np.full(B, a[0])
+    law = _law_from_points(pts, d)
+    pts = _derived(pts, law)
+    return LawGrid(law=law, shape=shape, axes=axes, points=pts)
+
+
+def law_samples(*, d: int = 2, **values) -> LawGrid:
+    """B laws from equal-length (B,) arrays of the constants (no product), e.g. random
+    samples; a scalar is repeated. Keywords as :func:`law_grid`."""
+    _check_names(values)
+    values = {"kn": 1.0, **values} if "kn" not in values else values
+    arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    B = max(a.size for a in arrays.values())
+    for k, a in arrays.items():
+        if a.size not in (1, B):
+            raise LoadError(f"{k} has {a.size} values; every array needs {B} (or 1)")
+    pts = {k: np.broadcast_to(a, (B,)).copy() for k, a in arrays.items()}
+    law = _law_from_points(pts, d)
+    return LawGrid(law=law, shape=(B,), axes={}, points=_derived(pts, law))
+
+
+def _derived(pts: dict, law: LinearContactLaw) -> dict:
+    out = dict(pts)
+    out.setdefault("ks", np.asarray(law.ks))
+    out.setdefault("G", np.asarray(law.Gt))
+    out.setdefault("ks_over_kn", np.asarray(law.ks) / np.asarray(law.kn))
+    return out
+
+
+def _as_batch(laws) -> tuple[LinearContactLaw, int]:
+    law = laws.law if isinstance(laws, LawGrid) else laws
+    if not isinstance(law, LinearContactLaw):
+        raise LoadError("laws must be a LawGrid or a LinearContactLaw with batched constants")
+    sizes = {np.shape(getattr(law, k))[0] for k in _LAW_NAMES if np.ndim(getattr(law, k)) >= 1}
+    if len(sizes) != 1:
+        raise LoadError("every constant of a batched law needs the same leading batch size")
+    B = sizes.pop()
+    leaves = {
+        k: np.broadcast_to(np.asarray(getattr(law, k), float), (B,) + np.shape(getattr(law, k))[1:])
+        for k in _LAW_NAMES
+    }
+    return jax.tree.unflatten(jax.tree.structure(law), [leaves[k] for k in _LAW_NAMES]), B
+
+
+# --------------------------------------------------------------------------- machinery
+
+LAST_RUN: dict = {}
+"""What the last :func:`batched_map` did: ``devices`` (in the mesh, 1 if not sharded),
+``sharded``, ``batch``, ``chunk``, ``chunks``, ``padded_to`` (last chunk's padded size),
+``output_devices`` (devices holding the last chunk's output)."""
+
+
+def _put(x: np.ndarray, sharding) -> jax.Array:
+    if jax.process_count() > 1:
+        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+    return jax.device_put(x, sharding)
+
+
+def _gather(x) -> np.ndarray:
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+    return np.asarray(x)
+
+
+@float64
+def batched_map(
+    fn: Callable,
+    batched,
+    *,
+    shard: bool | str = "auto",
+    chunk_size: int | None = None,
+    devices: Sequence | None = None,
+):
+    """``fn`` applied to every slice of a batched pytree, as numpy arrays (B, ...).
+
+    Args:
+        fn: a pure-JAX function of one unbatched pytree (closed-over arrays are
+            replicated).
+        batched: a pytree whose every leaf has the leading batch axis B.
+        shard: ``"auto"`` — shard the batch over all devices when there are several;
+            ``True``/``False`` force it on/off.
+        chunk_size: evaluate at most this many points at a time (memory); rounded up to a
+            multiple of the device count. Default: all at once.
+        devices: the devices of the mesh (default ``jax.devices()``, all hosts').
+
+    Every chunk is padded (repeating its last point) to a multiple of the device count
+    (and, after the first, to the chunk size, so one compilation serves all chunks).
+    """
+    leaves = jax.tree.leaves(batched)
+    if not leaves:
+        raise LoadError("batched_map needs at least one batched array")
+    B = int(np.shape(leaves[0])[0])
+    if any(np.shape(x)[0] != B for x in leaves):
+        raise LoadError("every batched leaf needs the same leading size")
+    host = jax.tree.map(lambda x: np.asarray(x), batched)
+    devs = list(devices) if devices is not None else jax.devices()
+    ndev = len(devs)
+    use_shard = (shard == "auto" and ndev > 1) or shard is True
+    vf = jax.vmap(fn)
+    if use_shard:
+        mesh = Mesh(np.asarray(devs), ("batch",))
+        sh = NamedSharding(mesh, PartitionSpec("batch"))
+        jf = jax.jit(vf, in_shardings=(sh,), out_shardings=sh)
+        step = ndev
+    else:
+        sh = None
+        jf = jax.jit(vf)
+        step = 1
+    chunk = B if chunk_size is None else max(1, int(chunk_size))
+    chunk = int(math.ceil(chunk / step) * step)
+    outs = []
+    LAST_RUN.clear()
+    LAST_RUN.update(
+        devices=ndev if use_shard else 1, sharded=use_shard, batch=B, chunk=chunk, chunks=0
+    )
+    for start in range(0, B, chunk):
+        stop = min(start + chunk, B)
+        size = chunk if B > chunk else int(math.ceil((stop - start) / step) * step)
+        idx = np.minimum(np.arange(start, start + size), stop - 1)
+        part = jax.tree.map(lambda x, idx=idx: x[idx], host)
+        if use_shard:
+            part = jax.tree.map(lambda x: _put(np.ascontiguousarray(x), sh), part)
+        res = jf(part)
+        LAST_RUN["chunks"] += 1
+        LAST_RUN["padded_to"] = size
+        LAST_RUN["output_devices"] = len(jax.tree.leaves(res)[0].sharding.device_set)
+        outs.append(jax.tree.map(lambda y, n=stop - start: _gather(y)[:n], res))
+    return jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
+
+
+# --------------------------------------------------------------------------- moduli
+
+
+def _voigt_projector(d: int) -> np.ndarray:
+    """P (d*d, nv): the micro-strain vector ``eps_ij`` (row-major) from Voigt strains with
+    engineering shears (2D: xx, yy, xy; 3D: xx, yy, zz, yz, xz, xy)."""
+    if d == 2:
+        pairs = [(0, 0), (1, 1), (0, 1)]
+    else:
+        pairs = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]
+    P = np.zeros((d * d, len(pairs)))
+    for v, (i, j) in enumerate(pairs):
+        if i == j:
+            P[i * d + i, v] = 1.0
+        else:
+            P[i * d + j, v] = 0.5
+            P[j * d + i, v] = 0.5
+    return P
+
+
+def moduli_from_C(C: jax.Array, d: int) -> dict[str, jax.Array]:
+    """Moduli from [C] (n, n) (pure JAX, vmappable; see the module docstring).
+
+    Returns ``{name: value}`` for the A block (``bulk``, ``shear``, ... ) and the same names
+    prefixed ``relaxed_`` for ``A - X Y^-1 X^T`` (the higher-order stresses T and M zero;
+    Y the higher-order block), plus ``voigt`` (nv, nv) and ``relaxed_voigt``."""
+    dd = d * d
+    A = C[:dd, :dd]
+    X = C[:dd, dd:]
+    Y = C[dd:, dd:]
+    A_rel = A - X @ jnp.linalg.solve(Y, X.T)
+    P = jnp.asarray(_voigt_projector(d))
+    out = {}
+    for prefix, blk in (("", A), ("relaxed_", A_rel)):
+        D = P.T @ (0.5 * (blk + blk.T)) @ P
+        out[prefix + "voigt"] = D
+        if d == 2:
+            K = (D[0, 0] + D[1, 1] + 2 * D[0, 1]) / 4
+            mu_xy = D[2, 2]
+            mu_pure = (D[0, 0] + D[1, 1] - 2 * D[0, 1]) / 4
+            mu = 0.5 * (mu_xy + mu_pure)
+            out.update(
+                {
+                    prefix + "bulk": K,
+                    prefix + "shear": mu,
+                    prefix + "shear_xy": mu_xy,
+                    prefix + "shear_pure": mu_pure,
+                    prefix + "young": 4 * K * mu / (K + mu),
+                    prefix + "poisson": (K - mu) / (K + mu),
+                }
+            )
+        else:
+            K = jnp.sum(D[:3, :3]) / 9
+            mu = (
+                jnp.trace(D[:3, :3])
+                - (D[0, 1] + D[0, 2] + D[1, 2])
+                + 3 * (D[3, 3] + D[4, 4] + D[5, 5])
+            ) / 15
+            out.update({prefix + "bulk": K, prefix + "shear": mu})
+    return out
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+@float64
+def sweep_constitutive(
+    packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
+) -> np.ndarray:
+    """[C] (B, n, n) for every law of ``laws`` (a :class:`LawGrid` or batched law)."""
+    law, _ = _as_batch(laws)
+    model = cached_model(_cmodel_type(), packing)
+    return batched_map(lambda lw: model(lw), law, shard=shard, chunk_size=chunk_size)
+
+
+def _cmodel_type():
+    from .calibrate import ConstitutiveModel
+
+    return ConstitutiveModel
+
+
+@float64
+def sweep_moduli(
+    packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
+) -> dict[str, np.ndarray]:
+    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n)."""
+    law, _ = _as_batch(laws)
+    model = cached_model(_cmodel_type(), packing)
+    d = packing.dim
+
+    def f(lw):
+        C = model(lw)
+        return {"C": C, **moduli_from_C(C, d)}
+
+    return batched_map(f, law, shard=shard, chunk_size=chunk_size)
+
+
+@float64
+def sweep_discrete(
+    packing: Packing,
+    laws,
+    forces,
+    moments=None,
+    *,
+    fixed="centroid",
+    solver: str = "dense",
+    shard: bool | str = "auto",
+    chunk_size: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The discrete method for every law: u (B, N, d), omega (B, N, r) under forces (N, d)
+    and moments (N, r) (the same loads for every law), the particle nearest the origin held
+    (see :class:`~jaxgran.calibrate.DiscreteModel`). Dense Cholesky by default: meant for
+    small packings (memory ~ chunk x (3N)^2 x 8 bytes; set ``chunk_size``)."""
+    law, _ = _as_batch(laws)
+    d = packing.dim
+    N = packing.num_particles
+    forces = np.asarray(forces, float)
+    moments = np.zeros((N, rotation_dim(d))) if moments is None else np.asarray(moments, float)
+    if forces.shape != (N, d) or moments.shape != (N, rotation_dim(d)):
+        raise LoadError(f"forces must be ({N}, {d}) and moments ({N}, {rotation_dim(d)})")
+    fx = fixed if isinstance(fixed, str | int) else tuple(np.atleast_1d(fixed).tolist())
+    model = cached_model(DiscreteModel, packing, fixed=fx, solver=solver)
+    b = jnp.asarray(model.free_loads(forces, moments))
+
+    def f(lw):
+        q = model.to_full(model.solve(lw, b)).reshape(N, -1)
+        return q[:, :d], q[:, d:]
+
+    return batched_map(f, law, shard=shard, chunk_size=chunk_size)
+
+
+# --------------------------------------------------------------------------- packings
+
+
+def stack_packings(packings: Sequence[Packing], *, pad: bool = False) -> tuple[Packing, np.ndarray]:
+    """One batched :class:`~jaxgran.Packing` (leaves with a leading axis P) and a contact
+    mask (P, M_max).
+
+    Packings of equal N and M stack as they are. With ``pad=True`` smaller ones get dummy
+    particles (at the origin) and dummy contacts (between particles 0 and 1) whose mask is 0:
+    valid for [C] and the moduli (:func:`sweep_packings`), not for the discrete method."""
+    if not packings:
+        raise PackingError("no packings to stack")
+    d = packings[0].dim
+    if any(p.dim != d for p in packings):
+        raise PackingError("packings of different dimensions cannot be stacked")
+    Nmax = max(p.num_particles for p in packings)
+    Mmax = max(p.num_contacts for p in packings)
+    same = all(p.num_particles == Nmax and p.num_contacts == Mmax for p in packings)
+    if not same and not pad:
+        sizes = [(p.num_particles, p.num_contacts) for p in packings]
+        raise PackingError(f"packings differ in size (N, M) = {sizes}; pass pad=True")
+    cols = {k: [] for k in ("positions", "radii", "contacts", "contact_points", "volume", "origin")}
+    mask = np.zeros((len(packings), Mmax))
+    for i, p in enumerate(packings):
+        N, M = p.num_particles, p.num_contacts
+        pos = np.asarray(p.positions)
+        org = np.asarray(p.origin)
+        pos = np.concatenate([pos, np.repeat(org[None], Nmax - N, axis=0)])
+        rad = np.concatenate([np.asarray(p.radii), np.ones(Nmax - N)])
+        con = np.concatenate([np.asarray(p.contacts), np.tile([[0, 1]], (Mmax - M, 1))]).astype(
+            np.int64
+        )
+        mid = 0.5 * (pos[0] + pos[1])
+        cp = np.concatenate([np.asarray(p.contact_points), np.repeat(mid[None], Mmax - M, axis=0)])
+        for k, v in zip(cols, (pos, rad, con, cp, np.asarray(p.volume), org), strict=True):
+            cols[k].append(v)
+        mask[i, :M] = 1.0
+    proto = packings[0]
+    leaves = {k: np.stack(v) for k, v in cols.items()}
+    batched = jax.tree.unflatten(
+        jax.tree.structure(proto), [leaves[k] for k in cols]
+    )  # bypasses validation: the dummies are not a valid packing on their own
+    return batched, mask
+
+
+@float64
+def sweep_packings(
+    packings: Sequence[Packing] | Packing,
+    law: LinearContactLaw,
+    *,
+    mask: np.ndarray | None = None,
+    pad: bool = True,
+    shard: bool | str = "auto",
+    chunk_size: int | None = None,
+) -> dict[str, np.ndarray]:
+    """[C] (P, n, n) and the moduli (P,) of each of P packings under one law (scalar
+    constants). ``packings``: a sequence (stacked by :func:`stack_packings`) or an already
+    batched packing with its ``mask``."""
+    if isinstance(packings, Packing) and np.ndim(packings.volume) == 1:
+        batched = packings
+        if mask is None:
+            mask = np.ones((np.shape(packings.volume)[0], np.shape(packings.contacts)[1]))
+    else:
+        if any(np.ndim(getattr(law, k)) for k in _LAW_NAMES):
+            raise LoadError(
+                "sweep_packings needs scalar constants (contacts differ between packings)"
+            )
+        batched, mask = stack_packings(list(packings), pad=pad)
+    d = int(np.shape(batched.positions)[-1])
+
+    def f(args):
+        p, m = args
+        B = strain_operator(p)
+        S = spring_matrices(law, p.normals) * m[:, None, None]
+        C = constitutive_from_operator(B, S, p.volume)
+        return {"C": C, **moduli_from_C(C, d)}
+
+    return batched_map(f, (batched, jnp.asarray(mask)), shard=shard, chunk_size=chunk_size)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def parse_range(text: str) -> np.ndarray:
+    """Values from ``"a:b:n"`` (n points from a to b), ``"log:a:b:n"`` (geometric),
+    ``"a,b,c"`` (a list) or ``"a"`` (one value)."""
+    t = text.strip()
+    try:
+        if t.startswith("log:"):
+            a, b, n = t[4:].split(":")
+            if float(a) <= 0 or float(b) <= 0:
+                raise LoadError(f"{text!r}: a geometric range needs positive ends")
+            return np.geomspace(float(a), float(b), int(n))
+        if ":" in t:
+            a, b, n = t.split(":")
+            return np.linspace(float(a), float(b), int(n))
+        return np.asarray([float(v) for v in t.split(",") if v.strip()])
+    except ValueError as exc:
+        raise LoadError(f"cannot read the range {text!r}: use a:b:n, log:a:b:n or a,b,c") from exc
+
+
+def _write_text(path: Path, text: str) -> None:
+    try:
+        from .io.atomic import atomic_write
+
+        atomic_write(path, text, overwrite=True)
+    except ImportError:
+        from .measurements import _atomic_write_text
+
+        _atomic_write_text(path, text)
+
+
+def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
+    names = MODULI_NAMES_2D if d == 2 else MODULI_NAMES_3D
+    cols = ["kn", "ks", "ks_over_kn", "G"] + list(names) + ["relaxed_" + n for n in names]
+    data = [np.asarray(grid.points[c]) for c in cols[:4]] + [np.asarray(mod[c]) for c in cols[4:]]
+    return cols, np.stack(data, axis=1)
+
+
+def _plot(grid: LawGrid, mod: dict, d: int, title: str):
+    import matplotlib.pyplot as plt
+
+    axes = list(grid.axes)
+    x_name = axes[0] if axes else "ks_over_kn"
+    line_name = axes[1] if len(axes) > 1 else None
+    x = np.asarray(grid.points[x_name]).reshape(grid.shape)
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, q in zip(axs, ("bulk", "shear"), strict=True):
+        for prefix, ls in (("", "-"), ("relaxed_", "--")):
+            y = np.asarray(mod[prefix + q]).reshape(grid.shape)
+            if line_name is None:
+                ax.plot(
+                    x.reshape(-1),
+                    y.reshape(-1),
+                    ls,
+                    marker="o",
+                    ms=3,
+                    label=("A block" if not prefix else "relaxed"),
+                )
+            else:
+                vals = grid.axes[line_name]
+                for j in range(len(vals)):
+                    sl = (slice(None), j) + (0,) * (len(grid.shape) - 2)
+                    ax.plot(
+                        x[sl],
+                        y[sl],
+                        ls,
+                        marker="o",
+                        ms=3,
+                        label=f"{line_name}={vals[j]:g}" + (" (relaxed)" if prefix else ""),
+                    )
+        ax.set_xlabel(x_name)
+        ax.set_ylabel(f"{q} modulus")
+        ax.grid(alpha=0.3)
+    axs[1].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``jaxgran sweep``: moduli over a grid of spring constants; CSV, JSON and PNG."""
+    out = Path(args.out)
+    files = [out / "sweep.csv", out / "sweep.json"] + ([] if args.no_plot else [out / "sweep.png"])
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out} exists and is not a folder")
+    existing = [str(f) for f in files if f.exists()]
+    if existing and not args.overwrite:
+        raise OutputExistsError(f"{', '.join(existing)} exist; pass --overwrite to replace them")
+    t0 = time.perf_counter()
+    if args.packing:
+        from .measurements import load_packing_file
+
+        packing = load_packing_file(args.packing)
+        source = {"file": str(Path(args.packing).resolve())}
+    else:
+        from .packings import random_disks
+
+        gen = random_disks(
+            args.particles, args.radius, target_coordination=args.coordination, seed=args.seed
+        )
+        packing = gen.packing
+        source = {"generator": gen.describe()}
+    values: dict = {"kn": parse_range(args.kn)}
+    if args.ks is not None:
+        values["ks"] = parse_range(args.ks)
+    else:
+        values["ks_over_kn"] = parse_range(args.ks_over_kn)
+    values["G"] = parse_range(args.G)
+    grid = law_grid(d=packing.dim, **values)
+    if not args.quiet:
+        print(
+            f"sweep: {len(grid)} points {grid.shape} over {list(grid.axes) or 'one point'} on "
+            f"{packing.num_particles} particles, {packing.num_contacts} contacts; "
+            f"{jax.device_count()} device(s)",
+            file=sys.stderr,
+        )
+    mod = sweep_moduli(packing, grid, chunk_size=args.chunk)
+    d = packing.dim
+    cols, table = _table(grid, mod, d)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [",".join(cols)] + [",".join(f"{v:.10g}" for v in row) for row in table]
+    _write_text(out / "sweep.csv", "\n".join(lines) + "\n")
+    doc = {
+        "packing": {**source, **packing.summary()},
+        "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
+        "columns": cols,
+        "rows": table.tolist(),
+        "constitutive_matrices": np.asarray(mod["C"]).tolist() if args.with_C else None,
+        "devices": jax.device_count(),
+        "seconds": time.perf_counter() - t0,
+    }
+    _write_text(out / "sweep.json", json.dumps(doc, indent=1))
+    if not args.no_plot:
+        from . import plot
+
+        fig = _plot(
+            grid,
+            mod,
+            d,
+            f"{packing.num_particles} particles, z = {packing.coordination_number():.2f}",
+        )
+        plot.save_figure(fig, out / "sweep.png", overwrite=True)
+    if not args.quiet:
+        w = max(len(c) for c in cols)
+        show = table if len(table) <= 30 else np.concatenate([table[:15], table[-15:]])
+        print("".join(f"{c:>{max(w, 12)}s}" for c in cols))
+        for row in show:
+            print("".join(f"{v:>{max(w, 12)}.5g}" for v in row))
+        print(f"wrote {', '.join(str(f.resolve()) for f in files)}")
+    return 0
+
+
+def add_sweep_command(subparsers) -> argparse.ArgumentParser:
+    """Add ``sweep`` to an argparse sub-parser set (``func(args) -> exit code``)."""
+    s = subparsers.add_parser(
+        "sweep",
+        help="moduli over a grid of spring constants (CSV, JSON, PNG)",
+        description="Evaluate [C] and the bulk/shear moduli (A block and relaxed) over a grid "
+        "of spring constants, vmapped and sharded over all JAX devices. Ranges: a:b:n "
+        "(linear), log:a:b:n (geometric) or a,b,c.",
+    )
+    s.add_argument("--packing", help="packing file (default: a generated random packing)")
+    s.add_argument("--particles", type=int, default=276, help="generated disks (default 276)")
+    s.add_argument("--radius", type=float, default=0.25, help="their radius (default 0.25)")
+    s.add_argument("--coordination", type=float, default=5.03, help="target z (default 5.03)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--kn", default="1000", help="kn values (default 1000)")
+    s.add_argument("--ks", help="ks values (instead of --ks-over-kn)")
+    s.add_argument("--ks-over-kn", default="0.05:1:10", help="ks/kn values (default 0.05:1:10)")
+    s.add_argument("--G", default="0,10,100", help="G values (default 0,10,100)")
+    s.add_argument("--chunk", type=int, default=None, help="points evaluated at a time")
+    s.add_argument("--with-C", action="store_true", help="also write every [C] to the JSON")
+    s.add_argument("--out", default="jaxgran-sweep", help="output folder (default ./jaxgran-sweep)")
+    s.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    s.add_argument("--no-plot", action="store_true", help="skip the PNG")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_sweep)
+    return s
