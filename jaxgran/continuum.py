@@ -221,8 +221,10 @@ def constitutive_matrix(
 
     Returns a symmetric (n, n) float64 array (n = 12 in 2D, 36 in 3D), rows and columns in
     the order of :func:`jaxgran.conventions.strain_labels`; positive semidefinite for
-    non-negative spring constants. Jit-compiled; differentiable with respect to the law and
-    the packing's geometry (call :func:`_constitutive_matrix` inside your own transforms).
+    non-negative spring constants. Jit-compiled, and traceable: it works inside
+    ``jax.grad``, ``jax.jit`` and ``jax.vmap`` over the law's constants (and the packing's
+    positions and contact points), e.g. ``jax.grad(lambda kn: constitutive_matrix(p,
+    LinearContactLaw(kn, ks, G))[0, 0])``.
     """
     _check_inputs(packing, law)
     if method not in ("jacobian", "hessian"):
@@ -453,6 +455,31 @@ def constitutive_tensors(
 # --------------------------------------------------------------------------- solution
 
 
+def _echelon(vecs: list[np.ndarray]) -> list[np.ndarray]:
+    """A reduced row-echelon basis of span(vecs): each vector leads with +1 at its own label
+    (the first labels it can), which reads as "these strains are free"."""
+    if not vecs:
+        return []
+    A = np.array(vecs, dtype=np.float64)
+    A = A / np.abs(A).max(axis=1, keepdims=True)
+    out_rows, col = 0, 0
+    k, n = A.shape
+    while out_rows < k and col < n:
+        piv = out_rows + int(np.argmax(np.abs(A[out_rows:, col])))
+        if abs(A[piv, col]) < 1e-8:
+            col += 1
+            continue
+        A[[out_rows, piv]] = A[[piv, out_rows]]
+        A[out_rows] /= A[out_rows, col]
+        for r_ in range(k):
+            if r_ != out_rows:
+                A[r_] -= A[r_, col] * A[out_rows]
+        out_rows += 1
+        col += 1
+    A[np.abs(A) < 1e-10] = 0.0
+    return [row for row in A[:out_rows]]
+
+
 def _null_space_report(C: np.ndarray, d: int, rtol: float) -> tuple[list[str], int]:
     """Undetermined strain combinations of a (near) singular [C], in words."""
     labels = strain_labels(d)
@@ -471,20 +498,16 @@ def _null_space_report(C: np.ndarray, d: int, rtol: float) -> tuple[list[str], i
         e = np.zeros(len(labels))
         e[i] = 1.0
         vecs.append(e)
+    vecs = _echelon([x for x in vecs if np.any(x)])
     words = []
     seen = set()
     for vec in vecs:
-        if not np.any(vec):
-            continue
-        vec = vec / np.abs(vec).max()
-        terms = [
-            f"{vec[i]:+.3g} {labels[i]}" for i in np.argsort(-np.abs(vec)) if abs(vec[i]) > 1e-3
-        ]
+        terms = [f"{vec[i]:+.3g} {labels[i]}" for i in range(len(vec)) if abs(vec[i]) > 1e-3]
         text = " ".join(terms)
         if text not in seen:
             seen.add(text)
             words.append(text)
-    rank = len(labels) - len(null) - len(zero_diag)
+    rank = len(labels) - len(null)  # zero rows of [C] are zero rows of Cs: among `null`
     return words, rank
 
 
@@ -628,7 +651,8 @@ def solve_continuum(
 @jax.jit
 def _solve_scaled(Cm, sig):
     # Jacobi scaling: the blocks carry different length units
-    s = 1.0 / jnp.sqrt(jnp.abs(jnp.diag(Cm)))
+    dg = jnp.abs(jnp.diag(Cm))
+    s = jnp.where(dg > 0, 1.0 / jnp.sqrt(jnp.where(dg > 0, dg, 1.0)), 1.0)
     return s * jnp.linalg.solve(s[:, None] * Cm * s[None, :], s * sig)
 
 
