@@ -92,6 +92,14 @@ def test_matrix_methods_and_chunking_agree(packs):
     scale = np.abs(C).max()
     for kw in ({"method": "hessian"}, {"chunk": 7}):
         np.testing.assert_allclose(constitutive_matrix(p, law, **kw), C, rtol=0, atol=1e-13 * scale)
+    # per-contact constants are chunked with their contacts: [C] is additive over contacts
+    m = p.num_contacts
+    kn = np.where(np.arange(m) % 3 == 0, 1000.0, 0.0)
+    C1 = constitutive_matrix(p, LinearContactLaw(kn, 0.0, 0.0), chunk=7)
+    C2 = constitutive_matrix(p, LinearContactLaw(1000.0 - kn, 0.0, 0.0), chunk=7)
+    Cn = constitutive_matrix(p, LinearContactLaw(1000.0, 0.0, 0.0))
+    np.testing.assert_allclose(C1 + C2, Cn, rtol=0, atol=1e-13 * np.abs(Cn).max())
+    assert np.abs(np.asarray(C1) - np.asarray(Cn) / 3).max() > 1e-3 * np.abs(Cn).max()
 
 
 @pytest.mark.parametrize("d", [2, 3])
