@@ -439,6 +439,26 @@ def test_report_is_json_ready_and_formats(jammed):
     assert "kn=[1..3]" in format_report(rep3)
 
 
+def test_two_interpenetrating_clusters_are_pinned_apart():
+    lat = jittered_hexagonal(2, 2, jitter=0.05, seed=3)
+    pos, cell = np.asarray(lat.positions), np.asarray(lat.cell)
+    con, img = np.asarray(lat.contacts), np.asarray(lat.image)
+    n = lat.num_particles
+    two = PeriodicPacking.from_arrays(
+        np.concatenate([pos, pos + [0.31, 0.17]]),
+        0.5,
+        cell,
+        contacts=np.concatenate([con, con + n]),
+        image=np.concatenate([img, img]),
+        wrap=False,
+    )
+    law = LinearContactLaw(1.0, 0.3, 0.1)
+    one = effective_stiffness(lat, law)
+    both = effective_stiffness(two, law)
+    assert both.stats["clusters"] == 2 and both.stats["pinned"] == [0, n]
+    np.testing.assert_allclose(both.C, 2 * one.C, atol=1e-12)
+
+
 def test_errors():
     lat = hexagonal_lattice(2, 2)
     law = LinearContactLaw(1.0, 0.2, 0.1)
