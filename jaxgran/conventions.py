@@ -230,8 +230,9 @@ def strain_size(d: int) -> int:
 def stress_labels(d: int) -> tuple[str, ...]:
     """The paper's stress measure conjugate to each entry of ``{eps}`` (same order).
 
-    ``sigma_ji`` for ``eps_ij``, ``T_jki`` for ``eps_ijk`` and ``M_ji`` for ``kappa_ij``
-    (Table 1 of the paper lists the 2D case in this order)."""
+    ``sigma_ji`` for ``eps_ij``, ``T_jki`` for ``eps_ijk`` and ``M_ji`` for ``kappa_ij``.
+    (Table 1 of the paper lists the same 12 entries for 2D, but with ``M_xz, M_yz`` before
+    the six ``T``: see ``jaxgran.loads.PAPER_TABLE1_ROWS``.)"""
     out = []
     for lab in strain_labels(d):
         idx = lab.split("_")[1]

@@ -81,3 +81,8 @@ class FormatError(JaxgranError, ValueError):
 class MissingDependencyError(JaxgranError, ImportError):
     """An optional dependency needed for this feature is not installed (the message names
     the extra to install, e.g. ``pip install jaxgran[vtk]``)."""
+
+
+class FitError(JaxgranError, ValueError):
+    """The particle motions cannot be fitted: wrong shapes, NaN, too few particles, or
+    particles whose positions do not determine the monomials (e.g. all on a line)."""

@@ -43,16 +43,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .conventions import AXES, float64, pytree_dataclass, rotation_dim
-from .errors import JaxgranError
+from .errors import FitError
 from .kinematics import PolynomialFields, evaluate_fields, strain_from_fields
 from .packing import Packing
 
 __all__ = ["FitError", "FitResult", "fit_polynomial_fields", "field_labels"]
-
-
-class FitError(JaxgranError, ValueError):
-    """The particle motions cannot be fitted: wrong shapes, NaN, too few particles, or
-    particles whose positions do not determine the monomials (e.g. all on a line)."""
 
 
 def field_labels(d: int) -> tuple[str, ...]:

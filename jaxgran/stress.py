@@ -22,6 +22,8 @@ The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` is related to t
 
 from __future__ import annotations
 
+from functools import cache
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -106,6 +108,7 @@ def stress_from_loads(packing: Packing, forces: jax.Array, moments: jax.Array) -
     return StressMeasures(sigma=sigma, T=T, M=M)
 
 
+@cache
 def _index_maps(d: int):
     """For each strain entry: (kind, paper indices, factor) with conj = factor * paper."""
     ax = "xyz"
@@ -124,30 +127,43 @@ def _index_maps(d: int):
     return out
 
 
+@cache
+def _flat_maps(d: int):
+    """Flat positions in concat(sigma.ravel(), T.ravel(), M.ravel()) of each conjugate entry,
+    their factors, and for the inverse every position each entry fills (T both i, j orders)."""
+    r = 1 if d == 2 else 3
+    off = {"sigma": 0, "T": d * d, "M": d * d + d**3}
+    shape = {"sigma": (d, d), "T": (d, d, d), "M": (d, r)}
+    src, fac, dst_rows, dst_cols = [], [], [], []
+    for n_, (kind, idx, f) in enumerate(_index_maps(d)):
+        src.append(off[kind] + int(np.ravel_multi_index(idx, shape[kind])))
+        fac.append(f)
+        targets = [idx] if kind != "T" else [idx, (idx[1], idx[0], idx[2])]
+        for t in set(targets):
+            dst_rows.append(off[kind] + int(np.ravel_multi_index(t, shape[kind])))
+            dst_cols.append(n_)
+    size = d * d + d**3 + d * r
+    return np.array(src), np.array(fac), np.array(dst_rows), np.array(dst_cols), size
+
+
 def paper_to_conjugate(sm: StressMeasures) -> jax.Array:
     """The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` (n,) from the paper's
     sigma, T, M: ``conj(eps_ij) = sigma_ji``, ``conj(eps_ijk) = T_jki`` (j != k) or
     ``T_jji / 2`` (j == k), ``conj(kappa_ij) = M_ji``."""
-    parts = {"sigma": sm.sigma, "T": sm.T, "M": sm.M}
-    return jnp.stack([f * parts[k][idx] for k, idx, f in _index_maps(sm.dim)])
+    src, fac, _, _, _ = _flat_maps(sm.dim)
+    flat = jnp.concatenate([jnp.ravel(sm.sigma), jnp.ravel(sm.T), jnp.ravel(sm.M)])
+    return flat[src] * fac
 
 
 def conjugate_to_paper(vec: jax.Array, d: int) -> StressMeasures:
     """Inverse of :func:`paper_to_conjugate`; T is returned symmetric in its first two indices.
 
-    (An equilibrium-consistent M is not implied by the vector alone; the vector carries all
-    12 (2D) or 36 (3D) independent stress components.)"""
+    The vector carries all 12 (2D) or 36 (3D) independent stress components."""
     r = 1 if d == 2 else 3
-    sigma = jnp.zeros((d, d), vec.dtype)
-    T = jnp.zeros((d, d, d), vec.dtype)
-    M = jnp.zeros((d, r), vec.dtype)
-    for n_, (kind, idx, f) in enumerate(_index_maps(d)):
-        val = vec[n_] / f
-        if kind == "sigma":
-            sigma = sigma.at[idx].set(val)
-        elif kind == "T":
-            j, k, i = idx
-            T = T.at[j, k, i].set(val).at[k, j, i].set(val)
-        else:
-            M = M.at[idx].set(val)
+    _, fac, rows, cols, size = _flat_maps(d)
+    vals = jnp.asarray(vec) / fac
+    flat = jnp.zeros(size, dtype=vals.dtype).at[rows].set(vals[cols])
+    sigma = flat[: d * d].reshape(d, d)
+    T = flat[d * d : d * d + d**3].reshape(d, d, d)
+    M = flat[d * d + d**3 :].reshape(d, r)
     return StressMeasures(sigma=sigma, T=T, M=M)

@@ -29,13 +29,16 @@ def test_strain_vector_layouts():
     assert dofs_per_particle(2) == 3 and dofs_per_particle(3) == 6
 
 
-def test_table1_order_is_the_conjugate_order():
-    # Table 1 of the paper lists the 2D stresses in exactly this order
+def test_conjugate_stress_labels():
+    # the same 12 entries as Table 1 of the paper, which prints M_xz, M_yz before the T
     assert stress_labels(2) == (
         "sigma_xx", "sigma_yx", "sigma_xy", "sigma_yy",
         "T_xxx", "T_xyx", "T_yyx", "T_xxy", "T_xyy", "T_yyy",
         "M_xz", "M_yz",
     )  # fmt: skip
+    from jaxgran.loads import PAPER_TABLE1_ROWS
+
+    assert sorted(PAPER_TABLE1_ROWS) == sorted(stress_labels(2))
 
 
 @pytest.mark.parametrize("d", [2, 3])
