@@ -28,7 +28,10 @@ objective is ``1/2 sum e_i^2`` over weighted residuals ``e_i = (y_i - m_i) / s_i
 the given standard deviation, else the RMS of the case's data over ``sqrt(weight_i)``), plus
 the prior and smoothness terms. An optax optimiser (Adam by default) runs ``steps`` steps and
 a Levenberg-Marquardt refinement converges to round-off (the tests demand 1e-6 relative on
-noise-free data; LM reaches ~1e-10).
+noise-free data; LM reaches ~1e-12). Where the residuals stay large (model error, e.g. the
+continuum method fitted to discrete data) Gauss-Newton converges only linearly; if LM has not
+converged in ``max_iter`` iterations, Newton's method on the exact Hessian of the objective
+finishes the job.
 
 Uncertainty and identifiability (at the optimum, in :class:`CalibrationResult`)
 ----------------------------------------------------------------------------------
@@ -423,8 +426,10 @@ class _Spec:
             out[n] = v[0] if s == 1 else v
         return out
 
-    def law(self, theta) -> LinearContactLaw:
-        vals = dict(self.fixed)
+    def law(self, theta, fixed: Mapping | None = None) -> LinearContactLaw:
+        """The law at log-parameters ``theta``; ``fixed`` (default: the spec's) holds the
+        values of the constants not calibrated (an argument, so that they are data)."""
+        vals = dict(self.fixed if fixed is None else fixed)
         vals.update(self.values(theta))
         return _law_from(vals, self.d)
 
@@ -781,7 +786,7 @@ class CalibrationResult:
         energy_fraction: per case ``{constant: share of the strain energy}``.
         loss_history: (steps,) objective ``1/2 sum e^2`` (+ prior) per step; phases:
             ``[(phase name, first step)]``.
-        converged: the LM refinement met its tolerance; iterations; message.
+        converged: the refinement met its tolerance; iterations (LM plus Newton); message.
         cases: the case names; routes: the routes used.
         seconds: wall time.
     """
@@ -873,7 +878,9 @@ class CalibrationResult:
             lines.append(f"  {n}: {why}")
         if len(items) > 10:
             lines.append(f"  ... and {len(items) - 10} more flagged")
-        lines.append(f"{self.message} ({self.iterations} LM iterations, {self.seconds:.2f} s)")
+        lines.append(
+            f"{self.message} ({self.iterations} refinement iterations, {self.seconds:.2f} s)"
+        )
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
@@ -971,6 +978,7 @@ class _Evaluator:
         self.small = n_params <= 256
         self.data = None
         self.lbfgs = None
+        self._hess = None
         self._cache: tuple | None = None
 
     def set_data(self, data: dict) -> None:
@@ -990,6 +998,13 @@ class _Evaluator:
         if self.small:
             return self.full(theta)[0]
         return np.asarray(self._res(jnp.asarray(theta), self.data))
+
+    def hessian(self, theta) -> np.ndarray:
+        """The exact Hessian of the objective (compiled on first use)."""
+        if self._hess is None:
+            obj = lambda th, data: 0.5 * jnp.sum(self._evaluate(th, data)[0] ** 2)
+            self._hess = jax.jit(jax.hessian(obj))
+        return np.asarray(self._hess(jnp.asarray(theta), self.data))
 
     def value_and_grad(self, theta):
         if self.small:
@@ -1022,7 +1037,7 @@ def _jitted_update(opt, key):
     return update
 
 
-def _optax_phase(optimizer, ev: _Evaluator, theta, steps, printer, history, phase):
+def _optax_phase(optimizer, ev: _Evaluator, theta, steps, printer, history, phase, patience=0):
     if steps <= 0:
         return np.asarray(theta)
     theta = jnp.asarray(theta)
@@ -1052,26 +1067,62 @@ def _optax_phase(optimizer, ev: _Evaluator, theta, steps, printer, history, phas
             return new, state, value
 
     state = opt.init(theta)
-    best, best_val = theta, np.inf
+    best, best_val, last_gain = theta, np.inf, 0
     for it in range(1, steps + 1):
         new, state, value = step(theta, state)
         value = float(value)
         history.append(value)
         if value < best_val and np.isfinite(value):
+            if value < best_val * (1.0 - 1e-6):
+                last_gain = it
             best, best_val = theta, value
         printer(phase, it, steps, value, theta)
         if not np.all(np.isfinite(np.asarray(new))):
             break
+        if patience and it - last_gain >= patience:
+            printer(phase, it, steps, value, theta, force=True)
+            break  # no progress for `patience` steps: leave the rest to the refinement
         theta = new
     return np.asarray(best)  # the best evaluated point (the last update is not evaluated)
 
 
-def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, history):
+def _newton(ev: _Evaluator, theta, *, xtol, printer, history, max_iter: int = 30):
+    """Damped Newton iterations on the exact Hessian with a backtracking line search."""
+    theta = np.asarray(theta, dtype=np.float64)
+    cost, g = ev.value_and_grad(theta)
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        H = ev.hessian(theta)
+        w, V = np.linalg.eigh(0.5 * (H + H.T))
+        w = np.maximum(w, 1e-12 * max(float(np.abs(w).max()), 1e-300))  # stay a descent step
+        step = -(V / w) @ (V.T @ g)
+        t, accepted = 1.0, False
+        while t > 1e-6:
+            new = theta + t * step
+            cn = 0.5 * float(np.sum(ev.residual(new) ** 2))
+            if np.isfinite(cn) and cn <= cost:
+                accepted = True
+                break
+            t *= 0.5
+        if not accepted:
+            return theta, True, it, "Newton: converged (no step decreases the objective)"
+        theta = new
+        cost, g = ev.value_and_grad(theta)
+        history.append(cost)
+        printer("newton", it, max_iter, cost, theta)
+        if np.linalg.norm(t * step) <= xtol * (1.0 + np.linalg.norm(theta)):
+            printer("newton", it, max_iter, cost, theta, force=True)
+            return theta, True, it, "Newton: converged (step below xtol)"
+    return theta, False, it, "Newton: iteration limit reached"
+
+
+def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, history, ftol=1e-14):
     """Levenberg-Marquardt (Marquardt's diagonal scaling) on the residual vector."""
     theta = np.asarray(theta, dtype=np.float64)
     r, J, _ = ev.full(theta)
     cost = 0.5 * float(r @ r)
     lam = 1e-3
+    stalled = 0
     converged, it, message = False, 0, "LM: iteration limit reached"
     for it in range(1, max_iter + 1):  # noqa: B007
         g = J.T @ r
@@ -1095,6 +1146,7 @@ def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, hist
         if not accepted:
             converged, message = True, "LM: converged (no step decreases the objective)"
             break
+        dcost = cost - cn
         theta, r, cost = new, rn, cn
         lam = max(lam / 10, 1e-15)
         history.append(cost)
@@ -1104,6 +1156,10 @@ def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, hist
             break
         if cost == 0.0 or np.max(np.abs(g)) == 0.0:
             converged, message = True, "LM: converged (objective or gradient exactly zero)"
+            break
+        stalled = stalled + 1 if dcost <= ftol * cost else 0
+        if stalled >= 3:
+            converged, message = True, "LM: converged (objective change below ftol, 3 times)"
             break
         r, J, _ = ev.full(theta)
     printer("lm", it, max_iter, cost, theta, force=True)
@@ -1138,8 +1194,9 @@ def calibrate(
     smoothness: float | Mapping[str, float] = 0.0,
     optimizer: str | optax.GradientTransformation = "adam",
     steps: int = 200,
+    patience: int = 25,
     refine: bool = True,
-    max_iter: int = 100,
+    max_iter: int = 60,
     xtol: float = 1e-12,
     solver: Literal["auto", "dense", "cg"] = "auto",
     fixed_particles: str | int | Sequence[int] = "centroid",
@@ -1170,8 +1227,12 @@ def calibrate(
         smoothness: weight ``lambda`` (or ``{name: lambda}``) of
             ``lambda / 2 sum_(c, c' share a particle) (log k_c - log k_c')^2``.
         optimizer: ``"adam"`` (lr 0.05 on log-constants), ``"lbfgs"`` or any optax
-            ``GradientTransformation``; ``steps`` its iterations (0 to skip).
-        refine: finish with Levenberg-Marquardt (``max_iter``, relative step ``xtol``).
+            ``GradientTransformation``; ``steps`` its iterations (0 to skip); it stops
+            early when the objective has not fallen by 1e-6 (relative) for ``patience``
+            steps (0: never).
+        refine: finish with Levenberg-Marquardt (``max_iter``, relative step ``xtol``), and,
+            if LM has not converged (large residuals: Gauss-Newton converges linearly), with
+            Newton's method on the exact Hessian (``jax.hessian`` of the objective).
         solver: route (b)'s linear solver (see :class:`DiscreteModel`).
         fixed_particles: the particles held fixed in route (b) (default: nearest the origin).
         restarts, seed: extra starts from seeded random perturbations (a factor up to 10)
@@ -1232,7 +1293,8 @@ def calibrate(
         return jnp.concatenate(parts) if parts else jnp.zeros(0)
 
     def evaluate(theta, data):
-        pred, table = problem.predict(spec.law, theta, slices, data)
+        law_fn = lambda th: spec.law(th, data["fixed"])
+        pred, table = problem.predict(law_fn, theta, slices, data)
         r = jnp.concatenate([problem.weighted(pred, data), extra(theta)])
         return r, (r, pred, table)
 
@@ -1244,7 +1306,7 @@ def calibrate(
         problem.key(),
         spec.names,
         spec.sizes,
-        tuple((k, _digest(v)) for k, v in sorted(spec.fixed.items())),
+        tuple((k, np.shape(v)) for k, v in sorted(spec.fixed.items())),
         tuple(sorted(prior.items())),
         tuple(sorted(smooth.items())),
         _digest(edges),
@@ -1255,7 +1317,7 @@ def calibrate(
         if len(_EVALUATORS) >= 16:
             _EVALUATORS.pop(next(iter(_EVALUATORS)))
         _EVALUATORS[key] = ev
-    ev.set_data(problem.data())
+    ev.set_data({**problem.data(), "fixed": dict(spec.fixed)})
 
     # initial values
     rbar = float(np.mean(np.asarray(packing.radii)))
@@ -1289,13 +1351,19 @@ def calibrate(
     for k, th in enumerate(starts):
         history: list[float] = []
         phases = [(str(optimizer) if isinstance(optimizer, str) else "optax", 0)]
-        th = _optax_phase(optimizer, ev, th, steps, printer, history, phases[0][0])
+        th = _optax_phase(optimizer, ev, th, steps, printer, history, phases[0][0], patience)
         conv, iters, msg = False, 0, "no refinement"
         if refine:
             phases.append(("lm", len(history)))
             th, conv, iters, msg = _levenberg_marquardt(
                 ev, th, max_iter=max_iter, xtol=xtol, printer=printer, history=history
             )
+            if not conv and spec.size <= 256:
+                # large residuals (model error): Gauss-Newton converges only linearly; finish
+                # with Newton's method on the exact Hessian, which converges quadratically
+                phases.append(("newton", len(history)))
+                th, conv, k, msg = _newton(ev, th, xtol=xtol, printer=printer, history=history)
+                iters += k
         r = ev.residual(th)
         val = 0.5 * float(r @ r)
         if best is None or val < best[0]:

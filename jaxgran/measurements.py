@@ -96,7 +96,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .conventions import rotation_dim, strain_labels, strain_size, stress_labels
+from .conventions import float64, rotation_dim, strain_labels, strain_size, stress_labels
 from .errors import LoadError, ParseError
 
 __all__ = [
@@ -135,6 +135,7 @@ def conjugate_from_paper_table(values, d: int) -> np.ndarray:
     return v * _table_factors(d)
 
 
+@float64
 def _stress_vector(stress, d: int, *, what: str = "stress") -> np.ndarray:
     """(n,) conjugate vector from StressMeasures, a conjugate array, or a dict (see module)."""
     n = strain_size(d)
@@ -152,6 +153,7 @@ def _stress_vector(stress, d: int, *, what: str = "stress") -> np.ndarray:
     return v
 
 
+@float64
 def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0):
     """(values (n,), std (n,) | None, weight (n,) | None) from a JSON stress mapping."""
     n = strain_size(d)
@@ -914,6 +916,7 @@ def _case_from_csv(name: str, g: dict, packing, d: int, path) -> Case:
 # --------------------------------------------------------------------------- public
 
 
+@float64
 def read_measurements(path: str | Path, *, packing=None) -> Measurements:
     """Read a measurement file (``.json`` or ``.csv``; see the module docstring).
 
