@@ -131,6 +131,27 @@ def test_connected_packing_has_exactly_the_rigid_body_zero_modes(p, zeros):
     assert ev[zeros] > 1e-6 * ev[-1]
 
 
+def test_nested_dissection_is_a_post_ordered_tree():
+    from jaxgran.discrete.ordering import nested_dissection, post_order_index
+
+    # post-order of a depth-2 tree (heap ids 0..6): 3, 4, 1, 5, 6, 2, 0
+    lev, lab = np.array([0, 1, 1, 2, 2, 2, 2]), np.array([0, 0, 1, 0, 1, 2, 3])
+    assert post_order_index(lev, lab, 2).tolist() == [6, 2, 5, 0, 1, 3, 4]
+    pos = np.random.default_rng(0).uniform(0, 12, (300, 2))
+    p = Packing.from_arrays(pos, 0.5, gap_tolerance=0.2)
+    order, node, depth = nested_dissection(pos, np.asarray(p.contacts), 4, return_tree=True)
+    assert np.array_equal(np.sort(order), np.arange(300))
+    nodes = node[order]
+    runs = nodes[np.r_[True, np.diff(nodes) != 0]]
+    assert len(runs) == len(np.unique(nodes))  # each node's particles are contiguous
+    # contacts join a node only to itself, an ancestor or a descendant
+    a, b = node[np.asarray(p.contacts)].T
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    while np.any(hi > lo):
+        hi = np.where(hi > lo, (hi - 1) // 2, hi)
+    assert np.array_equal(hi, lo)
+
+
 def test_law_of_wrong_length_is_rejected():
     p = hex_patch()
     with pytest.raises(ContactLawError, match=str(p.num_contacts)):

@@ -70,6 +70,8 @@ class StiffnessPattern:
         contacts: (M, 2) a copy of the packing's contacts (to check a pattern fits).
         particle_order: (N,) the particle of each block row (``arange(N)`` for the natural
             order).
+        tree: for a nested-dissection pattern, ``(node, depth)``: the dissection-tree node
+            (heap id) of each block row and the tree depth (for tree-based factorizations).
     """
 
     num_particles: int
@@ -81,6 +83,7 @@ class StiffnessPattern:
     diagonal_positions: np.ndarray
     contacts: np.ndarray
     particle_order: np.ndarray
+    tree: tuple[np.ndarray, int] | None = None
 
     @property
     def dof_order(self) -> np.ndarray:
@@ -118,6 +121,12 @@ class StiffnessPattern:
             and np.array_equal(np.asarray(packing.contacts), self.contacts)
         )
 
+    def block_edges(self) -> np.ndarray:
+        """(M, 2) the contacts in block-row numbering (the pattern's order)."""
+        new = np.empty(self.num_particles, dtype=np.int64)
+        new[self.particle_order] = np.arange(self.num_particles)
+        return new[self.contacts]
+
     def components(self) -> tuple[int, np.ndarray]:
         """Connected components of the contact graph: ``(count, labels (N,))``."""
         N, M = self.num_particles, self.num_contacts
@@ -126,7 +135,7 @@ class StiffnessPattern:
         return connected_components(graph, directed=False)
 
 
-def stiffness_pattern(packing: Packing, *, ordering=None) -> StiffnessPattern:
+def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) -> StiffnessPattern:
     """Compute the CSR structure of the packing's stiffness matrix (numpy only, O(M log M)).
 
     Args:
@@ -136,6 +145,7 @@ def stiffness_pattern(packing: Packing, *, ordering=None) -> StiffnessPattern:
             :func:`jaxgran.discrete.ordering.nested_dissection`), or an (N,) permutation of
             the particles. With an ordering, the matrix that :func:`assemble` returns is
             ``K[dof_order][:, dof_order]`` (see :attr:`StiffnessPattern.dof_order`).
+        leaf_size: particles in a leaf of the nested dissection.
 
     Block level first: block row ``I`` holds the diagonal block and one block for each
     neighbor of particle ``I``, in increasing column order. Scalar row ``I k + alpha`` then
@@ -146,12 +156,16 @@ def stiffness_pattern(packing: Packing, *, ordering=None) -> StiffnessPattern:
     N, M, d = packing.num_particles, packing.num_contacts, packing.dim
     k = dofs_per_particle(d)
     con = np.asarray(packing.contacts, dtype=np.int64).reshape(M, 2)
+    tree = None
     if ordering is None:
         porder = np.arange(N)
     elif isinstance(ordering, str):
         if ordering != "nested_dissection":
             raise ValueError(f"unknown ordering {ordering!r}: use None or 'nested_dissection'")
-        porder = nested_dissection(np.asarray(packing.positions), con)
+        porder, pnode, depth = nested_dissection(
+            np.asarray(packing.positions), con, leaf_size, return_tree=True
+        )
+        tree = (pnode[porder], int(depth))
     else:
         porder = np.asarray(ordering, dtype=np.int64)
         if porder.shape != (N,) or not np.array_equal(np.sort(porder), np.arange(N)):
@@ -215,6 +229,7 @@ def stiffness_pattern(packing: Packing, *, ordering=None) -> StiffnessPattern:
         diagonal_positions=diag_pos,
         contacts=con.copy(),
         particle_order=porder,
+        tree=tree,
     )
 
 

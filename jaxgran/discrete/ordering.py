@@ -12,12 +12,29 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["nested_dissection"]
+__all__ = ["nested_dissection", "post_order_index"]
+
+
+def post_order_index(level: np.ndarray, label: np.ndarray, depth: int) -> np.ndarray:
+    """Post-order position of the nodes ``(level, label)`` of a complete binary tree whose
+    leaves are at ``depth`` (label: index within the level, left to right).
+
+    A node's subtree at level ``t`` has ``s(t) = 2^(depth - t + 1) - 1`` nodes; every time
+    the path from the root turns right at level ``t`` the whole left subtree there comes
+    first, so ``post = sum_t bit_t s(t) + s(level) - 1``."""
+    level = np.asarray(level, dtype=np.int64)
+    label = np.asarray(label, dtype=np.int64)
+    post = (np.int64(1) << (depth - level + 1)) - 2
+    for t in range(1, int(level.max(initial=0)) + 1):
+        below = level >= t
+        bit = (label >> np.maximum(level - t, 0)) & 1
+        post = post + np.where(below, bit * ((np.int64(1) << (depth - t + 1)) - 1), 0)
+    return post
 
 
 def nested_dissection(
-    positions: np.ndarray, contacts: np.ndarray, leaf_size: int = 8
-) -> np.ndarray:
+    positions: np.ndarray, contacts: np.ndarray, leaf_size: int = 8, *, return_tree: bool = False
+):
     """A geometric nested-dissection order of the particles, (N,) int (a permutation).
 
     Each domain (all particles at first) is split at the median of its longer bounding-box
@@ -26,7 +43,11 @@ def nested_dissection(
     All domains of a level are split at once (vectorized; a loop over the ``log2(N /
     leaf_size)`` levels only). The order is the post-order of the dissection tree.
 
-    positions: (N, d); contacts: (M, 2) int.
+    positions: (N, d); contacts: (M, 2) int. With ``return_tree``, returns
+    ``(order, node, depth)``: ``node`` (N,) is the dissection-tree node of each particle in
+    heap numbering (root 0, children of ``h`` are ``2h + 1`` and ``2h + 2``; separators of
+    level ``l`` and leaves at level ``depth``). Contacts join a node only to itself, its
+    ancestors or its descendants, which is what a multifrontal factorization needs.
     """
     X = np.asarray(positions, dtype=np.float64)
     con = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
@@ -66,6 +87,7 @@ def nested_dissection(
         act = sep_depth < 0
         label[act] = 2 * label[act] + side[act]
     sep_depth[sep_depth < 0] = depth
-    size = (np.int64(1) << (depth - sep_depth + 1)) - 1  # size of the subtree of the node
-    post = label * size + size - 1  # post-order index of the node of each particle
-    return np.argsort(post, kind="stable")
+    order = np.argsort(post_order_index(sep_depth, label, depth), kind="stable")
+    if return_tree:
+        return order, (np.int64(1) << sep_depth) - 1 + label, depth
+    return order

@@ -149,13 +149,17 @@ class MatrixFreeOperator:
 
 
 class LUFactorization:
-    """A SuperLU factorization of an SPD matrix with diagonal pivots, ``A = L U``.
+    """A SuperLU factorization ``A = L U`` of a symmetric positive definite matrix, with
+    diagonal pivots (SuperLU's symmetric mode)."""
 
-    ``pivots()`` gives U's diagonal in the order of A's columns: for a symmetric positive
-    definite matrix these are positive, and one that is tiny relative to the diagonal of
-    A marks a (near) mechanism at that column."""
-
-    def __init__(self, A: sp.spmatrix, *, permc_spec: str, relax: int, panel_size: int):
+    def __init__(
+        self,
+        A: sp.spmatrix,
+        *,
+        permc_spec: str,
+        relax: int,
+        panel_size: int,
+    ):
         self.A = sp.csc_matrix(A)
         self.permc_spec = permc_spec
         self.lu = spla.splu(
@@ -171,14 +175,8 @@ class LUFactorization:
     def nnz(self) -> int:
         return int(self.lu.nnz)
 
-    def pivots(self) -> np.ndarray:
-        """(n,) U's diagonal entry for each column of A."""
-        u = self.lu.U.diagonal()
-        out = np.empty_like(u)
-        out[self.lu.perm_c] = u
-        return out
-
     def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve ``A x = b``, b (n,) or (n, m)."""
         return self.lu.solve(b)
 
 
@@ -212,7 +210,12 @@ class DirectSolver:
         spec = self.permc_spec
         if spec == "auto":
             spec = "NATURAL" if preordered else "MMD_AT_PLUS_A"
-        return LUFactorization(A, permc_spec=spec, relax=self.relax, panel_size=self.panel_size)
+        return LUFactorization(
+            A,
+            permc_spec=spec,
+            relax=self.relax,
+            panel_size=self.panel_size,
+        )
 
     def solve_factored(
         self,
