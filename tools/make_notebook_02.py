@@ -129,8 +129,9 @@ cells = [
         "print('smallest eigenvector (kn, ks, G):', np.round(res_I.smallest_eigenvector, 3))"
     ),
     md(
-        "The objective along G, with kn and ks re-fitted at each G, is nearly flat for case I and "
-        "sharp once case II (the polar stress M_xz, which rotates the particles) is added:"
+        "The same with 1% noise on the strains: the objective (chi2) along G, with kn and ks "
+        "re-fitted at each G. A rise of 4 above the minimum marks the 2-sigma interval: wide for "
+        "case I, narrow once case II (the polar stress M_xz, which rotates the particles) is added."
     ),
     code(
         "G_values = np.geomspace(10.0, 1000.0, 15)\n"
@@ -144,10 +145,15 @@ cells = [
         "    ax.semilogx(G_values, np.asarray(chi2) - min(chi2), marker='o', ms=3, label=lab)\n"
         "ax.axvline(100.0, color='k', lw=0.8, ls=':')\n"
         "ax.set_xlabel('G (lb-in/rad)')\n"
+        "ax.axhline(4.0, color='0.5', lw=0.8, ls='--')\n"
         "ax.set_ylabel('chi2 - min (1% noise)')\n"
-        "ax.set_ylim(0, 50)\n"
+        "ax.set_ylim(0, 30)\n"
         "ax.legend()\n"
-        "plt.show()"
+        "plt.show()\n"
+        "for lab, data in (('case I', noisy_own[:1]), ('cases I + II', noisy_own)):\n"
+        "    res = calibrate(packing, data, steps=0)\n"
+        "    se = {k: f'{res.relative_standard_error(k):.1%}' for k in ('kn', 'ks', 'G')}\n"
+        "    print(f'{lab}: relative standard errors {se}')"
     ),
     md(
         "With the *discrete* strains of case I alone the best-fitting G even runs off to zero: the "
