@@ -500,8 +500,9 @@ def _block_order(packing: PeriodicPacking, keep: np.ndarray, k: int) -> np.ndarr
 
     SuperLU's minimum degree (``MMD_AT_PLUS_A``) is run on the particle contact graph (N x N,
     a diagonally dominant stand-in with the graph's pattern) and expanded to each particle's
-    dofs: less fill and a faster factorization than ordering the scalar matrix (e.g. 14.3 M
-    instead of 16.1 M factor entries, 1.3 s instead of 2.0 s, for 2e4 disks in 2D)."""
+    dofs: less fill and a faster factorization than ordering the scalar matrix (2D, free
+    rotations: 14.3 M instead of 16.1 M factor entries and 1.3 s instead of 2.0 s for 2e4
+    disks; 87 M instead of 91 M and 10 s instead of 13 s for 1e5 disks, ordering included)."""
     n = packing.num_particles
     con = np.asarray(packing.contacts)
     con = con[con[:, 0] != con[:, 1]]

@@ -1,0 +1,146 @@
+"""Exact homogenized stiffness of a 1e5-disk periodic packing: assembly and solve timed apart.
+
+Geometry: a jittered periodic hexagonal lattice (``jaxgran.periodic.jittered_hexagonal``),
+224 x 224 rectangular units of two disks of radius 0.5 (100 352 disks), each center moved
+by up to 0.02 diameters, contacts for gaps up to 0.04 diameters (the six lattice neighbours:
+301 056 contacts, about 3 a particle). It is a stand-in with the size and sparsity of a dense
+random packing, not a jammed one. Law: kn = 1, ks = 0.3, G = 0.1.
+
+For ``rotations="free"`` (3 unknowns a disk) and ``"held"`` (2 a disk), the first call (JIT
+compilation of the per-contact Hessian blocks included) is reported apart from the median
+of the repeats:
+
+* ``assembly``: the vmapped per-contact autodiff Hessian blocks, the sparse K and dense Xi
+  (``d^2`` columns) scatter, and the reduction (dropped dofs, pinned translation);
+* ``order``: a fill-reducing order of the particle blocks (minimum degree on the contact
+  graph, expanded to the dofs);
+* ``factor`` and ``solve``: SuperLU (symmetric mode, that order) and its solve for the
+  d^2 = 4 right-hand sides.
+
+Usage::
+
+    python benchmarks/homogenize.py                   # 224 x 224 units (100 352 disks)
+    python benchmarks/homogenize.py --units 50 --repeats 2
+
+Writes ``benchmarks/results/homogenize.json`` and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import scipy
+
+from jaxgran.homogenize import effective_stiffness, moduli
+from jaxgran.law import LinearContactLaw
+from jaxgran.periodic import jittered_hexagonal
+
+RESULTS = Path(__file__).resolve().parent / "results" / "homogenize.json"
+
+
+def run(units: int, repeats: int) -> dict:
+    t0 = time.perf_counter()
+    packing = jittered_hexagonal(units, units, jitter=0.02, gap_tolerance=0.04, seed=0)
+    geometry_s = time.perf_counter() - t0
+    law = LinearContactLaw(1.0, 0.3, 0.1)
+    out = {
+        "particles": packing.num_particles,
+        "contacts": packing.num_contacts,
+        "geometry_s": geometry_s,
+        "cases": {},
+    }
+    for rotations in ("free", "held"):
+        runs = []
+        for _ in range(repeats + 1):
+            t = time.perf_counter()
+            e = effective_stiffness(packing, law, rotations=rotations)
+            total = time.perf_counter() - t
+            s = e.stats
+            runs.append(
+                {
+                    "assembly_s": s["assembly_s"] + s["reduce_s"],
+                    "order_s": s["order_s"],
+                    "factor_s": s["factor_s"],
+                    "solve_s": s["solve_s"],
+                    "total_s": total,
+                }
+            )
+        first, rest = runs[0], runs[1:]
+        m, ma = e.moduli(), moduli(e.affine)
+        out["cases"][rotations] = {
+            "ndof": s["ndof"],
+            "nnz_K": s["nnz"],
+            "nnz_LU": s["nnz_lu"],
+            "residual": s["residual"],
+            "first_call": first,
+            "median": {k: statistics.median(r[k] for r in rest) for k in first},
+            "repeats": len(rest),
+            "bulk": m.bulk,
+            "shear": m.shear,
+            "bulk_affine": ma.bulk,
+            "shear_affine": ma.shear,
+        }
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--units", type=int, default=224, help="rectangular units a side (2 disks each)"
+    )
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats after the first call")
+    ap.add_argument("--out", default=str(RESULTS), help="JSON output path")
+    args = ap.parse_args(argv)
+    load_before = os.getloadavg()
+    res = run(args.units, args.repeats)
+    res["platform"] = {
+        "load_average_1min_before_after": [load_before[0], os.getloadavg()[0]],
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "scipy": scipy.__version__,
+        "numpy": np.__version__,
+        "cpus": os.cpu_count(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or platform.machine(),
+    }
+    path = Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(res, indent=2))
+    print(
+        f"periodic jittered hexagonal packing: {res['particles']} disks, {res['contacts']} "
+        f"contacts (geometry and contact detection {res['geometry_s']:.2f} s)"
+    )
+    cols = ("assembly", "order", "factor", "solve", "total")
+    hdr = f"{'rotations':10s}{'unknowns':>10s}{'':>7s}" + "".join(f"{c:>10s}" for c in cols)
+    print(hdr)
+    for rot, c in res["cases"].items():
+        for tag in ("first_call", "median"):
+            r = c[tag]
+            lab = "first" if tag == "first_call" else f"med{c['repeats']}"
+            print(
+                f"{rot:10s}{c['ndof']:>10d}{lab:>7s}"
+                + "".join(f"{r[c + '_s']:>9.2f}s" for c in cols)
+            )
+        print(
+            f"{'':10s}K nnz {c['nnz_K']:,}, LU nnz {c['nnz_LU']:,}, residual {c['residual']:.1e}, "
+            f"bulk {c['bulk']:.5f}, shear {c['shear']:.5f}"
+        )
+    print(
+        "load average (1 min) before/after: "
+        + "/".join(f"{v:.1f}" for v in res["platform"]["load_average_1min_before_after"])
+        + f" on {res['platform']['cpus']} CPUs"
+    )
+    print(f"written {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
