@@ -72,6 +72,33 @@ def cmd_info(args) -> int:
     return 0
 
 
+def cmd_homogenize(args) -> int:
+    import json
+
+    from .homogenize import format_report, homogenize_report
+    from .io.atomic import atomic_write
+    from .law import LinearContactLaw
+    from .periodic import PeriodicPacking, random_jammed
+
+    if args.packing == "random":
+        packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
+    else:
+        packing = PeriodicPacking.load_npz(args.packing)
+    law = LinearContactLaw(args.kn, args.ks, args.G)
+    report = homogenize_report(
+        packing,
+        law,
+        rotations=args.rotations,
+        mean_rotation=args.mean_rotation,
+        polynomial=args.polynomial,
+    )
+    print(format_report(report))
+    if args.json:
+        atomic_write(args.json, json.dumps(report, indent=2), overwrite=args.overwrite)
+        print(f"report in {Path(args.json).resolve()}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .paper import EXAMPLE
 
@@ -97,6 +124,26 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--plots", metavar="FOLDER", help="save Figure 2/3 style plots there")
     i.add_argument("--overwrite", action="store_true")
     i.set_defaults(func=cmd_info)
+
+    h = sub.add_parser(
+        "homogenize", help="exact homogenized stiffness of a periodic packing, with moduli"
+    )
+    h.add_argument(
+        "packing",
+        help="a periodic packing .npz (PeriodicPacking.save_npz), or 'random' for a jammed one",
+    )
+    h.add_argument("--particles", type=int, default=400, help="with 'random': particles")
+    h.add_argument("--dim", type=int, default=2, choices=(2, 3), help="with 'random'")
+    h.add_argument("--seed", type=int, default=0, help="with 'random'")
+    h.add_argument("--kn", type=float, default=1.0)
+    h.add_argument("--ks", type=float, default=0.5)
+    h.add_argument("--G", type=float, default=0.1)
+    h.add_argument("--rotations", choices=("free", "held"), default="free")
+    h.add_argument("--mean-rotation", action="store_true", help="mean rotation as a macro variable")
+    h.add_argument("--polynomial", action="store_true", help="also the polynomial-field estimate")
+    h.add_argument("--json", metavar="FILE", help="write the report as JSON")
+    h.add_argument("--overwrite", action="store_true")
+    h.set_defaults(func=cmd_homogenize)
     return p
 
 

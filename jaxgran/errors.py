@@ -86,3 +86,7 @@ class MissingDependencyError(JaxgranError, ImportError):
 class FitError(JaxgranError, ValueError):
     """The particle motions cannot be fitted: wrong shapes, NaN, too few particles, or
     particles whose positions do not determine the monomials (e.g. all on a line)."""
+
+
+class OptionError(JaxgranError, ValueError):
+    """An option of a function has a value it does not accept (the message lists those it does)."""

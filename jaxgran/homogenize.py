@@ -80,7 +80,7 @@ import scipy.sparse.linalg as spla
 
 from .conventions import float64, levi_civita, levi_civita_2d, rotation_dim
 from .energy import contact_energy
-from .errors import ContactLawError, SingularSystemError
+from .errors import OptionError, SingularSystemError
 from .kinematics import pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
 from .periodic import PeriodicPacking
@@ -586,9 +586,9 @@ def _to_C(H_E: np.ndarray, d: int, V: float) -> np.ndarray:
 
 def _check_options(rotations: str, mean_rotation: bool) -> bool:
     if rotations not in ("free", "held"):
-        raise ContactLawError(f"rotations must be 'free' or 'held', got {rotations!r}")
+        raise OptionError(f"rotations must be 'free' or 'held', got {rotations!r}")
     if mean_rotation and rotations == "held":
-        raise ContactLawError(
+        raise OptionError(
             "mean_rotation=True needs rotations='free' (with held rotations the mean rotation is 0)"
         )
     return rotations == "free"
@@ -627,7 +627,7 @@ def effective_stiffness(
     if method == "dense":
         return _effective_dense(packing, law, free, mean_rotation)
     if method != "sparse":
-        raise ContactLawError(f"method must be 'sparse' or 'dense', got {method!r}")
+        raise OptionError(f"method must be 'sparse' or 'dense', got {method!r}")
     d = packing.dim
     r = rotation_dim(d)
     V = float(packing.volume)

@@ -492,10 +492,17 @@ class PeriodicPacking:
 
     # ------------------------------------------------------------------ files
 
-    def save_npz(self, path) -> None:
-        """Write every field to a NumPy ``.npz`` file (read back with :meth:`load_npz`)."""
+    def save_npz(self, path, *, overwrite: bool = False) -> None:
+        """Write every field to a NumPy ``.npz`` file (read back with :meth:`load_npz`),
+        atomically; an existing file is replaced only with ``overwrite=True``."""
+        from .io.atomic import atomic_open
+
+        with atomic_open(path, "wb", overwrite=overwrite) as fh:
+            self._savez(fh)
+
+    def _savez(self, fh) -> None:
         np.savez(
-            path,
+            fh,
             kind=np.array("periodic"),
             positions=np.asarray(self.positions),
             radii=np.asarray(self.radii),

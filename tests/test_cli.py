@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from jaxgran.cli import main
 from jaxgran.io import save_packing
 from jaxgran.packings import hexagonal_disks
@@ -31,3 +33,36 @@ def test_bad_file_is_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.csv" in err and "line 3" in err
     assert "Traceback" not in err
+
+
+def test_homogenize_command(tmp_path, capsys):
+    from jaxgran.periodic import hexagonal_lattice
+
+    path = tmp_path / "hex.npz"
+    hexagonal_lattice(4, 2).save_npz(path)
+    rc = main(
+        [
+            "homogenize",
+            str(path),
+            "--kn",
+            "1",
+            "--ks",
+            "0",
+            "--G",
+            "0",
+            "--rotations",
+            "held",
+            "--json",
+            str(tmp_path / "h.json"),
+        ]
+    )
+    assert rc == 0
+    rep = json.loads((tmp_path / "h.json").read_text())
+    # central springs on a hexagonal lattice: Poisson ratio 1/3, exact = uniform strain
+    assert rep["moduli"]["exact"]["poisson"] == pytest.approx(1 / 3, abs=1e-10)
+    assert rep["moduli"]["exact"]["bulk"] == pytest.approx(
+        rep["moduli"]["uniform_strain"]["bulk"], rel=1e-10
+    )
+    assert "poisson" in capsys.readouterr().out
+    # the report is not overwritten without --overwrite
+    assert main(["homogenize", str(path), "--json", str(tmp_path / "h.json")]) == 2

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgran.errors import ContactLawError, SingularSystemError
+from jaxgran.errors import ContactLawError, OptionError, SingularSystemError
 from jaxgran.homogenize import (
     cell_as_packing,
     cell_constitutive_matrix,
@@ -315,7 +315,8 @@ def test_prestressed_soft_spheres_match_the_pair_potential_hessian(dim, jammed, 
 @pytest.mark.slow  # importing jax_md (and flax) alone takes ~10 s
 @pytest.mark.parametrize("dim", [2, 3])
 def test_prestressed_soft_spheres_match_jax_md(dim, jammed, jammed3d):
-    jax_md = pytest.importorskip("jax_md")
+    # optional: pip install ".[validation]"; the dense pair-potential check above always runs
+    jax_md = pytest.importorskip("jax_md", reason="jax-md not installed (extra 'validation')")
     from jax_md import elasticity, energy, space
 
     res = jammed if dim == 2 else jammed3d
@@ -391,7 +392,8 @@ def test_compare_and_polynomial_estimate(jammed):
 
 
 def test_cell_matrix_equals_the_continuum_module(jammed):
-    continuum = pytest.importorskip("jaxgran.continuum")
+    from jaxgran import continuum
+
     p = jammed.packing
     rng = np.random.default_rng(4)
     law = LinearContactLaw(rng.uniform(0.5, 1.5, p.num_contacts), 0.3, 0.07)
@@ -462,9 +464,9 @@ def test_two_interpenetrating_clusters_are_pinned_apart():
 def test_errors():
     lat = hexagonal_lattice(2, 2)
     law = LinearContactLaw(1.0, 0.2, 0.1)
-    with pytest.raises(ContactLawError, match="mean_rotation"):
+    with pytest.raises(OptionError, match="mean_rotation"):
         effective_stiffness(lat, law, rotations="held", mean_rotation=True)
-    with pytest.raises(ContactLawError, match="rotations"):
+    with pytest.raises(OptionError, match="rotations"):
         effective_stiffness(lat, law, rotations="fixed")
     with pytest.raises(ContactLawError, match="per-contact"):
         effective_stiffness(lat, LinearContactLaw(np.ones(5), 0.1, 0.1))
