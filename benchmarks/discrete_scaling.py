@@ -42,6 +42,7 @@ from jaxgran.discrete import (
     solve_discrete,
     stiffness_pattern,
 )
+from jaxgran.discrete import solve as _solve_module
 from jaxgran.law import LinearContactLaw
 from jaxgran.packing import Packing, detect_contacts
 
@@ -162,7 +163,10 @@ def bench_size(
     blk_first, blk_med, _ = timed(lambda: contact_blocks(p, law), repeats)
     row["blocks_s"] = blk_med
 
-    run = lambda: solve_discrete(p, law, forces=f, moments=m)
+    def run():  # the full cost: no pattern cached from the previous call
+        _solve_module._LAST_PATTERN.clear()
+        return solve_discrete(p, law, forces=f, moments=m)
+
     sol_first, sol_med, sol = timed(run, repeats)
     row["solve_discrete_first_s"], row["solve_discrete_s"] = sol_first, sol_med
     row["solve_discrete_cpu_s"] = CPU_TIMES[id(run)]

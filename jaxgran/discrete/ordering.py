@@ -4,8 +4,10 @@ The stiffness matrix of a packing has the sparsity of its contact graph (one ``k
 a particle and a contact, ``k = d + r``). The particles have positions, so a geometric
 nested dissection orders them well at the particle (block) level, which is both cheaper to
 compute than a minimum-degree ordering of the scalar matrix and gives less fill: for a 2D
-packing of 1e5 disks SuperLU's ``MMD_AT_PLUS_A`` on the scalar matrix fills about 25 % more
-and takes several times longer to factor (see ``benchmarks/discrete_scaling.py``).
+packing of 1e5 disks (coordination 6) SuperLU's ``MMD_AT_PLUS_A`` on the scalar matrix
+fills 33 % more (nnz(L+U) 1.00e8 against 7.50e7) and takes 3.5 times longer to factor
+(15.1 s against 4.3 s); ``COLAMD`` 2.3 times the fill and 6.7 times the time
+(``benchmarks/results/discrete_scaling_z6_orderings.json``).
 """
 
 from __future__ import annotations
