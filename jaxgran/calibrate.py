@@ -193,16 +193,39 @@ def constitutive_from_operator(B: jax.Array, S: jax.Array, volume) -> jax.Array:
 class ConstitutiveModel:
     """``law -> [C]`` for one packing, with the strain operator computed once.
 
-    ``model(law)`` is pure JAX (jit/vmap/grad over the law's constants, scalars or (M,))."""
+    ``model(law)`` is pure JAX (jit/vmap/grad over the law's constants, scalars or (M,)).
 
-    def __init__(self, packing: Packing):
+    [C] is linear in the entries of the spring matrices ``S^c``:
+    ``[C] = (1/V) sum_c sum_ab S^c_ab B^c_a (x) B^c_b``. When the outer products ``B^c_a (x)
+    B^c_b`` (only the (a, b) where ``S`` can be nonzero: the K and G blocks) fit in
+    ``basis_entries`` numbers they are computed once, and each law costs one matrix-vector
+    product — under ``vmap`` over many laws one matrix-matrix product. Otherwise (large or
+    3D packings) each law is the contraction ``sum_c B^T S B``. Both are exact.
+    """
+
+    def __init__(self, packing: Packing, *, basis_entries: float = 2.5e7):
         self.packing = packing
         self.B = jax.jit(strain_operator)(packing)
         self.normals = packing.normals
         self.volume = packing.volume
+        M, k, n = self.B.shape
+        d = packing.dim
+        pairs = [(a, b) for a in range(k) for b in range(k) if (a < d) == (b < d)]
+        self.pair_a = np.asarray([a for a, _ in pairs])
+        self.pair_b = np.asarray([b for _, b in pairs])
+        self.Q = None
+        if M * len(pairs) * n * n <= basis_entries:
+            a, b = self.pair_a, self.pair_b
+            Q = jax.jit(lambda B: jnp.einsum("cpi,cpj->cpij", B[:, a, :], B[:, b, :]))(self.B)
+            self.Q = Q.reshape(M * len(pairs), n * n)
 
     def __call__(self, law: LinearContactLaw) -> jax.Array:
-        return constitutive_from_operator(self.B, spring_matrices(law, self.normals), self.volume)
+        S = spring_matrices(law, self.normals)
+        if self.Q is None:
+            return constitutive_from_operator(self.B, S, self.volume)
+        n = self.B.shape[2]
+        s = S[:, self.pair_a, self.pair_b].reshape(-1)
+        return (s @ self.Q).reshape(n, n) / self.volume
 
 
 def reference_particle(packing: Packing) -> int:
@@ -313,15 +336,23 @@ class DiscreteModel:
         g = jnp.einsum("cai,ca->ci", self.D, f)
         return jnp.zeros(self.n_free + 1, x_free.dtype).at[idx].add(g)[: self.n_free]
 
-    def solve(self, law: LinearContactLaw, F_free: jax.Array) -> jax.Array:
+    def factor(self, law: LinearContactLaw):
+        """The Cholesky factor of the reduced stiffness (``solver="dense"``; else ``None``),
+        outside differentiation (derivatives come from the implicit function theorem)."""
+        if self.solver != "dense":
+            return None
+        return jax.scipy.linalg.cho_factor(jax.lax.stop_gradient(self.stiffness(law)))
+
+    def solve(self, law: LinearContactLaw, F_free: jax.Array, factor=None) -> jax.Array:
         """Free dofs (n_free,) of ``K_ff q = F_free``, implicitly differentiable in ``law``
-        and ``F_free`` (``jax.lax.custom_linear_solve``, symmetric)."""
+        and ``F_free`` (``jax.lax.custom_linear_solve``, symmetric: the tangent and adjoint
+        solves reuse the factor, and ``dK q`` is a matrix-free product). Pass ``factor``
+        (:meth:`factor`) to share one factorisation between several right-hand sides."""
         matvec = lambda x: self.matvec(law, x)
         if self.solver == "dense":
+            c = self.factor(law) if factor is None else factor
 
             def inner(_mv, b):
-                Kf = jax.lax.stop_gradient(self.stiffness(law))
-                c = jax.scipy.linalg.cho_factor(Kf)
                 return jax.scipy.linalg.cho_solve(c, b)
 
         else:
@@ -694,7 +725,8 @@ class _Problem:
             parts.append(sig.reshape(-1)[jnp.asarray(np.concatenate(self.c_idx))])
             states += [jnp.einsum("cai,ki->kca", self.cmodel.B, E)]
         if self.b_loads:
-            x = jax.vmap(lambda f: self.model.solve(law, f))(data["F"])
+            c = self.model.factor(law)  # one factorisation for every case and tangent
+            x = jax.vmap(lambda f: self.model.solve(law, f, c))(data["F"])
             q = self.model.to_full(x)
             parts.append(q.reshape(-1)[jnp.asarray(np.concatenate(self.b_idx))])
             xe = jnp.concatenate([x, jnp.zeros((x.shape[0], 1), x.dtype)], axis=1)
@@ -1067,14 +1099,14 @@ def _optax_phase(optimizer, ev: _Evaluator, theta, steps, printer, history, phas
             return new, state, value
 
     state = opt.init(theta)
-    best, best_val, last_gain = theta, np.inf, 0
+    best, best_val, last_gain, ref_val = theta, np.inf, 0, np.inf
     for it in range(1, steps + 1):
         new, state, value = step(theta, state)
         value = float(value)
         history.append(value)
         if value < best_val and np.isfinite(value):
-            if value < best_val * (1.0 - 1e-6):
-                last_gain = it
+            if value < ref_val * (1.0 - 0.01):
+                last_gain, ref_val = it, value
             best, best_val = theta, value
         printer(phase, it, steps, value, theta)
         if not np.all(np.isfinite(np.asarray(new))):
@@ -1194,7 +1226,7 @@ def calibrate(
     smoothness: float | Mapping[str, float] = 0.0,
     optimizer: str | optax.GradientTransformation = "adam",
     steps: int = 200,
-    patience: int = 25,
+    patience: int = 20,
     refine: bool = True,
     max_iter: int = 60,
     xtol: float = 1e-12,
@@ -1228,8 +1260,8 @@ def calibrate(
             ``lambda / 2 sum_(c, c' share a particle) (log k_c - log k_c')^2``.
         optimizer: ``"adam"`` (lr 0.05 on log-constants), ``"lbfgs"`` or any optax
             ``GradientTransformation``; ``steps`` its iterations (0 to skip); it stops
-            early when the objective has not fallen by 1e-6 (relative) for ``patience``
-            steps (0: never).
+            early when the objective has not fallen by 1% for ``patience`` steps (0: never):
+            its job is to reach the basin, the refinement's to converge.
         refine: finish with Levenberg-Marquardt (``max_iter``, relative step ``xtol``), and,
             if LM has not converged (large residuals: Gauss-Newton converges linearly), with
             Newton's method on the exact Hessian (``jax.hessian`` of the objective).
@@ -1660,7 +1692,8 @@ def _c_call(model: ConstitutiveModel, law):
 
 
 def _solve_many(model: DiscreteModel, law, F):
-    return jax.vmap(lambda f: model.solve(law, f))(F)
+    c = model.factor(law)
+    return jax.vmap(lambda f: model.solve(law, f, c))(F)
 
 
 _MODELS: dict = {}

@@ -208,6 +208,21 @@ def _as_batch(laws) -> tuple[LinearContactLaw, int]:
 
 # --------------------------------------------------------------------------- machinery
 
+_JITTED: dict = {}
+_FNS: dict = {}
+
+
+def _stable(model, kind: str, make: Callable) -> Callable:
+    """The same function object for the same (cached) model, so that jit caches hit."""
+    key = (id(model), kind)
+    hit = _FNS.get(key)
+    if hit is None or hit[0] is not model:
+        if len(_FNS) >= 64:
+            _FNS.pop(next(iter(_FNS)))
+        hit = _FNS[key] = (model, make())
+    return hit[1]
+
+
 LAST_RUN: dict = {}
 """What the last :func:`batched_map` did: ``devices`` (in the mesh, 1 if not sharded),
 ``sharded``, ``batch``, ``chunk``, ``chunks``, ``padded_to`` (last chunk's padded size),
@@ -262,16 +277,21 @@ def batched_map(
     devs = list(devices) if devices is not None else jax.devices()
     ndev = len(devs)
     use_shard = (shard == "auto" and ndev > 1) or shard is True
-    vf = jax.vmap(fn)
+    key = (fn, use_shard, tuple(devs) if use_shard else None)
     if use_shard:
         mesh = Mesh(np.asarray(devs), ("batch",))
         sh = NamedSharding(mesh, PartitionSpec("batch"))
-        jf = jax.jit(vf, in_shardings=(sh,), out_shardings=sh)
         step = ndev
     else:
         sh = None
-        jf = jax.jit(vf)
         step = 1
+    jf = _JITTED.get(key)
+    if jf is None:  # one jitted vmap per (function, devices): repeated sweeps reuse it
+        vf = jax.vmap(fn)
+        jf = jax.jit(vf, in_shardings=(sh,), out_shardings=sh) if use_shard else jax.jit(vf)
+        if len(_JITTED) >= 64:
+            _JITTED.pop(next(iter(_JITTED)))
+        _JITTED[key] = jf
     chunk = B if chunk_size is None else max(1, int(chunk_size))
     chunk = int(math.ceil(chunk / step) * step)
     outs = []
@@ -366,7 +386,8 @@ def sweep_constitutive(
     """[C] (B, n, n) for every law of ``laws`` (a :class:`LawGrid` or batched law)."""
     law, _ = _as_batch(laws)
     model = cached_model(_cmodel_type(), packing)
-    return batched_map(lambda lw: model(lw), law, shard=shard, chunk_size=chunk_size)
+    fn = _stable(model, "C", lambda: lambda lw: model(lw))
+    return batched_map(fn, law, shard=shard, chunk_size=chunk_size)
 
 
 def _cmodel_type():
@@ -384,11 +405,14 @@ def sweep_moduli(
     model = cached_model(_cmodel_type(), packing)
     d = packing.dim
 
-    def f(lw):
-        C = model(lw)
-        return {"C": C, **moduli_from_C(C, d)}
+    def make():
+        def f(lw):
+            C = model(lw)
+            return {"C": C, **moduli_from_C(C, d)}
 
-    return batched_map(f, law, shard=shard, chunk_size=chunk_size)
+        return f
+
+    return batched_map(_stable(model, "moduli", make), law, shard=shard, chunk_size=chunk_size)
 
 
 @float64
@@ -416,13 +440,21 @@ def sweep_discrete(
         raise LoadError(f"forces must be ({N}, {d}) and moments ({N}, {rotation_dim(d)})")
     fx = fixed if isinstance(fixed, str | int) else tuple(np.atleast_1d(fixed).tolist())
     model = cached_model(DiscreteModel, packing, fixed=fx, solver=solver)
-    b = jnp.asarray(model.free_loads(forces, moments))
+    b = np.asarray(model.free_loads(forces, moments))
 
-    def f(lw):
-        q = model.to_full(model.solve(lw, b)).reshape(N, -1)
-        return q[:, :d], q[:, d:]
+    def make():
+        def f(args):
+            lw, rhs = args
+            q = model.to_full(model.solve(lw, rhs)).reshape(N, -1)
+            return q[:, :d], q[:, d:]
 
-    return batched_map(f, law, shard=shard, chunk_size=chunk_size)
+        return f
+
+    B = _as_batch(laws)[1]
+    rhs = np.broadcast_to(b, (B, len(b)))
+    return batched_map(
+        _stable(model, "discrete", make), (law, rhs), shard=shard, chunk_size=chunk_size
+    )
 
 
 # --------------------------------------------------------------------------- packings
