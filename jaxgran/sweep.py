@@ -681,11 +681,18 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         )
         plot.save_figure(fig, out / "sweep.png", overwrite=True)
     if not args.quiet:
-        w = max(len(c) for c in cols)
-        show = table if len(table) <= 30 else np.concatenate([table[:15], table[-15:]])
-        print("".join(f"{c:>{max(w, 12)}s}" for c in cols))
-        for row in show:
-            print("".join(f"{v:>{max(w, 12)}.5g}" for v in row))
+        shown = [
+            c for c in ("kn", "ks_over_kn", "G", "bulk", "shear", "relaxed_bulk", "relaxed_shear")
+        ]
+        shown += ["poisson"] if "poisson" in cols else []
+        idx = [cols.index(c) for c in shown]
+        rows = table if len(table) <= 30 else np.concatenate([table[:15], table[-15:]])
+        print(
+            "".join(f"{c:>14s}" for c in shown)
+            + ("   (first and last 15 rows)" if len(table) > 30 else "")
+        )
+        for row in rows:
+            print("".join(f"{row[i]:>14.6g}" for i in idx))
         print(f"wrote {', '.join(str(f.resolve()) for f in files)}")
     return 0
 

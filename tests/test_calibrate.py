@@ -478,6 +478,17 @@ def test_json_stress_forms_and_csv(tmp_path, packing):
     assert meas.packing.num_particles == packing.num_particles
     assert np.allclose(meas.cases[0].stress, clean.stress)
     assert np.allclose(meas.cases[0].std, 1e-9)
+    rows = ["case,route,quantity,particle,component,value,std"]
+    rows += ["m,displacement:free,force,3,x,1.5,", "m,displacement:free,moment,4,z,0.25,"]
+    rows += ["m,displacement:free,u,7,x,1e-3,1e-5", "m,displacement:free,u,7,y,2e-3,1e-5"]
+    rows += ["m,displacement:free,u,2,y,-1e-3,1e-5"]
+    (tmp_path / "d.csv").write_text("\n".join(rows) + "\n")
+    c = read_measurements(tmp_path / "d.csv", packing=packing).cases[0]
+    assert isinstance(c, DisplacementCase) and c.frame == "free" and c.omega is None
+    assert c.forces[3].tolist() == [1.5, 0.0] and c.moments[4, 0] == 0.25
+    assert c.particles.tolist() == [2, 7]
+    assert np.isnan(c.u[0, 0]) and c.u[1].tolist() == [1e-3, 2e-3]
+    assert np.allclose(c.std_u[np.isfinite(c.u)], 1e-5)
     (tmp_path / "bad.csv").write_text(
         "case,route,quantity,particle,component,value,std\nI,strain,strain,,eps_qq,1,\n"
     )
