@@ -286,6 +286,25 @@ def test_case_I_alone_does_not_determine_G():
     assert noisy.relative_standard_error("G") > 20 * noisy.relative_standard_error("kn")
 
 
+def test_3d_recovers_all_six_constants():
+    from jaxgran.packings import random_spheres
+
+    p = random_spheres(30, 0.5, target_coordination=6.5, seed=0).packing
+    law = LinearContactLaw(700.0, 230.0, kt=150.0, Gn=10.0, Gs=35.0, Gt=50.0)
+    rng = np.random.default_rng(0)
+    N = p.num_particles
+    f = rng.standard_normal((N, 3))
+    loads = [(f - f.mean(0), 0.1 * rng.standard_normal((N, 3)))]
+    cases = synthetic_cases(
+        p, law, loads=loads, stresses=[rng.standard_normal(36) for _ in range(3)]
+    )
+    names = ("kn", "ks", "kt", "Gn", "Gs", "Gt")
+    res = calibrate(p, cases, params=names, steps=0)
+    truth = dict(kn=700.0, ks=230.0, kt=150.0, Gn=10.0, Gs=35.0, Gt=50.0)
+    assert max(abs(res.estimates[k] / v - 1) for k, v in truth.items()) < 1e-6
+    assert [sum(fr[k] for k in names) for fr in res.energy_fraction] == pytest.approx([1.0] * 4)
+
+
 # --------------------------------------------------------------------------- per contact, priors
 
 
