@@ -13,7 +13,10 @@ The forward models are jaxgran's own differentiable mechanics, one a route
   ``jax.lax.custom_linear_solve`` whose ``matvec`` is the matrix-free gradient of
   :func:`jaxgran.energy.strain_energy` (``K q = dW/dq``; ``W`` is quadratic) and whose inner
   ``solve`` is a dense Cholesky factorisation (``solver="dense"``, the default up to 4000 free
-  dofs) or Jacobi-preconditioned CG (``solver="cg"``). Derivatives come from the implicit
+  dofs: robust for the small and medium packings of calibration, one factor shared by every
+  load case, tangent and adjoint solve) or :func:`jaxgran.discrete.solve_linear`'s
+  Jacobi-preconditioned CG (``solver="cg"``, its own ``custom_linear_solve``, matrix-free
+  throughout, for large packings). Derivatives come from the implicit
   function theorem — ``dq = K^-1 (dF - dK q)``, one more solve with the same matrix, ``dK q``
   a matrix-free Hessian-vector product — never by unrolling the solver, and never forming a
   dense ``dK`` (so a Jacobian over one ``kn`` a contact stays cheap).
@@ -203,6 +206,7 @@ class ConstitutiveModel:
     3D packings) each law is the contraction ``sum_c B^T S B``. Both are exact.
     """
 
+    @float64
     def __init__(self, packing: Packing, *, basis_entries: float = 2.5e7):
         self.packing = packing
         self.B = jax.jit(strain_operator)(packing)
@@ -248,11 +252,12 @@ class DiscreteModel:
         packing: the packing.
         fixed: ``"centroid"`` or particle index / indices whose dofs are all held.
         solver: ``"dense"`` (Cholesky of the assembled reduced stiffness), ``"cg"``
-            (Jacobi-preconditioned conjugate gradients with Hessian-vector products) or
-            ``"auto"`` (dense up to 4000 free dofs).
+            (:func:`jaxgran.discrete.solve_linear`: Jacobi-preconditioned conjugate gradients
+            on the matrix-free product) or ``"auto"`` (dense up to 4000 free dofs).
         tol, maxiter: CG tolerance (relative residual) and iteration cap.
     """
 
+    @float64
     def __init__(
         self,
         packing: Packing,
@@ -355,20 +360,19 @@ class DiscreteModel:
             def inner(_mv, b):
                 return jax.scipy.linalg.cho_solve(c, b)
 
-        else:
+            return jax.lax.custom_linear_solve(matvec, F_free, inner, symmetric=True)
+        # CG: jaxgran.discrete.solve_linear (Jacobi-preconditioned CG inside its own
+        # custom_linear_solve: the same implicit differentiation, matrix-free throughout)
+        from .discrete import solve_linear
 
-            def inner(mv, b):
-                dinv = 1.0 / jax.lax.stop_gradient(self.diagonal(law))
-                x, _ = jax.scipy.sparse.linalg.cg(
-                    mv,
-                    b,
-                    tol=self.tol,
-                    maxiter=self.maxiter or 10 * self.n_free,
-                    M=lambda v: dinv * v,
-                )
-                return x
-
-        return jax.lax.custom_linear_solve(matvec, F_free, inner, symmetric=True)
+        dinv = 1.0 / jax.lax.stop_gradient(self.diagonal(law))
+        return solve_linear(
+            matvec,
+            F_free,
+            tol=self.tol,
+            maxiter=self.maxiter or 10 * self.n_free,
+            preconditioner=dinv,
+        )
 
     def free_loads(self, forces, moments) -> np.ndarray:
         """(n_free,) the load vector restricted to the free dofs (held dofs take reactions);
