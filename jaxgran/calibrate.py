@@ -6,12 +6,18 @@ The forward models are jaxgran's own differentiable mechanics, one a route
 * (a) :class:`~jaxgran.measurements.StrainCase` — measured strain measures under applied
   stress measures (Table 2-like data). The continuum method:
   ``{eps} = [C](law)^-1 {sigma}`` with ``[C] = (1/V) d2W/d{eps}2``, the Hessian of
-  :func:`jaxgran.energy.strain_energy_of_strain` (eqn 68).
+  :func:`jaxgran.energy.strain_energy_of_strain` (eqn 68), evaluated as
+  ``(1/V) sum_c B_c^T S_c B_c`` with ``B_c`` the autodiff Jacobian of
+  :func:`jaxgran.kinematics.contact_deformation_from_strain` and ``S_c = blockdiag(K_c, G_c)``
+  from :func:`jaxgran.law.stiffness_tensors` (:class:`ConstitutiveModel`; equal to the
+  Hessian and to :func:`jaxgran.continuum.constitutive_matrix` to round-off, tested).
 * (b) :class:`~jaxgran.measurements.DisplacementCase` — measured motions of all or some
   particles under known loads. The discrete method (eqns 7-10) with the particle nearest the
   packing's origin held fixed: ``K_ff(law) q_f = F_f``. The solve is a
-  ``jax.lax.custom_linear_solve`` whose ``matvec`` is the matrix-free gradient of
-  :func:`jaxgran.energy.strain_energy` (``K q = dW/dq``; ``W`` is quadratic) and whose inner
+  ``jax.lax.custom_linear_solve`` whose ``matvec`` is the matrix-free product
+  ``sum_c D_c^T S_c D_c q_c`` (``D_c`` the autodiff Jacobian of
+  :func:`jaxgran.kinematics.pair_deformation`), i.e. ``K q = dW/dq`` of the quadratic
+  :func:`jaxgran.energy.strain_energy` (tested against its ``jax.hessian``), and whose inner
   ``solve`` is a dense Cholesky factorisation (``solver="dense"``, the default up to 4000 free
   dofs: robust for the small and medium packings of calibration, one factor shared by every
   load case, tangent and adjoint solve) or :func:`jaxgran.discrete.solve_linear`'s
@@ -42,7 +48,8 @@ With ``J = de/dlog(p)`` the Jacobian of the weighted data residuals:
 
 * covariance ``Cov[log p] = (J^T J / s2 + P)^-1`` (Gauss-Newton; ``P`` the prior's and
   smoothness's curvature), ``s2 = 1`` when every datum has a std, else the residual variance
-  ``RSS / (n - n_params)`` (``n`` less the rigid modes projected out); ``Cov[p] =
+  ``RSS / dof`` with ``dof = n - tr((J^T J + P)^+ J^T J) - (rigid modes projected out)``
+  (the trace is the number of parameters without prior or smoothness); ``Cov[p] =
   diag(p) Cov[log p] diag(p)``; standard errors, relative standard errors and correlations;
 * ``fisher_condition_number``: the condition number of ``J^T J / s2 + P`` in log parameters
   (unit free);
@@ -501,8 +508,11 @@ def _make_spec(params, per_contact, fixed, d: int, M: int) -> _Spec:
     fixed_d: dict = {}
     if isinstance(fixed, LinearContactLaw):
         src = {"kn": fixed.kn, "ks": fixed.ks, "G": fixed.Gt}
-        if d == 3:
-            src.update(kt=fixed.kt, Gn=fixed.Gn, Gs=fixed.Gs, Gt=fixed.Gt)
+        if d == 3:  # a calibrated ks (G) ties kt (Gn, Gs, Gt) unless those are named
+            if "ks" not in params:
+                src["kt"] = fixed.kt
+            if "G" not in params:
+                src.update(Gn=fixed.Gn, Gs=fixed.Gs, Gt=fixed.Gt)
         fixed_d = {k: v for k, v in src.items() if k not in params}
     elif fixed:
         fixed_d = {k: v for k, v in dict(fixed).items() if k not in params}
