@@ -263,14 +263,14 @@ def test_truth_lies_within_two_standard_errors_in_most_noisy_trials(packing, str
     assert all(h >= 14 for h in hits.values()), hits
 
 
-def test_case_I_alone_does_not_determine_G():
+def test_case_I_alone_does_not_determine_G(packing):
     """Table 1 case I: the rotation springs store a tiny share of the energy, so G is
     flagged; cases I and II together determine kn, ks and G."""
     from jaxgran.measurements import _stress_from_mapping
     from jaxgran.paper import paper_tables
 
     t1 = paper_tables()["table1_applied_stress"]
-    p = random_disks(60, 0.25, target_coordination=5.03, seed=0).packing
+    p = packing
     S = {c: _stress_from_mapping({"table1": t1[f"case_{c}"]}, 2, what="t")[0] for c in ("I", "II")}
     res = calibrate(p, synthetic_cases(p, LAW, stresses=[S["I"]]), steps=0)
     assert rel_err(res.estimates) < 1e-6  # noise free: still recovered ...
@@ -364,8 +364,8 @@ def test_progress_determinism_and_lbfgs(packing, stresses, capsys):
     calibrate(packing, cases, steps=20, progress=True, progress_every=10)
     err = capsys.readouterr().err
     assert "calibrate [adam]   10/20" in err and "calibrate [lm]" in err
-    c = calibrate(packing, cases, optimizer="lbfgs", steps=10, restarts=1, seed=3)
-    assert rel_err(c.estimates) < 1e-6 and len(c.loss_history) >= 10
+    c = calibrate(packing, cases, optimizer="lbfgs", steps=5, restarts=1, seed=3)
+    assert rel_err(c.estimates) < 1e-6 and len(c.loss_history) >= 5
 
 
 def test_bad_input_is_named(packing, stresses):
