@@ -3,7 +3,7 @@
 Public names only; see README.md and :mod:`jaxgran.conventions` for the conventions.
 """
 
-from . import conventions, errors, packings
+from . import calibrate, conventions, errors, homogenize, io, packings, periodic, sweep
 from .continuum import (
     ConstitutiveTensors,
     ContinuumSolution,
@@ -36,6 +36,11 @@ __all__ = [
     "Loads",
     "SolveStats",
     "boundary_particles",
+    "calibrate",
+    "homogenize",
+    "io",
+    "periodic",
+    "sweep",
     "constitutive_matrix",
     "constitutive_tensors",
     "fit_polynomial_fields",

@@ -144,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--json", metavar="FILE", help="write the report as JSON")
     h.add_argument("--overwrite", action="store_true")
     h.set_defaults(func=cmd_homogenize)
+
+    from .calibrate import add_calibrate_command
+    from .sweep import add_sweep_command
+
+    add_calibrate_command(sub)
+    add_sweep_command(sub)
     return p
 
 

@@ -250,7 +250,9 @@ class Packing:
                 positions=put(pos),
                 radii=put(rad),
                 contacts=put(np.asarray(con, dtype=np.int64).reshape(-1, 2)),
-                contact_points=put(np.asarray(cp, dtype=np.float64).reshape(len(con), pos.shape[1])),
+                contact_points=put(
+                    np.asarray(cp, dtype=np.float64).reshape(len(con), pos.shape[1])
+                ),
                 volume=put(np.float64(vol)),
                 origin=put(np.asarray(cen, dtype=np.float64)),
                 contact_point_rule=rule,

@@ -1,5 +1,8 @@
 """Writes notebooks/01_chang_liao_1990.ipynb (without outputs). Run: python tools/make_notebook_01.py"""
 
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import nbformat as nbf
@@ -17,13 +20,14 @@ cells = [
         "aspect ratio; pairs with a small gap count as contacts so that z = 5.03."
     ),
     nbf.v4.new_code_cell(
-        "import numpy as np\n"
         "import matplotlib.pyplot as plt\n"
+        "import numpy as np\n"
+        "\n"
         "import jaxgran\n"
         "from jaxgran import plot\n"
+        "from jaxgran.loads import loads_for_stress, stress_from_table\n"
         "from jaxgran.packings import random_disks\n"
         "from jaxgran.paper import EXAMPLE, paper_tables\n"
-        "from jaxgran.loads import loads_for_stress, stress_from_table\n"
         "EXAMPLE"
     ),
     nbf.v4.new_markdown_cell("## The packing (Figures 2 and 3)"),
@@ -46,7 +50,7 @@ cells = [
         "law = jaxgran.LinearContactLaw(kn=1000.0, ks=100.0, G=100.0)\n"
         "t1 = paper_tables()['table1_applied_stress']\n"
         "# Table 1's rows are labelled (sigma_xx, sigma_yx, ..., M_xz, M_yz, T_xxx, ...)\n"
-        "targets = {c: stress_from_table(dict(zip(t1['rows'], t1[f'case_{c}'])), 2) for c in ('I', 'II')}\n"
+        "targets = {c: stress_from_table(dict(zip(t1['rows'], t1[f'case_{c}'], strict=True)), 2) for c in ('I', 'II')}\n"
         "loads = {c: loads_for_stress(packing, targets[c], moments=True) for c in ('I', 'II')}\n"
         "{c: len(l.particles) for c, l in loads.items()}"
     ),
@@ -69,7 +73,7 @@ cells = [
     ),
     nbf.v4.new_markdown_cell("## Energy (Table 3)"),
     nbf.v4.new_code_cell(
-        "for c, (sol, fit, cont) in res.items():\n"
+        "for c, (sol, _fit, _cont) in res.items():\n"
         "    ws, wr = float(sol.energy_stretch), float(sol.energy_rotation)\n"
         "    print(f'case {c}: stretch {ws:.4f}  rotation {wr:.4f}  total {ws+wr:.4f}  '\n"
         "          f'external work {float(sol.external_work):.4f}  stretch share {ws/(ws+wr):.2%}')"
@@ -93,4 +97,8 @@ nb = nbf.v4.new_notebook(cells=cells)
 nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
 out = Path(__file__).resolve().parents[1] / "notebooks" / "01_chang_liao_1990.ipynb"
 nbf.write(nb, out)
+# the code cells in ruff's style (the project checks notebooks with `ruff format --check`)
+ruff = shutil.which("ruff") or str(Path(sys.executable).with_name("ruff"))
+if Path(ruff).exists():
+    subprocess.run([ruff, "format", "--quiet", str(out)], check=True)
 print("wrote", out)
