@@ -29,7 +29,12 @@ class ContactLawError(JaxgranError, ValueError):
 
 
 class LoadError(JaxgranError, ValueError):
-    """Loads or prescribed motions that do not fit the packing."""
+    """Loads or prescribed motions that do not fit the packing; ``particles`` names the
+    offending particles where there are any."""
+
+    def __init__(self, message: str, *, particles=()):
+        super().__init__(message)
+        self.particles = tuple(int(i) for i in particles)
 
 
 class SingularSystemError(JaxgranError):
