@@ -129,8 +129,40 @@ def _hull_volume_and_centroid(positions: np.ndarray, radii: np.ndarray) -> tuple
     return float(hull.volume), (cents * vols[:, None]).sum(0) / vols.sum()
 
 
+class ContactStatistics:
+    """Statistics shared by :class:`Packing` and :class:`jaxgran.periodic.PeriodicPacking`
+    (they need ``contacts``, ``radii``, ``volume``, ``normals``, ``dim``, ``num_particles``
+    and ``num_contacts``)."""
+
+    def contacts_per_particle(self) -> np.ndarray:
+        """(N,) number of contacts of each particle (a periodic self-image contact counts twice)."""
+        c = np.asarray(self.contacts)
+        return np.bincount(c.ravel(), minlength=self.num_particles)
+
+    def coordination_number(self) -> float:
+        """Mean coordination ``2 M / N``."""
+        return 2.0 * self.num_contacts / self.num_particles
+
+    def rattlers(self) -> np.ndarray:
+        """Indices of particles with no contact."""
+        return np.nonzero(self.contacts_per_particle() == 0)[0]
+
+    @float64
+    def fabric_tensor(self) -> np.ndarray:
+        """(d, d) fabric tensor ``phi_ij = (1/M) sum_c n_i n_j`` (trace 1; isotropic = I/d)."""
+        n = np.asarray(self.normals)
+        return n.T @ n / max(len(n), 1)
+
+    @float64
+    def packing_fraction(self) -> float:
+        """Solid volume of the particles over V (overlaps not subtracted)."""
+        r = np.asarray(self.radii)
+        solid = np.pi * r**2 if self.dim == 2 else 4.0 / 3.0 * np.pi * r**3
+        return float(solid.sum() / float(self.volume))
+
+
 @pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
-class Packing:
+class Packing(ContactStatistics):
     """A packing of rigid disks (2D) or spheres (3D) and its contacts. A JAX pytree.
 
     Construct with :meth:`Packing.from_arrays` (validates, detects contacts and places
@@ -332,32 +364,6 @@ class Packing:
         )
 
     # ------------------------------------------------------------------ statistics
-
-    def contacts_per_particle(self) -> np.ndarray:
-        """(N,) number of contacts of each particle."""
-        c = np.asarray(self.contacts)
-        return np.bincount(c.ravel(), minlength=self.num_particles)
-
-    def coordination_number(self) -> float:
-        """Mean coordination ``2 M / N``."""
-        return 2.0 * self.num_contacts / self.num_particles
-
-    def rattlers(self) -> np.ndarray:
-        """Indices of particles with no contact."""
-        return np.nonzero(self.contacts_per_particle() == 0)[0]
-
-    @float64
-    def fabric_tensor(self) -> np.ndarray:
-        """(d, d) fabric tensor ``phi_ij = (1/M) sum_c n_i n_j`` (trace 1; isotropic = I/d)."""
-        n = np.asarray(self.normals)
-        return n.T @ n / max(len(n), 1)
-
-    @float64
-    def packing_fraction(self) -> float:
-        """Solid volume of the particles over V (overlaps not subtracted)."""
-        r = np.asarray(self.radii)
-        solid = np.pi * r**2 if self.dim == 2 else 4.0 / 3.0 * np.pi * r**3
-        return float(solid.sum() / float(self.volume))
 
     @float64
     def normal_angles(self) -> np.ndarray:

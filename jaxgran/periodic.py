@@ -54,8 +54,7 @@ from scipy.spatial import cKDTree
 
 from .conventions import check_dim, float64, pytree_dataclass
 from .errors import ConvergenceError, PackingError
-
-ContactPointRule = Literal["center_line", "gap_middle"]
+from .packing import ContactPointRule, ContactStatistics
 
 __all__ = [
     "JamResult",
@@ -242,7 +241,7 @@ def _place_points(pos, rad, cell, con, img, rule: str) -> np.ndarray:
 
 
 @pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
-class PeriodicPacking:
+class PeriodicPacking(ContactStatistics):
     """A periodic cell of rigid disks (2D) or spheres (3D) and its contacts. A JAX pytree.
 
     Construct with :meth:`PeriodicPacking.from_arrays` (validates, detects contacts through
@@ -440,31 +439,6 @@ class PeriodicPacking:
         return jnp.linalg.norm(self.branch_vector, axis=1) - self.radii[a] - self.radii[b]
 
     # ------------------------------------------------------------------ statistics
-
-    def contacts_per_particle(self) -> np.ndarray:
-        """(N,) contacts of each particle (a self-image contact counts twice)."""
-        return np.bincount(np.asarray(self.contacts).ravel(), minlength=self.num_particles)
-
-    def coordination_number(self) -> float:
-        """Mean coordination ``2 M / N``."""
-        return 2.0 * self.num_contacts / self.num_particles
-
-    def rattlers(self) -> np.ndarray:
-        """Indices of particles with no contact."""
-        return np.nonzero(self.contacts_per_particle() == 0)[0]
-
-    @float64
-    def fabric_tensor(self) -> np.ndarray:
-        """(d, d) ``(1/M) sum_c n_i n_j`` (trace 1; isotropic = I/d)."""
-        n = np.asarray(self.normals)
-        return n.T @ n / max(len(n), 1)
-
-    @float64
-    def packing_fraction(self) -> float:
-        """Solid volume of the particles over V (overlaps not subtracted)."""
-        r = np.asarray(self.radii)
-        solid = np.pi * r**2 if self.dim == 2 else 4.0 / 3.0 * np.pi * r**3
-        return float(solid.sum() / float(self.volume))
 
     @float64
     def summary(self) -> dict:
