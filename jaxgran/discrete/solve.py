@@ -50,6 +50,7 @@ from .solvers import (
     DirectSolver,
     MatrixFreeOperator,
     SolveStats,
+    SparseOperator,
     get_solver,
     solve_linear,
 )
@@ -443,7 +444,8 @@ def solve_discrete(
             motions, and the results are relative to that particle as in the paper; with
             self-equilibrated loads its reaction is zero. ``None``: no support. A list of
             particle indices (or an (N,) boolean mask): hold those particles.
-        solver: ``"direct"`` (SuperLU on a nested-dissection ordered matrix), ``"cg"``
+        solver: ``"direct"`` (SuperLU on a nested-dissection ordered matrix), ``"cholmod"``
+            (CHOLMOD, ``jaxgran[cholmod]``), ``"amg"`` (pyamg AMG-CG, ``jaxgran[amg]``), ``"cg"``
             (matrix-free Jacobi-preconditioned CG in JAX), ``"auto"`` (direct on CPU, CG on
             an accelerator) or a solver instance (:class:`DirectSolver`, :class:`CGSolver`).
         tol: CG tolerance (relative residual).
@@ -507,7 +509,9 @@ def solve_discrete(
     tp = time.perf_counter()
 
     # the solver
-    slv = get_solver(solver, tol=tol)
+    slv = get_solver(solver, tol=tol, size=n)
+    if getattr(slv, "name", "") == "amg" and getattr(slv, "near_null_space", 0) is None:
+        slv = slv.with_packing(X, d)  # block size k, rigid-body modes as near-null space
     blocks = contact_blocks(packing, law)
     phases["blocks"] = time.perf_counter() - tp
     diag = stiffness_diagonal(packing, law, blocks=blocks)
@@ -589,6 +593,32 @@ def solve_discrete(
             )
         q = np.where(free, q, qc)
         Kq = Kmul(q)
+    elif getattr(slv, "needs_matrix", False):  # cholmod, amg: the natural-order matrix
+        tp = time.perf_counter()
+        if pattern is None or not pattern.is_natural:
+            pattern = stiffness_pattern(packing)
+        else:
+            _check_pattern(pattern, packing)
+        phases["pattern"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        K = assemble(pattern, packing, law, blocks=blocks)
+        rows = pattern.row_indices()
+        data = K.data * (free[rows] & free[pattern.indices])
+        data[pattern.diagonal_positions[~free]] = 1.0
+        A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
+        b = np.where(free, F - K @ qc, 0.0)
+        phases["assembly"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        x, stats = slv.solve(SparseOperator(A), b)
+        phases["solve"] = time.perf_counter() - tp
+        if stats.residual > MAX_RESIDUAL:
+            raise SingularSystemError(
+                f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
+                f"(> {MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
+                kind="mechanism",
+            )
+        q = np.where(free, x, qc)
+        Kq = K @ q
     else:
         args = (packing, law_a, jnp.asarray(free))
         Kqc = np.asarray(_hvp_jit(args, jnp.asarray(qc)))

@@ -15,7 +15,11 @@ Solvers
     :class:`DirectSolver` — SuperLU (``scipy.sparse.linalg.splu``) with a symmetric mode
     (diagonal pivots) and one step of iterative refinement when it helps.
     :class:`CGSolver` — preconditioned conjugate gradients in JAX (``lax.while_loop``,
-    Jacobi preconditioner), matrix-free.
+    Jacobi preconditioner), matrix-free: the accelerator route.
+    :class:`jaxgran.discrete.cholmod.CholmodSolver` — CHOLMOD sparse Cholesky (cholespy,
+    optional ``jaxgran[cholmod]``).
+    :class:`jaxgran.discrete.amg.AMGSolver` — pyamg smoothed-aggregation AMG preconditioned
+    CG (optional ``jaxgran[amg]``), for large CPU solves.
 
 :func:`solve_linear` is the differentiable route: CG inside ``jax.lax.custom_linear_solve``
 so that gradients flow through the solve by implicit differentiation (the adjoint system is
@@ -45,6 +49,7 @@ __all__ = [
     "MatrixFreeOperator",
     "SolveStats",
     "SparseOperator",
+    "available",
     "get_solver",
     "linear_solve",
     "solve_linear",
@@ -372,27 +377,73 @@ class CGSolver:
 # --------------------------------------------------------------------------- selection
 
 
-def get_solver(solver="auto", *, tol: float = 1e-10, maxiter: int | None = None):
-    """A solver from a name: ``"direct"``, ``"cg"`` or ``"auto"`` (direct on CPU, CG on an
-    accelerator), or a solver instance (returned as is)."""
+#: above this many unknowns "auto" on a CPU prefers CHOLMOD (then AMG) to SuperLU
+AUTO_LARGE = 200_000
+
+
+def available(name: str) -> bool:
+    """Whether the optional package behind solver ``name`` is installed."""
+    import importlib.util
+
+    mod = {"cholmod": "cholespy", "amg": "pyamg"}.get(name)
+    return mod is None or importlib.util.find_spec(mod) is not None
+
+
+def get_solver(
+    solver="auto",
+    *,
+    tol: float = 1e-10,
+    maxiter: int | None = None,
+    size: int | None = None,
+):
+    """A solver from a name, or a solver instance (returned as is).
+
+    Names: ``"direct"`` (SuperLU), ``"cholmod"`` (CHOLMOD sparse Cholesky, needs
+    ``jaxgran[cholmod]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
+    ``"cg"`` (matrix-free Jacobi CG in JAX) and ``"auto"``: on an accelerator ``"cg"``; on a
+    CPU ``"direct"`` up to :data:`AUTO_LARGE` unknowns (``size``), above it ``"cholmod"``
+    if installed, else ``"amg"`` if installed, else ``"direct"``. A named solver whose
+    package is missing raises :class:`jaxgran.errors.MissingDependencyError`.
+    """
     if not isinstance(solver, str):
         if not hasattr(solver, "solve"):
-            raise ValueError(f"solver must be 'direct', 'cg', 'auto' or a solver, got {solver!r}")
+            raise ValueError(
+                f"solver must be 'direct', 'cholmod', 'amg', 'cg', 'auto' or a solver, "
+                f"got {solver!r}"
+            )
         return solver
     if solver == "auto":
-        solver = "direct" if jax.default_backend() == "cpu" else "cg"
+        if jax.default_backend() != "cpu":
+            solver = "cg"
+        elif size is not None and size > AUTO_LARGE and available("cholmod"):
+            solver = "cholmod"
+        elif size is not None and size > AUTO_LARGE and available("amg"):
+            solver = "amg"
+        else:
+            solver = "direct"
     if solver == "direct":
         return DirectSolver()
     if solver == "cg":
         return CGSolver(tol=tol, maxiter=maxiter)
-    raise ValueError(f"unknown solver {solver!r}: use 'direct', 'cg' or 'auto'")
+    if solver == "cholmod":
+        from .cholmod import CholmodSolver, _cholespy
+
+        _cholespy()  # MissingDependencyError now, not at the solve
+        return CholmodSolver()
+    if solver == "amg":
+        from .amg import AMGSolver, _pyamg
+
+        _pyamg()
+        return AMGSolver(tol=tol) if maxiter is None else AMGSolver(tol=tol, maxiter=maxiter)
+    raise ValueError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")
 
 
 def linear_solve(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:
     """Solve ``A x = b`` for an operator with a solver (name or instance)."""
     s = get_solver(solver, **kwargs)
-    if isinstance(s, DirectSolver) and not isinstance(op, SparseOperator):
-        raise ValueError("the direct solver needs a SparseOperator (an assembled matrix)")
+    needs = isinstance(s, DirectSolver) or getattr(s, "needs_matrix", False)
+    if needs and not isinstance(op, SparseOperator):
+        raise ValueError(f"the {s.name} solver needs a SparseOperator (an assembled matrix)")
     return s.solve(op, b)
 
 

@@ -1,0 +1,170 @@
+"""Algebraic multigrid preconditioned CG for large CPU solves (optional: ``jaxgran[amg]``).
+
+:class:`AMGSolver` builds a pyamg smoothed-aggregation hierarchy of the assembled stiffness
+matrix, treated as a block matrix with one ``(k, k)`` block per particle pair
+(``k = d + r``: 3 in 2D, 6 in 3D), with the rigid-body modes of the packing as the
+near-null space ``B`` (2D: two translations and one rotation; 3D: three and three), and
+uses one V-cycle as the preconditioner of scipy's conjugate gradients.
+
+The solve reports its iterations and the true relative residual ``||A x - b|| / ||b||``;
+one that misses ``tol`` raises :class:`jaxgran.errors.ConvergenceError` (or, with
+``raise_on_failure=False``, returns status ``"failed"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..errors import ConvergenceError, MissingDependencyError
+
+__all__ = ["AMGSolver", "rigid_body_modes"]
+
+
+def _pyamg():
+    try:
+        import pyamg
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "solver='amg' needs pyamg: pip install jaxgran[amg] (or pip install pyamg)"
+        ) from exc
+    return pyamg
+
+
+def rigid_body_modes(positions: np.ndarray) -> np.ndarray:
+    """The rigid-body modes of particles at ``positions`` (N, d), as (N k, m) dof vectors
+    (``k = d + r``; m = 3 in 2D, 6 in 3D), dofs particle by particle ``[u, omega]``.
+
+    A rotation ``theta`` about the origin moves particle ``i`` by ``theta x X_i`` and
+    rotates it by ``theta``; centered positions keep the columns well conditioned."""
+    X = np.asarray(positions, dtype=np.float64)
+    X = X - X.mean(axis=0)
+    N, d = X.shape
+    if d == 2:
+        B = np.zeros((N, 3, 3))
+        B[:, 0, 0] = 1.0
+        B[:, 1, 1] = 1.0
+        B[:, 0, 2] = -X[:, 1]
+        B[:, 1, 2] = X[:, 0]
+        B[:, 2, 2] = 1.0
+        return B.reshape(N * 3, 3)
+    B = np.zeros((N, 6, 6))
+    B[:, :3, :3] = np.eye(3)
+    # theta_j e_j x X  for j = x, y, z
+    x, y, z = X[:, 0], X[:, 1], X[:, 2]
+    B[:, 1, 3], B[:, 2, 3] = -z, y
+    B[:, 0, 4], B[:, 2, 4] = z, -x
+    B[:, 0, 5], B[:, 1, 5] = -y, x
+    B[:, 3:, 3:] = np.eye(3)
+    return B.reshape(N * 6, 6)
+
+
+@dataclasses.dataclass(frozen=True)
+class AMGSolver:
+    """pyamg smoothed-aggregation AMG as the preconditioner of CG (CPU, sparse matrix).
+
+    Args:
+        tol: stop when ``||b - A x|| <= tol ||b||``; the reported residual is recomputed.
+        maxiter: CG iteration cap.
+        block_size: dofs per particle ``k`` (3 in 2D, 6 in 3D) for a block (BSR) hierarchy;
+            ``None``: scalar aggregation.
+        near_null_space: (n, m) ``B`` for pyamg, e.g. :func:`rigid_body_modes`; ``None``:
+            pyamg's default (constant per block component).
+        strength, smooth, max_coarse: passed to ``pyamg.smoothed_aggregation_solver``.
+        raise_on_failure: raise :class:`ConvergenceError` when ``tol`` is missed (default).
+    """
+
+    tol: float = 1e-10
+    maxiter: int = 500
+    block_size: int | None = None
+    near_null_space: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    strength: object = ("symmetric", {"theta": 0.0})
+    smooth: object = ("jacobi", {"omega": 4.0 / 3.0})
+    max_coarse: int = 500
+    raise_on_failure: bool = True
+    name: str = "amg"
+    needs_matrix = True
+
+    def with_packing(self, positions: np.ndarray, dim: int) -> AMGSolver:
+        """This solver with the block size and rigid-body modes of a packing."""
+        k = 3 if dim == 2 else 6
+        return dataclasses.replace(
+            self, block_size=k, near_null_space=rigid_body_modes(np.asarray(positions))
+        )
+
+    def setup(self, A: sp.spmatrix):
+        """The pyamg multilevel hierarchy of A (n, n)."""
+        pyamg = _pyamg()
+        A = sp.csr_matrix(A)
+        if self.block_size and A.shape[0] % self.block_size == 0:
+            A = sp.bsr_matrix(A, blocksize=(self.block_size, self.block_size))
+        B = self.near_null_space
+        return pyamg.smoothed_aggregation_solver(
+            A,
+            B=B,
+            symmetry="hermitian",
+            strength=self.strength,
+            smooth=self.smooth,
+            max_coarse=self.max_coarse,
+        )
+
+    def solve(self, op, b: np.ndarray, x0: np.ndarray | None = None):
+        """Solve ``A x = b`` (op: a :class:`SparseOperator`), returns ``(x, SolveStats)``."""
+        from .solvers import SolveStats, _rel
+
+        t0 = time.perf_counter()
+        A = sp.csr_matrix(op.matrix)
+        b = np.asarray(b, dtype=np.float64)
+        bn = float(np.linalg.norm(b))
+        ml = self.setup(A)
+        t_setup = time.perf_counter() - t0
+        count = [0]
+
+        def cb(_xk):
+            count[0] += 1
+
+        if bn == 0.0:
+            x = np.zeros_like(b)
+        else:
+            x, _ = spla.cg(
+                A,
+                b,
+                x0=x0,
+                rtol=self.tol,
+                atol=0.0,
+                maxiter=self.maxiter,
+                M=ml.aspreconditioner(cycle="V"),
+                callback=cb,
+            )
+        res = _rel(float(np.linalg.norm(A @ x - b)), bn)
+        k = count[0]
+        # the true residual may sit a little above the recursive one: accept up to 10 tol
+        ok = bool(np.isfinite(res) and res <= 10 * self.tol)
+        why = (
+            ""
+            if ok
+            else f"AMG-CG did not reach tol={self.tol:g} in {k} iterations "
+            f"(relative residual {res:.3g})"
+        )
+        stats = SolveStats(
+            solver=self.name,
+            status="converged" if ok else "failed",
+            iterations=k,
+            residual=res,
+            wall_time=time.perf_counter() - t0,
+            info=why
+            or f"pyamg SA ({len(ml.levels)} levels, operator complexity "
+            f"{ml.operator_complexity():.2f}, setup {t_setup:.2f} s)",
+            phases=(("setup", t_setup), ("cg", time.perf_counter() - t0 - t_setup)),
+        )
+        if not ok and self.raise_on_failure:
+            raise ConvergenceError(
+                why + "; raise maxiter, loosen tol or use solver='cholmod'/'direct'",
+                iterations=k,
+                residual=res,
+            )
+        return x, stats

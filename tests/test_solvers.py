@@ -1,0 +1,189 @@
+"""The linear solvers behind one interface (issue 5): direct (SuperLU), cholmod, amg, cg."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from jaxgran.discrete import (
+    SparseOperator,
+    assemble,
+    dense_stiffness,
+    get_solver,
+    linear_solve,
+    solve_discrete,
+    stiffness_pattern,
+)
+from jaxgran.discrete.amg import AMGSolver, rigid_body_modes
+from jaxgran.discrete.cholmod import CholmodSolver
+from jaxgran.errors import ConvergenceError, MissingDependencyError
+from jaxgran.law import LinearContactLaw
+from jaxgran.packings.large import large_random_disks, large_random_spheres
+
+SOLVERS = ["direct", "cholmod", "amg", "cg"]
+
+
+def _scaling_module():
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "scaling.py"
+    spec = importlib.util.spec_from_file_location("_jaxgran_bench_scaling", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _case(d: int):
+    if d == 2:
+        p = large_random_disks(150, seed=3)
+        law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    else:
+        p = large_random_spheres(120, seed=3)
+        law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    rng = np.random.default_rng(0)
+    k = 3 if d == 2 else 6
+    loads = rng.standard_normal((p.num_particles, k))
+    return p, law, loads
+
+
+def _dense_reference(p, law, loads, constrained):
+    K = dense_stiffness(p, law)
+    free = ~constrained.reshape(-1)
+    q = np.zeros(K.shape[0])
+    q[free] = np.linalg.solve(K[np.ix_(free, free)], loads.reshape(-1)[free])
+    return q
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_every_solver_agrees_with_the_dense_solution(d, solver):
+    p, law, loads = _case(d)
+    dd = p.dim
+    sol = solve_discrete(
+        p,
+        law,
+        forces=loads[:, :dd],
+        moments=loads[:, dd:],
+        solver=solver,
+        tol=1e-13,
+        warn_imbalance=False,
+    )
+    q_ref = _dense_reference(p, law, loads, sol.constrained)
+    q = np.concatenate([sol.u, sol.omega], axis=1).reshape(-1)
+    assert sol.stats.solver == solver
+    assert np.linalg.norm(q - q_ref) / np.linalg.norm(q_ref) < 1e-8
+    assert sol.stats.residual < 1e-8
+    assert sol.stats.iterations >= 1
+
+
+def test_amg_reports_iterations_and_residual_and_uses_rigid_body_modes():
+    p, law, loads = _case(2)
+    K = assemble(stiffness_pattern(p), p, law)
+    A = K + 1e-6 * sp.eye(K.shape[0])  # SPD without supports
+    b = loads.reshape(-1)
+    B = rigid_body_modes(np.asarray(p.positions))
+    assert B.shape == (3 * p.num_particles, 3)
+    # the rigid-body modes are (numerically) in the null space of K
+    assert np.abs(K @ B).max() < 1e-12 * np.abs(K).max() * np.abs(B).max()
+    slv = AMGSolver(tol=1e-10).with_packing(p.positions, 2)
+    x, st = slv.solve(SparseOperator(A), b)
+    assert st.converged and 1 <= st.iterations < 200
+    assert np.linalg.norm(A @ x - b) / np.linalg.norm(b) == pytest.approx(st.residual)
+    assert st.residual <= 1e-9
+
+
+def test_rigid_body_modes_3d_are_null_vectors():
+    p, law, _ = _case(3)
+    K = assemble(stiffness_pattern(p), p, law)
+    B = rigid_body_modes(np.asarray(p.positions))
+    assert B.shape == (6 * p.num_particles, 6)
+    assert np.abs(K @ B).max() < 1e-12 * np.abs(K).max() * np.abs(B).max()
+
+
+def test_amg_that_cannot_converge_raises_or_flags():
+    p, law, loads = _case(2)
+    A = assemble(stiffness_pattern(p), p, law) + 1e-6 * sp.eye(3 * p.num_particles)
+    b = loads.reshape(-1)
+    with pytest.raises(ConvergenceError) as exc:
+        AMGSolver(tol=1e-12, maxiter=1, max_coarse=10).solve(SparseOperator(A), b)
+    assert exc.value.iterations == 1
+    assert exc.value.residual > 1e-12
+    x, st = AMGSolver(tol=1e-12, maxiter=1, max_coarse=10, raise_on_failure=False).solve(
+        SparseOperator(A), b
+    )
+    assert st.status == "failed" and st.iterations == 1 and st.residual > 1e-12
+    with pytest.raises(ConvergenceError):
+        solve_discrete(
+            p,
+            law,
+            forces=loads[:, :2],
+            solver=AMGSolver(tol=1e-12, maxiter=1, max_coarse=10),
+            warn_imbalance=False,
+        )
+
+
+def test_cholmod_matches_superlu_on_a_matrix():
+    p, law, loads = _case(3)
+    A = assemble(stiffness_pattern(p), p, law) + 1e-3 * sp.eye(6 * p.num_particles)
+    b = loads.reshape(-1)
+    x1, s1 = linear_solve(SparseOperator(A), b, "direct")
+    x2, s2 = CholmodSolver().solve(SparseOperator(A), b)
+    assert s2.solver == "cholmod" and s2.residual < 1e-11
+    assert np.linalg.norm(x1 - x2) / np.linalg.norm(x1) < 1e-10
+
+
+def test_get_solver_names_and_auto():
+    assert get_solver("direct").name == "direct"
+    assert get_solver("cholmod").name == "cholmod"
+    assert get_solver("amg", tol=1e-9, maxiter=7).maxiter == 7
+    assert get_solver("cg").name == "cg"
+    assert get_solver("auto", size=100).name in ("direct", "cg")
+    assert get_solver("auto", size=10**7).name in ("cholmod", "cg")
+    with pytest.raises(ValueError, match="unknown solver"):
+        get_solver("lu")
+
+
+def test_missing_optional_package_raises_missing_dependency(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def fake(name, *args, **kwargs):
+        if name in ("pyamg", "cholespy"):
+            raise ImportError(f"No module named {name!r}")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake)
+    with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[amg\]"):
+        get_solver("amg")
+    with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[cholmod\]"):
+        get_solver("cholmod")
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_numpy_baseline_assembly_equals_assemble(d):
+    p, law, _ = _case(d)
+    law = LinearContactLaw(
+        kn=np.linspace(1.0, 2.0, p.num_contacts),
+        ks=0.4,
+        G=np.linspace(0.01, 0.1, p.num_contacts),
+    )
+    mod = _scaling_module()
+    K0 = assemble(stiffness_pattern(p), p, law)
+    K1 = mod.numpy_assemble(p, law)
+    assert abs(K0 - K1).max() <= 1e-12 * abs(K0).max()
+
+
+def test_large_generators_are_deterministic_and_sized():
+    p1 = large_random_disks(2000, seed=5)
+    p2 = large_random_disks(2000, seed=5)
+    assert np.array_equal(np.asarray(p1.contacts), np.asarray(p2.contacts))
+    assert 1990 <= p1.num_particles <= 2000
+    z = 2 * p1.num_contacts / p1.num_particles
+    assert z == pytest.approx(5.0, abs=0.05)
+    s = large_random_spheres(2000, seed=5)
+    assert 2 * s.num_contacts / s.num_particles == pytest.approx(6.0, abs=0.1)
+    p3 = large_random_disks(2000, seed=6)
+    assert not np.array_equal(np.asarray(p1.positions), np.asarray(p3.positions))
