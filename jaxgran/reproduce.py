@@ -103,7 +103,7 @@ def reproduce(
     out = Path(out)
     _prepare_out(out, overwrite)
     tick = (
-        progress if callable(progress) else _Progress(9 if figures else 8, enabled=bool(progress))
+        progress if callable(progress) else _Progress(7 if figures else 6, enabled=bool(progress))
     )
     tables = paper_tables()
     timings: dict[str, float] = {}
