@@ -152,7 +152,7 @@ def plot_rotation_fields(packing: Packing, w_discrete, w_continuum, *, title: st
     for ax, w, lab in zip(
         axes, (wd, wc), ("(A) discrete method", "(B) continuum method"), strict=True
     ):
-        coll = _disks(ax, pos, r, facecolors="none", edgecolor="0.3", lw=0.3, cmap="RdBu_r")
+        coll = _disks(ax, pos, r, facecolors=None, edgecolor="0.3", lw=0.3, cmap="RdBu_r")
         coll.set_array(w)
         coll.set_clim(-vmax, vmax)
         _frame(ax, pos, r)
