@@ -8,7 +8,7 @@ For each size, in a fresh subprocess per task (so that the peak RSS is per size 
   checked equal to ``assemble`` to 1e-12), and the dense ``jax.hessian`` route
   (``dense_stiffness``) where it fits;
 * one task per solver: :func:`jaxgran.discrete.solve_discrete` with that solver (the
-  centroid particle held, random loads), tolerance 1e-8 for the iterative solvers, its
+  centroid particle held, random self-equilibrated loads), tolerance 1e-8 for the iterative solvers, its
   phases, iterations and relative residual.
 
 Usage::
@@ -170,6 +170,19 @@ def task_assembly(d: int, n: int) -> dict:
     return out
 
 
+def balanced_loads(p, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Random self-equilibrated loads: forces (N, d) and moments (N, r) with zero net force
+    and zero net moment about the origin (so the held centroid particle carries nothing)."""
+    N, d = p.num_particles, p.dim
+    X = np.asarray(p.positions)
+    f = rng.standard_normal((N, d))
+    f -= f.mean(axis=0)
+    m = rng.standard_normal((N, 1 if d == 2 else 3))
+    mom = X[:, 0] * f[:, 1] - X[:, 1] * f[:, 0] if d == 2 else np.cross(X, f)
+    net = (m.sum(axis=0) + mom.sum(axis=0).reshape(-1)) / N
+    return f, m - net
+
+
 def task_solver(d: int, n: int, solver: str) -> dict:
     import jax
 
@@ -179,8 +192,7 @@ def task_solver(d: int, n: int, solver: str) -> dict:
     p, t_gen = _generate(d, n)
     law = _law(d)
     rng = np.random.default_rng(1)
-    f = rng.standard_normal((p.num_particles, d))
-    m = rng.standard_normal((p.num_particles, 1 if d == 2 else 3))
+    f, m = balanced_loads(p, rng)
     t = time.perf_counter()
     sol = solve_discrete(p, law, forces=f, moments=m, solver=solver, tol=TOL, warn_imbalance=False)
     wall = time.perf_counter() - t

@@ -67,7 +67,7 @@ def test_every_solver_agrees_with_the_dense_solution(d, solver):
         forces=loads[:, :dd],
         moments=loads[:, dd:],
         solver=solver,
-        tol=1e-13,
+        tol=1e-12,
         warn_imbalance=False,
     )
     q_ref = _dense_reference(p, law, loads, sol.constrained)

@@ -69,7 +69,9 @@ class AMGSolver:
 
     Args:
         tol: stop when ``||b - A x|| <= tol ||b||``; the reported residual is recomputed.
-        maxiter: CG iteration cap.
+        maxiter: cap on the CG iterations (all restarts together).
+        restarts: CG restarts from the current iterate while the true residual (recomputed
+            after each CG run) is above ``tol``.
         block_size: dofs per particle ``k`` (3 in 2D, 6 in 3D) for a block (BSR) hierarchy;
             ``None``: scalar aggregation.
         near_null_space: (n, m) ``B`` for pyamg, e.g. :func:`rigid_body_modes`; ``None``:
@@ -85,6 +87,7 @@ class AMGSolver:
     strength: object = ("symmetric", {"theta": 0.0})
     smooth: object = ("jacobi", {"omega": 4.0 / 3.0})
     max_coarse: int = 500
+    restarts: int = 3
     raise_on_failure: bool = True
     name: str = "amg"
     needs_matrix = True
@@ -127,23 +130,19 @@ class AMGSolver:
         def cb(_xk):
             count[0] += 1
 
-        if bn == 0.0:
-            x = np.zeros_like(b)
-        else:
-            x, _ = spla.cg(
-                A,
-                b,
-                x0=x0,
-                rtol=self.tol,
-                atol=0.0,
-                maxiter=self.maxiter,
-                M=ml.aspreconditioner(cycle="V"),
-                callback=cb,
-            )
+        M = ml.aspreconditioner(cycle="V")
+        x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)
         res = _rel(float(np.linalg.norm(A @ x - b)), bn)
+        # CG's recursive residual drifts from the true one on ill-conditioned systems:
+        # restart from the current x (true residual) until the true residual meets tol
+        for _ in range(1 + self.restarts):
+            left = self.maxiter - count[0]
+            if res <= self.tol or left <= 0 or bn == 0.0:
+                break
+            x, _ = spla.cg(A, b, x0=x, rtol=0.0, atol=self.tol * bn, maxiter=left, M=M, callback=cb)
+            res = _rel(float(np.linalg.norm(A @ x - b)), bn)
         k = count[0]
-        # the true residual may sit a little above the recursive one: accept up to 10 tol
-        ok = bool(np.isfinite(res) and res <= 10 * self.tol)
+        ok = bool(np.isfinite(res) and res <= self.tol)
         why = (
             ""
             if ok
