@@ -140,7 +140,9 @@ def test_get_solver_names_and_auto():
     assert get_solver("amg", tol=1e-9, maxiter=7).maxiter == 7
     assert get_solver("cg").name == "cg"
     assert get_solver("auto", size=100).name in ("direct", "cg")
-    assert get_solver("auto", size=10**7).name in ("cholmod", "cg")
+    assert get_solver("auto", size=10**7).name in ("amg", "cg")
+    assert get_solver("auto", size=10**5, dim=3).name in ("amg", "cg")
+    assert get_solver("auto", size=10**5, dim=2).name in ("direct", "cg")
     with pytest.raises(ValueError, match="unknown solver"):
         get_solver("lu")
 

@@ -446,8 +446,8 @@ def solve_discrete(
             particle indices (or an (N,) boolean mask): hold those particles.
         solver: ``"direct"`` (SuperLU on a nested-dissection ordered matrix), ``"cholmod"``
             (CHOLMOD, ``jaxgran[cholmod]``), ``"amg"`` (pyamg AMG-CG, ``jaxgran[amg]``), ``"cg"``
-            (matrix-free Jacobi-preconditioned CG in JAX), ``"auto"`` (direct on CPU, CG on
-            an accelerator) or a solver instance (:class:`DirectSolver`, :class:`CGSolver`).
+            (matrix-free Jacobi-preconditioned CG in JAX), ``"auto"`` (CG on an accelerator;
+            on a CPU CHOLMOD or SuperLU, AMG for large systems: see :func:`get_solver`) or a solver instance (:class:`DirectSolver`, :class:`CGSolver`).
         tol: CG tolerance (relative residual).
         pattern: a :class:`StiffnessPattern` of this packing to reuse (direct solver).
             By default the nested-dissection pattern is computed, and reused by the next
@@ -509,7 +509,7 @@ def solve_discrete(
     tp = time.perf_counter()
 
     # the solver
-    slv = get_solver(solver, tol=tol, size=n)
+    slv = get_solver(solver, tol=tol, size=n, dim=d)
     if getattr(slv, "name", "") == "amg" and getattr(slv, "near_null_space", 0) is None:
         slv = slv.with_packing(X, d)  # block size k, rigid-body modes as near-null space
     blocks = contact_blocks(packing, law)

@@ -377,8 +377,10 @@ class CGSolver:
 # --------------------------------------------------------------------------- selection
 
 
-#: above this many unknowns "auto" on a CPU prefers CHOLMOD (then AMG) to SuperLU
-AUTO_LARGE = 200_000
+#: above this many unknowns "auto" on a CPU prefers AMG to the sparse factorizations
+#: (measured in benchmarks/scaling.py: 2D 1e6 disks AMG 84 s, SuperLU 117 s, CHOLMOD 133 s;
+#: 3D 1e4 spheres AMG 7 s, SuperLU 12 s, CHOLMOD 17 s); keyed by dimension
+AUTO_LARGE = {2: 400_000, 3: 30_000}
 
 
 def available(name: str) -> bool:
@@ -395,15 +397,17 @@ def get_solver(
     tol: float = 1e-10,
     maxiter: int | None = None,
     size: int | None = None,
+    dim: int = 2,
 ):
     """A solver from a name, or a solver instance (returned as is).
 
     Names: ``"direct"`` (SuperLU), ``"cholmod"`` (CHOLMOD sparse Cholesky, needs
     ``jaxgran[cholmod]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
     ``"cg"`` (matrix-free Jacobi CG in JAX) and ``"auto"``: on an accelerator ``"cg"``; on a
-    CPU ``"direct"`` up to :data:`AUTO_LARGE` unknowns (``size``), above it ``"cholmod"``
-    if installed, else ``"amg"`` if installed, else ``"direct"``. A named solver whose
-    package is missing raises :class:`jaxgran.errors.MissingDependencyError`.
+    CPU, for ``size`` (unknowns) above :data:`AUTO_LARGE` ``[dim]`` ``"amg"`` if installed,
+    else ``"cholmod"`` if installed, else ``"direct"``; below it ``"direct"`` (SuperLU with
+    its near-singularity probe; CHOLMOD is about as fast there). "auto" only picks what is installed; a named solver whose package is
+    missing raises :class:`jaxgran.errors.MissingDependencyError`.
     """
     if not isinstance(solver, str):
         if not hasattr(solver, "solve"):
@@ -413,12 +417,13 @@ def get_solver(
             )
         return solver
     if solver == "auto":
+        large = size is not None and size > AUTO_LARGE.get(dim, AUTO_LARGE[3])
         if jax.default_backend() != "cpu":
             solver = "cg"
-        elif size is not None and size > AUTO_LARGE and available("cholmod"):
-            solver = "cholmod"
-        elif size is not None and size > AUTO_LARGE and available("amg"):
+        elif large and available("amg"):
             solver = "amg"
+        elif large and available("cholmod"):
+            solver = "cholmod"
         else:
             solver = "direct"
     if solver == "direct":
