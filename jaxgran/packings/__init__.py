@@ -4,6 +4,7 @@ These are numpy/scipy edges of the library (not differentiated); they return
 :class:`jaxgran.Packing` objects (or a :class:`GeneratedPacking` that holds one).
 """
 
+from .large import large_random_disks, large_random_spheres
 from .lattices import fcc, hcp, hexagonal_disks, simple_cubic, square_disks
 from .random import GeneratedPacking, random_disks, random_spheres
 from .rattlers import rattler_mask, remove_rattlers
@@ -13,6 +14,8 @@ __all__ = [
     "fcc",
     "hcp",
     "hexagonal_disks",
+    "large_random_disks",
+    "large_random_spheres",
     "random_disks",
     "random_spheres",
     "rattler_mask",
