@@ -130,9 +130,22 @@ def _hull_volume_and_centroid(positions: np.ndarray, radii: np.ndarray) -> tuple
 
 
 class ContactStatistics:
-    """Statistics shared by :class:`Packing` and :class:`jaxgran.periodic.PeriodicPacking`
-    (they need ``contacts``, ``radii``, ``volume``, ``normals``, ``dim``, ``num_particles``
-    and ``num_contacts``)."""
+    """Sizes and statistics shared by :class:`Packing` and
+    :class:`jaxgran.periodic.PeriodicPacking` (they need ``positions``, ``contacts``,
+    ``radii``, ``volume`` and ``normals``)."""
+
+    @property
+    def dim(self) -> int:
+        """d: 2 for disks, 3 for spheres."""
+        return int(self.positions.shape[1])
+
+    @property
+    def num_particles(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def num_contacts(self) -> int:
+        return int(self.contacts.shape[0])
 
     def contacts_per_particle(self) -> np.ndarray:
         """(N,) number of contacts of each particle (a periodic self-image contact counts twice)."""
@@ -296,21 +309,6 @@ class Packing(ContactStatistics):
         import dataclasses
 
         return dataclasses.replace(self, **changes)
-
-    # ------------------------------------------------------------------ sizes
-
-    @property
-    def dim(self) -> int:
-        """d: 2 for disks, 3 for spheres."""
-        return int(self.positions.shape[1])
-
-    @property
-    def num_particles(self) -> int:
-        return int(self.positions.shape[0])
-
-    @property
-    def num_contacts(self) -> int:
-        return int(self.contacts.shape[0])
 
     # ------------------------------------------------------------------ geometry (eqns 21-28)
 

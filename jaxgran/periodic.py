@@ -383,21 +383,6 @@ class PeriodicPacking(ContactStatistics):
             contact_points=jnp.asarray(np.asarray(self.contact_points)[keep]).reshape(-1, self.dim),
         )
 
-    # ------------------------------------------------------------------ sizes
-
-    @property
-    def dim(self) -> int:
-        """d: 2 for disks, 3 for spheres."""
-        return int(self.positions.shape[1])
-
-    @property
-    def num_particles(self) -> int:
-        return int(self.positions.shape[0])
-
-    @property
-    def num_contacts(self) -> int:
-        return int(self.contacts.shape[0])
-
     @property
     def volume(self) -> jax.Array:
         """V = |det cell| (an area in 2D)."""
