@@ -70,6 +70,7 @@ def place_contact_points(
     radii: np.ndarray,
     contacts: np.ndarray,
     rule: ContactPointRule = "center_line",
+    branch: np.ndarray | None = None,
 ) -> np.ndarray:
     """Contact points X^c, shape (M, d), by a documented rule.
 
@@ -79,9 +80,11 @@ def place_contact_points(
       ``X^a + (r_a + g/2) n`` with ``g = |l| - r_a - r_b`` (as DEM codes such as YADE do).
 
     For touching particles both rules agree; with gaps they differ by ``g/2`` along ``n``.
+    ``branch`` (M, d) overrides ``X^b - X^a`` (a periodic cell passes the branch vector
+    through the image).
     """
     a, b = contacts[:, 0], contacts[:, 1]
-    l = positions[b] - positions[a]
+    l = positions[b] - positions[a] if branch is None else branch
     dist = np.linalg.norm(l, axis=1)
     n = l / dist[:, None]
     if rule == "center_line":

@@ -54,7 +54,7 @@ from scipy.spatial import cKDTree
 
 from .conventions import check_dim, float64, pytree_dataclass
 from .errors import ConvergenceError, PackingError
-from .packing import ContactPointRule, ContactStatistics
+from .packing import ContactPointRule, ContactStatistics, place_contact_points
 
 __all__ = [
     "JamResult",
@@ -222,19 +222,10 @@ def detect_periodic_contacts(
 
 
 def _place_points(pos, rad, cell, con, img, rule: str) -> np.ndarray:
-    a, b = con[:, 0], con[:, 1]
-    l = pos[b] + img @ cell - pos[a]
-    dist = np.linalg.norm(l, axis=1)
-    n = l / dist[:, None]
-    if rule == "center_line":
-        s = rad[a]
-    elif rule == "gap_middle":
-        s = rad[a] + 0.5 * (dist - rad[a] - rad[b])
-    else:
-        raise PackingError(
-            f"unknown contact point rule {rule!r}: use 'center_line' or 'gap_middle'"
-        )
-    return pos[a] + s[:, None] * n
+    """Contact points by :func:`jaxgran.packing.place_contact_points`, with the branch
+    vector taken through the image."""
+    branch = pos[con[:, 1]] + img @ cell - pos[con[:, 0]]
+    return place_contact_points(pos, rad, con, rule, branch=branch)
 
 
 # --------------------------------------------------------------------------- the packing
