@@ -107,6 +107,7 @@ from .measurements import (
     read_measurements,
 )
 from .packing import Packing
+from .runtime import warn_if_unconfigured
 
 __all__ = [
     "AMPLIFICATION_THRESHOLD",
@@ -308,6 +309,8 @@ class DiscreteModel:
         if solver not in ("dense", "cg"):
             raise LoadError(f"solver must be 'auto', 'dense' or 'cg', got {solver!r}")
         self.solver = solver
+        if solver == "dense":  # batched dense solves: jaxlib's CPU hang (jaxgran.runtime)
+            warn_if_unconfigured("jaxgran.calibrate.DiscreteModel(solver='dense')")
         self.tol = tol
         self.maxiter = maxiter
         self._jit: dict = {}

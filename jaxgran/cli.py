@@ -155,6 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from .errors import JaxgranError
+    from .runtime import configure_xla_cpu
+
+    # jaxgran's own process: avoid XLA's intermittent CPU thread-pool hang (jaxgran.runtime)
+    configure_xla_cpu(late="skip")
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -56,6 +56,7 @@ from .conventions import float64, rotation_dim
 from .errors import LoadError, OutputExistsError, PackingError
 from .law import LinearContactLaw
 from .packing import Packing
+from .runtime import warn_if_unconfigured
 
 __all__ = [
     "LAST_RUN",
@@ -270,6 +271,7 @@ def batched_map(
     leaves = jax.tree.leaves(batched)
     if not leaves:
         raise LoadError("batched_map needs at least one batched array")
+    warn_if_unconfigured("jaxgran.sweep")  # batched solves: jaxlib's CPU hang (jaxgran.runtime)
     B = int(np.shape(leaves[0])[0])
     if any(np.shape(x)[0] != B for x in leaves):
         raise LoadError("every batched leaf needs the same leading size")

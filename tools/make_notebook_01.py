@@ -28,6 +28,8 @@ cells = [
         "from jaxgran.loads import loads_for_stress, stress_from_table\n"
         "from jaxgran.packings import random_disks\n"
         "from jaxgran.paper import EXAMPLE, paper_tables\n"
+        "from jaxgran.runtime import configure_xla_cpu\n\n"
+        "configure_xla_cpu()  # before the first JAX computation: see jaxgran.runtime\n"
         "EXAMPLE"
     ),
     nbf.v4.new_markdown_cell("## The packing (Figures 2 and 3)"),

@@ -34,7 +34,9 @@ cells = [
         "from jaxgran.homogenize import compare_with_continuum, effective_stiffness, moduli, sweep\n"
         "from jaxgran.law import LinearContactLaw\n"
         "from jaxgran.periodic import hexagonal_lattice, jam, jittered_hexagonal\n"
+        "from jaxgran.runtime import configure_xla_cpu\n"
         "\n"
+        "configure_xla_cpu()  # before the first JAX computation: see jaxgran.runtime\n"
         "law = LinearContactLaw(kn=1.0, ks=0.5, G=0.1)"
     ),
     nbf.v4.new_markdown_cell(
