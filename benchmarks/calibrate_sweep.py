@@ -164,6 +164,9 @@ def bench_calibration(packing, repeats: int) -> dict:
 
 
 def main() -> None:
+    from jaxgran.runtime import configure_xla_cpu
+
+    configure_xla_cpu()  # jaxlib's CPU hang (jaxgran.runtime): before the first computation
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     args = ap.parse_args()

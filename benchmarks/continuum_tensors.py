@@ -139,6 +139,9 @@ def bench(d: int, contacts: float, quick: bool) -> dict:
 
 
 def main() -> None:
+    from jaxgran.runtime import configure_xla_cpu
+
+    configure_xla_cpu()  # jaxlib's CPU hang (jaxgran.runtime): before the first computation
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--contacts", type=float, default=1e6)
     ap.add_argument("--dims", default="2,3")

@@ -216,6 +216,9 @@ def bench_size(
 
 
 def main(argv=None) -> int:
+    from jaxgran.runtime import configure_xla_cpu
+
+    configure_xla_cpu()  # jaxlib's CPU hang (jaxgran.runtime): before the first computation
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     ap.add_argument("--repeats", type=int, default=3)

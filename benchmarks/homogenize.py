@@ -92,6 +92,9 @@ def run(units: int, repeats: int) -> dict:
 
 
 def main(argv=None) -> int:
+    from jaxgran.runtime import configure_xla_cpu
+
+    configure_xla_cpu()  # jaxlib's CPU hang (jaxgran.runtime): before the first computation
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--units", type=int, default=224, help="rectangular units a side (2 disks each)"

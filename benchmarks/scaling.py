@@ -280,6 +280,9 @@ def plot(res: dict, path: Path) -> None:
 
 
 def main(argv=None) -> None:
+    from jaxgran.runtime import configure_xla_cpu
+
+    configure_xla_cpu()  # jaxlib's CPU hang (jaxgran.runtime): before the first computation
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-2d", type=float, default=1e6)
     ap.add_argument("--max-3d", type=float, default=1e5)

@@ -470,31 +470,37 @@ def test_hidden_mechanism_is_caught_by_the_factorization():
 
 
 @pytest.mark.parametrize(
-    "kwargs, match",
+    "kwargs, match, particles",
     [
-        (dict(forces=np.zeros((3, 2))), r"\(12, 2\)"),
-        (dict(forces={2: [1.0, 2.0, 3.0]}), "particle 2"),
-        (dict(forces={99: [1.0, 2.0]}), "particle 99"),
-        (dict(moments=np.zeros((12, 3))), r"\(12, 1\)"),
-        (dict(prescribed={(1, 7): 0.0}), "dof 7 of particle 1"),
-        (dict(prescribed={(1, "u_z"): 0.0}), "u_z"),
+        (dict(forces=np.zeros((3, 2))), r"\(12, 2\)", ()),
+        (dict(forces={2: [1.0, 2.0, 3.0]}), "particle 2", (2,)),
+        (dict(forces={99: [1.0, 2.0]}), "particle 99", (99,)),
+        (dict(moments=np.zeros((12, 3))), r"\(12, 1\)", ()),
+        (dict(prescribed={(1, 7): 0.0}), "dof 7 of particle 1", (1,)),
+        (dict(prescribed={(1, "u_z"): 0.0}), "u_z", (1,)),
+        (dict(prescribed={(13, 0): 0.0}), "particle 13 is out of range", (13,)),
+        (dict(fixed=[0, 12, 40]), r"\[12, 40\] out of range", (12, 40)),
     ],
 )
-def test_loads_of_wrong_shape(kwargs, match):
+def test_loads_of_wrong_shape(kwargs, match, particles):
     p = hex_patch()
     assert p.num_particles == 12
-    with pytest.raises(LoadError, match=match):
+    with pytest.raises(LoadError, match=match) as e:
         solve_discrete(p, LinearContactLaw(KN, KS, G), **kwargs)
+    assert e.value.particles == particles
 
 
 def test_nan_loads_name_the_particle():
     p = hex_patch()
     f = np.zeros((12, 2))
     f[5, 1] = np.nan
-    with pytest.raises(LoadError, match=r"particle\(s\) \[5\]"):
+    f[7, 0] = np.inf
+    with pytest.raises(LoadError, match=r"particle\(s\) \[5, 7\]") as e:
         solve_discrete(p, LinearContactLaw(KN, KS, G), forces=f)
-    with pytest.raises(LoadError, match="particle 4"):
+    assert e.value.particles == (5, 7)
+    with pytest.raises(LoadError, match="particle 4") as e:
         solve_discrete(p, LinearContactLaw(KN, KS, G), moments={4: np.nan})
+    assert e.value.particles == (4,)
 
 
 # --------------------------------------------------------------------------- differentiable

@@ -168,18 +168,23 @@ def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
             except (TypeError, ValueError) as exc:
                 raise LoadError(f"{name}: keys must be particle indices, got {key!r}") from exc
             if not 0 <= p < N:
-                raise LoadError(f"{name}: particle {p} is out of range 0..{N - 1}")
+                raise LoadError(f"{name}: particle {p} is out of range 0..{N - 1}", particles=[p])
             try:
                 v = np.asarray(vec, dtype=np.float64).reshape(-1)
             except (TypeError, ValueError) as exc:
-                raise LoadError(f"{name} on particle {p} must be numeric: {exc}") from exc
+                raise LoadError(
+                    f"{name} on particle {p} must be numeric: {exc}", particles=[p]
+                ) from exc
             if v.shape != (width,):
                 raise LoadError(
                     f"{name} on particle {p} must have {width} component(s) in {d}D, "
-                    f"got shape {np.shape(vec)}"
+                    f"got shape {np.shape(vec)}",
+                    particles=[p],
                 )
             if not np.all(np.isfinite(v)):
-                raise LoadError(f"{name} on particle {p} is NaN or infinite: {v.tolist()}")
+                raise LoadError(
+                    f"{name} on particle {p} is NaN or infinite: {v.tolist()}", particles=[p]
+                )
             out[p] += v
         return out
     try:
@@ -196,7 +201,8 @@ def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
     if len(bad):
         raise LoadError(
             f"{name} is NaN or infinite at particle(s) {bad[:20].tolist()}"
-            + (" ..." if len(bad) > 20 else "")
+            + (" ..." if len(bad) > 20 else ""),
+            particles=bad,
         )
     return arr
 
@@ -231,7 +237,10 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
             raise LoadError(f"fixed must hold particle indices, got {fixed!r}")
         out = idx[(idx < 0) | (idx >= N)]
         if len(out):
-            raise LoadError(f"fixed names particle(s) {out[:20].tolist()} out of range 0..{N - 1}")
+            raise LoadError(
+                f"fixed names particle(s) {out[:20].tolist()} out of range 0..{N - 1}",
+                particles=out,
+            )
         mask[idx.astype(np.int64)] = True
     if prescribed is None:
         return mask, vals
@@ -245,16 +254,25 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                 ) from exc
             if isinstance(j, str):
                 if j not in labels:
-                    raise LoadError(f"prescribed dof {j!r} of particle {p}: use one of {labels}")
+                    raise LoadError(
+                        f"prescribed dof {j!r} of particle {p}: use one of {labels}",
+                        particles=[p],
+                    )
                 j = labels.index(j)
             p, j = int(p), int(j)
             if not 0 <= p < N:
-                raise LoadError(f"prescribed: particle {p} is out of range 0..{N - 1}")
+                raise LoadError(
+                    f"prescribed: particle {p} is out of range 0..{N - 1}", particles=[p]
+                )
             if not 0 <= j < k:
-                raise LoadError(f"prescribed: dof {j} of particle {p} is out of range 0..{k - 1}")
+                raise LoadError(
+                    f"prescribed: dof {j} of particle {p} is out of range 0..{k - 1}", particles=[p]
+                )
             v = float(value)
             if not np.isfinite(v):
-                raise LoadError(f"prescribed {labels[j]} of particle {p} is NaN or infinite")
+                raise LoadError(
+                    f"prescribed {labels[j]} of particle {p} is NaN or infinite", particles=[p]
+                )
             mask[p, j] = True
             vals[p, j] = v
         return mask, vals
@@ -266,7 +284,7 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
         )
     inf = np.nonzero(np.isinf(arr).any(axis=1))[0]
     if len(inf):
-        raise LoadError(f"prescribed is infinite at particle(s) {inf[:20].tolist()}")
+        raise LoadError(f"prescribed is infinite at particle(s) {inf[:20].tolist()}", particles=inf)
     given = ~np.isnan(arr)
     mask |= given
     vals[given] = arr[given]
