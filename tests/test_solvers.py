@@ -10,18 +10,22 @@ import pytest
 import scipy.sparse as sp
 
 from jaxgran.discrete import (
+    BlockPattern,
     SparseOperator,
     assemble,
+    assemble_bsr,
+    block_pattern,
     dense_stiffness,
     get_solver,
     linear_solve,
     solve_discrete,
     stiffness_pattern,
 )
-from jaxgran.discrete.amg import AMGSolver, rigid_body_modes
+from jaxgran.discrete.amg import AMGSolver, rigid_body_modes, v_cycle
 from jaxgran.discrete.cholmod import CholmodSolver
 from jaxgran.errors import ConvergenceError, MissingDependencyError
 from jaxgran.law import LinearContactLaw
+from jaxgran.packing import Packing
 from jaxgran.packings.large import large_random_disks, large_random_spheres
 
 SOLVERS = ["direct", "cholmod", "amg", "cg"]
@@ -92,6 +96,79 @@ def test_amg_reports_iterations_and_residual_and_uses_rigid_body_modes():
     assert st.converged and 1 <= st.iterations < 200
     assert np.linalg.norm(A @ x - b) / np.linalg.norm(b) == pytest.approx(st.residual)
     assert st.residual <= 1e-9
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_bsr_assembly_equals_the_csr_assembly(d):
+    p, _, _ = _case(d)
+    # a rattler (no contact: an all-zero diagonal block) and per-contact constants
+    X = np.concatenate([np.asarray(p.positions), np.full((1, d), 1e3)])
+    R = np.concatenate([np.asarray(p.radii), [1.0]])
+    p = Packing.from_arrays(X, R, np.asarray(p.contacts))
+    kn = np.exp(np.random.default_rng(2).standard_normal(p.num_contacts))
+    law = LinearContactLaw(kn=kn, ks=0.3, G=0.07)
+    K = assemble(stiffness_pattern(p), p, law)
+    bp = block_pattern(p)
+    Kb = assemble_bsr(bp, p, law)
+    k = 3 if d == 2 else 6
+    assert Kb.format == "bsr" and Kb.blocksize == (k, k)
+    assert bp.num_blocks == p.num_particles + 2 * p.num_contacts and Kb.nnz == K.nnz
+    assert abs(Kb.tocsr() - K).max() <= 1e-14 * abs(K).max()
+    assert np.all(Kb.data[bp.diagonal[-1]] == 0.0)  # the rattler's block
+    # block columns sorted in each block row; the contact blocks where the contacts say
+    rows = bp.block_rows()
+    assert np.all((np.diff(bp.indices) > 0) | (np.diff(rows) > 0))
+    a, b = np.asarray(p.contacts).T
+    assert np.array_equal(rows[bp.off_ab], a) and np.array_equal(bp.indices[bp.off_ab], b)
+    assert np.array_equal(rows[bp.off_ba], b) and np.array_equal(bp.indices[bp.off_ba], a)
+    with pytest.raises(ValueError, match="block_pattern"):
+        assemble_bsr(block_pattern(_case(d)[0]), p, law)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_amg_on_blocks_with_partial_supports_agrees_with_dense(d):
+    """Held particles and single prescribed dofs masked inside the (k, k) blocks; the
+    block pattern reused through ``pattern=``."""
+    p, law, loads = _case(d)
+    dd = p.dim
+    prescribed = {(5, 0): 0.01, (9, dd): -0.02, (17, 1): 0.0}
+    kw = dict(
+        forces=loads[:, :dd],
+        moments=loads[:, dd:],
+        fixed=[0, 1],
+        prescribed=prescribed,
+        tol=1e-12,
+        warn_imbalance=False,
+    )
+    bp = block_pattern(p)
+    sol = solve_discrete(p, law, solver="amg", pattern=bp, **kw)
+    ref = solve_discrete(p, law, solver="direct", **kw)
+    q = np.concatenate([sol.u, sol.omega], axis=1)
+    q_ref = np.concatenate([ref.u, ref.omega], axis=1)
+    assert np.abs(q - q_ref).max() <= 1e-8 * np.abs(q_ref).max()
+    for (i, j), v in prescribed.items():
+        assert q[i, j] == v
+    assert np.abs(sol.reactions - ref.reactions).max() <= 1e-7 * np.abs(ref.reactions).max()
+    assert isinstance(bp, BlockPattern) and sol.stats.residual < 1e-11
+    # AMG keeps a BSR matrix as it is (no conversion), and converts CSR to blocks
+    slv = AMGSolver().with_packing(p.positions, dd)
+    Kb = assemble_bsr(bp, p, law)
+    assert slv._matrix(Kb) is Kb
+    assert slv._matrix(Kb.tocsr()).blocksize == Kb.blocksize
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_lean_v_cycle_equals_pyamgs_preconditioner(d):
+    """v_cycle skips pyamg's residual norms, not any work of the cycle: the same numbers."""
+    p, law, loads = _case(d)
+    bp = block_pattern(p)
+    k = bp.dofs_per_particle
+    A = sp.bsr_matrix(assemble_bsr(bp, p, law) + 1e-6 * sp.eye(bp.size), blocksize=(k, k))
+    ml = AMGSolver(max_coarse=30).with_packing(p.positions, d).setup(A)
+    assert len(ml.levels) >= 2
+    r = loads.reshape(-1)
+    ref = ml.aspreconditioner(cycle="V") @ r
+    assert np.abs(v_cycle(ml) @ r - ref).max() <= 1e-13 * np.abs(ref).max()
 
 
 def test_rigid_body_modes_3d_are_null_vectors():

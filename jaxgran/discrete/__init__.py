@@ -1,7 +1,8 @@
 """The discrete method of Chang & Liao (1990), section 2: particle equilibrium (eqns 7-10).
 
 * :mod:`.assembly` — the stiffness matrix as the Hessian of the strain energy: sparse
-  (:func:`stiffness_pattern`, :func:`assemble`), dense (:func:`dense_stiffness`) and
+  CSR (:func:`stiffness_pattern`, :func:`assemble`) or block BSR (:func:`block_pattern`,
+  :func:`assemble_bsr`), dense (:func:`dense_stiffness`) and
   matrix-free (:func:`stiffness_matvec`);
 * :mod:`.solvers` — operators and solvers (SuperLU direct, CG in JAX), :class:`SolveStats`,
   and the differentiable :func:`solve_linear`;
@@ -10,8 +11,11 @@
 """
 
 from .assembly import (
+    BlockPattern,
     StiffnessPattern,
     assemble,
+    assemble_bsr,
+    block_pattern,
     contact_blocks,
     dense_stiffness,
     stiffness_diagonal,
@@ -38,6 +42,7 @@ from .solvers import (
 )
 
 __all__ = [
+    "BlockPattern",
     "CGSolver",
     "DirectSolver",
     "DiscreteSolution",
@@ -48,6 +53,8 @@ __all__ = [
     "SparseOperator",
     "StiffnessPattern",
     "assemble",
+    "assemble_bsr",
+    "block_pattern",
     "contact_blocks",
     "dense_stiffness",
     "get_solver",

@@ -4,7 +4,7 @@
 matrix, treated as a block matrix with one ``(k, k)`` block per particle pair
 (``k = d + r``: 3 in 2D, 6 in 3D), with the rigid-body modes of the packing as the
 near-null space ``B`` (2D: two translations and one rotation; 3D: three and three), and
-uses one V-cycle as the preconditioner of scipy's conjugate gradients.
+uses one V-cycle (:func:`v_cycle`) as the preconditioner of scipy's conjugate gradients.
 
 The solve reports its iterations and the true relative residual ``||A x - b|| / ||b||``;
 one that misses ``tol`` raises :class:`jaxgran.errors.ConvergenceError` (or, with
@@ -22,7 +22,7 @@ import scipy.sparse.linalg as spla
 
 from ..errors import ConvergenceError, MissingDependencyError
 
-__all__ = ["AMGSolver", "rigid_body_modes"]
+__all__ = ["AMGSolver", "rigid_body_modes", "v_cycle"]
 
 
 def _pyamg():
@@ -63,6 +63,34 @@ def rigid_body_modes(positions: np.ndarray) -> np.ndarray:
     return B.reshape(N * 6, 6)
 
 
+def v_cycle(ml) -> spla.LinearOperator:
+    """One V-cycle of the pyamg hierarchy ``ml`` from a zero initial guess, as a linear
+    operator (the preconditioner of CG).
+
+    The same cycle as ``ml.aspreconditioner("V")`` (pre-smoothing, residual, restriction,
+    the coarse level, prolongation, post-smoothing), without the two residual norms that
+    pyamg's ``solve`` computes around it (``||b - A x||`` before and after, for its own
+    stopping test): two fine-level products saved per CG iteration."""
+    levels = ml.levels
+    last = len(levels) - 1
+
+    def cycle(lvl: int, b: np.ndarray) -> np.ndarray:
+        if lvl == last:
+            return np.asarray(ml.coarse_solver(levels[lvl].A, b)).reshape(b.shape)
+        L = levels[lvl]
+        x = np.zeros_like(b)
+        L.presmoother(L.A, x, b)
+        coarse = cycle(lvl + 1, L.R @ (b - L.A @ x))
+        x += L.P @ coarse
+        L.postsmoother(L.A, x, b)
+        return x
+
+    A0 = levels[0].A
+    return spla.LinearOperator(
+        A0.shape, matvec=lambda b: cycle(0, np.ravel(b).astype(A0.dtype)), dtype=A0.dtype
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class AMGSolver:
     """pyamg smoothed-aggregation AMG as the preconditioner of CG (CPU, sparse matrix).
@@ -77,6 +105,14 @@ class AMGSolver:
         near_null_space: (n, m) ``B`` for pyamg, e.g. :func:`rigid_body_modes`; ``None``:
             pyamg's default (constant per block component).
         strength, smooth, max_coarse: passed to ``pyamg.smoothed_aggregation_solver``.
+        improve_candidates: pyamg's relaxation of ``B`` before each level's tentative
+            prolongator; ``None`` (default) keeps the exact rigid-body modes as they are
+            (pyamg's default, 4 symmetric Gauss-Seidel sweeps on each mode, cost 25% of the
+            setup at 1e6 disks and no iteration).
+        presmoother, postsmoother: one forward block Gauss-Seidel sweep before and one
+            backward sweep after the coarse correction (a symmetric V-cycle, as CG needs,
+            with half of pyamg's default smoothing: 28 instead of 22 iterations at 1e5
+            disks, 0.8 s instead of 1.1 s a cycle at 1e6; ``benchmarks/README.md``).
         raise_on_failure: raise :class:`ConvergenceError` when ``tol`` is missed (default).
     """
 
@@ -87,6 +123,9 @@ class AMGSolver:
     strength: object = ("symmetric", {"theta": 0.0})
     smooth: object = ("jacobi", {"omega": 4.0 / 3.0})
     max_coarse: int = 500
+    improve_candidates: object = None
+    presmoother: object = ("block_gauss_seidel", {"sweep": "forward"})
+    postsmoother: object = ("block_gauss_seidel", {"sweep": "backward"})
     restarts: int = 3
     raise_on_failure: bool = True
     name: str = "amg"
@@ -99,20 +138,29 @@ class AMGSolver:
             self, block_size=k, near_null_space=rigid_body_modes(np.asarray(positions))
         )
 
+    def _matrix(self, A: sp.spmatrix) -> sp.spmatrix:
+        """A as BSR with ``(block_size, block_size)`` blocks (kept as it is when it already
+        is), else CSR."""
+        bs = self.block_size
+        if bs and A.shape[0] % bs == 0:
+            if sp.issparse(A) and A.format == "bsr" and A.blocksize == (bs, bs):
+                return A
+            return sp.bsr_matrix(sp.csr_matrix(A), blocksize=(bs, bs))
+        return sp.csr_matrix(A)
+
     def setup(self, A: sp.spmatrix):
-        """The pyamg multilevel hierarchy of A (n, n)."""
+        """The pyamg multilevel hierarchy of A (n, n) (CSR, or BSR with the block size)."""
         pyamg = _pyamg()
-        A = sp.csr_matrix(A)
-        if self.block_size and A.shape[0] % self.block_size == 0:
-            A = sp.bsr_matrix(A, blocksize=(self.block_size, self.block_size))
-        B = self.near_null_space
         return pyamg.smoothed_aggregation_solver(
-            A,
-            B=B,
+            self._matrix(A),
+            B=self.near_null_space,
             symmetry="hermitian",
             strength=self.strength,
             smooth=self.smooth,
             max_coarse=self.max_coarse,
+            improve_candidates=self.improve_candidates,
+            presmoother=self.presmoother,
+            postsmoother=self.postsmoother,
         )
 
     def solve(self, op, b: np.ndarray, x0: np.ndarray | None = None):
@@ -120,7 +168,7 @@ class AMGSolver:
         from .solvers import SolveStats, _rel
 
         t0 = time.perf_counter()
-        A = sp.csr_matrix(op.matrix)
+        A = self._matrix(op.matrix)  # BSR stays BSR: its products are as fast as CSR's
         b = np.asarray(b, dtype=np.float64)
         bn = float(np.linalg.norm(b))
         ml = self.setup(A)
@@ -130,7 +178,7 @@ class AMGSolver:
         def cb(_xk):
             count[0] += 1
 
-        M = ml.aspreconditioner(cycle="V")
+        M = v_cycle(ml)
         x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)
         res = _rel(float(np.linalg.norm(A @ x - b)), bn)
         # CG's recursive residual drifts from the true one on ill-conditioned systems:

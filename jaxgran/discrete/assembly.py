@@ -38,8 +38,11 @@ from ..packing import Packing
 from .ordering import nested_dissection
 
 __all__ = [
+    "BlockPattern",
     "StiffnessPattern",
     "assemble",
+    "assemble_bsr",
+    "block_pattern",
     "contact_blocks",
     "dense_stiffness",
     "stiffness_diagonal",
@@ -233,6 +236,94 @@ def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) ->
     )
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class BlockPattern:
+    """The block (BSR) structure of a packing's stiffness matrix, natural particle order.
+
+    One ``(k, k)`` block (``k = d + r``) for each particle's diagonal and for each ordered
+    pair of contacting particles: ``N + 2 M`` blocks, ``k^2`` times fewer indices than the
+    scalar CSR of :class:`StiffnessPattern`, which is what block solvers (pyamg's
+    smoothed aggregation with rigid-body modes) work on directly.
+
+    Fields:
+        num_particles: N. dim: d. num_contacts: M.
+        indptr: (N + 1,) block-row pointers. indices: (N + 2M,) block columns, sorted in
+            each block row.
+        diagonal: (N,) block position of particle ``i``'s diagonal block.
+        off_ab, off_ba: (M,) block positions of contact ``c``'s blocks ``(a, b)`` and
+            ``(b, a)`` (each appears once: contacts are unique pairs).
+        contacts: (M, 2) a copy of the packing's contacts (to check a pattern fits).
+    """
+
+    num_particles: int
+    dim: int
+    num_contacts: int
+    indptr: np.ndarray
+    indices: np.ndarray
+    diagonal: np.ndarray
+    off_ab: np.ndarray
+    off_ba: np.ndarray
+    contacts: np.ndarray
+
+    @property
+    def dofs_per_particle(self) -> int:
+        return dofs_per_particle(self.dim)
+
+    @property
+    def size(self) -> int:
+        """n = N (d + r), the number of unknowns."""
+        return self.num_particles * self.dofs_per_particle
+
+    @property
+    def num_blocks(self) -> int:
+        return int(self.indices.shape[0])
+
+    def block_rows(self) -> np.ndarray:
+        """(N + 2M,) the block row (particle) of each block."""
+        return np.repeat(
+            np.arange(self.num_particles, dtype=self.indices.dtype), np.diff(self.indptr)
+        )
+
+    def matches(self, packing: Packing) -> bool:
+        """Whether this pattern was computed for a packing with these particles and contacts."""
+        return (
+            packing.num_particles == self.num_particles
+            and packing.dim == self.dim
+            and packing.num_contacts == self.num_contacts
+            and np.array_equal(np.asarray(packing.contacts), self.contacts)
+        )
+
+
+def block_pattern(packing: Packing) -> BlockPattern:
+    """The BSR structure of the packing's stiffness matrix (numpy only, O(M log M)).
+
+    Block row ``I`` holds particle ``I``'s diagonal block and one block for each neighbor,
+    in increasing column order (the block skeleton of :func:`stiffness_pattern` in the
+    natural order)."""
+    N, M, d = packing.num_particles, packing.num_contacts, packing.dim
+    con = np.asarray(packing.contacts, dtype=np.int64).reshape(M, 2)
+    a, b = con[:, 0], con[:, 1]
+    rows = np.concatenate([np.arange(N), a, b])
+    cols = np.concatenate([np.arange(N), b, a])
+    order = np.argsort(rows * N + cols, kind="stable")
+    idx_t = np.int32 if N + 2 * M < np.iinfo(np.int32).max else np.int64
+    indptr = np.zeros(N + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=N), out=indptr[1:])
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    return BlockPattern(
+        num_particles=N,
+        dim=d,
+        num_contacts=M,
+        indptr=indptr.astype(idx_t),
+        indices=cols[order].astype(idx_t),
+        diagonal=inv[:N],
+        off_ab=inv[N : N + M],
+        off_ba=inv[N + M :],
+        contacts=con.copy(),
+    )
+
+
 # --------------------------------------------------------------------------- blocks
 
 
@@ -317,6 +408,56 @@ def assemble(
     )
     n = pattern.size
     return sp.csr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n))
+
+
+@float64
+def assemble_bsr(
+    pattern: BlockPattern,
+    packing: Packing,
+    law: LinearContactLaw,
+    *,
+    blocks: np.ndarray | None = None,
+) -> sp.bsr_matrix:
+    """The global stiffness matrix K (n, n) as a scipy BSR matrix with ``(k, k)`` blocks,
+    natural dof order (eqns 9-10); the same matrix as :func:`assemble` entry for entry.
+
+    A contact's off-diagonal quadrants go to their own blocks unsummed (contacts are unique
+    pairs); only the diagonal blocks are sums, one ``np.bincount`` each side. ``blocks``
+    (M, 2k, 2k) may be passed if already computed."""
+    if (
+        pattern.num_particles != packing.num_particles
+        or pattern.dim != packing.dim
+        or pattern.num_contacts != packing.num_contacts
+    ):
+        raise ValueError(
+            f"block pattern is for {pattern.num_particles} particles and "
+            f"{pattern.num_contacts} contacts in {pattern.dim}D; the packing has "
+            f"{packing.num_particles} particles and {packing.num_contacts} contacts in "
+            f"{packing.dim}D: compute a new one with block_pattern(packing)"
+        )
+    if blocks is None:
+        blocks = contact_blocks(packing, law)
+    N = packing.num_particles
+    k = dofs_per_particle(packing.dim)
+    kk = k * k
+    data = np.empty((pattern.num_blocks, k, k))
+    data[pattern.off_ab] = blocks[:, :k, k:]
+    data[pattern.off_ba] = blocks[:, k:, :k]
+    a, b = pattern.contacts[:, 0], pattern.contacts[:, 1]
+    ent = np.arange(kk)
+    diag = np.bincount(
+        (a[:, None] * kk + ent).reshape(-1),
+        weights=np.ascontiguousarray(blocks[:, :k, :k]).reshape(-1),
+        minlength=N * kk,
+    )
+    diag += np.bincount(
+        (b[:, None] * kk + ent).reshape(-1),
+        weights=np.ascontiguousarray(blocks[:, k:, k:]).reshape(-1),
+        minlength=N * kk,
+    )
+    data[pattern.diagonal] = diag.reshape(N, k, k)
+    n = N * k
+    return sp.bsr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n))
 
 
 @float64

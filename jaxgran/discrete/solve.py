@@ -38,10 +38,13 @@ from ..law import LinearContactLaw
 from ..packing import Packing
 from ..stress import StressMeasures, stress_from_loads, stress_measures
 from .assembly import (
+    BlockPattern,
     StiffnessPattern,
     _check_pattern,
     _law_arrays,
     assemble,
+    assemble_bsr,
+    block_pattern,
     contact_blocks,
     stiffness_diagonal,
     stiffness_pattern,
@@ -378,26 +381,40 @@ def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
 
 # --------------------------------------------------------------------------- pattern cache
 
-# the nested-dissection pattern of the last packing solved, keyed by its contacts array (a
-# weak reference: a packing that is gone frees its pattern at the next solve)
+# the patterns (nested-dissection CSR for the direct solver, BSR for AMG) of the last packing
+# solved, keyed by its contacts array (a weak reference: a packing that is gone frees its
+# pattern at the next solve)
 _LAST_PATTERN: list = []
+_LAST_BLOCK_PATTERN: list = []
+
+
+def _cached(packing: Packing, cache: list, make):
+    """``make(packing)``, reused while the same contacts array (the same packing, or one made
+    by ``replace`` of other fields) is solved again, e.g. in a sweep over spring constants or
+    loads (a one-entry cache)."""
+    con = packing.contacts
+    if cache:
+        ref, pos_ref, pat = cache[0]
+        if ref() is con and pos_ref() is packing.positions and pat.matches(packing):
+            return pat
+    pat = make(packing)
+    try:
+        cache[:] = [(weakref.ref(con), weakref.ref(packing.positions), pat)]
+    except TypeError:  # arrays that do not support weak references: no caching
+        cache.clear()
+    return pat
 
 
 def _cached_pattern(packing: Packing) -> StiffnessPattern:
-    """The nested-dissection stiffness pattern of ``packing``, reused while the same
-    contacts array (the same packing, or one made by ``replace`` of other fields) is solved
-    again, e.g. in a sweep over spring constants or loads."""
-    con = packing.contacts
-    if _LAST_PATTERN:
-        ref, pos_ref, pat = _LAST_PATTERN[0]
-        if ref() is con and pos_ref() is packing.positions and pat.matches(packing):
-            return pat
-    pat = stiffness_pattern(packing, ordering="nested_dissection")
-    try:
-        _LAST_PATTERN[:] = [(weakref.ref(con), weakref.ref(packing.positions), pat)]
-    except TypeError:  # arrays that do not support weak references: no caching
-        _LAST_PATTERN.clear()
-    return pat
+    """The nested-dissection stiffness pattern of ``packing`` (cached)."""
+    return _cached(
+        packing, _LAST_PATTERN, lambda p: stiffness_pattern(p, ordering="nested_dissection")
+    )
+
+
+def _cached_block_pattern(packing: Packing) -> BlockPattern:
+    """The BSR pattern of ``packing`` (cached)."""
+    return _cached(packing, _LAST_BLOCK_PATTERN, block_pattern)
 
 
 # --------------------------------------------------------------------------- JAX pieces
@@ -443,7 +460,7 @@ def solve_discrete(
     fixed="centroid",
     solver="auto",
     tol: float = 1e-10,
-    pattern: StiffnessPattern | None = None,
+    pattern: StiffnessPattern | BlockPattern | None = None,
     warn_imbalance: bool = True,
 ) -> DiscreteSolution:
     """Solve the discrete method's equilibrium equations (eqns 7-10) for a packing.
@@ -467,9 +484,11 @@ def solve_discrete(
             (matrix-free Jacobi-preconditioned CG in JAX), ``"auto"`` (CG on an accelerator;
             on a CPU CHOLMOD or SuperLU, AMG for large systems: see :func:`get_solver`) or a solver instance (:class:`DirectSolver`, :class:`CGSolver`).
         tol: CG tolerance (relative residual).
-        pattern: a :class:`StiffnessPattern` of this packing to reuse (direct solver).
-            By default the nested-dissection pattern is computed, and reused by the next
-            call on the same packing (a one-entry cache).
+        pattern: a pattern of this packing to reuse: :class:`StiffnessPattern` (direct
+            solver, or CHOLMOD with a natural-order one) or :class:`BlockPattern` (AMG). By
+            default the pattern is computed (nested-dissection CSR for the direct solver,
+            natural-order BSR for AMG, which works on the ``(k, k)`` blocks directly) and
+            reused by the next call on the same packing (a one-entry cache).
         warn_imbalance: warn (:class:`LoadImbalanceWarning`) when the loads are not
             self-equilibrated and the only support is ``fixed="centroid"``.
 
@@ -544,7 +563,7 @@ def solve_discrete(
     law_a = _law_arrays(law, M)
 
     if isinstance(slv, DirectSolver):
-        if pattern is None:
+        if not isinstance(pattern, StiffnessPattern):  # None, or a BlockPattern (for AMG)
             tp = time.perf_counter()
             pattern = _cached_pattern(packing)
             phases["pattern"] = time.perf_counter() - tp
@@ -611,9 +630,43 @@ def solve_discrete(
             )
         q = np.where(free, q, qc)
         Kq = Kmul(q)
-    elif getattr(slv, "needs_matrix", False):  # cholmod, amg: the natural-order matrix
+    elif getattr(slv, "needs_matrix", False) and getattr(slv, "block_size", None) == k:
+        # amg with the packing's block size: the natural-order BSR matrix, (k, k) blocks
         tp = time.perf_counter()
-        if pattern is None or not pattern.is_natural:
+        if isinstance(pattern, BlockPattern) and pattern.matches(packing):
+            bpat = pattern
+        else:
+            bpat = _cached_block_pattern(packing)
+        phases["pattern"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        K = assemble_bsr(bpat, packing, law, blocks=blocks)
+        # zero the rows and columns of constrained dofs, one on their diagonal: only the
+        # blocks of particles with a constrained dof are touched
+        fr = free.reshape(N, k)
+        touched = ~fr.all(axis=1)
+        brows = bpat.block_rows()
+        sel = np.nonzero(touched[brows] | touched[bpat.indices])[0]
+        data = K.data.copy()
+        data[sel] *= fr[brows[sel]][:, :, None] & fr[bpat.indices[sel]][:, None, :]
+        held_p, held_j = np.nonzero(~fr)
+        data[bpat.diagonal[held_p], held_j, held_j] = 1.0
+        A = sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
+        b = np.where(free, F - K @ qc, 0.0)
+        phases["assembly"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        x, stats = slv.solve(SparseOperator(A), b)
+        phases["solve"] = time.perf_counter() - tp
+        if stats.residual > MAX_RESIDUAL:
+            raise SingularSystemError(
+                f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
+                f"(> {MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
+                kind="mechanism",
+            )
+        q = np.where(free, x, qc)
+        Kq = K @ q
+    elif getattr(slv, "needs_matrix", False):  # cholmod, scalar amg: natural-order CSR
+        tp = time.perf_counter()
+        if not isinstance(pattern, StiffnessPattern) or not pattern.is_natural:
             pattern = stiffness_pattern(packing)
         else:
             _check_pattern(pattern, packing)
