@@ -105,6 +105,12 @@ class AMGSolver:
         near_null_space: (n, m) ``B`` for pyamg, e.g. :func:`rigid_body_modes`; ``None``:
             pyamg's default (constant per block component).
         strength, smooth, max_coarse: passed to ``pyamg.smoothed_aggregation_solver``.
+            ``smooth`` defaults to Jacobi prolongation smoothing with *local* (row-sum)
+            weights, ``omega = 1.6``: pyamg's default (``omega = 4/3`` over an Arnoldi
+            estimate of the spectral radius of ``D^-1 A``) spent 12.7 of the 17.2 s of the
+            setup at 1e6 disks in that estimate; the row-sum bound over-estimates the radius,
+            which the larger ``omega`` compensates (26 vs 28 iterations at 1e5 disks, 44 vs
+            48 at 3e4 spheres, 41 vs 45 at 1e6 disks).
         improve_candidates: pyamg's relaxation of ``B`` before each level's tentative
             prolongator; ``None`` (default) keeps the exact rigid-body modes as they are
             (pyamg's default, 4 symmetric Gauss-Seidel sweeps on each mode, cost 25% of the
@@ -121,7 +127,7 @@ class AMGSolver:
     block_size: int | None = None
     near_null_space: np.ndarray | None = dataclasses.field(default=None, repr=False)
     strength: object = ("symmetric", {"theta": 0.0})
-    smooth: object = ("jacobi", {"omega": 4.0 / 3.0})
+    smooth: object = ("jacobi", {"omega": 1.6, "weighting": "local"})
     max_coarse: int = 500
     improve_candidates: object = None
     presmoother: object = ("block_gauss_seidel", {"sweep": "forward"})
