@@ -3,7 +3,8 @@
 For each size, in a fresh subprocess per task (so that the peak RSS is per size and task):
 
 * ``assembly``: generation (:mod:`jaxgran.packings.large`), the natural stiffness pattern,
-  ``assemble`` (jitted blocks + bincount; first call and a second, warm call), a
+  ``assemble`` (jitted blocks + bincount; first call and a second, warm call), the block
+  route of the AMG solver (``block_pattern`` + warm ``assemble_bsr``, checked equal), a
   hand-written vectorized numpy/scipy assembly of the same matrix (``numpy_assemble``,
   checked equal to ``assemble`` to 1e-12), and the dense ``jax.hessian`` route
   (``dense_stiffness``) where it fits;
@@ -147,12 +148,26 @@ def task_assembly(d: int, n: int) -> dict:
     out["assemble_s"] = time.perf_counter() - t
     out["pattern_plus_assemble_s"] = out["pattern_s"] + out["assemble_s"]
     out["nnz"] = int(K.nnz)
+    # the block (BSR) route that solver="amg" uses: block pattern + assemble_bsr
+    from jaxgran.discrete import assemble_bsr, block_pattern
+
+    t = time.perf_counter()
+    bpat = block_pattern(p)
+    out["block_pattern_s"] = time.perf_counter() - t
+    assemble_bsr(bpat, p, law)
+    t = time.perf_counter()
+    Kb = assemble_bsr(bpat, p, law)
+    out["assemble_bsr_s"] = time.perf_counter() - t
+    out["block_pattern_plus_assemble_bsr_s"] = out["block_pattern_s"] + out["assemble_bsr_s"]
+    out["bsr_vs_assemble_max_rel_diff"] = float(abs(Kb.tocsr() - K).max() / abs(K).max())
+    del Kb
     t = time.perf_counter()
     K1 = numpy_assemble(p, law)
     out["numpy_assemble_s"] = time.perf_counter() - t
     out["numpy_vs_assemble_max_rel_diff"] = float(abs(K - K1).max() / abs(K).max())
     del K1
     out["assembly_speedup_vs_numpy"] = out["numpy_assemble_s"] / out["assemble_s"]
+    out["bsr_speedup_vs_numpy"] = out["numpy_assemble_s"] / out["assemble_bsr_s"]
     if out["unknowns"] <= DENSE_MAX_UNKNOWNS:
         dense_stiffness(p, law)  # compile
         t = time.perf_counter()
@@ -247,13 +262,14 @@ def plot(res: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, dim in zip(axes, ("2", "3"), strict=True):
         rows = [r for r in res["rows"] if str(r["dim"]) == dim]
-        series = {"assemble": [], "numpy assembly": [], "dense hessian": []}
+        series = {"assemble": [], "assemble_bsr": [], "numpy assembly": [], "dense hessian": []}
         for r in rows:
             a = r.get("assembly", {})
             N = a.get("particles")
             if N is None:
                 continue
             series["assemble"].append((N, a.get("pattern_plus_assemble_s")))
+            series["assemble_bsr"].append((N, a.get("block_pattern_plus_assemble_bsr_s")))
             series["numpy assembly"].append((N, a.get("numpy_assemble_s")))
             if "dense_hessian_s" in a:
                 series["dense hessian"].append((N, a["dense_hessian_s"]))
