@@ -54,8 +54,36 @@ __all__ = [
 # --------------------------------------------------------------------------- pattern
 
 
+class _PatternSize:
+    """What both patterns know of their packing: sizes and a fit check (fields
+    ``num_particles``, ``dim``, ``num_contacts``, ``contacts``)."""
+
+    num_particles: int
+    dim: int
+    num_contacts: int
+    contacts: np.ndarray
+
+    @property
+    def dofs_per_particle(self) -> int:
+        return dofs_per_particle(self.dim)
+
+    @property
+    def size(self) -> int:
+        """n = N (d + r), the number of unknowns."""
+        return self.num_particles * self.dofs_per_particle
+
+    def matches(self, packing: Packing) -> bool:
+        """Whether this pattern was computed for a packing with these particles and contacts."""
+        return (
+            packing.num_particles == self.num_particles
+            and packing.dim == self.dim
+            and packing.num_contacts == self.num_contacts
+            and np.array_equal(np.asarray(packing.contacts), self.contacts)
+        )
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
-class StiffnessPattern:
+class StiffnessPattern(_PatternSize):
     """The sparsity structure of a packing's stiffness matrix, computed once per packing.
 
     ``n = N k`` unknowns (``k = d + r``), ``nnz = k^2 (N + 2 M)`` stored entries (a particle's
@@ -99,30 +127,12 @@ class StiffnessPattern:
         return bool(np.array_equal(self.particle_order, np.arange(self.num_particles)))
 
     @property
-    def dofs_per_particle(self) -> int:
-        return dofs_per_particle(self.dim)
-
-    @property
-    def size(self) -> int:
-        """n = N (d + r), the number of unknowns."""
-        return self.num_particles * self.dofs_per_particle
-
-    @property
     def nnz(self) -> int:
         return int(self.indices.shape[0])
 
     def row_indices(self) -> np.ndarray:
         """(nnz,) the row (in the pattern's order) of each entry of ``data``."""
         return np.repeat(np.arange(self.size, dtype=self.indices.dtype), np.diff(self.indptr))
-
-    def matches(self, packing: Packing) -> bool:
-        """Whether this pattern was computed for a packing with these particles and contacts."""
-        return (
-            packing.num_particles == self.num_particles
-            and packing.dim == self.dim
-            and packing.num_contacts == self.num_contacts
-            and np.array_equal(np.asarray(packing.contacts), self.contacts)
-        )
 
     def block_edges(self) -> np.ndarray:
         """(M, 2) the contacts in block-row numbering (the pattern's order)."""
@@ -237,7 +247,7 @@ def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) ->
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class BlockPattern:
+class BlockPattern(_PatternSize):
     """The block (BSR) structure of a packing's stiffness matrix, natural particle order.
 
     One ``(k, k)`` block (``k = d + r``) for each particle's diagonal and for each ordered
@@ -266,15 +276,6 @@ class BlockPattern:
     contacts: np.ndarray
 
     @property
-    def dofs_per_particle(self) -> int:
-        return dofs_per_particle(self.dim)
-
-    @property
-    def size(self) -> int:
-        """n = N (d + r), the number of unknowns."""
-        return self.num_particles * self.dofs_per_particle
-
-    @property
     def num_blocks(self) -> int:
         return int(self.indices.shape[0])
 
@@ -282,15 +283,6 @@ class BlockPattern:
         """(N + 2M,) the block row (particle) of each block."""
         return np.repeat(
             np.arange(self.num_particles, dtype=self.indices.dtype), np.diff(self.indptr)
-        )
-
-    def matches(self, packing: Packing) -> bool:
-        """Whether this pattern was computed for a packing with these particles and contacts."""
-        return (
-            packing.num_particles == self.num_particles
-            and packing.dim == self.dim
-            and packing.num_contacts == self.num_contacts
-            and np.array_equal(np.asarray(packing.contacts), self.contacts)
         )
 
 
@@ -371,17 +363,22 @@ def contact_blocks(packing: Packing, law: LinearContactLaw) -> np.ndarray:
     return np.asarray(H)
 
 
-def _check_pattern(pattern: StiffnessPattern, packing: Packing) -> None:
+def _check_pattern(pattern: StiffnessPattern | BlockPattern, packing: Packing) -> None:
     if (
         pattern.num_particles != packing.num_particles
         or pattern.dim != packing.dim
         or pattern.num_contacts != packing.num_contacts
     ):
+        what, make = (
+            ("block", "block_pattern")
+            if isinstance(pattern, BlockPattern)
+            else ("stiffness", "stiffness_pattern")
+        )
         raise ValueError(
-            f"stiffness pattern is for {pattern.num_particles} particles and "
+            f"{what} pattern is for {pattern.num_particles} particles and "
             f"{pattern.num_contacts} contacts in {pattern.dim}D; the packing has "
             f"{packing.num_particles} particles and {packing.num_contacts} contacts in "
-            f"{packing.dim}D: compute a new one with stiffness_pattern(packing)"
+            f"{packing.dim}D: compute a new one with {make}(packing)"
         )
 
 
@@ -424,17 +421,7 @@ def assemble_bsr(
     A contact's off-diagonal quadrants go to their own blocks unsummed (contacts are unique
     pairs); only the diagonal blocks are sums, one ``np.bincount`` each side. ``blocks``
     (M, 2k, 2k) may be passed if already computed."""
-    if (
-        pattern.num_particles != packing.num_particles
-        or pattern.dim != packing.dim
-        or pattern.num_contacts != packing.num_contacts
-    ):
-        raise ValueError(
-            f"block pattern is for {pattern.num_particles} particles and "
-            f"{pattern.num_contacts} contacts in {pattern.dim}D; the packing has "
-            f"{packing.num_particles} particles and {packing.num_contacts} contacts in "
-            f"{packing.dim}D: compute a new one with block_pattern(packing)"
-        )
+    _check_pattern(pattern, packing)
     if blocks is None:
         blocks = contact_blocks(packing, law)
     N = packing.num_particles

@@ -388,6 +388,21 @@ _LAST_PATTERN: list = []
 _LAST_BLOCK_PATTERN: list = []
 
 
+def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, phases: dict):
+    """``A x = b`` by a matrix solver (CHOLMOD, AMG); a residual above MAX_RESIDUAL is a
+    (near) mechanism. Records the ``solve`` phase."""
+    tp = time.perf_counter()
+    x, stats = slv.solve(SparseOperator(A), b)
+    phases["solve"] = time.perf_counter() - tp
+    if stats.residual > MAX_RESIDUAL:
+        raise SingularSystemError(
+            f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
+            f"(> {MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
+            kind="mechanism",
+        )
+    return x, stats
+
+
 def _cached(packing: Packing, cache: list, make):
     """``make(packing)``, reused while the same contacts array (the same packing, or one made
     by ``replace`` of other fields) is solved again, e.g. in a sweep over spring constants or
@@ -630,64 +645,42 @@ def solve_discrete(
             )
         q = np.where(free, q, qc)
         Kq = Kmul(q)
-    elif getattr(slv, "needs_matrix", False) and getattr(slv, "block_size", None) == k:
-        # amg with the packing's block size: the natural-order BSR matrix, (k, k) blocks
+    elif getattr(slv, "needs_matrix", False):  # cholmod, amg: the natural-order matrix
         tp = time.perf_counter()
-        if isinstance(pattern, BlockPattern) and pattern.matches(packing):
-            bpat = pattern
-        else:
-            bpat = _cached_block_pattern(packing)
-        phases["pattern"] = time.perf_counter() - tp
-        tp = time.perf_counter()
-        K = assemble_bsr(bpat, packing, law, blocks=blocks)
-        # zero the rows and columns of constrained dofs, one on their diagonal: only the
-        # blocks of particles with a constrained dof are touched
-        fr = free.reshape(N, k)
-        touched = ~fr.all(axis=1)
-        brows = bpat.block_rows()
-        sel = np.nonzero(touched[brows] | touched[bpat.indices])[0]
-        data = K.data.copy()
-        data[sel] *= fr[brows[sel]][:, :, None] & fr[bpat.indices[sel]][:, None, :]
-        held_p, held_j = np.nonzero(~fr)
-        data[bpat.diagonal[held_p], held_j, held_j] = 1.0
-        A = sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
+        if getattr(slv, "block_size", None) == k:  # amg on the (k, k) blocks: BSR
+            if isinstance(pattern, BlockPattern) and pattern.matches(packing):
+                bpat = pattern
+            else:
+                bpat = _cached_block_pattern(packing)
+            phases["pattern"] = time.perf_counter() - tp
+            tp = time.perf_counter()
+            K = assemble_bsr(bpat, packing, law, blocks=blocks)
+            # zero the rows and columns of constrained dofs, one on their diagonal: only the
+            # blocks of particles with a constrained dof are touched
+            fr = free.reshape(N, k)
+            touched = ~fr.all(axis=1)
+            brows = bpat.block_rows()
+            sel = np.nonzero(touched[brows] | touched[bpat.indices])[0]
+            data = K.data.copy()
+            data[sel] *= fr[brows[sel]][:, :, None] & fr[bpat.indices[sel]][:, None, :]
+            held_p, held_j = np.nonzero(~fr)
+            data[bpat.diagonal[held_p], held_j, held_j] = 1.0
+            A = sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
+        else:  # cholmod, scalar amg: CSR
+            if not isinstance(pattern, StiffnessPattern) or not pattern.is_natural:
+                pattern = stiffness_pattern(packing)
+            else:
+                _check_pattern(pattern, packing)
+            phases["pattern"] = time.perf_counter() - tp
+            tp = time.perf_counter()
+            K = assemble(pattern, packing, law, blocks=blocks)
+            rows = pattern.row_indices()
+            data = K.data * (free[rows] & free[pattern.indices])
+            data[pattern.diagonal_positions[~free]] = 1.0
+            A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - K @ qc, 0.0)
         phases["assembly"] = time.perf_counter() - tp
-        tp = time.perf_counter()
-        x, stats = slv.solve(SparseOperator(A), b)
-        phases["solve"] = time.perf_counter() - tp
-        if stats.residual > MAX_RESIDUAL:
-            raise SingularSystemError(
-                f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
-                f"(> {MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
-                kind="mechanism",
-            )
-        q = np.where(free, x, qc)
-        Kq = K @ q
-    elif getattr(slv, "needs_matrix", False):  # cholmod, scalar amg: natural-order CSR
-        tp = time.perf_counter()
-        if not isinstance(pattern, StiffnessPattern) or not pattern.is_natural:
-            pattern = stiffness_pattern(packing)
-        else:
-            _check_pattern(pattern, packing)
-        phases["pattern"] = time.perf_counter() - tp
-        tp = time.perf_counter()
-        K = assemble(pattern, packing, law, blocks=blocks)
-        rows = pattern.row_indices()
-        data = K.data * (free[rows] & free[pattern.indices])
-        data[pattern.diagonal_positions[~free]] = 1.0
-        A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
-        b = np.where(free, F - K @ qc, 0.0)
-        phases["assembly"] = time.perf_counter() - tp
-        tp = time.perf_counter()
-        x, stats = slv.solve(SparseOperator(A), b)
-        phases["solve"] = time.perf_counter() - tp
-        if stats.residual > MAX_RESIDUAL:
-            raise SingularSystemError(
-                f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
-                f"(> {MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
-                kind="mechanism",
-            )
+        x, stats = _solve_assembled(slv, A, b, phases)
         q = np.where(free, x, qc)
         Kq = K @ q
     else:
