@@ -378,9 +378,10 @@ class CGSolver:
 
 
 #: above this many unknowns "auto" on a CPU prefers AMG to the sparse factorizations
-#: (measured in benchmarks/scaling.py: 2D 1e6 disks AMG 84 s, SuperLU 117 s, CHOLMOD 133 s;
-#: 3D 1e4 spheres AMG 7 s, SuperLU 12 s, CHOLMOD 17 s); keyed by dimension
-AUTO_LARGE = {2: 400_000, 3: 30_000}
+#: (measured in benchmarks/scaling.py: 2D 1e5 disks AMG 4.2 s, SuperLU 4.6 s, CHOLMOD
+#: 4.4 s; 1e6 disks AMG 42.7 s, SuperLU 123.6 s, CHOLMOD 120.1 s; 3D 1e3 spheres AMG 1.2 s,
+#: SuperLU 1.2 s; 1e4 spheres AMG 2.3 s, SuperLU 8.3 s, CHOLMOD 7.9 s); keyed by dimension
+AUTO_LARGE = {2: 300_000, 3: 20_000}
 
 
 def available(name: str) -> bool:
