@@ -7,7 +7,7 @@ of XLA's CPU pool sleeps in ``WaitForWork`` -- a lost wake-up inside XLA's concu
 execution of independent operations, not in jaxgran. ``tools/xla_cpu_hang_repro.py`` is a
 short reproducer in plain JAX (it hangs within a few calls). In jaxgran the pattern is a
 vmapped dense :class:`jaxgran.calibrate.DiscreteModel` solve used twice in one jitted
-function (central finite differences, a sweep with several load cases); the CI run of the
+function (central finite differences, for example); the CI run of the
 project's first submission lost its 90 minutes to it in
 ``tests/test_calibrate.py::test_gradient_through_the_discrete_solve_equals_finite_differences``.
 
