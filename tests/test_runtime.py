@@ -112,3 +112,24 @@ def test_the_command_line_sets_the_flag_in_its_own_process(tmp_path):
         assert out.returncode == 0, out.stderr[-3000:]
         line = out.stdout.strip().splitlines()[-1]
         assert line == "XLA_FLAGS=" + (expected if expected is not None else extra["XLA_FLAGS"])
+
+
+def test_the_entry_points_at_risk_warn_when_unconfigured(monkeypatch):
+    from jaxgran import sweep
+    from jaxgran.calibrate import DiscreteModel
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.delenv(runtime.OPT_OUT_VARIABLE, raising=False)
+    monkeypatch.setattr(runtime, "_warned", False)
+    packing = hexagonal_disks(3, 2, 0.5)
+    with pytest.warns(RuntimeWarning, match=r"DiscreteModel\(solver='dense'\)"):
+        DiscreteModel(packing, solver="dense")
+    monkeypatch.setattr(runtime, "_warned", False)
+    with pytest.warns(RuntimeWarning, match="jaxgran.sweep"):
+        out = sweep.batched_map(lambda x: 2.0 * x, jnp.arange(3.0))
+    assert out.tolist() == [0.0, 2.0, 4.0]
+    monkeypatch.setattr(runtime, "_warned", False)
+    monkeypatch.setenv(runtime.OPT_OUT_VARIABLE, "1")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        DiscreteModel(packing, solver="dense")  # opted out: silent
