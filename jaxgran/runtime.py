@@ -71,6 +71,11 @@ def xla_cpu_configured(env: MutableMapping[str, str] | None = None) -> bool:
     return _FLAG_NAME in env.get("XLA_FLAGS", "")
 
 
+def _left_alone(env: MutableMapping[str, str]) -> bool:
+    """The user decided: the flag is set either way, or :data:`OPT_OUT_VARIABLE` is 1."""
+    return env.get(OPT_OUT_VARIABLE, "") == "1" or xla_cpu_configured(env)
+
+
 def configure_xla_cpu(env: MutableMapping[str, str] | None = None, *, late: str = "warn") -> bool:
     """Append :data:`SCHEDULER_FLAG` to ``XLA_FLAGS`` in ``env`` (default ``os.environ``).
 
@@ -85,7 +90,7 @@ def configure_xla_cpu(env: MutableMapping[str, str] | None = None, *, late: str 
     if late not in ("warn", "skip"):
         raise ValueError(f"late must be 'warn' or 'skip', got {late!r}")
     target = os.environ if env is None else env
-    if target.get(OPT_OUT_VARIABLE, "") == "1" or xla_cpu_configured(target):
+    if _left_alone(target):
         return False
     if env is None and _backends_initialized():
         if late == "skip":
@@ -108,7 +113,7 @@ def warn_if_unconfigured(where: str) -> bool:
     solves). Does nothing on GPU/TPU backends, when the flag (either value) is set, or with
     :data:`OPT_OUT_VARIABLE` ``=1``. Returns True when it warned."""
     global _warned
-    if _warned or xla_cpu_configured() or os.environ.get(OPT_OUT_VARIABLE, "") == "1":
+    if _warned or _left_alone(os.environ):
         return False
     import jax
 
