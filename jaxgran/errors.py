@@ -79,6 +79,11 @@ class OutputExistsError(JaxgranError, FileExistsError):
     """Refusing to overwrite an existing file or folder without an explicit flag."""
 
 
+class WriteError(JaxgranError, OSError):
+    """An output cannot be written: a missing or read-only folder, a path under a file, a
+    full disk. The message names the path and the reason; nothing partial is left."""
+
+
 class FormatError(JaxgranError, ValueError):
     """An unsupported file format or a bad argument to a reader or writer."""
 

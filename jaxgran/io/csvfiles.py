@@ -36,7 +36,7 @@ from ._common import (
     to_floats,
     to_ints,
 )
-from .atomic import atomic_write, check_writable
+from .atomic import atomic_files, atomic_write, check_writable
 
 __all__ = ["read_csv", "write_csv"]
 
@@ -320,8 +320,10 @@ def write_csv(
     Without ``contacts_path`` only the particles are written, and :func:`read_csv` detects
     the contacts again (with the recorded gap tolerance, if there is one).
 
+    The two files are written together: both or neither (:func:`~jaxgran.io.atomic_files`).
     Raises :class:`~jaxgran.errors.OutputExistsError` (before writing anything) if a file
-    exists and ``overwrite`` is false."""
+    exists and ``overwrite`` is false, :class:`~jaxgran.errors.WriteError` if one cannot be
+    written."""
     d = packing.dim
     check_writable(path, overwrite)
     if contacts_path is not None:
@@ -361,7 +363,10 @@ def write_csv(
         ctext = ",".join(["a", "b"] + ["cx", "cy", "cz"][:d]) + "\n"
         if len(con):
             ctext += "\n".join(_join(ccols)) + "\n"
-        atomic_write(contacts_path, ctext, overwrite=overwrite)
+        with atomic_files([path, contacts_path], overwrite=overwrite) as tmps:
+            for tmp, data in zip(tmps, (text, ctext), strict=True):
+                tmp.write_text(data, encoding="utf-8", newline="\n")
+        return
     atomic_write(path, text, overwrite=overwrite)
 
 
