@@ -84,8 +84,10 @@ import dataclasses
 import json
 import math
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Literal
 
 import jax
@@ -94,9 +96,9 @@ import numpy as np
 import optax
 import scipy.sparse as sps
 
-from .conventions import dofs_per_particle, float64, rotation_dim, strain_size
+from .conventions import dofs_per_particle, float64, rotation_dim, strain_labels, strain_size
 from .energy import strain_energy_of_strain
-from .errors import ConvergenceError, LoadError, SingularSystemError
+from .errors import ConvergenceError, LoadError, OptionError, SingularSystemError
 from .kinematics import contact_deformation_from_strain, pair_deformation, split_dofs
 from .law import LinearContactLaw, stiffness_tensors
 from .measurements import (
@@ -811,6 +813,27 @@ def _sel(a, idx):
 # --------------------------------------------------------------------------- result
 
 
+_RAN_AWAY = 1e3
+"""A relative standard error above this (100000 %) marks an estimate as diverged."""
+
+
+def _cell(x, width: int, spec: str) -> str:
+    """``x`` in ``spec``, right-aligned in ``width``; a value too wide for it (huge, inf,
+    nan) in a short scientific form instead, so that table columns never run together."""
+    x = float(x)
+    if not math.isfinite(x):
+        text = "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    else:
+        text = format(x, spec)
+        if len(text) > width - 1:
+            pct = spec.endswith("%")
+            v = 100 * x if pct else x
+            text = f"{v:.2e}" + ("%" if pct else "")
+            if len(text) > width - 1:
+                text = f"{v:.0e}" + ("%" if pct else "")
+    return text.rjust(width)
+
+
 @dataclasses.dataclass(frozen=True)
 class CalibrationResult:
     """The estimates, their uncertainty, identifiability and the optimisation's history.
@@ -905,13 +928,19 @@ class CalibrationResult:
             show = list(range(12)) + list(
                 range(len(self.parameter_names) - 6, len(self.parameter_names))
             )
+        ran_away = []
         for i in show:
             n = self.parameter_names[i]
-            flag = "poorly determined" if n in self.poorly_determined else ""
+            flags = ["poorly determined"] if n in self.poorly_determined else []
+            rse = float(self.relative_standard_errors[i])
+            if not (np.isfinite(self.values[i]) and np.isfinite(rse)) or abs(rse) > _RAN_AWAY:
+                flags.append("diverged")
+                ran_away.append(n)
             lines.append(
-                f"{n:>12s}{self.values[i]:14.6g}{self.standard_errors[i]:12.3g}"
-                f"{self.relative_standard_errors[i]:10.2%}"
-                f"{self.error_amplification[i]:11.3g}  {flag}"
+                f"{n:>12s}{_cell(self.values[i], 14, '.6g')}"
+                f"{_cell(self.standard_errors[i], 12, '.3g')}"
+                f"{_cell(rse, 10, '.2%')}"
+                f"{_cell(self.error_amplification[i], 11, '.3g')}  {', '.join(flags)}"
             )
         lines.append(
             f"Fisher condition number {self.fisher_condition_number:.3g}; residual variance "
@@ -927,6 +956,13 @@ class CalibrationResult:
             lines.append(f"  {n}: {why}")
         if len(items) > 10:
             lines.append(f"  ... and {len(items) - 10} more flagged")
+        if ran_away:
+            lines.append(
+                f"warning: {', '.join(ran_away)} diverged (relative standard error above "
+                f"{_RAN_AWAY:.0%} or not finite): the data do not determine "
+                f"{'it' if len(ran_away) == 1 else 'them'}; fix {'it' if len(ran_away) == 1 else 'them'} "
+                "(--fixed), give a prior (--prior) or add measurements"
+            )
         lines.append(
             f"{self.message} ({self.iterations} refinement iterations, {self.seconds:.2f} s)"
         )
@@ -1736,26 +1772,116 @@ _SOLVE_JIT = jax.jit(_solve_many, static_argnums=0)
 # --------------------------------------------------------------------------- CLI
 
 
-def _parse_assign(text: str | None, *, pair: bool = False) -> dict:
+def _number(text: str, option: str, item: str, *, positive: bool = False) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v) or (positive and v <= 0):
+        what = "a positive number" if positive else "a finite number"
+        raise OptionError(f"{option}: {item!r} needs {what}, got {text.strip()!r}")
+    return v
+
+
+def _parse_assign(text: str | None, *, pair: bool = False, option: str = "--fixed") -> dict:
+    """``NAME=VALUE,...`` (or, with ``pair``, ``NAME=MEDIAN:LOGSTD,...``) as a dict of
+    finite numbers; anything else is an :class:`OptionError` naming the option."""
     out: dict = {}
     if not text:
         return out
     for item in text.split(","):
         k, _, v = item.partition("=")
-        if not v:
-            raise LoadError(f"expected NAME=VALUE, got {item!r}")
+        if not v or not k.strip():
+            form = "NAME=MEDIAN:LOGSTD" if pair else "NAME=VALUE"
+            raise OptionError(f"{option}: expected {form}, got {item!r}")
         if pair:
             med, _, lstd = v.partition(":")
-            out[k.strip()] = (float(med), float(lstd or 0.5))
+            out[k.strip()] = (
+                _number(med, option, item, positive=True),
+                _number(lstd or "0.5", option, item, positive=True),
+            )
         else:
-            out[k.strip()] = float(v)
+            out[k.strip()] = _number(v, option, item)
     return out
+
+
+def write_example(path, *, overwrite: bool = False) -> Path:
+    """Write a sample measurement file (``jaxgran calibrate --example FILE``): a generated
+    packing, the paper's two loading cases of Table 1 and a shear case, with the strains
+    that kn = 1000, ks = 100, G = 100 produce, 1 % noise and its standard deviations. It
+    reads back with :func:`~jaxgran.measurements.read_measurements` and calibrates; the
+    format is described in docs/measurements.md."""
+    from .io.atomic import atomic_write, check_writable
+    from .measurements import read_measurements
+    from .paper import paper_tables
+
+    path = check_writable(path, overwrite)
+    if path.suffix.lower() != ".json":
+        raise OptionError(f"--example writes JSON: give a FILE.json, got {path.name!r}")
+    labels = list(strain_labels(2))
+    t1 = paper_tables()["table1_applied_stress"]
+    shear = {"sigma_xy": 1.0, "sigma_yx": 1.0}
+    rows = t1["rows"]
+    doc = {
+        "format": "jaxgran-measurements",
+        "version": 1,
+        "description": "sample written by `jaxgran calibrate --example`: the strains that "
+        "kn = 1000 lb/in, ks = 100 lb/in, G = 100 lb-in/rad produce under Table 1's loading "
+        "cases and a shear, with 1 % noise; calibrate it with `jaxgran calibrate FILE`",
+        "packing": {
+            "generate": "random_disks",
+            "n": 60,
+            "radius": 0.25,
+            "target_coordination": 4.6,
+            "seed": 0,
+        },
+        "cases": [
+            {"name": c, "route": "strain", "stress": dict(zip(rows, t1[f"case_{c}"], strict=True))}
+            for c in ("I", "II")
+        ]
+        + [{"name": "shear", "route": "strain", "stress": shear}],
+    }
+    for c in doc["cases"]:  # placeholders, so that the file reads; replaced just below
+        c["strain"] = {"values": [0.0] * len(labels), "scale": 1e-4}
+    with tempfile.TemporaryDirectory() as tmp:
+        draft = Path(tmp) / "draft.json"
+        draft.write_text(json.dumps(doc))
+        meas = read_measurements(draft)
+    law = LinearContactLaw(1000.0, 100.0, 100.0)
+    clean = synthetic_cases(meas.packing, law, stresses=[c.stress for c in meas.cases])
+    rng = np.random.default_rng(0)
+    for c, syn in zip(doc["cases"], clean, strict=True):
+        e = np.asarray(syn.strain) * 1e4
+        std = 0.01 * np.abs(e) + 1e-3 * np.abs(e).max()
+        noisy = e + std * rng.standard_normal(e.shape)
+        c["strain"] = {
+            "values": {k: round(float(v), 6) for k, v in zip(labels, noisy, strict=True)},
+            "std": {k: round(float(v), 6) for k, v in zip(labels, std, strict=True)},
+            "scale": 1e-4,
+        }
+    atomic_write(path, json.dumps(doc, indent=1) + "\n", overwrite=overwrite)
+    return path
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``jaxgran calibrate DATA``: read a measurement file, calibrate, print estimates."""
-    from pathlib import Path
+    from .io.atomic import check_writable
 
+    if args.example:
+        path = write_example(args.example, overwrite=args.overwrite)
+        print(f"wrote a sample measurement file {path.resolve()}; calibrate it with")
+        print(f"  jaxgran calibrate {args.example}")
+        return 0
+    if args.data is None:
+        raise OptionError("give a measurement file DATA (or --example FILE to write one)")
+    if not math.isfinite(args.smoothness) or args.smoothness < 0:
+        raise OptionError(f"--smoothness must be a finite number >= 0, got {args.smoothness}")
+    fixed = _parse_assign(args.fixed, option="--fixed") or None
+    init = _parse_assign(args.init, option="--init") or None
+    prior = _parse_assign(args.prior, pair=True, option="--prior") or None
+    out = Path(args.out) if args.out else None
+    if out is not None:  # before the work
+        check_writable(out, args.overwrite)
     packing = None
     if args.packing:
         from .measurements import load_packing_file
@@ -1764,20 +1890,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     meas = read_measurements(args.data, packing=packing)
     if meas.packing is None:
         raise LoadError(f"{args.data} names no packing; pass --packing FILE")
-    out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.overwrite:
-        from .errors import OutputExistsError
-
-        raise OutputExistsError(f"{out} exists; pass --overwrite to replace it")
     res = calibrate(
         meas.packing,
         meas,
         params=tuple(p.strip() for p in args.params.split(",") if p.strip()),
-        fixed=_parse_assign(args.fixed) or None,
-        init=_parse_assign(args.init) or None,
+        fixed=fixed,
+        init=init,
         route=args.route,
         per_contact=tuple(p for p in (args.per_contact or "").split(",") if p) or None,
-        prior=_parse_assign(args.prior, pair=True) or None,
+        prior=prior,
         smoothness=args.smoothness,
         optimizer=args.optimizer,
         steps=args.steps,
@@ -1792,15 +1913,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         print(res.summary())
     if out is not None:
-        text = json.dumps(doc, indent=2)
-        try:
-            from .io.atomic import atomic_write
+        from .io.atomic import atomic_write
 
-            atomic_write(out, text, overwrite=True)
-        except ImportError:
-            from .measurements import _atomic_write_text
-
-            _atomic_write_text(out, text)
+        atomic_write(out, json.dumps(doc, indent=2), overwrite=args.overwrite)
         if not args.json:
             print(f"results in {out.resolve()}")
     return 0
@@ -1812,10 +1927,15 @@ def add_calibrate_command(subparsers) -> argparse.ArgumentParser:
         "calibrate",
         help="infer spring constants from measurements (strains, displacements, stress-strain)",
         description="Calibrate kn, ks, G (3D: kt, Gn, Gs, Gt) from a measurement file "
-        "(JSON or CSV, format in jaxgran.measurements) and print estimates with standard "
+        "(JSON or CSV, format in docs/measurements.md) and print estimates with standard "
         "errors and an identifiability report.",
     )
-    c.add_argument("data", help="measurement file (.json or .csv)")
+    c.add_argument("data", nargs="?", help="measurement file (.json or .csv)")
+    c.add_argument(
+        "--example",
+        metavar="FILE",
+        help="write a sample measurement file (JSON) there and stop; see docs/measurements.md",
+    )
     c.add_argument("--packing", help="packing file (overrides the one the data names)")
     c.add_argument("--params", default="kn,ks,G", help="constants to calibrate (default kn,ks,G)")
     c.add_argument("--fixed", help="values of the others, e.g. G=100")

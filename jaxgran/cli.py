@@ -42,33 +42,57 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def format_indices(indices, noun: str = "particles", head: int = 3, tail: int = 2) -> str:
+    """``"216 particles: 0, 1, 2, …, 214, 215"``: the count, then the first ``head`` and
+    last ``tail`` indices around an ellipsis (all of them when they are few)."""
+    idx = [int(i) for i in indices]
+    if not idx:
+        return f"no {noun}"
+    shown = [str(i) for i in idx]
+    if len(idx) > head + tail + 1:
+        shown = shown[:head] + ["…"] + shown[-tail:]
+    word = noun[:-1] if len(idx) == 1 and noun.endswith("s") else noun
+    return f"{len(idx)} {word}: " + ", ".join(shown)
+
+
+def _info_plots(packing) -> dict:
+    """The figures of ``info --plots``: file name -> figure function."""
+    from . import plot
+
+    figs = {"packing.png": plot.plot_packing}
+    if packing.dim == 2:
+        figs["contact_normals.png"] = plot.plot_normal_rose
+    return figs
+
+
 def cmd_info(args) -> int:
     import json
 
     from .conventions import float64
 
     packing = _load_packing(args.packing)
+    if args.plots:  # before the work: a usable folder, no plot replaced without --overwrite
+        from .io.atomic import check_output_folder
+
+        plots = _info_plots(packing)
+        check_output_folder(args.plots, overwrite=args.overwrite, owned=plots)
     summary = float64(packing.summary)()
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         for k, v in summary.items():
             if k == "rattlers":
-                v = f"{len(v)} {v[:20]}"
+                v = format_indices(v)
             print(f"{k:20s} {v}")
     if args.plots:
         from . import plot
+        from .io.atomic import staged_folder
 
-        out = Path(args.plots)
-        out.mkdir(parents=True, exist_ok=True)
-        plot.save_figure(plot.plot_packing(packing), out / "packing.png", overwrite=args.overwrite)
-        if packing.dim == 2:
-            plot.save_figure(
-                plot.plot_normal_rose(packing),
-                out / "contact_normals.png",
-                overwrite=args.overwrite,
-            )
-        print(f"plots in {out.resolve()}")
+        # the user's folder: plots renamed in one by one (all or none), the folder kept
+        with staged_folder(args.plots, overwrite=args.overwrite, owned=plots, swap=False) as st:
+            for name, make in plots.items():
+                plot.save_figure(make(packing), st / name, overwrite=True)
+        print(f"plots in {Path(args.plots).resolve()}")
     return 0
 
 
@@ -76,10 +100,12 @@ def cmd_homogenize(args) -> int:
     import json
 
     from .homogenize import format_report, homogenize_report
-    from .io.atomic import atomic_write
+    from .io.atomic import atomic_write, check_writable
     from .law import LinearContactLaw
     from .periodic import PeriodicPacking, random_jammed
 
+    if args.json:  # before the work
+        check_writable(args.json, args.overwrite)
     if args.packing == "random":
         packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
     else:
@@ -99,10 +125,28 @@ def cmd_homogenize(args) -> int:
     return 0
 
 
+def seed_type(text: str) -> int:
+    """argparse type of a ``--seed``: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"a seed is an integer >= 0, got {text!r}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    """A bad option is one line too (and exit status 2), like every other jaxgran error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .paper import EXAMPLE
 
-    p = argparse.ArgumentParser(prog="jaxgran", description=__doc__.splitlines()[0])
+    p = _Parser(prog="jaxgran", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("reproduce", help="the paper's example end to end (Tables 1-3, Figures 2-7)")
@@ -112,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--kn", type=float, default=EXAMPLE["kn"], help="normal spring (lb/in)")
     r.add_argument("--ks", type=float, default=EXAMPLE["ks"], help="shear spring (lb/in)")
     r.add_argument("--G", type=float, default=EXAMPLE["G"], help="rotation spring (lb-in/rad)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the generated packing")
+    r.add_argument("--seed", type=seed_type, default=0, help="seed of the generated packing")
     r.add_argument("--overwrite", action="store_true", help="replace files in --out")
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -134,7 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     h.add_argument("--particles", type=int, default=400, help="with 'random': particles")
     h.add_argument("--dim", type=int, default=2, choices=(2, 3), help="with 'random'")
-    h.add_argument("--seed", type=int, default=0, help="with 'random'")
+    h.add_argument("--seed", type=seed_type, default=0, help="with 'random' (>= 0)")
     h.add_argument("--kn", type=float, default=1.0)
     h.add_argument("--ks", type=float, default=0.5)
     h.add_argument("--G", type=float, default=0.1)
@@ -161,7 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     configure_xla_cpu(late="skip")
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad option (2, one line printed)
+        return 0 if exc.code is None else int(exc.code)
     try:
         return int(args.func(args) or 0)
     except JaxgranError as exc:

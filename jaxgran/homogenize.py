@@ -1054,10 +1054,17 @@ def sweep(
 # --------------------------------------------------------------------------- report (CLI)
 
 
-def _law_summary(law: LinearContactLaw) -> dict:
+def _law_summary(law: LinearContactLaw, d: int = 3) -> dict:
+    """The spring constants that act in ``d`` dimensions: 2D kn, ks, G (= Gt, the rotation
+    spring about z); 3D kn, ks, kt, Gn, Gs, Gt."""
     out = {}
-    for k in ("kn", "ks", "kt", "Gn", "Gs", "Gt"):
-        v = np.asarray(getattr(law, k), dtype=float)
+    names = (
+        (("kn", "kn"), ("ks", "ks"), ("G", "Gt"))
+        if d == 2
+        else ((k, k) for k in ("kn", "ks", "kt", "Gn", "Gs", "Gt"))
+    )
+    for k, attr in names:
+        v = np.asarray(getattr(law, attr), dtype=float)
         out[k] = (
             float(v)
             if v.ndim == 0
@@ -1106,7 +1113,7 @@ def homogenize_report(
             )
         }
         | {"rattlers": len(summ["rattlers"])},
-        "law": _law_summary(law),
+        "law": _law_summary(law, packing.dim),
         "rotations": rotations,
         "mean_rotation": bool(mean_rotation),
         "C": np.asarray(ex.C).tolist(),

@@ -20,9 +20,9 @@ import numpy as np
 from .continuum import solve_continuum
 from .conventions import float64, strain_labels, stress_labels
 from .discrete import solve_discrete
-from .errors import OutputExistsError
+from .errors import OptionError, PackingError
 from .fit import fit_polynomial_fields
-from .io.atomic import atomic_write
+from .io.atomic import atomic_write, check_output_folder, staged_folder
 from .law import LinearContactLaw
 from .loads import loads_for_stress, stress_from_table
 from .packing import Packing
@@ -68,16 +68,26 @@ class _Progress:
             print(f"[{self.step}/{self.total}] {dt:6.1f} s  {msg}", file=self.stream, flush=True)
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    if out.exists():
-        if not out.is_dir():
-            raise OutputExistsError(f"{out} exists and is not a folder")
-        if any(out.iterdir()) and not overwrite:
-            raise OutputExistsError(
-                f"output folder {out} exists and is not empty; choose another with --out "
-                "or pass --overwrite to replace the files jaxgran writes there"
-            )
-    out.mkdir(parents=True, exist_ok=True)
+_OUTPUT_STEMS = frozenset(
+    ("results", "tables", "figure2_packing", "figure3_contact_normals",
+     "figure5_displacements_case_I", "figure6_displacements_case_II",
+     "figure7_rotations_case_II")
+)  # fmt: skip
+
+
+def _is_output(name: str) -> bool:
+    """A file that ``reproduce`` writes (whatever the figure format)."""
+    return Path(name).stem in _OUTPUT_STEMS
+
+
+def _check_inputs(packing: Packing | None, seed) -> None:
+    if packing is not None and packing.dim != 2:
+        raise PackingError(
+            f"the paper's example is 2D (disks, Table 1's 2D stress measures); this packing "
+            f"is {packing.dim}D: give a 2D packing file, or none to generate one"
+        )
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise OptionError(f"seed must be an integer >= 0, got {seed!r}")
 
 
 @float64
@@ -101,7 +111,9 @@ def reproduce(
     from . import plot
 
     out = Path(out)
-    _prepare_out(out, overwrite)
+    _check_inputs(packing, seed)
+    # before the work: a usable folder, and no earlier results replaced without `overwrite`
+    check_output_folder(out, overwrite=overwrite)
     tick = (
         progress if callable(progress) else _Progress(7 if figures else 6, enabled=bool(progress))
     )
@@ -235,6 +247,7 @@ def reproduce(
         solutions[case] = (sol, u_c, w_c)
 
     results["timings_s"] = timings
+    figs = {}
     if figures:
         t = time.perf_counter()
         figs = {
@@ -250,14 +263,19 @@ def reproduce(
                 packing, solutions["II"][0].omega, solutions["II"][2], title="Loading case II"
             ),
         }
-        for name, fig in figs.items():
-            plot.save_figure(fig, out / name, overwrite=True)
         results["figures"] = sorted(figs)
-        timings["figures"] = time.perf_counter() - t
-        tick(f"figures: {', '.join(sorted(figs))}")
-    text = format_tables(results)
-    atomic_write(out / "tables.txt", text, overwrite=True)
-    atomic_write(out / "results.json", json.dumps(results, indent=2), overwrite=True)
+    # every file is staged next to `out` and the folder swapped in at the end: complete or
+    # absent, never new figures beside old results (jaxgran.io.atomic.staged_folder)
+    last = ("tables.txt", "results.json")
+    with staged_folder(out, overwrite=overwrite, owned=_is_output, last=last) as stage:
+        for name, fig in figs.items():
+            plot.save_figure(fig, stage / name, overwrite=True)
+        if figures:
+            timings["figures"] = time.perf_counter() - t
+            tick(f"figures: {', '.join(sorted(figs))}")
+        text = format_tables(results)
+        atomic_write(stage / "tables.txt", text, overwrite=True)
+        atomic_write(stage / "results.json", json.dumps(results, indent=2), overwrite=True)
     tick(f"wrote {out / 'results.json'} and {out / 'tables.txt'}")
     return results
 

@@ -53,7 +53,7 @@ from .calibrate import (
     strain_operator,
 )
 from .conventions import float64, rotation_dim
-from .errors import LoadError, OutputExistsError, PackingError
+from .errors import LoadError, OptionError, PackingError
 from .law import LinearContactLaw
 from .packing import Packing
 from .runtime import warn_if_unconfigured
@@ -621,13 +621,16 @@ def _plot(grid: LawGrid, mod: dict, d: int, title: str):
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``jaxgran sweep``: moduli over a grid of spring constants; CSV, JSON and PNG."""
+    from .io.atomic import check_output_folder, staged_folder
+
     out = Path(args.out)
-    files = [out / "sweep.csv", out / "sweep.json"] + ([] if args.no_plot else [out / "sweep.png"])
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out} exists and is not a folder")
-    existing = [str(f) for f in files if f.exists()]
-    if existing and not args.overwrite:
-        raise OutputExistsError(f"{', '.join(existing)} exist; pass --overwrite to replace them")
+    names = ["sweep.csv", "sweep.json"] + ([] if args.no_plot else ["sweep.png"])
+    files = [out / n for n in names]
+    owned = {"sweep.csv", "sweep.json", "sweep.png"}
+    if args.seed < 0:
+        raise OptionError(f"--seed must be an integer >= 0, got {args.seed}")
+    # before the work: a usable folder, and none of the three files replaced without --overwrite
+    check_output_folder(out, overwrite=args.overwrite, owned=owned)
     t0 = time.perf_counter()
     if args.packing:
         from .measurements import load_packing_file
@@ -659,9 +662,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     mod = sweep_moduli(packing, grid, chunk_size=args.chunk)
     d = packing.dim
     cols, table = _table(grid, mod, d)
-    out.mkdir(parents=True, exist_ok=True)
     lines = [",".join(cols)] + [",".join(f"{v:.10g}" for v in row) for row in table]
-    _write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     doc = {
         "packing": {**source, **packing.summary()},
         "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
@@ -671,17 +672,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "devices": jax.device_count(),
         "seconds": time.perf_counter() - t0,
     }
-    _write_text(out / "sweep.json", json.dumps(doc, indent=1))
+    fig = None
     if not args.no_plot:
-        from . import plot
-
         fig = _plot(
             grid,
             mod,
             d,
             f"{packing.num_particles} particles, z = {packing.coordination_number():.2f}",
         )
-        plot.save_figure(fig, out / "sweep.png", overwrite=True)
+    # CSV, JSON and PNG together or not at all: staged, then the folder swapped in
+    with staged_folder(out, overwrite=args.overwrite, owned=owned) as stage:
+        _write_text(stage / "sweep.csv", "\n".join(lines) + "\n")
+        _write_text(stage / "sweep.json", json.dumps(doc, indent=1))
+        if fig is not None:
+            from . import plot
+
+            plot.save_figure(fig, stage / "sweep.png", overwrite=True)
     if not args.quiet:
         shown = [
             c for c in ("kn", "ks_over_kn", "G", "bulk", "shear", "relaxed_bulk", "relaxed_shear")
