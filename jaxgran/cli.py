@@ -212,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except JaxgranError as exc:
-        print(f"jaxgran {args.command}: error: {exc}", file=sys.stderr)
+        # the library's advice names its argument; on the command line it is the flag
+        msg = str(exc).replace("pass overwrite=True", "pass --overwrite")
+        print(f"jaxgran {args.command}: error: {msg}", file=sys.stderr)
         return 2
 
 

@@ -1,68 +1,429 @@
-"""The command line: `jaxgran info` on a packing file, and errors as one clear line."""
+"""The command line, in process: every command runs, its files hold the numbers the API
+gives, a bad option or an unwritable destination is one line with exit status 2 (found
+before the work), and a failed write leaves what was there before."""
 
+import dataclasses
+import errno
 import json
+import os
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 
-from jaxgran.cli import main
+from jaxgran.cli import format_indices, main
 from jaxgran.io import save_packing
-from jaxgran.packings import hexagonal_disks
+from jaxgran.packing import Packing
+from jaxgran.packings import hexagonal_disks, simple_cubic
 
 
-def test_info_prints_summary_and_plots(tmp_path, capsys):
-    p = hexagonal_disks(4, 3, 0.5)
-    save_packing(p, tmp_path / "hex.json")
-    assert (
-        main(["info", str(tmp_path / "hex.json"), "--json", "--plots", str(tmp_path / "plots")])
-        == 0
-    )
+def _enospc(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def _one_line_error(capsys, *words) -> str:
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+def _png_pixels(path) -> np.ndarray:
+    import matplotlib.image as mpimg
+
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", path
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and min(img.shape[:2]) > 100, (path, img.shape)
+    assert float(img[..., :3].std()) > 0.01, f"{path} is blank"
+    return img
+
+
+def _tree(folder):
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+# --------------------------------------------------------------------------- info
+
+
+def test_format_indices():
+    assert format_indices(range(216)) == "216 particles: 0, 1, 2, …, 214, 215"
+    assert format_indices([4, 9]) == "2 particles: 4, 9"
+    assert format_indices([7]) == "1 particle: 7"
+    assert format_indices([]) == "no particles"
+    assert format_indices(np.arange(6)) == "6 particles: 0, 1, 2, 3, 4, 5"
+
+
+@pytest.fixture(scope="module")
+def rattler_packing():
+    hexp = hexagonal_disks(4, 3, 0.5)
+    far = np.array([[20.0 + 3 * i, 20.0] for i in range(7)])
+    pos = np.concatenate([np.asarray(hexp.positions), far])
+    return Packing.from_arrays(pos, np.full(len(pos), 0.5), gap_tolerance=1e-9)
+
+
+def test_info_text_json_and_plots(tmp_path, capsys, rattler_packing):
+    p = rattler_packing
+    save_packing(p, tmp_path / "p.json")
+    assert main(["info", str(tmp_path / "p.json")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    row = next(ln for ln in lines if ln.startswith("rattlers"))
+    assert row.split(None, 1)[1] == "7 particles: 12, 13, 14, …, 17, 18"
+    row = next(ln for ln in lines if ln.startswith("contacts"))
+    assert int(row.split()[1]) == p.num_contacts
+
+    plots = tmp_path / "plots"
+    assert main(["info", str(tmp_path / "p.json"), "--json", "--plots", str(plots)]) == 0
     out = capsys.readouterr().out
     summary = json.loads(out[: out.rindex("}") + 1])
-    assert summary["particles"] == 12
-    assert summary["contacts"] == p.num_contacts
-    assert abs(summary["mean_coordination"] - 2 * p.num_contacts / 12) < 1e-12
-    assert summary["rattlers"] == []
-    assert (tmp_path / "plots" / "packing.png").stat().st_size > 1000
-    assert (tmp_path / "plots" / "contact_normals.png").stat().st_size > 1000
+    assert summary["particles"] == 19 and summary["contacts"] == p.num_contacts
+    assert summary["mean_coordination"] == pytest.approx(2 * p.num_contacts / 19, abs=1e-12)
+    assert summary["rattlers"] == list(range(12, 19))
+    assert np.allclose(summary["fabric_tensor"], np.asarray(p.fabric_tensor()), atol=1e-12)
+    assert sorted(x.name for x in plots.iterdir()) == ["contact_normals.png", "packing.png"]
+    for f in plots.iterdir():
+        _png_pixels(f)
+    before = _tree(plots)
+    # not replaced without --overwrite, and nothing computed before that is known
+    assert main(["info", str(tmp_path / "p.json"), "--plots", str(plots)]) == 2
+    _one_line_error(capsys, "--overwrite")
+    assert _tree(plots) == before
+
+
+def test_info_3d(tmp_path, capsys):
+    p = simple_cubic(2, 2, 2)
+    save_packing(p, tmp_path / "c.npz")
+    assert main(["info", str(tmp_path / "c.npz"), "--json", "--plots", str(tmp_path / "pl")]) == 0
+    out = capsys.readouterr().out
+    summary = json.loads(out[: out.rindex("}") + 1])
+    assert summary["dimension"] == 3 and summary["particles"] == 8
+    assert summary["contacts"] == p.num_contacts == 12
+    _png_pixels(tmp_path / "pl" / "packing.png")
+
+
+def test_info_plots_bad_destinations(tmp_path, capsys, monkeypatch):
+    save_packing(hexagonal_disks(3, 3, 0.5), tmp_path / "h.json")
+    f = tmp_path / "a_file"
+    f.write_text("mine")
+    assert main(["info", str(tmp_path / "h.json"), "--plots", str(f)]) == 2
+    _one_line_error(capsys, "a_file", "not a folder")
+    assert main(["info", str(tmp_path / "h.json"), "--plots", str(f / "sub")]) == 2
+    _one_line_error(capsys, "is a file, not a folder")
+    assert main(["info", str(tmp_path / "h.json"), "--plots", str(tmp_path / "no" / "p")]) == 2
+    _one_line_error(capsys, "does not exist")
+    # a full disk while the plots are written: one line, and no folder half full
+    import jaxgran.plot
+
+    monkeypatch.setattr(jaxgran.plot, "save_figure", _enospc)
+    assert main(["info", str(tmp_path / "h.json"), "--plots", str(tmp_path / "pl")]) == 2
+    _one_line_error(capsys, "No space left on device")
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["a_file", "h.json"]
+    assert f.read_text() == "mine"
 
 
 def test_bad_file_is_one_line_error(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("x,y,r\n0,0,1\n2,0,oops\n")
     assert main(["info", str(bad)]) == 2
-    err = capsys.readouterr().err
-    assert "bad.csv" in err and "line 3" in err
-    assert "Traceback" not in err
+    _one_line_error(capsys, "bad.csv", "line 3")
 
 
-def test_homogenize_command(tmp_path, capsys):
-    from jaxgran.periodic import hexagonal_lattice
+def test_bad_options_are_one_line(capsys):
+    assert main(["reproduce", "--seed", "-1"]) == 2
+    _one_line_error(capsys, "--seed", "-1", ">= 0")
+    assert main(["homogenize", "random", "--seed", "x"]) == 2
+    _one_line_error(capsys, "--seed")
+    assert main(["sweep", "--seed", "-2"]) == 2
+    _one_line_error(capsys, "--seed")
+    assert main(["nonsense"]) == 2
+    _one_line_error(capsys, "invalid choice")
+
+
+# --------------------------------------------------------------------------- homogenize
+
+
+def test_homogenize_command(tmp_path, capsys, monkeypatch):
+    from jaxgran import LinearContactLaw
+    from jaxgran.homogenize import effective_stiffness
+    from jaxgran.periodic import PeriodicPacking, hexagonal_lattice
 
     path = tmp_path / "hex.npz"
     hexagonal_lattice(4, 2).save_npz(path)
-    rc = main(
-        [
-            "homogenize",
-            str(path),
-            "--kn",
-            "1",
-            "--ks",
-            "0",
-            "--G",
-            "0",
-            "--rotations",
-            "held",
-            "--json",
-            str(tmp_path / "h.json"),
-        ]
-    )
+    argv = ["homogenize", str(path), "--kn", "1", "--ks", "0.3", "--G", "0.2"]
+    rc = main(argv + ["--rotations", "held", "--json", str(tmp_path / "h.json")])
     assert rc == 0
+    out = capsys.readouterr().out
+    law_line = next(ln for ln in out.splitlines() if ln.startswith("law:"))
+    assert law_line == "law: kn=1, ks=0.3, G=0.2"  # 2D: no kt, Gn, Gs, Gt
     rep = json.loads((tmp_path / "h.json").read_text())
+    assert rep["law"] == {"kn": 1.0, "ks": 0.3, "G": 0.2}
+    ex = effective_stiffness(
+        PeriodicPacking.load_npz(path), LinearContactLaw(1.0, 0.3, 0.2), rotations="held"
+    )
+    assert np.allclose(rep["C"], np.asarray(ex.C), rtol=1e-12, atol=1e-14)
+    assert rep["moduli"]["exact"]["bulk"] == pytest.approx(ex.moduli().bulk, rel=1e-12)
     # central springs on a hexagonal lattice: Poisson ratio 1/3, exact = uniform strain
+    rc = main(
+        ["homogenize", str(path), "--kn", "1", "--ks", "0", "--G", "0"]
+        + ["--json"]
+        + [str(tmp_path / "c.json")]
+    )
+    rep = json.loads((tmp_path / "c.json").read_text())
     assert rep["moduli"]["exact"]["poisson"] == pytest.approx(1 / 3, abs=1e-10)
     assert rep["moduli"]["exact"]["bulk"] == pytest.approx(
         rep["moduli"]["uniform_strain"]["bulk"], rel=1e-10
     )
-    assert "poisson" in capsys.readouterr().out
-    # the report is not overwritten without --overwrite
+    capsys.readouterr()
+    # the report is not overwritten without --overwrite; checked before the work
+    import jaxgran.homogenize
+
+    monkeypatch.setattr(jaxgran.homogenize, "homogenize_report", _enospc)  # must not run
+    before = (tmp_path / "h.json").read_bytes()
     assert main(["homogenize", str(path), "--json", str(tmp_path / "h.json")]) == 2
+    _one_line_error(capsys, "--overwrite")
+    assert (tmp_path / "h.json").read_bytes() == before
+    assert main(["homogenize", str(path), "--json", str(tmp_path / "h.json" / "x.json")]) == 2
+    _one_line_error(capsys, "is a file, not a folder")
+    monkeypatch.undo()
+    # a full disk at the final rename: one line, the old report kept, no temporary left
+    import jaxgran.io.atomic as atomic
+
+    monkeypatch.setattr(atomic.os, "replace", _enospc)
+    assert main(argv + ["--json", str(tmp_path / "h.json"), "--overwrite"]) == 2
+    _one_line_error(capsys, "h.json", "No space left on device")
+    monkeypatch.undo()
+    assert (tmp_path / "h.json").read_bytes() == before
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["c.json", "h.json", "hex.npz"]
+
+
+# --------------------------------------------------------------------------- calibrate
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("calib")
+    assert main(["calibrate", "--example", str(folder / "m.json")]) == 0
+    return folder / "m.json"
+
+
+def test_calibrate_example_reads_back_and_calibrates(example, tmp_path, capsys):
+    from jaxgran.calibrate import calibrate
+    from jaxgran.measurements import read_measurements
+
+    meas = read_measurements(example)
+    assert [c.name for c in meas.cases] == ["I", "II", "shear"]
+    assert all(c.route == "strain" for c in meas.cases)
+    assert meas.packing.num_particles > 30
+    res = calibrate(None, meas, progress=False)
+    for k, v in {"kn": 1000.0, "ks": 100.0, "G": 100.0}.items():
+        assert abs(res.estimates[k] / v - 1) < 0.05, (k, res.estimates[k])
+    capsys.readouterr()
+    out = tmp_path / "r.json"
+    assert main(["calibrate", str(example), "--quiet", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    for k in ("kn", "ks", "G"):
+        assert doc["estimates"][k] == pytest.approx(res.estimates[k], rel=1e-6), k
+        row = next(ln for ln in table.splitlines() if ln.split()[:1] == [k])
+        assert float(row.split()[1]) == pytest.approx(res.estimates[k], rel=1e-5)
+    # --example never replaces a file
+    before = example.read_bytes()
+    assert main(["calibrate", "--example", str(example)]) == 2
+    _one_line_error(capsys, "--overwrite")
+    assert example.read_bytes() == before
+
+    # a diverged estimate: columns stay aligned, the row and a warning say so
+    bad = dataclasses.replace(
+        res,
+        values=np.array([res.values[0], res.values[1], 1.68e34]),
+        standard_errors=np.array([1.0, 1.0, 2.5e56]),
+        relative_standard_errors=np.array([0.01, 0.01, 1.49e22]),
+        error_amplification=np.array([1.0, 1.0, np.inf]),
+    )
+    text = bad.summary()
+    rows = text.splitlines()[1:5]
+    header = rows[0]
+    ends = [header.index(h) + len(h) for h in ("estimate", "std error", "rel. SE", "err. amp.")]
+    for ln in rows[1:]:
+        for e in ends:  # every number ends where its column ends, one space before it
+            assert ln[e - 1] != " " and ln[e] == " ", (ln, e)
+    assert "diverged" in rows[3] and "1.49e+24%" in rows[3] and "inf" in rows[3]
+    assert "diverged" not in rows[1] and "G diverged" in text
+
+
+def test_calibrate_bad_options_and_destinations(example, tmp_path, capsys):
+    for opts, words in (
+        (["--smoothness", "nan"], ("--smoothness", "nan")),
+        (["--fixed", "G=abc"], ("--fixed", "G=abc")),
+        (["--fixed", "G=nan"], ("--fixed",)),
+        (["--prior", "G=1:abc"], ("--prior", "abc")),
+        (["--prior", "G=-1:0.5"], ("--prior", "positive")),
+        (["--init", "kn"], ("--init", "NAME=VALUE")),
+        (["--out", str(tmp_path / "missing" / "r.json")], ("does not exist",)),
+        (["--out", str(example / "r.json")], ("is a file, not a folder",)),
+    ):
+        assert main(["calibrate", str(example), "--quiet"] + opts) == 2, opts
+        _one_line_error(capsys, *words)
+    assert main(["calibrate"]) == 2
+    _one_line_error(capsys, "--example")
+
+
+# --------------------------------------------------------------------------- reproduce
+
+
+def test_reproduce_inputs_checked_first(tmp_path, capsys):
+    save_packing(simple_cubic(2, 2, 2), tmp_path / "c.npz")
+    assert (
+        main(["reproduce", "--packing", str(tmp_path / "c.npz"), "--out", str(tmp_path / "o")]) == 2
+    )
+    _one_line_error(capsys, "paper's example is 2D")
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    for out, words in (
+        (f, ("not a folder",)),
+        (f / "o", ("is a file",)),
+        (tmp_path / "n" / "o", ("does not exist",)),
+    ):
+        assert main(["reproduce", "--out", str(out), "--quiet"]) == 2
+        _one_line_error(capsys, *words)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["a_file", "c.npz"]
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_reproduce_folder_is_complete_or_left_as_it_was(tmp_path, capsys, monkeypatch):
+    import jaxgran.plot
+    from jaxgran import LinearContactLaw, solve_discrete
+    from jaxgran.loads import loads_for_stress, stress_from_table
+    from jaxgran.packings import random_disks
+    from jaxgran.paper import EXAMPLE, paper_tables
+
+    out = tmp_path / "out"
+    base = ["reproduce", "--out", str(out), "--particles", "60", "--quiet"]
+    assert main(base + ["--seed", "0"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    # the JSON against the API: the same packing, loads and discrete solution
+    gen = random_disks(
+        60,
+        EXAMPLE["radius"],
+        target_coordination=EXAMPLE["mean_coordination"],
+        aspect=EXAMPLE["box"][0] / EXAMPLE["box"][1],
+        seed=0,
+    )
+    pk = gen.packing
+    assert res["packing"]["contacts"] == pk.num_contacts
+    assert res["packing"]["mean_coordination"] == pytest.approx(pk.coordination_number())
+    t1 = paper_tables()["table1_applied_stress"]
+    loads = loads_for_stress(
+        pk, stress_from_table(dict(zip(t1["rows"], t1["case_I"], strict=True)), 2), moments=True
+    )
+    sol = solve_discrete(
+        pk,
+        LinearContactLaw(EXAMPLE["kn"], EXAMPLE["ks"], EXAMPLE["G"]),
+        forces=loads.forces,
+        moments=loads.moments,
+    )
+    w = res["cases"]["I"]["table3"]["work"]
+    assert w["stretch_springs"]["jaxgran"] == pytest.approx(float(sol.energy_stretch), rel=1e-8)
+    assert w["rotation_springs"]["jaxgran"] == pytest.approx(float(sol.energy_rotation), rel=1e-8)
+    assert res["cases"]["I"]["discrete"]["loaded_particles"] == list(map(int, loads.particles))
+    # tables.txt prints the same numbers
+    tables = (out / "tables.txt").read_text()
+    row = next(ln for ln in tables.splitlines() if ln.startswith("W total"))
+    assert float(row.split()[2]) == pytest.approx(w["total"]["jaxgran"], abs=1e-4)
+    assert sorted(res["figures"]) == sorted(n for n in os.listdir(out) if n.endswith(".png"))
+    for name in res["figures"]:
+        _png_pixels(out / name)
+    seed0 = _tree(out)
+
+    # interrupted: the third figure of a seed-1 run hits a full disk
+    real, n = jaxgran.plot.save_figure, []
+
+    def third_fails(fig, path, **kw):
+        n.append(path)
+        if len(n) == 3:
+            _enospc()
+        return real(fig, path, **kw)
+
+    monkeypatch.setattr(jaxgran.plot, "save_figure", third_fails)
+    assert main(base + ["--seed", "1", "--overwrite"]) == 2
+    _one_line_error(capsys, "No space left on device")
+    monkeypatch.undo()
+    assert len(n) == 3
+    assert _tree(out) == seed0  # seed-0 figures beside seed-0 results, as before
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["out"]
+
+    # a kill left a staging folder and a hidden temporary: the rerun goes ahead, and a run
+    # without figures leaves no seed-0 figure beside its seed-1 results
+    stale = tmp_path / f".out.staging-{_dead_pid()}-0123456789ab"
+    stale.mkdir()
+    (stale / "results.json").write_text("{}")
+    (out / ".results.json.0123456789ab.tmp.json").write_text("{")
+    (out / "notes.txt").write_text("the user's")
+    assert main(base + ["--seed", "1", "--overwrite", "--no-figures"]) == 0
+    assert sorted(os.listdir(out)) == ["notes.txt", "results.json", "tables.txt"]
+    assert (out / "notes.txt").read_text() == "the user's"
+    res1 = json.loads((out / "results.json").read_text())
+    assert res1["packing"]["box"] != res["packing"]["box"]  # another packing: seed 1
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["out"]
+    capsys.readouterr()
+
+
+# --------------------------------------------------------------------------- sweep
+
+
+def test_sweep_command_through_main(tmp_path, capsys, monkeypatch):
+    from jaxgran import LinearContactLaw
+    from jaxgran.packings import random_disks
+    from jaxgran.sweep import law_grid, sweep_moduli
+
+    out = tmp_path / "sw"
+    argv = ["sweep", "--particles", "30", "--radius", "0.5", "--coordination", "4.6"]
+    argv += ["--kn", "700", "--ks-over-kn", "0.2,0.8", "--G", "0,35", "--out", str(out)]
+    assert main(argv + ["--quiet"]) == 0
+    lines = (out / "sweep.csv").read_text().splitlines()
+    cols = lines[0].split(",")
+    table = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    pk = random_disks(30, 0.5, target_coordination=4.6, seed=0).packing
+    grid = law_grid(
+        d=2, kn=np.array([700.0]), ks_over_kn=np.array([0.2, 0.8]), G=np.array([0.0, 35.0])
+    )
+    mod = sweep_moduli(pk, grid)
+    assert table.shape == (4, len(cols))
+    for c in ("kn", "ks", "G"):
+        assert np.allclose(table[:, cols.index(c)], np.asarray(grid.points[c]), rtol=1e-9)
+    for c in ("bulk", "shear", "relaxed_bulk"):
+        assert np.allclose(table[:, cols.index(c)], np.asarray(mod[c]), rtol=1e-8), c
+    one = LinearContactLaw(700.0, 0.8 * 700.0, 35.0)
+    from jaxgran.continuum import constitutive_matrix
+    from jaxgran.sweep import moduli_from_C
+
+    ref = moduli_from_C(constitutive_matrix(pk, one), 2)  # one point, by the plain route
+    ks, G = table[:, cols.index("ks")], table[:, cols.index("G")]
+    (i,) = np.flatnonzero((ks == 560.0) & (G == 35.0))
+    assert table[i, cols.index("bulk")] == pytest.approx(float(ref["bulk"]), rel=1e-8)
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["columns"] == cols and np.allclose(doc["rows"], table, rtol=1e-9)
+    assert doc["grid"] == {"shape": [2, 2], "axes": {"ks_over_kn": [0.2, 0.8], "G": [0.0, 35.0]}}
+    _png_pixels(out / "sweep.png")
+    before = _tree(out)
+    # a full disk while the PNG is written: the old CSV, JSON and PNG are all kept
+    import jaxgran.plot
+
+    monkeypatch.setattr(jaxgran.plot, "save_figure", _enospc)
+    assert main(argv + ["--quiet", "--overwrite", "--G", "5"]) == 2
+    _one_line_error(capsys, "No space left on device")
+    monkeypatch.undo()
+    assert _tree(out) == before
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["sw"]
+    assert main(argv + ["--quiet"]) == 2
+    _one_line_error(capsys, "--overwrite")
+    assert main(argv[:-1] + [str(out / "sweep.csv" / "x"), "--quiet"]) == 2
+    _one_line_error(capsys, "is a file, not a folder")
