@@ -33,15 +33,30 @@ def test_json_holds_every_table(run):
             "total",
             "external_work",
         }
-    for name in (
+    import matplotlib.image as mpimg
+
+    figures = [
         "figure2_packing.png",
         "figure3_contact_normals.png",
         "figure5_displacements_case_I.png",
         "figure6_displacements_case_II.png",
         "figure7_rotations_case_II.png",
-        "tables.txt",
-    ):
-        assert (out / name).stat().st_size > 1000, name
+    ]
+    assert sorted(res["figures"]) == sorted(figures)
+    for name in figures:  # a PNG that decodes to a drawn (not blank) figure
+        img = mpimg.imread(out / name)
+        assert min(img.shape[:2]) > 100 and float(img[..., :3].std()) > 0.01, name
+    # tables.txt prints the JSON's numbers
+    lines = (out / "tables.txt").read_text().splitlines()
+    for k in ("stretch_springs", "total"):
+        row = next(ln for ln in lines if ln.startswith(f"W {k}")).split()
+        for col, case in ((2, "I"), (4, "II")):
+            want = res["cases"][case]["table3"]["work"][k]["jaxgran"]
+            assert float(row[col]) == pytest.approx(want, abs=6e-5), (k, case)
+    row = next(ln for ln in lines if ln.startswith("sigma_xy")).split()
+    assert float(row[1]) == pytest.approx(
+        res["cases"]["I"]["table1_applied_stress"]["sigma_xy"]["jaxgran_applied"], abs=6e-5
+    )
 
 
 def test_numbers_obey_identities(run):

@@ -205,9 +205,20 @@ def test_sweep_command(tmp_path, capsys):
     assert len(lines) == 1 + 8
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["grid"]["shape"] == [4, 2] and len(doc["rows"]) == 8
-    assert (out / "sweep.png").stat().st_size > 1000
+    png = (out / "sweep.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out / "sweep.png")
+    assert min(img.shape[:2]) > 100 and float(img[..., :3].std()) > 0.01  # a drawn figure
+    table = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]])
+    assert np.allclose(doc["rows"], table, rtol=1e-9)  # the CSV and the JSON agree
+    assert np.allclose(table[:, 0], 700.0) and np.allclose(sorted(set(table[:, 3])), [0, 35])
+    assert np.allclose(table[:, 2], table[:, 1] / table[:, 0], rtol=1e-9)  # ks/kn column
     with pytest.raises(OutputExistsError, match="--overwrite"):
         args.func(args)
     args = parser.parse_args(argv + ["--overwrite", "--no-plot"])
     assert args.func(args) == 0
+    # the old plot is not left beside the new table
+    assert sorted(p.name for p in out.iterdir()) == ["sweep.csv", "sweep.json"]
     capsys.readouterr()
