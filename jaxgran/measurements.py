@@ -1,88 +1,12 @@
 """Measurements for calibration: the data model and its file format (JSON and CSV).
 
 Three kinds of measurement, one class each, one calibration route each
-(:func:`jaxgran.calibrate.calibrate`):
-
-* :class:`StrainCase` — route (a), Table-2-like data: a loading case's applied stress measures
-  and the measured strain measures (any subset of the 12 (2D) or 36 (3D) components of
-  ``{eps}``). Forward model: the continuum method, ``{eps} = [C]^-1 {sigma}``.
-* :class:`DisplacementCase` — route (b): known particle loads and measured displacements and
-  rotations of all or some particles (tracked markers). Forward model: the discrete method.
-* :class:`StressStrainCase` — route (c): a specimen's macroscopic stress-strain pair. Forward
-  model: ``{sigma} = [C] {eps}`` (``block="full"``) or the uniform-strain block,
-  ``sigma = A eps`` over the micro-strain only (``block="A"``).
-
-Every measured value may carry a standard deviation (``std``) or a relative weight
-(``weight``); a missing component is ``NaN`` (or absent from a labelled mapping). Shapes: N
-particles, d dimensions, r rotation components (1 in 2D, 3 in 3D), n = 12 (2D) or 36 (3D)
-strain components in jaxgran's order (:func:`jaxgran.conventions.strain_labels`).
-
-Stress vectors
---------------
-A stress is given as the paper's measures — ``StressMeasures``; ``"paper"``: the values in
-the order of :func:`jaxgran.conventions.stress_labels` (jaxgran's order); ``"table1"`` (2D):
-the values in the order Table 1 prints them (``sigma_xx, sigma_yx, sigma_xy, sigma_yy, M_xz,
-M_yz, T_xxx, T_xyx, T_yyx, T_xxy, T_xyy, T_yyy``); or labelled paper values such as
-``{"sigma_xy": 1.08, "T_xxy": 0.12, "M_xz": 0.16}`` (``T_ijk = T_jik``) — or as the
-energy-conjugate vector ``{sigma} = (1/V) dW/d{eps}`` (``"conjugate"``). The two differ only
-on the entries ``T_jji``: ``conj(eps_ijj) = T_jji / 2`` (:mod:`jaxgran.conventions`).
-
-JSON format (``"format": "jaxgran-measurements", "version": 1``)
------------------------------------------------------------------
-::
-
-    {
-      "format": "jaxgran-measurements", "version": 1,
-      "description": "free text",
-      "packing": {"file": "packing.npz"}                       # relative to this file; any
-                                                                # format jaxgran.io.load_any reads
-               | {"generate": "random_disks", "n": 60, "radius": 0.5,
-                  "target_coordination": 4.6, "seed": 0, "aspect": 1.0}
-               | {"positions": [[x, y], ...], "radii": [...],  # inline, as Packing.from_arrays
-                  "contacts": [[a, b], ...], "volume": V, "origin": [x0, y0]},
-      "cases": [
-        {"name": "I", "route": "strain",                        # route (a)
-         "stress": {"table1": [12 numbers]} | {"paper": [...]} | {"conjugate": [...]}
-                 | {"sigma_xx": ..., ...} | {"sigma": [[..]], "T": [[[..]]], "M": [[..]]},
-                 # optional "scale" multiplies the values
-         "strain": {"values": {"eps_xx": -4.25, ...} | [12 numbers or null],
-                    "std": 0.1 | {"eps_xx": 0.1, ...} | [...],     # optional
-                    "weight": ... ,                                 # optional, like std
-                    "scale": 1e-4}},                                # optional: values, std x scale
-        {"name": "markers", "route": "displacement",           # route (b)
-         "loads": {"forces": [[particle, fx, fy], ...],          # sparse rows
-                   "moments": [[particle, mz], ...]}
-               | {"stress": {...as above...}},                  # loads_for_stress(moments=True)
-         "observed": {"particles": [3, 17, ...],                 # default: all, in order
-                      "u": [[ux, uy], ...], "omega": [[wz], ...],   # null = not measured
-                      "std_u": 1e-6, "std_omega": 1e-5,             # scalar or per entry
-                      "scale": 1.0},
-         "frame": "reference" | "free"},                        # see DisplacementCase
-        {"name": "specimen", "route": "stress_strain",         # route (c)
-         "block": "full" | "A",
-         "strain": {"values": ...},                              # imposed strain (no std)
-         "stress": {"table1" | "paper" | "conjugate" | labels ..., "std": ..., "weight": ...}}
-      ]
-    }
-
-A case without ``"route"`` is inferred: ``observed`` means displacement; ``block`` means
-stress_strain; otherwise strain.
-
-CSV format
-----------
-One measured value a row, with the header ``case,route,quantity,particle,component,value,std``
-(``std`` may be empty). ``route`` is ``strain``, ``displacement``, ``displacement:free``,
-``stress_strain`` or ``stress_strain:A``. ``quantity`` and ``component``:
-
-* ``stress``: a paper stress label (``sigma_xy``, ``T_xxy``, ``M_xz``; missing ones are 0 for
-  applied stresses and unmeasured for measured ones);
-* ``strain``: a strain label (``eps_xx``, ``eps_xxy``, ``kappa_zx``, ...);
-* ``force``, ``moment``, ``u``, ``omega``: ``particle`` is the particle index and
-  ``component`` one of ``x, y, z``.
-
-Lines starting with ``#`` are comments, except ``# packing: FILE`` (relative to the CSV) and
-``# generate: random_disks n=60 radius=0.5 target_coordination=4.6 seed=0``, which name the
-packing (else pass it on the command line).
+(:func:`jaxgran.calibrate.calibrate`): :class:`StrainCase` (route a: applied stress, measured
+strains), :class:`DisplacementCase` (route b: known loads, measured particle motions) and
+:class:`StressStrainCase` (route c: a specimen's stress-strain pair). The file format -- JSON
+(``"format": "jaxgran-measurements", "version": 1``) and CSV, the stress forms, a sample -- is
+described in ``docs/measurements.md``; ``jaxgran calibrate --example FILE.json`` writes a
+sample file.
 """
 
 from __future__ import annotations
