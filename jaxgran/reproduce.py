@@ -68,16 +68,18 @@ class _Progress:
             print(f"[{self.step}/{self.total}] {dt:6.1f} s  {msg}", file=self.stream, flush=True)
 
 
-_OUTPUT_STEMS = frozenset(
-    ("results", "tables", "figure2_packing", "figure3_contact_normals",
-     "figure5_displacements_case_I", "figure6_displacements_case_II",
-     "figure7_rotations_case_II")
+_FIGURE_STEMS = frozenset(
+    ("figure2_packing", "figure3_contact_normals", "figure5_displacements_case_I",
+     "figure6_displacements_case_II", "figure7_rotations_case_II")
 )  # fmt: skip
 
 
 def _is_output(name: str) -> bool:
-    """A file that ``reproduce`` writes (whatever the figure format)."""
-    return Path(name).stem in _OUTPUT_STEMS
+    """A file that ``reproduce`` writes (a figure in any of the formats offered)."""
+    p = Path(name)
+    return name in ("results.json", "tables.txt") or (
+        p.stem in _FIGURE_STEMS and p.suffix in (".png", ".pdf", ".svg")
+    )
 
 
 def _check_inputs(packing: Packing | None, seed) -> None:

@@ -117,7 +117,8 @@ def test_kill_leftovers_do_not_make_a_rerun_refuse(tmp_path):
     check_output_folder(out)  # only hidden temporaries: counts as empty
     with staged_folder(out) as st:
         (st / "results.json").write_text("new")
-    assert _tree(out) == {"results.json": b"new"}  # the swap dropped the temporaries
+    # the swap dropped jaxgran's own temporary; a tempfile-style name might be the user's: kept
+    assert _tree(out) == {"results.json": b"new", ".figure2.png.a1B2c3D4.png": b"half"}
     assert not stale.exists()
 
 

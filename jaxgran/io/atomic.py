@@ -71,6 +71,9 @@ _TEMP_RE = re.compile(
 )
 
 
+_OWN_TEMP_RE = re.compile(r"^\..+\.(?:[0-9a-f]{12}\.(?:tmp|bak)[^/]*|staging-\d+-[0-9a-f]{12})$")
+
+
 def is_temporary_name(name: str) -> bool:
     """Whether ``name`` is one of jaxgran's hidden temporary files (``.NAME.XXXX.tmp...``,
     ``.NAME.XXXX.bak``, or a ``tempfile`` name ``.NAME.XXXXXXXX``), which a killed process
@@ -404,8 +407,8 @@ def _swap_in(staging: Path, dest: Path, owned: Callable[[str], bool], written: s
     if _holds_cwd(dest):
         return False
     try:
-        for name in _content(dest):
-            if name not in written and not owned(name):
+        for name in sorted(os.listdir(dest)):  # drop only the temporaries jaxgran names
+            if name not in written and not owned(name) and not _OWN_TEMP_RE.match(name):
                 _link_across(dest / name, staging / name)
         os.chmod(staging, stat.S_IMODE(os.stat(dest).st_mode))
     except OSError:
