@@ -211,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if exc.code is None else int(exc.code)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # e.g. `jaxgran info F | head`: stop quietly (Python's recipe)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except JaxgranError as exc:
         # the library's advice names its argument; on the command line it is the flag
         msg = str(exc).replace("pass overwrite=True", "pass --overwrite")

@@ -199,6 +199,22 @@ def test_homogenize_command(tmp_path, capsys, monkeypatch):
     assert sorted(x.name for x in tmp_path.iterdir()) == ["c.json", "h.json", "hex.npz"]
 
 
+def test_homogenize_random(tmp_path, capsys):
+    from jaxgran import LinearContactLaw
+    from jaxgran.homogenize import effective_stiffness
+    from jaxgran.periodic import random_jammed
+
+    out = tmp_path / "r.json"
+    argv = ["homogenize", "random", "--particles", "16", "--seed", "1", "--json", str(out)]
+    assert main(argv) == 0
+    rep = json.loads(out.read_text())
+    pk = random_jammed(16, dim=2, seed=1).packing
+    ex = effective_stiffness(pk, LinearContactLaw(1.0, 0.5, 0.1))  # the command's defaults
+    assert rep["packing"]["contacts"] == pk.num_contacts
+    assert np.allclose(rep["C"], np.asarray(ex.C), rtol=1e-10, atol=1e-14)
+    assert f"{rep['moduli']['exact']['bulk']:18.6g}" in capsys.readouterr().out
+
+
 # --------------------------------------------------------------------------- calibrate
 
 
