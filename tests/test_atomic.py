@@ -104,6 +104,16 @@ def test_staged_folder_full_disk_leaves_old_results(tmp_path, monkeypatch, swap)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+def test_full_disk_inside_a_staged_folder_names_the_destination(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    monkeypatch.setattr(atomic.os, "replace", _enospc)
+    with pytest.raises(WriteError) as info:
+        with staged_folder(out) as st:
+            atomic_write(st / "results.json", "{}", overwrite=True)
+    assert str(info.value) == f"cannot write {out / 'results.json'}: No space left on device"
+    assert not os.listdir(tmp_path)
+
+
 def test_kill_leftovers_do_not_make_a_rerun_refuse(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

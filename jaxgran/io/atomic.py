@@ -479,5 +479,8 @@ def staged_folder(
             ops = [(None, dest / n) for n in drop + first]
             ops += [(staging / n, dest / n) for n in order]
             _commit_many(ops, overwrite=True)
+    except WriteError as exc:  # name the destination, not the staging folder
+        msg = str(exc).replace(str(staging), str(dest))
+        raise (exc if msg == str(exc) else WriteError(msg)) from exc.__cause__
     finally:
         shutil.rmtree(staging, ignore_errors=True)
