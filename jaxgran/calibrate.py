@@ -957,10 +957,10 @@ class CalibrationResult:
         if len(items) > 10:
             lines.append(f"  ... and {len(items) - 10} more flagged")
         if ran_away:
+            it = "it" if len(ran_away) == 1 else "them"
             lines.append(
                 f"warning: {', '.join(ran_away)} diverged (relative standard error above "
-                f"{_RAN_AWAY:.0%} or not finite): the data do not determine "
-                f"{'it' if len(ran_away) == 1 else 'them'}; fix {'it' if len(ran_away) == 1 else 'them'} "
+                f"{_RAN_AWAY:.0%} or not finite): the data do not determine {it}; fix {it} "
                 "(--fixed), give a prior (--prior) or add measurements"
             )
         lines.append(
