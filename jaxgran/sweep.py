@@ -561,14 +561,9 @@ def parse_range(text: str) -> np.ndarray:
 
 
 def _write_text(path: Path, text: str) -> None:
-    try:
-        from .io.atomic import atomic_write
+    from .io.atomic import atomic_write
 
-        atomic_write(path, text, overwrite=True)
-    except ImportError:
-        from .measurements import _atomic_write_text
-
-        _atomic_write_text(path, text)
+    atomic_write(path, text, overwrite=True)
 
 
 def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:

@@ -140,6 +140,9 @@ def test_bad_options_are_one_line(capsys):
     _one_line_error(capsys, "--seed")
     assert main(["nonsense"]) == 2
     _one_line_error(capsys, "invalid choice")
+    for cmd in ("reproduce", "info", "homogenize", "calibrate", "sweep"):
+        assert main([cmd, "--help"]) == 0
+        assert "--overwrite" in capsys.readouterr().out, cmd
 
 
 # --------------------------------------------------------------------------- homogenize
