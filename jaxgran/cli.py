@@ -65,21 +65,61 @@ def _info_plots(packing) -> dict:
     return figs
 
 
+def _read_for_info(args):
+    """The packing, and where it came from: a LAMMPS dump's frame and timestep, and which
+    axes of its box are periodic (a jaxgran packing has no periodic box)."""
+    from .errors import OptionError
+
+    path = Path(args.packing)
+    if path.suffix.lower() in (".dump", ".lammpstrj", ".lmp") or path.name.startswith("dump."):
+        from .io import read_lammps_dump
+
+        packing, meta = read_lammps_dump(
+            path, frame=args.frame, timestep=args.timestep, return_info=True
+        )
+        bounds = list(meta.get("boundary") or [])
+        periodic = [ax for ax, b in zip("xyz", bounds[: packing.dim], strict=False) if b == "pp"]
+        source = {
+            "format": "LAMMPS dump",
+            "frame": int(meta["frame"]),
+            "timestep": int(meta["timestep"]),
+            "boundary": bounds,
+            "periodic_axes": periodic,
+        }
+        return packing, source
+    if args.frame is not None or args.timestep is not None:
+        raise OptionError("--frame and --timestep choose a frame of a LAMMPS dump only")
+    return _load_packing(path), {"format": path.suffix.lower().lstrip("."), "periodic_axes": []}
+
+
+def _source_line(source: dict) -> str:
+    where = source["format"]
+    if "frame" in source:
+        where += f": frame {source['frame']} (timestep {source['timestep']})"
+    axes = source["periodic_axes"]
+    box = f"box periodic in {', '.join(axes)}" if axes else "box not periodic"
+    if source.get("boundary"):
+        box += f" (boundary {' '.join(source['boundary'])})"
+    return f"{where}; {box}"
+
+
 def cmd_info(args) -> int:
     import json
 
     from .conventions import float64
 
-    packing = _load_packing(args.packing)
+    packing, source = _read_for_info(args)
     if args.plots:  # before the work: a usable folder, no plot replaced without --overwrite
         from .io.atomic import check_output_folder
 
         plots = _info_plots(packing)
         check_output_folder(args.plots, overwrite=args.overwrite, owned=plots)
     summary = float64(packing.summary)()
+    summary["source"] = source
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
+        summary["source"] = _source_line(source)
         for k, v in summary.items():
             if k == "rattlers":
                 v = format_indices(v)
@@ -166,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("packing")
     i.add_argument("--json", action="store_true", help="print JSON")
     i.add_argument("--plots", metavar="FOLDER", help="save Figure 2/3 style plots there")
+    i.add_argument("--frame", type=int, help="LAMMPS dump: the frame to read (default: last)")
+    i.add_argument("--timestep", type=int, help="LAMMPS dump: the frame of this timestep")
     i.add_argument("--overwrite", action="store_true")
     i.set_defaults(func=cmd_info)
 

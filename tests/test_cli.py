@@ -93,6 +93,34 @@ def test_info_text_json_and_plots(tmp_path, capsys, rattler_packing):
     assert _tree(plots) == before
 
 
+def test_info_names_the_dump_frame_and_periodic_axes(tmp_path, capsys):
+    rows = ["ITEM: ATOMS id type x y z radius"]
+    rows += [f"{i + 1} 1 {1.0 + 2 * i} 1.0 0.0 1.0" for i in range(4)]
+    frames = []
+    for step in (0, 500):
+        frames += ["ITEM: TIMESTEP", str(step), "ITEM: NUMBER OF ATOMS", "4"]
+        frames += ["ITEM: BOX BOUNDS pp ff pp", "0 10", "0 20", "-1 1"] + rows
+    f = tmp_path / "run.dump"
+    f.write_text("\n".join(frames) + "\n")
+    assert main(["info", str(f)]) == 0
+    row = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("source"))
+    assert row.split(None, 1)[1] == (
+        "LAMMPS dump: frame 1 (timestep 500); box periodic in x, z (boundary pp ff pp)"
+    )
+    assert main(["info", str(f), "--frame", "0", "--json"]) == 0
+    src = json.loads(capsys.readouterr().out)["source"]
+    assert src == {
+        "format": "LAMMPS dump",
+        "frame": 0,
+        "timestep": 0,
+        "boundary": ["pp", "ff", "pp"],
+        "periodic_axes": ["x", "z"],
+    }
+    save_packing(hexagonal_disks(2, 2, 0.5), tmp_path / "h.json")
+    assert main(["info", str(tmp_path / "h.json"), "--timestep", "3"]) == 2
+    _one_line_error(capsys, "LAMMPS dump only")
+
+
 def test_info_3d(tmp_path, capsys):
     p = simple_cubic(2, 2, 2)
     save_packing(p, tmp_path / "c.npz")
