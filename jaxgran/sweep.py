@@ -566,6 +566,13 @@ def _write_text(path: Path, text: str) -> None:
     atomic_write(path, text, overwrite=True)
 
 
+def _json_numbers(a: np.ndarray) -> list:
+    """Nested lists of floats with ``None`` (JSON null) for NaN and infinity, which JSON
+    has no token for."""
+    a = np.asarray(a, dtype=float)
+    return np.where(np.isfinite(a), a, None).tolist()
+
+
 def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
     names = MODULI_NAMES_2D if d == 2 else MODULI_NAMES_3D
     cols = ["kn", "ks", "ks_over_kn", "G"] + list(names) + ["relaxed_" + n for n in names]
@@ -662,11 +669,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "packing": {**source, **packing.summary()},
         "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
         "columns": cols,
-        "rows": table.tolist(),
-        "constitutive_matrices": np.asarray(mod["C"]).tolist() if args.with_C else None,
+        "rows": _json_numbers(table),
+        "constitutive_matrices": _json_numbers(np.asarray(mod["C"])) if args.with_C else None,
         "devices": jax.device_count(),
         "seconds": time.perf_counter() - t0,
     }
+    undefined = int(np.count_nonzero(~np.isfinite(table[:, 4:]).all(axis=1)))
+    if undefined:  # said even with --quiet: NaN moduli are no result
+        print(
+            f"sweep: warning: {undefined} of {len(table)} points have undefined moduli (a "
+            "spring constant of 0 leaves a mode without stiffness there); they are nan in "
+            "sweep.csv and null in sweep.json",
+            file=sys.stderr,
+        )
     fig = None
     if not args.no_plot:
         fig = _plot(
@@ -678,7 +693,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     # CSV, JSON and PNG together or not at all: staged, then the folder swapped in
     with staged_folder(out, overwrite=args.overwrite, owned=owned) as stage:
         _write_text(stage / "sweep.csv", "\n".join(lines) + "\n")
-        _write_text(stage / "sweep.json", json.dumps(doc, indent=1))
+        _write_text(stage / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
         if fig is not None:
             from . import plot
 

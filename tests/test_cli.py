@@ -472,5 +472,17 @@ def test_sweep_command_through_main(tmp_path, capsys, monkeypatch):
     assert sorted(x.name for x in tmp_path.iterdir()) == ["sw"]
     assert main(argv + ["--quiet"]) == 2
     _one_line_error(capsys, "--overwrite")
+    # undefined moduli (at kn = ks = 0): said on stderr, null in a JSON that parses strictly
+    nan_out = tmp_path / "nan"
+    argv0 = argv[:7] + ["--kn", "0", "--ks", "0,1", "--G", "1", "--out", str(nan_out)]
+    assert main(argv0 + ["--quiet", "--no-plot"]) == 0
+    assert "1 of 2 points have undefined moduli" in capsys.readouterr().err
+
+    def no_constants(name):
+        raise ValueError(name)
+
+    doc = json.loads((nan_out / "sweep.json").read_text(), parse_constant=no_constants)
+    j = doc["columns"].index("relaxed_bulk")
+    assert doc["rows"][0][j] is None and np.isfinite(doc["rows"][1][j])  # ks = 0, then ks = 1
     assert main(argv[:-1] + [str(out / "sweep.csv" / "x"), "--quiet"]) == 2
     _one_line_error(capsys, "is a file, not a folder")
