@@ -32,9 +32,10 @@ Several files that belong together (complete or absent):
   leaves either the old folder or the complete new one. Where no exchange is possible (the
   folder is the current working folder or holds it; other systems) the files are renamed in
   one by one, the ``last`` ones (e.g. ``results.json``) removed first and renamed in last, so
-  old results never sit beside new figures. Staging folders left by a killed process are
-  removed by the next run, and jaxgran's own hidden temporary files never count as content
-  (:func:`is_temporary_name`).
+  old results never sit beside new figures: an error rolls every rename back, and a kill in
+  that short window leaves a folder without its ``last`` files, marked incomplete. Staging
+  folders left by a killed process are removed by the next run, and hidden temporary files
+  never count as content (:func:`is_temporary_name`).
 """
 
 from __future__ import annotations
@@ -69,8 +70,6 @@ _TEMP_RE = re.compile(
     r"^\..+\.(?:[0-9a-f]{12}\.(?:tmp|bak)[^/]*|[A-Za-z0-9_]{8}(?:\.png)?"
     r"|staging-\d+-[0-9a-f]{12})$"
 )
-
-
 _OWN_TEMP_RE = re.compile(r"^\..+\.(?:[0-9a-f]{12}\.(?:tmp|bak)[^/]*|staging-\d+-[0-9a-f]{12})$")
 
 
