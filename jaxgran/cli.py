@@ -15,6 +15,27 @@ from pathlib import Path
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
+def add_figure_options(p: argparse.ArgumentParser) -> None:
+    """``--format``, ``--dpi`` and ``--units`` for a command that writes figures."""
+    from .plot import FIGURE_FORMATS
+
+    g = p.add_argument_group("figures")
+    g.add_argument("--format", default="png", choices=FIGURE_FORMATS, help="figure format")
+    g.add_argument("--dpi", type=int, default=150, help="figure resolution (default 150)")
+    g.add_argument(
+        "--units",
+        default="in,lb,lb-in",
+        help="unit names for the axis labels: LENGTH,FORCE[,MOMENT] (default in,lb,lb-in)",
+    )
+
+
+def _progress(args) -> bool:
+    """progress= for the library: a bar on a terminal, nothing on a pipe or with --quiet."""
+    from .progress import terminal_progress
+
+    return terminal_progress(getattr(args, "quiet", False))
+
+
 def _load_packing(path: str):
     from .io import load_any
 
@@ -35,7 +56,10 @@ def cmd_reproduce(args) -> int:
         seed=args.seed,
         overwrite=args.overwrite,
         figures=not args.no_figures,
-        progress=not args.quiet,
+        progress=_progress(args),
+        figure_format=args.format,
+        dpi=args.dpi,
+        units=args.units,
     )
     print(format_tables(res))
     print(f"results in {Path(args.out).resolve()}")
@@ -61,13 +85,10 @@ def cmd_info(args) -> int:
 
         out = Path(args.plots)
         out.mkdir(parents=True, exist_ok=True)
-        plot.save_figure(plot.plot_packing(packing), out / "packing.png", overwrite=args.overwrite)
-        if packing.dim == 2:
-            plot.save_figure(
-                plot.plot_normal_rose(packing),
-                out / "contact_normals.png",
-                overwrite=args.overwrite,
-            )
+        save = dict(overwrite=args.overwrite, dpi=args.dpi, format=args.format)
+        units = plot.Units.parse(args.units)
+        plot.save_figure(plot.plot_packing(packing, units=units), out / "packing", **save)
+        plot.save_figure(plot.plot_normal_rose(packing), out / "contact_normals", **save)
         print(f"plots in {out.resolve()}")
     return 0
 
@@ -79,9 +100,13 @@ def cmd_homogenize(args) -> int:
     from .io.atomic import atomic_write
     from .law import LinearContactLaw
     from .periodic import PeriodicPacking, random_jammed
+    from .progress import reporter
 
+    progress = _progress(args)
     if args.packing == "random":
-        packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
+        with reporter(progress, "packing") as rep:
+            rep.phase(f"jamming {args.particles} particles (dim {args.dim}, seed {args.seed})")
+            packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
     else:
         packing = PeriodicPacking.load_npz(args.packing)
     law = LinearContactLaw(args.kn, args.ks, args.G)
@@ -91,6 +116,7 @@ def cmd_homogenize(args) -> int:
         rotations=args.rotations,
         mean_rotation=args.mean_rotation,
         polynomial=args.polynomial,
+        progress=progress,
     )
     print(format_report(report))
     if args.json:
@@ -115,14 +141,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=0, help="seed of the generated packing")
     r.add_argument("--overwrite", action="store_true", help="replace files in --out")
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.add_argument("--quiet", action="store_true", help="no progress (shown only on a terminal)")
+    add_figure_options(r)
     r.set_defaults(func=cmd_reproduce)
 
     i = sub.add_parser("info", help="summary of a packing file and its plots")
     i.add_argument("packing")
     i.add_argument("--json", action="store_true", help="print JSON")
-    i.add_argument("--plots", metavar="FOLDER", help="save Figure 2/3 style plots there")
+    i.add_argument(
+        "--plots",
+        metavar="FOLDER",
+        help="save Figure 2/3 style plots there (3D: slices and an equal-area normal rose)",
+    )
     i.add_argument("--overwrite", action="store_true")
+    add_figure_options(i)
     i.set_defaults(func=cmd_info)
 
     h = sub.add_parser(
@@ -143,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--polynomial", action="store_true", help="also the polynomial-field estimate")
     h.add_argument("--json", metavar="FILE", help="write the report as JSON")
     h.add_argument("--overwrite", action="store_true")
+    h.add_argument("--quiet", action="store_true", help="no progress (shown only on a terminal)")
     h.set_defaults(func=cmd_homogenize)
 
     from .calibrate import add_calibrate_command

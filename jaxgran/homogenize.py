@@ -84,6 +84,7 @@ from .errors import OptionError, SingularSystemError
 from .kinematics import pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
 from .periodic import PeriodicPacking
+from .progress import reporter
 
 Rotations = Literal["free", "held"]
 
@@ -602,6 +603,7 @@ def effective_stiffness(
     rotations: Rotations = "free",
     mean_rotation: bool = False,
     method: Literal["sparse", "dense"] = "sparse",
+    progress=None,
 ) -> EffectiveStiffness:
     """The exact homogenized stiffness of a periodic packing (see the module docstring).
 
@@ -614,6 +616,9 @@ def effective_stiffness(
         method: ``"sparse"`` (SuperLU on the assembled sparse K; any size) or ``"dense"``
             (pure JAX dense solve: small packings only, differentiable with respect to the
             law and the positions, e.g. ``jax.grad`` of a modulus).
+        progress: None (silent), True (a phase line on stderr) or a callable receiving
+            :class:`jaxgran.progress.ProgressEvent` (phases: assembly, reduce, order,
+            factor and solve); see :mod:`jaxgran.progress`.
 
     Returns:
         :class:`EffectiveStiffness` with ``C``, ``affine``, ``relaxed`` (d, d, d, d) and
@@ -631,17 +636,22 @@ def effective_stiffness(
     d = packing.dim
     r = rotation_dim(d)
     V = float(packing.volume)
+    rep = reporter(progress, "homogenize")
+    rep.phase(f"assembly ({packing.num_particles} particles)")
     t0 = time.perf_counter()
     sys_ = _assemble(packing, law, free)
     t1 = time.perf_counter()
+    rep.phase("reduce")
     keep, pinned, B, ncomp, dropped = _reduce(sys_, packing, free, mean_rotation)
     Kr = sys_.K[keep][:, keep]
     Xr = sys_.Xi[keep]
     t2 = time.perf_counter()
     if Kr.shape[0]:
         t3 = time.perf_counter()
+        rep.phase("order")
         order = _block_order(packing, keep, sys_.k) if B is None else None
         t4 = time.perf_counter()
+        rep.phase(f"factor and solve ({Kr.shape[0]} unknowns)")
         Z, info = _factor_solve(Kr, Xr, B, order)
         info["order_s"] = t4 - t3
     else:
@@ -660,6 +670,7 @@ def effective_stiffness(
     fluct[..., :k] = fl
     affine = _to_C(sys_.born, d, V)
     relaxed = _to_C(relaxed_E, d, V)
+    rep.close()
     stats = {
         "particles": n,
         "contacts": packing.num_contacts,
@@ -1074,6 +1085,7 @@ def homogenize_report(
     rotations: Rotations = "free",
     mean_rotation: bool = False,
     polynomial: bool = False,
+    progress=None,
 ) -> dict:
     """Everything ``jaxgran homogenize PACKING`` prints, as a JSON-ready dict.
 
@@ -1081,8 +1093,11 @@ def homogenize_report(
     ``C_affine``, ``C_relaxed`` ((d, d, d, d) nested lists, ``sigma_ij = C_ijkl E_kl``),
     ``mandel`` and ``mandel_affine`` (symmetric parts), ``moduli`` (exact, uniform_strain,
     and, with ``polynomial=True``, polynomial; ratios and distances:
-    :func:`compare_with_continuum`), ``stats``."""
-    ex = effective_stiffness(packing, law, rotations=rotations, mean_rotation=mean_rotation)
+    :func:`compare_with_continuum`), ``stats``. ``progress``: as for
+    :func:`effective_stiffness`."""
+    ex = effective_stiffness(
+        packing, law, rotations=rotations, mean_rotation=mean_rotation, progress=progress
+    )
     cmp_ = compare_with_continuum(
         packing,
         law,

@@ -484,10 +484,11 @@ def plot_sweep(grid, moduli: Mapping, *, dim: int = 2, title: str = "", units=No
     ``relaxed_shear``, (B,) each).
 
     Top row: the bulk and shear moduli (A block, solid marks; relaxed, open marks) with
-    units. Bottom row: the change of each curve relative to the first line's value at the
-    same x, in percent, so that lines which nearly coincide stay apart. Every line has its
-    own colour, marker and line style; the y ranges keep a margin (at least 5 % of the value
-    on the top row, +-0.5 % on the bottom row)."""
+    units, on a range at least 5 % of the value wide (a 0.4 % spread does not fill the
+    axis). Bottom row: the change of each curve relative to the first line's value at the
+    same x, in percent, so that lines which nearly coincide on the top row are told apart
+    (the largest change is written in the panel). Every line has its own colour, marker
+    and line style."""
     u = _units(units)
     axes_names = list(grid.axes)
     shape = tuple(grid.shape)
@@ -542,7 +543,17 @@ def plot_sweep(grid, moduli: Mapping, *, dim: int = 2, title: str = "", units=No
             else f"{q} modulus change (%)"
         )
         _ylim_with_margin(top, np.concatenate([a.ravel() for a in allv]), 0.05)
-        _ylim_with_margin(bot, np.concatenate([a.ravel() for a in allrel]), 0, 1.0)
+        rel_all = np.concatenate([a.ravel() for a in allrel])
+        _ylim_with_margin(bot, rel_all, 0, 1e-3)  # round-off (1e-12 %) stays a flat line
+        if line_name is not None:
+            bot.text(
+                0.02,
+                0.95,
+                f"largest change {np.nanmax(np.abs(rel_all)):.2g} %",
+                transform=bot.transAxes,
+                va="top",
+                fontsize=8,
+            )
         bot.set_xlabel(_axis_label(x_name, u))
         for a in (top, bot):
             a.grid(alpha=0.3)

@@ -94,13 +94,20 @@ def reproduce(
     overwrite: bool = False,
     figures: bool = True,
     progress: bool | Callable[[str], None] = True,
+    figure_format: str = "png",
+    dpi: int = 150,
+    units=None,
 ) -> dict:
     """Run the paper's example and write Tables 1-3, Figures 2, 3, 5, 6, 7 and
     ``results.json`` into ``out`` (never overwriting an existing non-empty folder unless
-    ``overwrite``). Returns the results dictionary that the JSON holds."""
+    ``overwrite``). Figures: ``figure_format`` png, pdf or svg, ``dpi``, axis ``units``
+    (:class:`jaxgran.plot.Units`; default in, lb, lb-in). Returns the results dictionary
+    that the JSON holds."""
     from . import plot
 
     out = Path(out)
+    if figures:
+        figure_format = plot.figure_path(out, "figure", figure_format).suffix[1:]
     _prepare_out(out, overwrite)
     tick = (
         progress if callable(progress) else _Progress(7 if figures else 6, enabled=bool(progress))
@@ -237,21 +244,26 @@ def reproduce(
     results["timings_s"] = timings
     if figures:
         t = time.perf_counter()
+        ext, u = figure_format, units
         figs = {
-            "figure2_packing.png": plot.plot_packing(packing),
-            "figure3_contact_normals.png": plot.plot_normal_rose(packing),
-            "figure5_displacements_case_I.png": plot.plot_displacement_fields(
-                packing, solutions["I"][0].u, solutions["I"][1], title="Loading case I"
+            f"figure2_packing.{ext}": plot.plot_packing(packing, units=u),
+            f"figure3_contact_normals.{ext}": plot.plot_normal_rose(packing),
+            f"figure5_displacements_case_I.{ext}": plot.plot_displacement_fields(
+                packing, solutions["I"][0].u, solutions["I"][1], title="Loading case I", units=u
             ),
-            "figure6_displacements_case_II.png": plot.plot_displacement_fields(
-                packing, solutions["II"][0].u, solutions["II"][1], title="Loading case II"
+            f"figure6_displacements_case_II.{ext}": plot.plot_displacement_fields(
+                packing, solutions["II"][0].u, solutions["II"][1], title="Loading case II", units=u
             ),
-            "figure7_rotations_case_II.png": plot.plot_rotation_fields(
-                packing, solutions["II"][0].omega, solutions["II"][2], title="Loading case II"
+            f"figure7_rotations_case_II.{ext}": plot.plot_rotation_fields(
+                packing,
+                solutions["II"][0].omega,
+                solutions["II"][2],
+                title="Loading case II",
+                units=u,
             ),
         }
         for name, fig in figs.items():
-            plot.save_figure(fig, out / name, overwrite=True)
+            plot.save_figure(fig, out / name, overwrite=True, dpi=dpi, format=ext)
         results["figures"] = sorted(figs)
         timings["figures"] = time.perf_counter() - t
         tick(f"figures: {', '.join(sorted(figs))}")

@@ -56,6 +56,7 @@ from .conventions import float64, rotation_dim
 from .errors import LoadError, OutputExistsError, PackingError
 from .law import LinearContactLaw
 from .packing import Packing
+from .progress import reporter, terminal_progress
 from .runtime import warn_if_unconfigured
 
 __all__ = [
@@ -252,6 +253,7 @@ def batched_map(
     shard: bool | str = "auto",
     chunk_size: int | None = None,
     devices: Sequence | None = None,
+    progress=None,
 ):
     """``fn`` applied to every slice of a batched pytree, as numpy arrays (B, ...).
 
@@ -264,6 +266,8 @@ def batched_map(
         chunk_size: evaluate at most this many points at a time (memory); rounded up to a
             multiple of the device count. Default: all at once.
         devices: the devices of the mesh (default ``jax.devices()``, all hosts').
+        progress: None (silent), True (a tqdm bar over the B points on stderr) or a
+            callable receiving :class:`jaxgran.progress.ProgressEvent` after every chunk.
 
     Every chunk is padded (repeating its last point) to a multiple of the device count
     (and, after the first, to the chunk size, so one compilation serves all chunks).
@@ -288,6 +292,7 @@ def batched_map(
         sh = None
         step = 1
     jf = _JITTED.get(key)
+    fresh = jf is None
     if jf is None:  # one jitted vmap per (function, devices): repeated sweeps reuse it
         vf = jax.vmap(fn)
         jf = jax.jit(vf, in_shardings=(sh,), out_shardings=sh) if use_shard else jax.jit(vf)
@@ -297,6 +302,8 @@ def batched_map(
     chunk = B if chunk_size is None else max(1, int(chunk_size))
     chunk = int(math.ceil(chunk / step) * step)
     outs = []
+    rep = reporter(progress, "sweep", B, unit="point")
+    rep.phase("compiling and evaluating" if fresh else "evaluating")
     LAST_RUN.clear()
     LAST_RUN.update(
         devices=ndev if use_shard else 1, sharded=use_shard, batch=B, chunk=chunk, chunks=0
@@ -313,6 +320,8 @@ def batched_map(
         LAST_RUN["padded_to"] = size
         LAST_RUN["output_devices"] = len(jax.tree.leaves(res)[0].sharding.device_set)
         outs.append(jax.tree.map(lambda y, n=stop - start: _gather(y)[:n], res))
+        rep.advance(stop - start, f"{stop}/{B} points")
+    rep.close()
     return jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
 
 
@@ -400,9 +409,15 @@ def _cmodel_type():
 
 @float64
 def sweep_moduli(
-    packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
+    packing: Packing,
+    laws,
+    *,
+    shard: bool | str = "auto",
+    chunk_size: int | None = None,
+    progress=None,
 ) -> dict[str, np.ndarray]:
-    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n)."""
+    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n).
+    ``progress``: as for :func:`batched_map` (one step a chunk of points)."""
     law, _ = _as_batch(laws)
     model = cached_model(_cmodel_type(), packing)
     d = packing.dim
@@ -414,7 +429,9 @@ def sweep_moduli(
 
         return f
 
-    return batched_map(_stable(model, "moduli", make), law, shard=shard, chunk_size=chunk_size)
+    return batched_map(
+        _stable(model, "moduli", make), law, shard=shard, chunk_size=chunk_size, progress=progress
+    )
 
 
 @float64
@@ -428,11 +445,13 @@ def sweep_discrete(
     solver: str = "dense",
     shard: bool | str = "auto",
     chunk_size: int | None = None,
+    progress=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The discrete method for every law: u (B, N, d), omega (B, N, r) under forces (N, d)
     and moments (N, r) (the same loads for every law), the particle nearest the origin held
     (see :class:`~jaxgran.calibrate.DiscreteModel`). Dense Cholesky by default: meant for
-    small packings (memory ~ chunk x (3N)^2 x 8 bytes; set ``chunk_size``)."""
+    small packings (memory ~ chunk x (3N)^2 x 8 bytes; set ``chunk_size``). ``progress``:
+    as for :func:`batched_map`."""
     law, _ = _as_batch(laws)
     d = packing.dim
     N = packing.num_particles
@@ -455,7 +474,11 @@ def sweep_discrete(
     B = _as_batch(laws)[1]
     rhs = np.broadcast_to(b, (B, len(b)))
     return batched_map(
-        _stable(model, "discrete", make), (law, rhs), shard=shard, chunk_size=chunk_size
+        _stable(model, "discrete", make),
+        (law, rhs),
+        shard=shard,
+        chunk_size=chunk_size,
+        progress=progress,
     )
 
 
@@ -578,51 +601,12 @@ def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
     return cols, np.stack(data, axis=1)
 
 
-def _plot(grid: LawGrid, mod: dict, d: int, title: str):
-    import matplotlib.pyplot as plt
-
-    axes = list(grid.axes)
-    x_name = axes[0] if axes else "ks_over_kn"
-    line_name = axes[1] if len(axes) > 1 else None
-    x = np.asarray(grid.points[x_name]).reshape(grid.shape)
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, q in zip(axs, ("bulk", "shear"), strict=True):
-        for prefix, ls in (("", "-"), ("relaxed_", "--")):
-            y = np.asarray(mod[prefix + q]).reshape(grid.shape)
-            if line_name is None:
-                ax.plot(
-                    x.reshape(-1),
-                    y.reshape(-1),
-                    ls,
-                    marker="o",
-                    ms=3,
-                    label=("A block" if not prefix else "relaxed"),
-                )
-            else:
-                vals = grid.axes[line_name]
-                for j in range(len(vals)):
-                    sl = (slice(None), j) + (0,) * (len(grid.shape) - 2)
-                    ax.plot(
-                        x[sl],
-                        y[sl],
-                        ls,
-                        marker="o",
-                        ms=3,
-                        label=f"{line_name}={vals[j]:g}" + (" (relaxed)" if prefix else ""),
-                    )
-        ax.set_xlabel(x_name)
-        ax.set_ylabel(f"{q} modulus")
-        ax.grid(alpha=0.3)
-    axs[1].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    return fig
-
-
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``jaxgran sweep``: moduli over a grid of spring constants; CSV, JSON and PNG."""
     out = Path(args.out)
-    files = [out / "sweep.csv", out / "sweep.json"] + ([] if args.no_plot else [out / "sweep.png"])
+    fmt = getattr(args, "format", "png")
+    files = [out / "sweep.csv", out / "sweep.json"]
+    files += [] if args.no_plot else [out / f"sweep.{fmt}"]
     if out.exists() and not out.is_dir():
         raise OutputExistsError(f"{out} exists and is not a folder")
     existing = [str(f) for f in files if f.exists()]
@@ -656,7 +640,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             f"{jax.device_count()} device(s)",
             file=sys.stderr,
         )
-    mod = sweep_moduli(packing, grid, chunk_size=args.chunk)
+    mod = sweep_moduli(packing, grid, chunk_size=args.chunk, progress=terminal_progress(args.quiet))
     d = packing.dim
     cols, table = _table(grid, mod, d)
     out.mkdir(parents=True, exist_ok=True)
@@ -675,13 +659,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if not args.no_plot:
         from . import plot
 
-        fig = _plot(
+        fig = plot.plot_sweep(
             grid,
             mod,
-            d,
-            f"{packing.num_particles} particles, z = {packing.coordination_number():.2f}",
+            dim=d,
+            title=f"{packing.num_particles} particles, z = {packing.coordination_number():.2f}",
+            units=getattr(args, "units", None),
         )
-        plot.save_figure(fig, out / "sweep.png", overwrite=True)
+        plot.save_figure(
+            fig, out / f"sweep.{fmt}", overwrite=True, dpi=getattr(args, "dpi", 150), format=fmt
+        )
     if not args.quiet:
         shown = [
             c for c in ("kn", "ks_over_kn", "G", "bulk", "shear", "relaxed_bulk", "relaxed_shear")
@@ -721,7 +708,10 @@ def add_sweep_command(subparsers) -> argparse.ArgumentParser:
     s.add_argument("--with-C", action="store_true", help="also write every [C] to the JSON")
     s.add_argument("--out", default="jaxgran-sweep", help="output folder (default ./jaxgran-sweep)")
     s.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    s.add_argument("--no-plot", action="store_true", help="skip the PNG")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--no-plot", action="store_true", help="skip the figure")
+    s.add_argument("--quiet", action="store_true", help="no progress (shown only on a terminal)")
+    from .cli import add_figure_options
+
+    add_figure_options(s)
     s.set_defaults(func=cmd_sweep)
     return s

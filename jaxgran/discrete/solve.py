@@ -36,6 +36,7 @@ from ..errors import ConvergenceError, LoadError, SingularSystemError
 from ..kinematics import split_dofs
 from ..law import LinearContactLaw
 from ..packing import Packing
+from ..progress import reporter
 from ..stress import StressMeasures, stress_from_loads, stress_measures
 from .assembly import (
     BlockPattern,
@@ -464,6 +465,30 @@ _post_jit = jax.jit(_post_impl)
 # --------------------------------------------------------------------------- solve
 
 
+_NEXT_PHASE = {
+    "checks": "blocks",
+    "blocks": "pattern / assembly",
+    "pattern": "assembly",
+    "assembly": "factor / solve",
+    "factor": "probe",
+    "probe": "solve",
+    "solve": "post",
+}
+
+
+class _PhaseDict(dict):
+    """solve_discrete's phase timings; recording one reports the next to ``progress``."""
+
+    def __init__(self, rep):
+        super().__init__()
+        self.rep = rep
+
+    def __setitem__(self, key, value):
+        super().__setitem__(key, value)
+        if key in _NEXT_PHASE:
+            self.rep.phase(_NEXT_PHASE[key])
+
+
 @float64
 def solve_discrete(
     packing: Packing,
@@ -477,6 +502,7 @@ def solve_discrete(
     tol: float = 1e-10,
     pattern: StiffnessPattern | BlockPattern | None = None,
     warn_imbalance: bool = True,
+    progress=None,
 ) -> DiscreteSolution:
     """Solve the discrete method's equilibrium equations (eqns 7-10) for a packing.
 
@@ -506,6 +532,9 @@ def solve_discrete(
             reused by the next call on the same packing (a one-entry cache).
         warn_imbalance: warn (:class:`LoadImbalanceWarning`) when the loads are not
             self-equilibrated and the only support is ``fixed="centroid"``.
+        progress: None (silent), True (a phase line on stderr) or a callable receiving
+            :class:`jaxgran.progress.ProgressEvent` at every phase (checks, blocks,
+            pattern, assembly, factor, solve, post); see :mod:`jaxgran.progress`.
 
     Returns a :class:`DiscreteSolution`.
 
@@ -523,6 +552,8 @@ def solve_discrete(
     if not isinstance(packing, Packing):
         raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
     N, M, d = packing.num_particles, packing.num_contacts, packing.dim
+    phases = _PhaseDict(reporter(progress, f"solve_discrete ({N} particles)"))
+    phases.rep.phase("checks")
     r = rotation_dim(d)
     k = d + r
     n = N * k
@@ -557,7 +588,7 @@ def solve_discrete(
 
     # topology: rattlers and unsupported clusters (numpy only)
     _check_supports(packing, constrained)
-    phases = {"checks": time.perf_counter() - t_start}
+    phases["checks"] = time.perf_counter() - t_start
     tp = time.perf_counter()
 
     # the solver
@@ -707,6 +738,7 @@ def solve_discrete(
     ws, wr = float(ws), float(wr)
     phases["post"] = time.perf_counter() - tp
     Ft = Ftot.reshape(N, k)
+    phases.rep.close()
     stats = SolveStats(
         solver=stats.solver,
         status=stats.status,
