@@ -1756,6 +1756,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     """``jaxgran calibrate DATA``: read a measurement file, calibrate, print estimates."""
     from pathlib import Path
 
+    from .progress import terminal_progress
+
     packing = None
     if args.packing:
         from .measurements import load_packing_file
@@ -1782,7 +1784,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         optimizer=args.optimizer,
         steps=args.steps,
         solver=args.solver,
-        progress=not args.quiet,
+        progress=terminal_progress(args.quiet),  # lines on a terminal, none on a pipe
         progress_every=args.progress_every,
     )
     doc = res.to_dict()
