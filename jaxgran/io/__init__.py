@@ -5,7 +5,9 @@
   as ``.npz`` or ``.json``;
 * :func:`read_lammps_dump`: LAMMPS/LIGGGHTS text dumps (streamed, one frame chosen);
 * :func:`read_yade_text`: YADE ``x y z r`` exports;
-* :func:`write_vtk`: particles and contact network for ParaView (optional ``meshio``);
+* :func:`write_vtk`: particles, contact network and a solved state (u, omega, contact
+  forces and couples, particle stress) for ParaView (optional ``meshio``);
+  :func:`write_vtk_series`: a load path as ``.vtu`` steps and a ``.pvd`` collection;
 * :func:`atomic_write`, :func:`atomic_open`, :func:`atomic_path`: the atomic writes every
   writer uses (temporary file in the same folder, then ``os.replace``; existing files are
   replaced only with ``overwrite=True``, else :class:`~jaxgran.errors.OutputExistsError`).
@@ -24,7 +26,7 @@ from .atomic import atomic_open, atomic_path, atomic_write
 from .csvfiles import read_csv, write_csv
 from .dem import read_lammps_dump, read_yade_text
 from .native import load_packing, save_packing
-from .vtk import write_vtk
+from .vtk import particle_stress, write_vtk, write_vtk_series
 
 
 def load_any(path, **kwargs):
@@ -64,5 +66,7 @@ __all__ = [
     "read_yade_text",
     "save_packing",
     "write_csv",
+    "particle_stress",
     "write_vtk",
+    "write_vtk_series",
 ]
