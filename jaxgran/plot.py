@@ -588,17 +588,18 @@ def save_figure(
     """Save ``fig`` atomically (temporary file, then rename; :mod:`jaxgran.io.atomic`) and
     close it. ``format``: ``png``, ``pdf`` or ``svg`` (default: from the suffix of
     ``path``, PNG without one); a path whose suffix differs gets the format's suffix.
-    ``dpi``: resolution of PNGs (and of the raster parts of PDF/SVG). Returns the path."""
-    path = Path(path)
-    if format is None:
-        format = path.suffix.lstrip(".") or "png"
-    fmt = _check_format(format)
-    if path.suffix.lower() != f".{fmt}":
-        path = path.with_suffix(f".{fmt}")
-    if not (isinstance(dpi, int | float) and 10 <= dpi <= 2400):
-        raise FormatError(f"dpi must be a number between 10 and 2400, got {dpi!r}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    ``dpi``: resolution of PNGs (and of the raster parts of PDF/SVG). The figure is
+    closed, also on an error. Returns the path written."""
+    try:  # the figure is closed whatever happens
+        path = Path(path)
+        if format is None:
+            format = path.suffix.lstrip(".") or "png"
+        fmt = _check_format(format)
+        if path.suffix.lower() != f".{fmt}":
+            path = path.with_suffix(f".{fmt}")
+        if not (isinstance(dpi, int | float) and 10 <= dpi <= 2400):
+            raise FormatError(f"dpi must be a number between 10 and 2400, got {dpi!r}")
+        path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(path, overwrite) as tmp:
             fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=fmt)
     finally:
