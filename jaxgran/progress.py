@@ -21,6 +21,8 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import io
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -72,13 +74,17 @@ class Reporter:
         if progress is True:
             from tqdm.auto import tqdm
 
+            stream = stream if stream is not None else sys.stderr
+            sized = _has_width(stream)  # a terminal that reports 0 columns: fixed width
             self._bar = tqdm(
                 total=total,
                 desc=task,
                 unit=unit,
-                file=stream if stream is not None else sys.stderr,
+                file=stream,
                 leave=True,
-                dynamic_ncols=True,
+                dynamic_ncols=sized,
+                ncols=None if sized else 100,
+                nrows=None if sized else 24,
                 mininterval=0.2,
                 bar_format=None
                 if total
@@ -139,6 +145,13 @@ class Reporter:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close("done" if exc_type is None else f"failed ({exc_type.__name__})")
+
+
+def _has_width(stream) -> bool:
+    try:
+        return os.get_terminal_size(stream.fileno()).columns > 0
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        return True  # not a terminal: tqdm's own default
 
 
 def reporter(
