@@ -270,3 +270,19 @@ def test_info_plots_format_units_2d_and_3d(tmp_path, hex2d, fcc3d, capsys):
         main(["info", str(tmp_path / "hex.json"), "--plots", str(tmp_path / "p4"),
               "--format", "jpg"])  # fmt: skip
     capsys.readouterr()
+
+
+def test_figure_options_reach_reproduce_and_sweep(tmp_path):
+    from jaxgran.cli import build_parser
+    from jaxgran.reproduce import reproduce
+
+    p = build_parser()
+    for cmd in (["reproduce"], ["sweep"], ["info", "x.json"]):
+        a = p.parse_args([*cmd, "--format", "pdf", "--dpi", "300", "--units", "mm,N"])
+        assert (a.format, a.dpi, a.units) == ("pdf", 300, "mm,N")
+        d = p.parse_args(cmd)
+        assert (d.format, d.dpi, d.units) == ("png", 150, "in,lb,lb-in")
+    # a bad format is refused before any work is done and nothing is written
+    with pytest.raises(FormatError, match="png, pdf, svg"):
+        reproduce(tmp_path / "out", figure_format="jpg", progress=False)
+    assert not (tmp_path / "out").exists()
