@@ -553,6 +553,7 @@ def plot_sweep(grid, moduli: Mapping, *, dim: int = 2, title: str = "", units=No
                 transform=bot.transAxes,
                 va="top",
                 fontsize=8,
+                bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9},
             )
         bot.set_xlabel(_axis_label(x_name, u))
         for a in (top, bot):
