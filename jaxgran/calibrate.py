@@ -1866,6 +1866,7 @@ def write_example(path, *, overwrite: bool = False) -> Path:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``jaxgran calibrate DATA``: read a measurement file, calibrate, print estimates."""
     from .io.atomic import check_writable
+    from .progress import terminal_progress
 
     if args.example:
         path = write_example(args.example, overwrite=args.overwrite)
@@ -1903,7 +1904,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         optimizer=args.optimizer,
         steps=args.steps,
         solver=args.solver,
-        progress=not args.quiet,
+        progress=terminal_progress(args.quiet),  # lines on a terminal, none on a pipe
         progress_every=args.progress_every,
     )
     doc = res.to_dict()

@@ -15,6 +15,27 @@ from pathlib import Path
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
+def add_figure_options(p: argparse.ArgumentParser) -> None:
+    """``--format``, ``--dpi`` and ``--units`` for a command that writes figures."""
+    from .plot import FIGURE_FORMATS
+
+    g = p.add_argument_group("figures")
+    g.add_argument("--format", default="png", choices=FIGURE_FORMATS, help="figure format")
+    g.add_argument("--dpi", type=int, default=150, help="figure resolution (default 150)")
+    g.add_argument(
+        "--units",
+        default="in,lb,lb-in",
+        help="unit names for the axis labels: LENGTH,FORCE[,MOMENT] (default in,lb,lb-in)",
+    )
+
+
+def _progress(args) -> bool:
+    """progress= for the library: a bar on a terminal, nothing on a pipe or with --quiet."""
+    from .progress import terminal_progress
+
+    return terminal_progress(getattr(args, "quiet", False))
+
+
 def _load_packing(path: str):
     from .io import load_any
 
@@ -35,7 +56,10 @@ def cmd_reproduce(args) -> int:
         seed=args.seed,
         overwrite=args.overwrite,
         figures=not args.no_figures,
-        progress=not args.quiet,
+        progress=_progress(args),
+        figure_format=args.format,
+        dpi=args.dpi,
+        units=args.units,
     )
     print(format_tables(res))
     print(f"results in {Path(args.out).resolve()}")
@@ -55,14 +79,14 @@ def format_indices(indices, noun: str = "particles", head: int = 3, tail: int = 
     return f"{len(idx)} {word}: " + ", ".join(shown)
 
 
-def _info_plots(packing) -> dict:
-    """The figures of ``info --plots``: file name -> figure function."""
+def _info_plots(fmt: str) -> dict:
+    """The figures of ``info --plots``: file name -> ``f(packing, units)``."""
     from . import plot
 
-    figs = {"packing.png": plot.plot_packing}
-    if packing.dim == 2:
-        figs["contact_normals.png"] = plot.plot_normal_rose
-    return figs
+    return {
+        plot.figure_path(".", "packing", fmt).name: lambda p, u: plot.plot_packing(p, units=u),
+        plot.figure_path(".", "contact_normals", fmt).name: lambda p, u: plot.plot_normal_rose(p),
+    }
 
 
 def _read_for_info(args):
@@ -110,9 +134,11 @@ def cmd_info(args) -> int:
 
     packing, source = _read_for_info(args)
     if args.plots:  # before the work: a usable folder, no plot replaced without --overwrite
+        from . import plot
         from .io.atomic import check_output_folder
 
-        plots = _info_plots(packing)
+        units = plot.Units.parse(args.units)
+        plots = _info_plots(args.format)
         check_output_folder(args.plots, overwrite=args.overwrite, owned=plots)
     summary = float64(packing.summary)()
     summary["source"] = source
@@ -125,13 +151,19 @@ def cmd_info(args) -> int:
                 v = format_indices(v)
             print(f"{k:20s} {v}")
     if args.plots:
-        from . import plot
+        import matplotlib.pyplot as plt
+
         from .io.atomic import staged_folder
 
         # the user's folder: plots renamed in one by one (all or none), the folder kept
         with staged_folder(args.plots, overwrite=args.overwrite, owned=plots, swap=False) as st:
             for name, make in plots.items():
-                plot.save_figure(make(packing), st / name, overwrite=True)
+                fig = make(packing, units)
+                try:
+                    save = dict(overwrite=True, dpi=args.dpi, format=args.format)
+                    plot.save_figure(fig, st / name, **save)
+                finally:
+                    plt.close(fig)
         print(f"plots in {Path(args.plots).resolve()}")
     return 0
 
@@ -143,11 +175,15 @@ def cmd_homogenize(args) -> int:
     from .io.atomic import atomic_write, check_writable
     from .law import LinearContactLaw
     from .periodic import PeriodicPacking, random_jammed
+    from .progress import reporter
 
     if args.json:  # before the work
         check_writable(args.json, args.overwrite)
+    progress = _progress(args)
     if args.packing == "random":
-        packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
+        with reporter(progress, "packing") as rep:
+            rep.phase(f"jamming {args.particles} particles (dim {args.dim}, seed {args.seed})")
+            packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
     else:
         packing = PeriodicPacking.load_npz(args.packing)
     law = LinearContactLaw(args.kn, args.ks, args.G)
@@ -157,6 +193,7 @@ def cmd_homogenize(args) -> int:
         rotations=args.rotations,
         mean_rotation=args.mean_rotation,
         polynomial=args.polynomial,
+        progress=progress,
     )
     print(format_report(report))
     if args.json:
@@ -199,16 +236,22 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=seed_type, default=0, help="seed of the generated packing")
     r.add_argument("--overwrite", action="store_true", help="replace files in --out")
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    r.add_argument("--quiet", action="store_true", help="no progress lines")
+    r.add_argument("--quiet", action="store_true", help="no progress (shown only on a terminal)")
+    add_figure_options(r)
     r.set_defaults(func=cmd_reproduce)
 
     i = sub.add_parser("info", help="summary of a packing file and its plots")
     i.add_argument("packing")
     i.add_argument("--json", action="store_true", help="print JSON")
-    i.add_argument("--plots", metavar="FOLDER", help="save Figure 2/3 style plots there")
+    i.add_argument(
+        "--plots",
+        metavar="FOLDER",
+        help="save Figure 2/3 style plots there (3D: slices and an equal-area normal rose)",
+    )
     i.add_argument("--frame", type=int, help="LAMMPS dump: the frame to read (default: last)")
     i.add_argument("--timestep", type=int, help="LAMMPS dump: the frame of this timestep")
     i.add_argument("--overwrite", action="store_true")
+    add_figure_options(i)
     i.set_defaults(func=cmd_info)
 
     h = sub.add_parser(
@@ -229,6 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--polynomial", action="store_true", help="also the polynomial-field estimate")
     h.add_argument("--json", metavar="FILE", help="write the report as JSON")
     h.add_argument("--overwrite", action="store_true")
+    h.add_argument("--quiet", action="store_true", help="no progress (shown only on a terminal)")
     h.set_defaults(func=cmd_homogenize)
 
     from .calibrate import add_calibrate_command

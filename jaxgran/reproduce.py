@@ -106,14 +106,21 @@ def reproduce(
     overwrite: bool = False,
     figures: bool = True,
     progress: bool | Callable[[str], None] = True,
+    figure_format: str = "png",
+    dpi: int = 150,
+    units=None,
 ) -> dict:
     """Run the paper's example and write Tables 1-3, Figures 2, 3, 5, 6, 7 and
     ``results.json`` into ``out`` (never overwriting an existing non-empty folder unless
-    ``overwrite``). Returns the results dictionary that the JSON holds."""
+    ``overwrite``). Figures: ``figure_format`` png, pdf or svg, ``dpi``, axis ``units``
+    (:class:`jaxgran.plot.Units`; default in, lb, lb-in). Returns the results dictionary
+    that the JSON holds."""
     from . import plot
 
     out = Path(out)
     _check_inputs(packing, seed)
+    if figures:
+        figure_format = plot.figure_path(out, "figure", figure_format).suffix[1:]
     # before the work: a usable folder, and no earlier results replaced without `overwrite`
     check_output_folder(out, overwrite=overwrite)
     tick = (
@@ -252,32 +259,43 @@ def reproduce(
     figs = {}
     if figures:
         t = time.perf_counter()
+        ext, u = figure_format, units
         figs = {
-            "figure2_packing.png": plot.plot_packing(packing),
-            "figure3_contact_normals.png": plot.plot_normal_rose(packing),
-            "figure5_displacements_case_I.png": plot.plot_displacement_fields(
-                packing, solutions["I"][0].u, solutions["I"][1], title="Loading case I"
+            f"figure2_packing.{ext}": plot.plot_packing(packing, units=u),
+            f"figure3_contact_normals.{ext}": plot.plot_normal_rose(packing),
+            f"figure5_displacements_case_I.{ext}": plot.plot_displacement_fields(
+                packing, solutions["I"][0].u, solutions["I"][1], title="Loading case I", units=u
             ),
-            "figure6_displacements_case_II.png": plot.plot_displacement_fields(
-                packing, solutions["II"][0].u, solutions["II"][1], title="Loading case II"
+            f"figure6_displacements_case_II.{ext}": plot.plot_displacement_fields(
+                packing, solutions["II"][0].u, solutions["II"][1], title="Loading case II", units=u
             ),
-            "figure7_rotations_case_II.png": plot.plot_rotation_fields(
-                packing, solutions["II"][0].omega, solutions["II"][2], title="Loading case II"
+            f"figure7_rotations_case_II.{ext}": plot.plot_rotation_fields(
+                packing,
+                solutions["II"][0].omega,
+                solutions["II"][2],
+                title="Loading case II",
+                units=u,
             ),
         }
         results["figures"] = sorted(figs)
     # every file is staged next to `out` and the folder swapped in at the end: complete or
     # absent, never new figures beside old results (jaxgran.io.atomic.staged_folder)
     last = ("tables.txt", "results.json")
-    with staged_folder(out, overwrite=overwrite, owned=_is_output, last=last) as stage:
-        for name, fig in figs.items():
-            plot.save_figure(fig, stage / name, overwrite=True)
-        if figures:
-            timings["figures"] = time.perf_counter() - t
-            tick(f"figures: {', '.join(sorted(figs))}")
-        text = format_tables(results)
-        atomic_write(stage / "tables.txt", text, overwrite=True)
-        atomic_write(stage / "results.json", json.dumps(results, indent=2), overwrite=True)
+    try:
+        with staged_folder(out, overwrite=overwrite, owned=_is_output, last=last) as stage:
+            for name, fig in figs.items():
+                plot.save_figure(fig, stage / name, overwrite=True, dpi=dpi, format=figure_format)
+            if figures:
+                timings["figures"] = time.perf_counter() - t
+                tick(f"figures: {', '.join(sorted(figs))}")
+            text = format_tables(results)
+            atomic_write(stage / "tables.txt", text, overwrite=True)
+            atomic_write(stage / "results.json", json.dumps(results, indent=2), overwrite=True)
+    finally:  # also those a failed write left unsaved
+        import matplotlib.pyplot as plt
+
+        for fig in figs.values():
+            plt.close(fig)
     tick(f"wrote {out / 'results.json'} and {out / 'tables.txt'}")
     return results
 
