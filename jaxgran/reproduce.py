@@ -114,7 +114,12 @@ def reproduce(
     ``results.json`` into ``out`` (never overwriting an existing non-empty folder unless
     ``overwrite``). Figures: ``figure_format`` png, pdf or svg, ``dpi``, axis ``units``
     (:class:`jaxgran.plot.Units`; default in, lb, lb-in). Returns the results dictionary
-    that the JSON holds."""
+    that the JSON holds.
+
+    The folder is checked before the work (:func:`jaxgran.io.atomic.check_output_folder`);
+    the files are staged beside it and swapped in at the end
+    (:func:`jaxgran.io.atomic.staged_folder`), so a failure or a kill leaves the folder as it
+    was, and files in it that ``reproduce`` does not write are kept."""
     from . import plot
 
     out = Path(out)
