@@ -55,6 +55,8 @@ __all__ = [
     "linear_traction_loads",
     "loads_for_stress",
     "stress_from_table",
+    "tributary_lengths",
+    "tributary_loads_for_stress",
     "uniform_stress_loads",
 ]
 
@@ -778,3 +780,79 @@ def uniform_stress_loads(
     return linear_traction_loads(
         packing, np.zeros((d, d, d)), sigma, particles=particles, spacing=spacing, exact_order=2
     )
+
+
+# --------------------------------------------------------------------------- tributary
+
+
+def tributary_lengths(packing: Packing, particles=None, *, spacing: float | None = None):
+    """(Nb,) tributary length (2D; area in 3D) of each loaded particle: the pieces of the
+    hull of the centers (size ``spacing``, default half the mean radius) nearest to it.
+    Their sum is the hull's perimeter (surface area)."""
+    parts = _check_particles(packing, particles)
+    pos = np.asarray(packing.positions)
+    h = 0.5 * float(np.mean(np.asarray(packing.radii))) if spacing is None else float(spacing)
+    if not np.isfinite(h) or h <= 0:
+        raise LoadError(f"spacing must be a positive length, got {spacing}")
+    xs, avec = _surface_samples(_hull(pos), pos, h)
+    owner = cKDTree(pos[parts]).query(xs)[1]
+    return np.bincount(owner, weights=np.linalg.norm(avec, axis=1), minlength=len(parts))
+
+
+@float64
+def tributary_loads_for_stress(
+    packing: Packing,
+    target,
+    *,
+    particles=None,
+    moments: bool = False,
+    length_scale: float | None = None,
+    spacing: float | None = None,
+    vector: Literal["conjugate", "paper"] = "conjugate",
+) -> Loads:
+    """Loads that produce exactly the target sigma, T, M in overall equilibrium, like
+    :func:`loads_for_stress`, but least norm in the norm weighted by tributary length:
+    minimize ``sum_a (|f_a|^2 + |m_a / L|^2) / w_a`` with ``w_a`` the tributary length of
+    particle ``a`` (:func:`tributary_lengths`, floored at 1 % of their mean).
+
+    The solution is ``z_a = w_a (A^T lambda)_a``: the loads are those of a traction density
+    (a polynomial of the position, degree 2) times each particle's share of the boundary,
+    so particles set back from the hull, with little share, carry little load. Arguments
+    as :func:`loads_for_stress` (``spacing`` as :func:`tributary_lengths`)."""
+    if not isinstance(packing, Packing):
+        raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
+    d = packing.dim
+    r = rotation_dim(d)
+    tgt = _as_target(packing, target, vector)
+    parts = _check_particles(packing, particles)
+    L = float(np.mean(np.asarray(packing.radii))) if length_scale is None else float(length_scale)
+    if not np.isfinite(L) or L <= 0:
+        raise LoadError(f"length_scale must be positive, got {length_scale}")
+    w = tributary_lengths(packing, parts, spacing=spacing)
+    w = w + 1e-2 * max(float(w.mean()), 1e-300)
+    nb = len(parts)
+    A = _load_matrix(packing, parts, L, bool(moments))
+    # z = D y, min |y|: D = sqrt(w) per force (and moment) component of each particle
+    D = np.sqrt(np.concatenate([np.repeat(w, d), np.repeat(w, r) if moments else []]))
+    b = np.concatenate([_conj_np(tgt), np.zeros(d + r)])
+    rn = np.linalg.norm(A, axis=1)
+    rn = np.where(rn > 0, rn, 1.0)
+    U, s, Vt = np.linalg.svd(A * D[None, :] / rn[:, None], full_matrices=False)
+    keep = s > 1e-12 * (s[0] if len(s) else 1.0)
+    z = D * (Vt[keep].T @ ((U[:, keep].T @ (b / rn)) / s[keep]))
+    F = np.zeros((packing.num_particles, d))
+    F[parts] = z[: nb * d].reshape(nb, d)
+    Mo = np.zeros((packing.num_particles, r))
+    if moments:
+        Mo[parts] = L * z[nb * d :].reshape(nb, r)
+    loads = _make_loads(packing, F, Mo, parts, tgt)
+    scale = max(float(np.abs(b).max()), 1e-300)
+    if loads.residual > _RTOL * scale or np.abs(loads.net_force).max() > _RTOL * max(
+        np.abs(F).sum(), 1e-300
+    ):
+        raise LoadError(
+            f"cannot produce the target stress with loads on {nb} particles: residual "
+            f"{loads.residual:.3g} (target scale {scale:.3g}); see loads_for_stress for the "
+            "diagnosis"
+        )
+    return loads

@@ -20,18 +20,26 @@ import numpy as np
 from .continuum import solve_continuum
 from .conventions import float64, strain_labels, stress_labels
 from .discrete import solve_discrete
-from .errors import OutputExistsError
+from .errors import OptionError, OutputExistsError
+from .fabric import fabric_measures
 from .fit import fit_polynomial_fields
 from .io.atomic import atomic_write
 from .law import LinearContactLaw
-from .loads import loads_for_stress, stress_from_table
+from .loads import loads_for_stress, stress_from_table, tributary_loads_for_stress
 from .packing import Packing
 from .packings import random_disks
 from .paper import EXAMPLE, paper_tables
 
-__all__ = ["reproduce", "format_tables"]
+__all__ = ["agreement", "format_tables", "reproduce"]
 
 CASES = ("I", "II")
+
+LOAD_METHODS = {"least_norm": loads_for_stress, "tributary": tributary_loads_for_stress}
+"""How the boundary loads of Table 1 are found: least norm (:func:`loads_for_stress`) or
+least norm weighted by tributary length (:func:`tributary_loads_for_stress`)."""
+
+TABLE2_GROUPS = {"eps_ij": slice(0, 4), "u_i,jk": slice(4, 10), "kappa_zi": slice(10, 12)}
+"""Table 2's rows by kind: first-order strain, second derivatives, rotation gradient."""
 
 TABLE2_ROWS = (
     "eps_xx", "eps_xy", "eps_yx", "eps_yy",
@@ -53,6 +61,89 @@ def table2_quantities(eps) -> np.ndarray:
     h = np.asarray(fields_from_strain(eps, 2).hess_u)
     second = [h[i, j, k] for i in range(2) for (j, k) in ((0, 0), (0, 1), (1, 1))]
     return np.concatenate([eps[:4], second, eps[10:]])
+
+
+def _relative_difference(cont, disc) -> float:
+    """``||C - D|| / ||D||``: the continuum strains against the discrete fit's."""
+    c, d = np.asarray(cont, dtype=np.float64), np.asarray(disc, dtype=np.float64)
+    return float(np.linalg.norm(c - d) / max(np.linalg.norm(d), 1e-300))
+
+
+def _sign_agreements(ours, paper) -> int:
+    """How many entries have the paper's sign."""
+    return int(np.sum(np.sign(np.asarray(ours)) == np.sign(np.asarray(paper))))
+
+
+def _case_agreement(case: dict) -> dict:
+    """Agreement of one loading case with the paper (see :func:`agreement`)."""
+    t1 = case["table1_applied_stress"]
+    t2 = case["table2_strains_times_1e-4"]
+    rows = list(t2)
+    keys = ("jaxgran_continuum", "jaxgran_discrete_fit", "paper_continuum", "paper_discrete")
+    C, D, PC, PD = (np.array([t2[r][k] for r in rows]) for k in keys)
+    table2 = {}
+    for name, ours, paper in (("continuum", C, PC), ("discrete_fit", D, PD)):
+        table2[name] = {
+            "sign_agreements": _sign_agreements(ours, paper),
+            "of": len(rows),
+            "ratio_to_paper": {r: float(o / p) for r, o, p in zip(rows, ours, paper, strict=True)},
+            "median_ratio_eps_ij": float(np.median(ours[:4] / paper[:4])),
+        }
+    groups = dict(TABLE2_GROUPS, all=slice(0, len(rows)))
+    dvc = {
+        g: {
+            "jaxgran": _relative_difference(C[sl], D[sl]),
+            "paper": _relative_difference(PC[sl], PD[sl]),
+        }
+        for g, sl in groups.items()
+    }
+    dvc["rows"] = {
+        r: {
+            "jaxgran": float(abs(C[i] - D[i]) / max(abs(D[i]), 1e-300)),
+            "paper": float(abs(PC[i] - PD[i]) / max(abs(PD[i]), 1e-300)),
+        }
+        for i, r in enumerate(rows)
+    }
+    t3 = case["table3"]
+    w = t3["work"]
+    return {
+        "table1_max_abs_difference": max(
+            abs(e["jaxgran_applied"] - e["paper"]) for e in t1.values()
+        ),
+        "table2": table2,
+        "discrete_vs_continuum": dvc,
+        "table3": {
+            "R_ratio_to_paper": {
+                k: e["jaxgran"] / e["paper"] for k, e in t3["goodness_of_fit_R"].items()
+            },
+            "work_total_ratio_to_paper": w["total"]["jaxgran"] / w["total"]["paper"],
+            "stretch_fraction": {
+                "jaxgran": w["stretch_springs"]["jaxgran"] / w["total"]["jaxgran"],
+                "paper": w["stretch_springs"]["paper"] / w["total"]["paper"],
+            },
+        },
+    }
+
+
+def agreement(results: dict) -> dict:
+    """The run's agreement with the paper, as numbers, from ``results`` (Tables 1-3 beside
+    the paper's values, as :func:`reproduce` stores them):
+
+    * Table 1: the largest ``|applied - paper|`` (the loads reproduce it exactly);
+    * Table 2, continuum and discrete fit: how many of the 12 entries have the paper's sign,
+      each entry's ratio to the paper's, and the median ratio of the four ``eps_ij``;
+    * discrete vs continuum: ``||C - D|| / ||D||`` over each kind of row
+      (:data:`TABLE2_GROUPS`) and all rows, and ``|C - D| / |D|`` row by row, beside the
+      same numbers of the paper's Table 2 (e.g. case I ``eps_yy``: the paper's 13.96 vs
+      15.84 differ by 12 %);
+    * Table 3: ``R`` over the paper's, total work over the paper's, the stretch springs'
+      share of the work beside the paper's;
+    * ``sign_agreements``: the total over both cases and both columns, ``of`` 48.
+    """
+    cases = {c: _case_agreement(results["cases"][c]) for c in results["cases"]}
+    total = sum(a["table2"][k]["sign_agreements"] for a in cases.values() for k in a["table2"])
+    of = sum(a["table2"][k]["of"] for a in cases.values() for k in a["table2"])
+    return {"cases": cases, "sign_agreements": total, "of": of}
 
 
 class _Progress:
@@ -91,15 +182,28 @@ def reproduce(
     ks: float = EXAMPLE["ks"],
     G: float = EXAMPLE["G"],
     seed: int = 0,
+    polydispersity: float = 0.0,
+    size_ratio: float | None = None,
+    gap_tolerance: float | None = None,
+    loads: str = "least_norm",
     overwrite: bool = False,
     figures: bool = True,
     progress: bool | Callable[[str], None] = True,
 ) -> dict:
     """Run the paper's example and write Tables 1-3, Figures 2, 3, 5, 6, 7 and
     ``results.json`` into ``out`` (never overwriting an existing non-empty folder unless
-    ``overwrite``). Returns the results dictionary that the JSON holds."""
+    ``overwrite``). Returns the results dictionary that the JSON holds, with the agreement
+    with the paper (:func:`agreement`) under ``"agreement"``.
+
+    The generated packing (when ``packing`` is None): ``n_particles`` disks of mean radius
+    ``radius`` (``polydispersity``, ``size_ratio`` as :func:`jaxgran.packings.random_disks`),
+    contacts the closest pairs at the paper's z = 5.03, or (``gap_tolerance``, in radii) the
+    pairs with a gap up to that. ``loads``: ``"least_norm"`` or ``"tributary"``
+    (:data:`LOAD_METHODS`)."""
     from . import plot
 
+    if loads not in LOAD_METHODS:
+        raise OptionError(f"loads must be one of {sorted(LOAD_METHODS)}, got {loads!r}")
     out = Path(out)
     _prepare_out(out, overwrite)
     tick = (
@@ -110,12 +214,19 @@ def reproduce(
     t = time.perf_counter()
 
     if packing is None:
+        contacts = (
+            {"target_coordination": EXAMPLE["mean_coordination"]}
+            if gap_tolerance is None
+            else {"gap_tolerance": gap_tolerance * radius}
+        )
         gen = random_disks(
             n_particles,
             radius,
-            target_coordination=EXAMPLE["mean_coordination"],
             aspect=EXAMPLE["box"][0] / EXAMPLE["box"][1],
             seed=seed,
+            polydispersity=polydispersity,
+            size_ratio=size_ratio,
+            **contacts,
         )
         packing = gen.packing
         packing_info = {"source": "generated", "generator": gen.describe()}
@@ -128,6 +239,7 @@ def reproduce(
         packing_info = {"source": "user"}
         tick(f"packing given: {packing.num_particles} particles, {packing.num_contacts} contacts")
     packing_info.update(packing.summary())
+    packing_info["fabric"] = fabric_measures(packing)
     timings["packing"] = time.perf_counter() - t
 
     law = LinearContactLaw(kn, ks, G)
@@ -136,6 +248,7 @@ def reproduce(
         "paper": "Chang & Liao (1990), section 4",
         "packing": packing_info,
         "spring_constants": {"kn": kn, "ks": ks, "G": G},
+        "loads_method": loads,
         "strain_labels": list(strain_labels(2)),
         "table2_rows": list(TABLE2_ROWS),
         "stress_labels": list(stress_labels(2)),
@@ -146,14 +259,14 @@ def reproduce(
         t = time.perf_counter()
         paper_t1 = dict(zip(table1["rows"], table1[f"case_{case}"], strict=True))
         target = stress_from_table(paper_t1, 2)
-        loads = loads_for_stress(packing, target, moments=True)
+        case_loads = LOAD_METHODS[loads](packing, target, moments=True)
         tick(
-            f"case {case}: loads on {len(loads.particles)} boundary particles "
-            f"(stress residual {loads.residual:.1e})"
+            f"case {case}: {loads} loads on {len(case_loads.particles)} boundary particles "
+            f"(stress residual {case_loads.residual:.1e})"
         )
-        sol = solve_discrete(packing, law, forces=loads.forces, moments=loads.moments)
+        sol = solve_discrete(packing, law, forces=case_loads.forces, moments=case_loads.moments)
         fit = fit_polynomial_fields(packing, sol.u, sol.omega)
-        cont = solve_continuum(packing, law, loads.achieved)
+        cont = solve_continuum(packing, law, case_loads.achieved)
         ref = int(np.flatnonzero(np.asarray(sol.constrained).all(axis=1))[0])
         u_c, w_c = cont.fields_relative_to(ref)
         tick(
@@ -161,7 +274,7 @@ def reproduce(
             "fit and continuum solve"
         )
         timings[f"case_{case}"] = time.perf_counter() - t
-        applied = loads.achieved.table()
+        applied = case_loads.achieved.table()
         from_contacts = sol.stress_measures().table()
         paper_t2 = tables["table2_strains_times_1e-4"]
         eps_d = table2_quantities(fit.strain) * 1e4
@@ -222,7 +335,7 @@ def reproduce(
                 "relative_residual": float(sol.residual),
                 "reference_particle": ref,
                 "reaction_at_reference": np.asarray(sol.reactions)[ref].tolist(),
-                "loaded_particles": list(map(int, loads.particles)),
+                "loaded_particles": list(map(int, case_loads.particles)),
             },
             "continuum": {
                 "energy": float(cont.energy),
@@ -234,6 +347,7 @@ def reproduce(
         }
         solutions[case] = (sol, u_c, w_c)
 
+    results["agreement"] = agreement(results)
     results["timings_s"] = timings
     if figures:
         t = time.perf_counter()
@@ -273,8 +387,17 @@ def format_tables(results: dict) -> str:
         f"packing: {pk['particles']} particles, {pk['contacts']} contacts, "
         f"z = {pk['mean_coordination']:.3f}, V = {pk['volume']:.4g}"
     )
+    if "fabric" in pk:
+        fb = pk["fabric"]
+        lines.append(
+            f"fabric: anisotropy a = {fb['anisotropy_a']:.3f} (0 isotropic), six-fold order "
+            f"psi6 = {fb['psi6_contacts']:.3f} over contacts, {fb['psi6_particles']:.3f} per "
+            "particle (1 hexagonal, 0 square)"
+        )
     sc = results["spring_constants"]
     lines.append(f"springs: kn = {sc['kn']:g}, ks = {sc['ks']:g}, G = {sc['G']:g}")
+    if "loads_method" in results:
+        lines.append(f"loads: {results['loads_method']}")
     lines.append("")
     lines.append("Table 1. Applied stress (applied = this run's loads; paper = Table 1)")
     lines.append(
@@ -323,4 +446,56 @@ def format_tables(results: dict) -> str:
     for c in CASES:
         row += f"{results['cases'][c]['table3']['work']['external_work']['jaxgran']:12.4f}{'':10s}"
     lines.append(row)
+    if "agreement" in results:
+        lines.append("")
+        lines.extend(_format_agreement(results["agreement"]))
     return "\n".join(lines) + "\n"
+
+
+def _format_agreement(ag: dict) -> list[str]:
+    """The agreement section of :func:`format_tables`."""
+    cs = ag["cases"]
+    lines = [
+        f"Agreement with the paper (signs of Table 2: {ag['sign_agreements']} of {ag['of']})",
+        f"{'':48s}" + "".join(f"{'case ' + c:>16s}" for c in cs),
+    ]
+
+    def row(label, fn):
+        lines.append(f"{label:48s}" + "".join(f"{fn(a):>16s}" for a in cs.values()))
+
+    row("Table 1: max |applied - paper|", lambda a: f"{a['table1_max_abs_difference']:.1e}")
+    for k, name in (("continuum", "continuum"), ("discrete_fit", "discrete fit")):
+        row(
+            f"Table 2: signs as the paper's, {name}",
+            lambda a, k=k: f"{a['table2'][k]['sign_agreements']}/{a['table2'][k]['of']}",
+        )
+        row(
+            f"Table 2: median ratio to paper, eps_ij, {name}",
+            lambda a, k=k: f"{a['table2'][k]['median_ratio_eps_ij']:.2f}",
+        )
+    for g in (*TABLE2_GROUPS, "all"):
+        row(
+            f"||C - D|| / ||D||, {g} [paper]",
+            lambda a, g=g: (
+                f"{a['discrete_vs_continuum'][g]['jaxgran']:.2f} "
+                f"[{a['discrete_vs_continuum'][g]['paper']:.2f}]"
+            ),
+        )
+    row(
+        "|C - D| / |D|, eps_yy [paper]",
+        lambda a: (
+            f"{a['discrete_vs_continuum']['rows']['eps_yy']['jaxgran']:.2f} "
+            f"[{a['discrete_vs_continuum']['rows']['eps_yy']['paper']:.2f}]"
+        ),
+    )
+    for k in ("u_x", "u_y", "omega_z"):
+        row(f"Table 3: R {k} / paper", lambda a, k=k: f"{a['table3']['R_ratio_to_paper'][k]:.3f}")
+    row("Table 3: total work / paper", lambda a: f"{a['table3']['work_total_ratio_to_paper']:.3f}")
+    row(
+        "Table 3: stretch share of work [paper]",
+        lambda a: (
+            f"{a['table3']['stretch_fraction']['jaxgran']:.3f} "
+            f"[{a['table3']['stretch_fraction']['paper']:.3f}]"
+        ),
+    )
+    return lines

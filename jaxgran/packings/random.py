@@ -414,6 +414,20 @@ def _choose_contacts(
     return chosen[order], float(gaps[m - 1]), rattlers
 
 
+def _bidisperse(n: int, size_ratio, rng: np.random.Generator) -> np.ndarray:
+    """(n,) relative radii of a 1:1 (by number) mixture of two sizes in the ratio
+    ``size_ratio`` (> 1) with mean 1, in random order."""
+    try:
+        q = float(size_ratio)
+    except (TypeError, ValueError) as exc:
+        raise PackingError(f"size_ratio must be a number > 1, got {size_ratio!r}") from exc
+    if not math.isfinite(q) or q <= 1.0:
+        raise PackingError(f"size_ratio must be a finite number > 1, got {size_ratio!r}")
+    small = 2.0 / (1.0 + q)
+    big = rng.permutation(n) < n // 2
+    return np.where(big, q * small, small)
+
+
 def _generate(
     d: int,
     n: int,
@@ -426,6 +440,7 @@ def _generate(
     seed: int,
     polydispersity: float,
     box,
+    size_ratio: float | None = None,
     remove_rattlers: bool,
     contact_point_rule: ContactPointRule,
     max_steps: int = 50_000,
@@ -475,7 +490,8 @@ def _generate(
     shape = shape / shape.max()
     unit = math.pi if d == 2 else 4.0 / 3.0 * math.pi
     kind = "disks" if d == 2 else "spheres"
-    if box is not None and poly == 0:  # fail fast if even the densest lattice cannot hold them
+    # fail fast if even the densest lattice cannot hold them (equal radii only)
+    if box is not None and poly == 0 and size_ratio is None:
         phi_box = unit * n * radius**d / float(np.prod(hi - lo))
         if phi_box > _PHI_MAX[d]:
             raise PackingError(
@@ -487,6 +503,8 @@ def _generate(
 
     rng = np.random.default_rng(seed)
     rr = 1.0 + poly * rng.uniform(-1.0, 1.0, size=n) if poly > 0 else np.ones(n)
+    if size_ratio is not None:
+        rr = rr * _bidisperse(n, size_ratio, rng)
     P, L, info = _jam(rr, shape, rng, max_steps=max_steps)
     k_min = _touching_scale(P, rr, L, info["inflation"])
 
@@ -564,6 +582,11 @@ _COMMON_DOC = """
             jammed packing, its closest pair (or a particle and a wall) just touching.
         seed: seed of ``np.random.default_rng``: the same seed gives the same packing.
         polydispersity: radii uniform in ``radius * (1 +- polydispersity)``, in [0, 1).
+        size_ratio: a bidisperse mixture (half the particles, by number, large): radii
+            ``radius * 2 / (1 + q)`` and ``q`` times that (mean ``radius``), for
+            ``size_ratio = q > 1``; with ``polydispersity`` too, each is spread by it.
+            Mixtures frustrate the crystallisation of equal disks (a 1:1.4 mixture is the
+            classic amorphous one). Default: one size.
         box: ``(lo, hi)``, a fixed box (its shape overrides ``aspect``): the configuration is
             jammed in this box with inflated radii, then the radii are set back to the true
             ones. Raises :class:`~jaxgran.errors.PackingError` if they do not fit (the box is
@@ -591,6 +614,7 @@ def random_disks(
     box: tuple[Sequence[float], Sequence[float]] | None = None,
     remove_rattlers: bool = True,
     contact_point_rule: ContactPointRule = "center_line",
+    size_ratio: float | None = None,
 ) -> GeneratedPacking:
     """A random jammed packing of ``n`` disks in a rectangular box (see the module doc).
 
@@ -615,6 +639,7 @@ def random_disks(
         box=box,
         remove_rattlers=remove_rattlers,
         contact_point_rule=contact_point_rule,
+        size_ratio=size_ratio,
     )
 
 
@@ -631,6 +656,7 @@ def random_spheres(
     box: tuple[Sequence[float], Sequence[float]] | None = None,
     remove_rattlers: bool = True,
     contact_point_rule: ContactPointRule = "center_line",
+    size_ratio: float | None = None,
 ) -> GeneratedPacking:
     """A random jammed packing of ``n`` spheres in a box with edge ratios ``aspect``
     (a 3-tuple; ``None`` for a cube). See :func:`random_disks` and the module doc."""
@@ -651,6 +677,7 @@ def random_spheres(
         box=box,
         remove_rattlers=remove_rattlers,
         contact_point_rule=contact_point_rule,
+        size_ratio=size_ratio,
     )
 
 
