@@ -21,6 +21,9 @@ def _load_packing(path: str):
     return load_any(path)
 
 
+_VARIANT_OPTIONS = ("polydispersity", "size_ratio", "gap_tolerance", "loads")
+
+
 def cmd_reproduce(args) -> int:
     from .reproduce import format_tables, reproduce
 
@@ -36,6 +39,7 @@ def cmd_reproduce(args) -> int:
         overwrite=args.overwrite,
         figures=not args.no_figures,
         progress=not args.quiet,
+        **{k: v for k, v in vars(args).items() if k in _VARIANT_OPTIONS and v is not None},
     )
     print(format_tables(res))
     print(f"results in {Path(args.out).resolve()}")
@@ -49,6 +53,9 @@ def cmd_info(args) -> int:
 
     packing = _load_packing(args.packing)
     summary = float64(packing.summary)()
+    from .fabric import fabric_measures  # anisotropy and six-fold order of the contacts
+
+    summary["fabric"] = {k: round(v, 4) for k, v in fabric_measures(packing).items()}
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -113,6 +120,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--ks", type=float, default=EXAMPLE["ks"], help="shear spring (lb/in)")
     r.add_argument("--G", type=float, default=EXAMPLE["G"], help="rotation spring (lb-in/rad)")
     r.add_argument("--seed", type=int, default=0, help="seed of the generated packing")
+    r.add_argument("--size-ratio", type=float, help="generated: bidisperse radius ratio (or 0)")
+    r.add_argument("--polydispersity", type=float, help="generated: radii spread +- this")
+    r.add_argument("--gap-tolerance", type=float, help="contacts: gap <= this x r, not z=5.03")
+    r.add_argument("--loads", choices=("least_norm", "tributary"), help="boundary loads")
     r.add_argument("--overwrite", action="store_true", help="replace files in --out")
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     r.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -14,6 +14,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
@@ -29,8 +30,9 @@ from .loads import loads_for_stress, stress_from_table, tributary_loads_for_stre
 from .packing import Packing
 from .packings import random_disks
 from .paper import EXAMPLE, paper_tables
+from .stress import paper_to_conjugate
 
-__all__ = ["agreement", "format_tables", "reproduce"]
+__all__ = ["agreement", "format_tables", "paper_loads", "paper_packing", "reproduce"]
 
 CASES = ("I", "II")
 
@@ -61,6 +63,55 @@ def table2_quantities(eps) -> np.ndarray:
     h = np.asarray(fields_from_strain(eps, 2).hess_u)
     second = [h[i, j, k] for i in range(2) for (j, k) in ((0, 0), (0, 1), (1, 1))]
     return np.concatenate([eps[:4], second, eps[10:]])
+
+
+DEFAULTS = MappingProxyType(
+    {"polydispersity": 0.2, "size_ratio": None, "gap_tolerance": None, "loads": "tributary"}
+)
+"""The set-up of the generated example that ``reproduce`` uses unless told otherwise (the
+study in ``tools/study_paper_example.py`` chose it; see the README)."""
+
+
+def paper_packing(
+    n_particles: int = EXAMPLE["particles"],
+    radius: float = EXAMPLE["radius"],
+    *,
+    seed: int = 0,
+    polydispersity: float = DEFAULTS["polydispersity"],
+    size_ratio: float | None = DEFAULTS["size_ratio"],
+    gap_tolerance: float | None = DEFAULTS["gap_tolerance"],
+):
+    """The generated packing of the paper's example (:func:`jaxgran.packings.random_disks`,
+    box of the paper's aspect ratio): contacts the closest pairs at the paper's z = 5.03,
+    or (``gap_tolerance``, in radii) the pairs with a gap up to that; ``size_ratio`` of 1
+    (or None) for one size. Returns the :class:`~jaxgran.packings.random.GeneratedPacking`."""
+    contacts = (
+        {"target_coordination": EXAMPLE["mean_coordination"]}
+        if gap_tolerance is None
+        else {"gap_tolerance": gap_tolerance * radius}
+    )
+    return random_disks(
+        n_particles,
+        radius,
+        aspect=EXAMPLE["box"][0] / EXAMPLE["box"][1],
+        seed=seed,
+        polydispersity=polydispersity,
+        size_ratio=None if size_ratio in (None, 1.0) else size_ratio,
+        **contacts,
+    )
+
+
+def paper_loads(packing: Packing, case: str, loads: str = DEFAULTS["loads"]):
+    """Loads (forces and moments on the boundary particles) that produce exactly Table 1's
+    stresses of loading ``case`` ("I" or "II") in equilibrium, by ``loads``
+    (:data:`LOAD_METHODS`)."""
+    if loads not in LOAD_METHODS:
+        raise OptionError(f"loads must be one of {sorted(LOAD_METHODS)}, got {loads!r}")
+    if case not in CASES:
+        raise OptionError(f"case must be one of {CASES}, got {case!r}")
+    t1 = paper_tables()["table1_applied_stress"]
+    target = stress_from_table(dict(zip(t1["rows"], t1[f"case_{case}"], strict=True)), 2)
+    return LOAD_METHODS[loads](packing, target, moments=True)
 
 
 def _relative_difference(cont, disc) -> float:
@@ -125,6 +176,30 @@ def _case_agreement(case: dict) -> dict:
     }
 
 
+@float64
+def paper_work_check() -> dict:
+    """The paper's own Tables 1-3 against each other: for each case, ``V {sigma}.{eps}``
+    with Table 1's stresses (conjugate vector), Table 2's strains (continuum and discrete
+    columns, read as :data:`TABLE2_ROWS`) and V the stated 7 x 8.1 in box, beside Table 3's
+    total work. The strain energy of linear springs is half of it, ``W = V {sigma}.{eps} /
+    2`` (eqn 68; ``W = 1/2 sum f.u`` of the loads)."""
+    tables = paper_tables()
+    t1, t2 = tables["table1_applied_stress"], tables["table2_strains_times_1e-4"]
+    V = float(np.prod(EXAMPLE["box"]))
+    # table2_quantities is linear in the strain vector: invert it column by column
+    A = np.stack([table2_quantities(e) for e in np.eye(len(TABLE2_ROWS))], axis=1)
+    out = {}
+    for c in CASES:
+        target = stress_from_table(dict(zip(t1["rows"], t1[f"case_{c}"], strict=True)), 2)
+        sig = np.asarray(paper_to_conjugate(target))
+        row = {"V": V, "work_total": tables["table3"]["work_lb_in"][f"case_{c}"][2]}
+        for col in ("continuum", "discrete"):
+            eps = np.linalg.solve(A, 1e-4 * np.asarray(t2[f"case_{c}_{col}"]))
+            row[f"V_sigma_eps_{col}"] = float(V * sig @ eps)
+        out[c] = row
+    return out
+
+
 def agreement(results: dict) -> dict:
     """The run's agreement with the paper, as numbers, from ``results`` (Tables 1-3 beside
     the paper's values, as :func:`reproduce` stores them):
@@ -143,7 +218,12 @@ def agreement(results: dict) -> dict:
     cases = {c: _case_agreement(results["cases"][c]) for c in results["cases"]}
     total = sum(a["table2"][k]["sign_agreements"] for a in cases.values() for k in a["table2"])
     of = sum(a["table2"][k]["of"] for a in cases.values() for k in a["table2"])
-    return {"cases": cases, "sign_agreements": total, "of": of}
+    return {
+        "cases": cases,
+        "sign_agreements": total,
+        "of": of,
+        "paper_work_check": paper_work_check(),
+    }
 
 
 class _Progress:
@@ -182,10 +262,10 @@ def reproduce(
     ks: float = EXAMPLE["ks"],
     G: float = EXAMPLE["G"],
     seed: int = 0,
-    polydispersity: float = 0.0,
-    size_ratio: float | None = None,
-    gap_tolerance: float | None = None,
-    loads: str = "least_norm",
+    polydispersity: float = DEFAULTS["polydispersity"],
+    size_ratio: float | None = DEFAULTS["size_ratio"],
+    gap_tolerance: float | None = DEFAULTS["gap_tolerance"],
+    loads: str = DEFAULTS["loads"],
     overwrite: bool = False,
     figures: bool = True,
     progress: bool | Callable[[str], None] = True,
@@ -214,19 +294,13 @@ def reproduce(
     t = time.perf_counter()
 
     if packing is None:
-        contacts = (
-            {"target_coordination": EXAMPLE["mean_coordination"]}
-            if gap_tolerance is None
-            else {"gap_tolerance": gap_tolerance * radius}
-        )
-        gen = random_disks(
+        gen = paper_packing(
             n_particles,
             radius,
-            aspect=EXAMPLE["box"][0] / EXAMPLE["box"][1],
             seed=seed,
             polydispersity=polydispersity,
             size_ratio=size_ratio,
-            **contacts,
+            gap_tolerance=gap_tolerance,
         )
         packing = gen.packing
         packing_info = {"source": "generated", "generator": gen.describe()}
@@ -258,8 +332,7 @@ def reproduce(
     for case in CASES:
         t = time.perf_counter()
         paper_t1 = dict(zip(table1["rows"], table1[f"case_{case}"], strict=True))
-        target = stress_from_table(paper_t1, 2)
-        case_loads = LOAD_METHODS[loads](packing, target, moments=True)
+        case_loads = paper_loads(packing, case, loads)
         tick(
             f"case {case}: {loads} loads on {len(case_loads.particles)} boundary particles "
             f"(stress residual {case_loads.residual:.1e})"
@@ -498,4 +571,8 @@ def _format_agreement(ag: dict) -> list[str]:
             f"[{a['table3']['stretch_fraction']['paper']:.3f}]"
         ),
     )
+    pw = ag["paper_work_check"]
+    label = "paper's own V {sigma}.{eps} (D) / its work"
+    ratios = [pw[c]["V_sigma_eps_discrete"] / pw[c]["work_total"] for c in cs]
+    lines.append(f"{label:48s}" + "".join(f"{v:>16.3f}" for v in ratios))
     return lines
