@@ -86,3 +86,19 @@ def test_anisotropic_density_recovers_its_fourier_coefficient():
     fa = fabric_anisotropy(np.stack([np.cos(t), np.sin(t)], axis=1))
     assert fa["a"] == pytest.approx(a0, abs=8.0 / np.sqrt(M))
     assert fa["direction_deg"] == pytest.approx(np.degrees(theta0), abs=3.0)
+
+
+def test_info_reports_the_fabric_measures(tmp_path, capsys):
+    import json
+
+    from jaxgran.cli import main
+    from jaxgran.io import save_packing
+
+    p = hexagonal_disks(4, 3, 0.5)
+    save_packing(p, tmp_path / "hex.json")
+    assert main(["info", str(tmp_path / "hex.json"), "--json"]) == 0
+    out = capsys.readouterr().out
+    fabric = json.loads(out[: out.rindex("}") + 1])["fabric"]
+    assert fabric["psi6_contacts"] == pytest.approx(1.0, abs=1e-4)
+    assert fabric["psi6_particles"] == pytest.approx(1.0, abs=1e-4)
+    assert fabric["anisotropy_a"] == pytest.approx(fabric_anisotropy(p)["a"], abs=1e-4)

@@ -3,16 +3,21 @@ numbers obey the identities they must, and an existing folder is not overwritten
 
 import json
 
+import numpy as np
 import pytest
 
 from jaxgran.cli import main
 from jaxgran.conventions import strain_labels, stress_labels
+from jaxgran.paper import EXAMPLE
+from jaxgran.reproduce import DEFAULTS, paper_work_check, reproduce
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro") / "out"
-    rc = main(["reproduce", "--out", str(out), "--particles", "90", "--seed", "3", "--quiet"])
+    # the former default set-up (equal disks, least-norm loads), through the CLI's options
+    argv = ["reproduce", "--out", str(out), "--particles", "90", "--seed", "3", "--quiet"]
+    rc = main([*argv, "--polydispersity", "0", "--loads", "least_norm"])
     assert rc == 0
     return out, json.loads((out / "results.json").read_text())
 
@@ -61,6 +66,13 @@ def test_numbers_obey_identities(run):
             assert 0.0 <= e["jaxgran"] <= 1.0, k
 
 
+def test_cli_options_select_the_variant(run):
+    _, res = run
+    assert res["loads_method"] == "least_norm"
+    fb = res["packing"]["fabric"]
+    assert set(fb) >= {"anisotropy_a", "psi6_contacts", "psi6_particles"}
+
+
 def test_existing_output_is_not_overwritten(run, capsys):
     out, _ = run
     before = (out / "results.json").read_bytes()
@@ -68,3 +80,77 @@ def test_existing_output_is_not_overwritten(run, capsys):
     assert rc == 2
     assert "--overwrite" in capsys.readouterr().err
     assert (out / "results.json").read_bytes() == before
+
+
+# --------------------------------------------------------------------------- the default run
+# The README ("The paper's example, and what differs") states these for the default set-up
+# (276 disks, radii 0.25 in +- 20 %, seed 0, tributary-weighted loads). The bounds hold for
+# every seed 0-4 of tools/study_paper_example.py, so they do not hang on the exact packing.
+
+
+@pytest.fixture(scope="module")
+def default(tmp_path_factory):
+    out = tmp_path_factory.mktemp("default") / "out"
+    return reproduce(out, figures=False, progress=False)
+
+
+def test_default_is_the_studied_set_up(default):
+    assert default["loads_method"] == DEFAULTS["loads"] == "tributary"
+    assert "radius 0.25" in default["packing"]["generator"]
+    assert default["packing"]["particles"] == EXAMPLE["particles"]
+    assert abs(default["packing"]["mean_coordination"] - 5.03) < 2.0 / EXAMPLE["particles"]
+
+
+def test_default_fabric_is_random_and_isotropic(default):
+    fb = default["packing"]["fabric"]
+    M = default["packing"]["contacts"]
+    # a random isotropic network: psi6 and a of order 1/sqrt(M) (0.038); equal disks give
+    # psi6 0.15-0.76 over contacts and 0.83-0.94 per particle
+    assert fb["psi6_contacts"] < 6.0 / np.sqrt(M)
+    assert fb["anisotropy_a"] < 2.0 * 6.0 / np.sqrt(M)
+    assert fb["psi6_particles"] < 0.75
+
+
+def test_default_agreement_with_the_paper(default):
+    ag = default["agreement"]
+    assert ag["of"] == 48
+    assert ag["sign_agreements"] >= 40  # README: 48 for seed 0, 40-48 over seeds 0-4
+    for c in ("I", "II"):
+        a = ag["cases"][c]
+        assert a["table1_max_abs_difference"] < 1e-9
+        assert 0.6 < a["table3"]["work_total_ratio_to_paper"] < 1.0  # README: 0.69-0.87
+        for k in ("u_x", "u_y"):  # README: R(u) 0.957-0.988 (paper 0.986-0.9995)
+            assert 0.95 < default["cases"][c]["table3"]["goodness_of_fit_R"][k]["jaxgran"] < 1.0
+    # discrete vs continuum, first-order strains, case I: README 0.16-0.21 (paper 0.14)
+    assert ag["cases"]["I"]["discrete_vs_continuum"]["eps_ij"]["jaxgran"] < 0.25
+
+
+def test_agreement_numbers_are_those_of_the_tables(default):
+    for c, case in default["cases"].items():
+        a = default["agreement"]["cases"][c]
+        t2 = case["table2_strains_times_1e-4"]
+        for col, key in (
+            ("continuum", "jaxgran_continuum"),
+            ("discrete_fit", "jaxgran_discrete_fit"),
+        ):
+            paper = "paper_" + col.split("_")[0]
+            signs = sum((e[key] > 0) == (e[paper] > 0) for e in t2.values())
+            assert a["table2"][col]["sign_agreements"] == signs
+            for row, e in t2.items():
+                assert a["table2"][col]["ratio_to_paper"][row] == pytest.approx(e[key] / e[paper])
+        e = t2["eps_yy"]
+        pc, pd = e["paper_continuum"], e["paper_discrete"]
+        # the paper's case I eps_yy: 13.96 vs 15.84, about 12 %
+        assert a["discrete_vs_continuum"]["rows"]["eps_yy"]["paper"] == pytest.approx(
+            abs(pc - pd) / abs(pd)
+        )
+    assert default["agreement"]["cases"]["I"]["discrete_vs_continuum"]["rows"]["eps_yy"][
+        "paper"
+    ] == pytest.approx(0.12, abs=0.01)
+
+
+def test_paper_work_is_about_V_sigma_eps_not_half():
+    # README: the paper's Table 3 work is V {sigma}.{eps} of its Tables 1-2 (discrete column,
+    # V = 7 x 8.1 in) to within 10 %, twice the strain energy of linear springs
+    for c, row in paper_work_check().items():
+        assert 0.9 < row["V_sigma_eps_discrete"] / row["work_total"] < 1.1, c
