@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--size-ratio", type=float, help="generated: bidisperse radius ratio (or 0)")
     r.add_argument("--polydispersity", type=float, help="generated: radii spread +- this")
     r.add_argument("--gap-tolerance", type=float, help="contacts: gap <= this x r, not z=5.03")
-    r.add_argument("--loads", choices=("least_norm", "tributary"), help="boundary loads")
+    r.add_argument("--loads", choices=("least_norm", "tributary", "forces_only"), help="loads")
     r.add_argument("--overwrite", action="store_true", help="replace files in --out")
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     r.add_argument("--quiet", action="store_true", help="no progress lines")

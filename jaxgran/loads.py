@@ -809,6 +809,7 @@ def tributary_loads_for_stress(
     length_scale: float | None = None,
     spacing: float | None = None,
     vector: Literal["conjugate", "paper"] = "conjugate",
+    moment_equilibrium: bool = True,
 ) -> Loads:
     """Loads that produce exactly the target sigma, T, M in overall equilibrium, like
     :func:`loads_for_stress`, but least norm in the norm weighted by tributary length:
@@ -818,7 +819,12 @@ def tributary_loads_for_stress(
     The solution is ``z_a = w_a (A^T lambda)_a``: the loads are those of a traction density
     (a polynomial of the position, degree 2) times each particle's share of the boundary,
     so particles set back from the hull, with little share, carry little load. Arguments
-    as :func:`loads_for_stress` (``spacing`` as :func:`tributary_lengths`)."""
+    as :func:`loads_for_stress` (``spacing`` as :func:`tributary_lengths`).
+
+    ``moment_equilibrium=False`` drops the net-moment condition (the net force stays zero):
+    with forces only, the loads then reach a non-symmetric sigma, whose net moment
+    ``V (sigma_xy - sigma_yx)`` (2D) a support must carry, while ``M_ij = e_jkl T_ikl``
+    still holds (eqn 56 for forces only), as in the paper's Table 1."""
     if not isinstance(packing, Packing):
         raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
     d = packing.dim
@@ -832,9 +838,11 @@ def tributary_loads_for_stress(
     w = w + 1e-2 * max(float(w.mean()), 1e-300)
     nb = len(parts)
     A = _load_matrix(packing, parts, L, bool(moments))
+    b = np.concatenate([_conj_np(tgt), np.zeros(d + r)])
+    if not moment_equilibrium:
+        A, b = A[:-r], b[:-r]
     # z = D y, min |y|: D = sqrt(w) per force (and moment) component of each particle
     D = np.sqrt(np.concatenate([np.repeat(w, d), np.repeat(w, r) if moments else []]))
-    b = np.concatenate([_conj_np(tgt), np.zeros(d + r)])
     rn = np.linalg.norm(A, axis=1)
     rn = np.where(rn > 0, rn, 1.0)
     U, s, Vt = np.linalg.svd(A * D[None, :] / rn[:, None], full_matrices=False)

@@ -32,13 +32,24 @@ from .packings import random_disks
 from .paper import EXAMPLE, paper_tables
 from .stress import paper_to_conjugate
 
-__all__ = ["agreement", "format_tables", "paper_loads", "paper_packing", "reproduce"]
+__all__ = [
+    "agreement",
+    "format_tables",
+    "paper_loads",
+    "paper_packing",
+    "paper_work_check",
+    "reproduce",
+    "solve_case",
+]
 
 CASES = ("I", "II")
 
-LOAD_METHODS = {"least_norm": loads_for_stress, "tributary": tributary_loads_for_stress}
-"""How the boundary loads of Table 1 are found: least norm (:func:`loads_for_stress`) or
-least norm weighted by tributary length (:func:`tributary_loads_for_stress`)."""
+LOAD_METHODS = ("least_norm", "tributary", "forces_only")
+"""How the boundary loads of Table 1 are found: forces and moments, least norm
+(:func:`~jaxgran.loads.loads_for_stress`) or least norm weighted by tributary length
+(:func:`~jaxgran.loads.tributary_loads_for_stress`); or, as the paper describes its
+loading, forces only (tributary-weighted, net force zero), whose net moment ``V (sigma_xy
+- sigma_yx)`` the fixed particle nearest the centroid carries."""
 
 TABLE2_GROUPS = {"eps_ij": slice(0, 4), "u_i,jk": slice(4, 10), "kappa_zi": slice(10, 12)}
 """Table 2's rows by kind: first-order strain, second derivatives, rotation gradient."""
@@ -66,7 +77,7 @@ def table2_quantities(eps) -> np.ndarray:
 
 
 DEFAULTS = MappingProxyType(
-    {"polydispersity": 0.2, "size_ratio": None, "gap_tolerance": None, "loads": "tributary"}
+    {"polydispersity": 0.2, "size_ratio": None, "gap_tolerance": None, "loads": "forces_only"}
 )
 """The set-up of the generated example that ``reproduce`` uses unless told otherwise (the
 study in ``tools/study_paper_example.py`` chose it; see the README)."""
@@ -111,7 +122,11 @@ def paper_loads(packing: Packing, case: str, loads: str = DEFAULTS["loads"]):
         raise OptionError(f"case must be one of {CASES}, got {case!r}")
     t1 = paper_tables()["table1_applied_stress"]
     target = stress_from_table(dict(zip(t1["rows"], t1[f"case_{case}"], strict=True)), 2)
-    return LOAD_METHODS[loads](packing, target, moments=True)
+    if loads == "least_norm":
+        return loads_for_stress(packing, target, moments=True)
+    if loads == "tributary":
+        return tributary_loads_for_stress(packing, target, moments=True)
+    return tributary_loads_for_stress(packing, target, moments=False, moment_equilibrium=False)
 
 
 def _relative_difference(cont, disc) -> float:
@@ -174,6 +189,20 @@ def _case_agreement(case: dict) -> dict:
             },
         },
     }
+
+
+def solve_case(packing: Packing, law: LinearContactLaw, loads):
+    """One loading case: the discrete method under ``loads`` (:func:`paper_loads`; the
+    particle nearest the centroid held, which carries the net moment of ``"forces_only"``
+    loads), the polynomial fit of its fields (eqns 69-71) and the continuum method under
+    the loads' stress measures (eqn 68). Returns ``(discrete, fit, continuum)``."""
+    # by design (no warning): a net moment of the loads (forces_only) is the support's
+    sol = solve_discrete(
+        packing, law, forces=loads.forces, moments=loads.moments, warn_imbalance=False
+    )
+    fit = fit_polynomial_fields(packing, sol.u, sol.omega)
+    cont = solve_continuum(packing, law, loads.achieved)
+    return sol, fit, cont
 
 
 @float64
@@ -337,9 +366,7 @@ def reproduce(
             f"case {case}: {loads} loads on {len(case_loads.particles)} boundary particles "
             f"(stress residual {case_loads.residual:.1e})"
         )
-        sol = solve_discrete(packing, law, forces=case_loads.forces, moments=case_loads.moments)
-        fit = fit_polynomial_fields(packing, sol.u, sol.omega)
-        cont = solve_continuum(packing, law, case_loads.achieved)
+        sol, fit, cont = solve_case(packing, law, case_loads)
         ref = int(np.flatnonzero(np.asarray(sol.constrained).all(axis=1))[0])
         u_c, w_c = cont.fields_relative_to(ref)
         tick(
@@ -409,6 +436,7 @@ def reproduce(
                 "reference_particle": ref,
                 "reaction_at_reference": np.asarray(sol.reactions)[ref].tolist(),
                 "loaded_particles": list(map(int, case_loads.particles)),
+                "loads_net_moment": np.asarray(case_loads.net_moment).tolist(),
             },
             "continuum": {
                 "energy": float(cont.energy),

@@ -84,8 +84,9 @@ def test_existing_output_is_not_overwritten(run, capsys):
 
 # --------------------------------------------------------------------------- the default run
 # The README ("The paper's example, and what differs") states these for the default set-up
-# (276 disks, radii 0.25 in +- 20 %, seed 0, tributary-weighted loads). The bounds hold for
-# every seed 0-4 of tools/study_paper_example.py, so they do not hang on the exact packing.
+# (276 disks, radii 0.25 in +- 20 %, seed 0, forces only on the boundary particles). The
+# bounds hold for every seed 0-4 of tools/study_paper_example.py, so that they do not hang
+# on the exact packing (a CPU with other round-off may jam another one).
 
 
 @pytest.fixture(scope="module")
@@ -95,17 +96,25 @@ def default(tmp_path_factory):
 
 
 def test_default_is_the_studied_set_up(default):
-    assert default["loads_method"] == DEFAULTS["loads"] == "tributary"
+    assert default["loads_method"] == DEFAULTS["loads"] == "forces_only"
+    assert DEFAULTS["polydispersity"] == 0.2
     assert "radius 0.25" in default["packing"]["generator"]
     assert default["packing"]["particles"] == EXAMPLE["particles"]
     assert abs(default["packing"]["mean_coordination"] - 5.03) < 2.0 / EXAMPLE["particles"]
+    for c in ("I", "II"):  # forces only: the fixed particle carries V (sigma_xy - sigma_yx)
+        t1 = default["cases"][c]["table1_applied_stress"]
+        net = default["packing"]["volume"] * (t1["sigma_xy"]["paper"] - t1["sigma_yx"]["paper"])
+        disc = default["cases"][c]["discrete"]
+        assert disc["loads_net_moment"][0] == pytest.approx(net, rel=1e-9, abs=1e-12)
+        assert disc["reaction_at_reference"][2] == pytest.approx(-net, rel=1e-6)
 
 
 def test_default_fabric_is_random_and_isotropic(default):
     fb = default["packing"]["fabric"]
     M = default["packing"]["contacts"]
-    # a random isotropic network: psi6 and a of order 1/sqrt(M) (0.038); equal disks give
-    # psi6 0.15-0.76 over contacts and 0.83-0.94 per particle
+    # README: psi6 0.07-0.12 over contacts, a 0.008-0.021, psi6 0.62-0.68 per particle;
+    # random normals give psi6 and a/2 of order 1/sqrt(M) = 0.038; equal disks 0.83-0.94
+    # per particle
     assert fb["psi6_contacts"] < 6.0 / np.sqrt(M)
     assert fb["anisotropy_a"] < 2.0 * 6.0 / np.sqrt(M)
     assert fb["psi6_particles"] < 0.75
@@ -115,14 +124,21 @@ def test_default_agreement_with_the_paper(default):
     ag = default["agreement"]
     assert ag["of"] == 48
     assert ag["sign_agreements"] >= 40  # README: 48 for seed 0, 40-48 over seeds 0-4
-    for c in ("I", "II"):
-        a = ag["cases"][c]
+    I, II = ag["cases"]["I"], ag["cases"]["II"]
+    for a in (I, II):
         assert a["table1_max_abs_difference"] < 1e-9
-        assert 0.6 < a["table3"]["work_total_ratio_to_paper"] < 1.0  # README: 0.69-0.87
-        for k in ("u_x", "u_y"):  # README: R(u) 0.957-0.988 (paper 0.986-0.9995)
-            assert 0.95 < default["cases"][c]["table3"]["goodness_of_fit_R"][k]["jaxgran"] < 1.0
+    # README: total work / paper 0.69-0.75 (I), 0.90-1.09 (II)
+    assert 0.6 < I["table3"]["work_total_ratio_to_paper"] < 0.85
+    assert 0.8 < II["table3"]["work_total_ratio_to_paper"] < 1.2
+    # README: stretch share 0.99 (I; paper 0.995) and 0.80-0.83 (II; paper 0.963)
+    assert I["table3"]["stretch_fraction"]["jaxgran"] > 0.98
+    assert 0.75 < II["table3"]["stretch_fraction"]["jaxgran"] < 0.9
+    # README: R(u) 0.96-0.995 in case I, above 0.999 in case II (paper 0.986-0.9995)
+    R = {c: default["cases"][c]["table3"]["goodness_of_fit_R"] for c in ("I", "II")}
+    assert all(0.95 < R["I"][k]["jaxgran"] < 1.0 for k in ("u_x", "u_y"))
+    assert all(0.995 < R["II"][k]["jaxgran"] <= 1.0 for k in ("u_x", "u_y"))
     # discrete vs continuum, first-order strains, case I: README 0.16-0.21 (paper 0.14)
-    assert ag["cases"]["I"]["discrete_vs_continuum"]["eps_ij"]["jaxgran"] < 0.25
+    assert I["discrete_vs_continuum"]["eps_ij"]["jaxgran"] < 0.25
 
 
 def test_agreement_numbers_are_those_of_the_tables(default):

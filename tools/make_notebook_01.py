@@ -10,79 +10,103 @@ import nbformat as nbf
 cells = [
     nbf.v4.new_markdown_cell(
         "# Chang & Liao (1990) with jaxgran\n\n"
-        "The paper's example, step by step: a random packing of 276 equal disks (r = 0.25 in), "
-        "linear stretch and rotation springs (kn = 1000 lb/in, ks = 100 lb/in, G = 100 lb-in/rad), "
-        "two loading cases with the stresses of Table 1, the discrete method, the polynomial fit of "
+        "The paper's example, step by step, as `jaxgran reproduce` runs it (the same library "
+        "functions, the same definitions): a random packing of 276 disks (r = 0.25 in), linear "
+        "stretch and rotation springs (kn = 1000 lb/in, ks = 100 lb/in, G = 100 lb-in/rad), two "
+        "loading cases with the stresses of Table 1, the discrete method, the polynomial fit of "
         "its fields (Table 2, 'discrete'), the microstructural continuum method (Table 2, "
         "'continuum') and the energy split of Table 3.\n\n"
         "The photo's coordinates are not available, and 276 such disks cannot fit the stated "
         "7 x 8.1 in box, so the generator jams the disks and chooses a physical box with the same "
-        "aspect ratio; pairs with a small gap count as contacts so that z = 5.03."
+        "aspect ratio; the closest pairs count as contacts so that z = 5.03. Equal disks jam "
+        "nearly crystalline, so the default radii spread by +-20 % (a random, isotropic "
+        "network); see the README, 'The paper's example, and what differs', for the study "
+        "behind the defaults."
     ),
     nbf.v4.new_code_cell(
+        "import tempfile\n"
+        "\n"
         "import matplotlib.pyplot as plt\n"
         "import numpy as np\n"
         "\n"
         "import jaxgran\n"
         "from jaxgran import plot\n"
-        "from jaxgran.loads import loads_for_stress, stress_from_table\n"
-        "from jaxgran.packings import random_disks\n"
+        "from jaxgran.fabric import fabric_measures\n"
         "from jaxgran.paper import EXAMPLE, paper_tables\n"
+        "from jaxgran.reproduce import (\n"
+        "    CASES, DEFAULTS, TABLE2_ROWS, paper_loads, paper_packing, reproduce, solve_case,\n"
+        "    table2_quantities,\n"
+        ")\n"
         "from jaxgran.runtime import configure_xla_cpu\n\n"
         "configure_xla_cpu()  # before the first JAX computation: see jaxgran.runtime\n"
-        "EXAMPLE"
+        "EXAMPLE, dict(DEFAULTS)"
     ),
-    nbf.v4.new_markdown_cell("## The packing (Figures 2 and 3)"),
+    nbf.v4.new_markdown_cell(
+        "## The packing (Figures 2 and 3) and its fabric\n\n"
+        "The fabric anisotropy `a` (second-order Fourier fit of the contact-normal density, 0 "
+        "isotropic) and the six-fold order `psi6` (1 for a hexagonal lattice, 0 for a square "
+        "one; of order 1/sqrt(M) for random normals) are those `jaxgran info` prints."
+    ),
     nbf.v4.new_code_cell(
-        "gen = random_disks(276, 0.25, target_coordination=5.03, aspect=7.0 / 8.1, seed=0)\n"
+        "gen = paper_packing(seed=0)\n"
         "packing = gen.packing\n"
         "print(gen.describe())\n"
+        "fabric = fabric_measures(packing)\n"
+        "print({k: round(v, 3) for k, v in fabric.items()}, '1/sqrt(M) =', round(packing.num_contacts ** -0.5, 3))\n"
         "fig, axes = plt.subplots(1, 2, figsize=(11, 5))\n"
         "plot.plot_packing(packing, ax=axes[0])\n"
         "axes[1].remove()\n"
-        "plot.plot_normal_rose(packing, ax=fig.add_subplot(1, 2, 2, projection='polar'))\n"
-        "packing.fabric_tensor()"
+        "plot.plot_normal_rose(packing, ax=fig.add_subplot(1, 2, 2, projection='polar'));"
     ),
     nbf.v4.new_markdown_cell(
         "## Loads for the stresses of Table 1\n\n"
         "Table 1 has sigma_xy != sigma_yx, which forces alone in overall moment equilibrium cannot "
-        "produce, so the boundary particles also carry moments (least norm)."
+        "produce. The default loads are forces and moments on the boundary particles, least "
+        "norm weighted by each particle's tributary length of the boundary; they reproduce "
+        "Table 1 exactly."
     ),
     nbf.v4.new_code_cell(
-        "law = jaxgran.LinearContactLaw(kn=1000.0, ks=100.0, G=100.0)\n"
+        "law = jaxgran.LinearContactLaw(kn=EXAMPLE['kn'], ks=EXAMPLE['ks'], G=EXAMPLE['G'])\n"
+        "loads = {c: paper_loads(packing, c) for c in CASES}\n"
         "t1 = paper_tables()['table1_applied_stress']\n"
-        "# Table 1's rows are labelled (sigma_xx, sigma_yx, ..., M_xz, M_yz, T_xxx, ...)\n"
-        "targets = {c: stress_from_table(dict(zip(t1['rows'], t1[f'case_{c}'], strict=True)), 2) for c in ('I', 'II')}\n"
-        "loads = {c: loads_for_stress(packing, targets[c], moments=True) for c in ('I', 'II')}\n"
-        "{c: len(l.particles) for c, l in loads.items()}"
-    ),
-    nbf.v4.new_markdown_cell("## Discrete method, fit and continuum method"),
-    nbf.v4.new_code_cell(
-        "res = {}\n"
         "for c, l in loads.items():\n"
-        "    sol = jaxgran.solve_discrete(packing, law, forces=l.forces, moments=l.moments)\n"
-        "    fit = jaxgran.fit_polynomial_fields(packing, sol.u, sol.omega)\n"
-        "    cont = jaxgran.solve_continuum(packing, law, l.achieved)\n"
-        "    res[c] = (sol, fit, cont)\n"
-        "    print(c, 'residual', float(sol.residual), 'R', fit.goodness_of_fit)\n"
-        "labels = jaxgran.conventions.strain_labels(2)\n"
+        "    got = l.achieved.table()\n"
+        "    err = max(abs(got[k] - v) for k, v in zip(t1['rows'], t1[f'case_{c}'], strict=True))\n"
+        "    print(f'case {c}: {len(l.particles)} loaded particles, max |stress - Table 1| = {err:.1e}')"
+    ),
+    nbf.v4.new_markdown_cell(
+        "## Discrete method, fit and continuum method (Table 2)\n\n"
+        "Table 2's second-order rows are the true second derivatives `u_i,jk` (the paper's text "
+        "says it lists them), from the strain vector by `table2_quantities` -- the rows "
+        "`jaxgran reproduce` prints."
+    ),
+    nbf.v4.new_code_cell(
+        "res = {c: solve_case(packing, law, loads[c]) for c in CASES}\n"
         "t2 = paper_tables()['table2_strains_times_1e-4']\n"
-        "print(f\"{'':10s}{'I cont':>9s}{'I fit':>9s}{'paper C':>9s}{'paper D':>9s}\")\n"
-        "for i, lab in enumerate(labels):\n"
-        "    sol, fit, cont = res['I']\n"
-        "    print(f'{lab:10s}{1e4*float(cont.strain[i]):9.2f}{1e4*float(fit.strain[i]):9.2f}'\n"
-        "          f\"{t2['case_I_continuum'][i]:9.2f}{t2['case_I_discrete'][i]:9.2f}\")"
+        "table2 = {}\n"
+        "for c, (sol, fit, cont) in res.items():\n"
+        "    table2[c] = {'C': 1e4 * table2_quantities(cont.strain), 'D': 1e4 * table2_quantities(fit.strain)}\n"
+        'print(f"{\'\':10s}" + \'\'.join(f\'{c + " C":>8s}{"[paper]":>8s}{c + " D":>8s}{"[paper]":>8s}\' for c in CASES))\n'
+        "for i, lab in enumerate(TABLE2_ROWS):\n"
+        "    row = f'{lab:10s}'\n"
+        "    for c in CASES:\n"
+        "        row += f\"{table2[c]['C'][i]:8.2f}{t2[f'case_{c}_continuum'][i]:8.2f}\"\n"
+        "        row += f\"{table2[c]['D'][i]:8.2f}{t2[f'case_{c}_discrete'][i]:8.2f}\"\n"
+        "    print(row)\n"
+        "for c in CASES:\n"
+        "    print(c, 'R', {k: round(float(v), 4) for k, v in res[c][1].goodness_of_fit.items()})"
     ),
     nbf.v4.new_markdown_cell("## Energy (Table 3)"),
     nbf.v4.new_code_cell(
+        "w3 = paper_tables()['table3']['work_lb_in']\n"
         "for c, (sol, _fit, _cont) in res.items():\n"
         "    ws, wr = float(sol.energy_stretch), float(sol.energy_rotation)\n"
-        "    print(f'case {c}: stretch {ws:.4f}  rotation {wr:.4f}  total {ws+wr:.4f}  '\n"
-        "          f'external work {float(sol.external_work):.4f}  stretch share {ws/(ws+wr):.2%}')"
+        "    print(f'case {c}: stretch {ws:.4f}  rotation {wr:.4f}  total {ws + wr:.4f} '\n"
+        "          f'(paper {w3[f\"case_{c}\"][2]})  stretch share {ws / (ws + wr):.2%}')"
     ),
     nbf.v4.new_markdown_cell("## Displacement and rotation fields (Figures 5, 6, 7)"),
     nbf.v4.new_code_cell(
-        "for c in ('I', 'II'):\n"
+        "for c in CASES:\n"
         "    sol, fit, cont = res[c]\n"
         "    ref = int(np.flatnonzero(np.asarray(sol.constrained).all(axis=1))[0])\n"
         "    u_c, w_c = cont.fields_relative_to(ref)\n"
@@ -93,6 +117,31 @@ cells = [
     nbf.v4.new_markdown_cell(
         "The continuum fields follow the general trend of the discrete ones; the local vortices of "
         "case II are beyond a quadratic displacement and a linear rotation field, as the paper says."
+    ),
+    nbf.v4.new_markdown_cell(
+        "## Checks\n\n"
+        "The numbers above are those `jaxgran reproduce` stores (same definitions), and they "
+        "hold what the README states of the default run (bounds that hold for seeds 0-4)."
+    ),
+    nbf.v4.new_code_cell(
+        "with tempfile.TemporaryDirectory() as tmp:\n"
+        "    cli = reproduce(tmp, figures=False, progress=False)\n"
+        "for c in CASES:\n"
+        "    rows = cli['cases'][c]['table2_strains_times_1e-4']\n"
+        "    for i, lab in enumerate(TABLE2_ROWS):\n"
+        "        assert np.isclose(rows[lab]['jaxgran_continuum'], table2[c]['C'][i], rtol=1e-8, atol=1e-10), (c, lab)\n"
+        "        assert np.isclose(rows[lab]['jaxgran_discrete_fit'], table2[c]['D'][i], rtol=1e-8, atol=1e-10), (c, lab)\n"
+        "ag = cli['agreement']\n"
+        "M = packing.num_contacts\n"
+        "assert fabric['psi6_contacts'] < 6 / np.sqrt(M) and fabric['anisotropy_a'] < 12 / np.sqrt(M)\n"
+        "assert ag['sign_agreements'] >= 40, ag['sign_agreements']  # of 48\n"
+        "for c in CASES:\n"
+        "    a = ag['cases'][c]\n"
+        "    assert a['table1_max_abs_difference'] < 1e-9\n"
+        "    assert 0.6 < a['table3']['work_total_ratio_to_paper'] < 1.0\n"
+        "    assert all(0.95 < float(res[c][1].goodness_of_fit[k]) < 1 for k in ('u_x', 'u_y'))\n"
+        "assert ag['cases']['I']['discrete_vs_continuum']['eps_ij']['jaxgran'] < 0.25\n"
+        "print('signs as the paper:', ag['sign_agreements'], 'of', ag['of'], '-- all checks passed')"
     ),
 ]
 nb = nbf.v4.new_notebook(cells=cells)

@@ -3,6 +3,7 @@
 benchmarks/results/paper_example_variants.json.
 
 Run: python tools/study_paper_example.py [--seeds 0 1 2 3 4] [--variants NAME ...]
+(rows of the variants not run are kept from the existing JSON).
 
 Criterion: the number of Table 2 entries with the paper's sign (of 48: two cases,
 continuum and discrete fit), summed over the seeds; ties broken by the energies' mean
@@ -19,15 +20,26 @@ from pathlib import Path
 from jaxgran.runtime import configure_xla_cpu
 
 VARIANTS = {
-    "equal, least norm": {},
-    "equal, tributary": {"loads": "tributary"},
-    "poly 0.1, least norm": {"polydispersity": 0.1},
-    "poly 0.2, least norm": {"polydispersity": 0.2},
+    "equal, least norm": {"polydispersity": 0.0, "loads": "least_norm"},
+    "equal, tributary": {"polydispersity": 0.0, "loads": "tributary"},
+    "poly 0.1, least norm": {"polydispersity": 0.1, "loads": "least_norm"},
+    "poly 0.2, least norm": {"polydispersity": 0.2, "loads": "least_norm"},
     "poly 0.2, tributary": {"polydispersity": 0.2, "loads": "tributary"},
-    "bidisperse 1.2, least norm": {"size_ratio": 1.2},
-    "bidisperse 1.4, least norm": {"size_ratio": 1.4},
-    "bidisperse 1.4, tributary": {"size_ratio": 1.4, "loads": "tributary"},
-    "equal, gap <= 0.05 r, least norm": {"gap_tolerance": 0.05},
+    "bidisperse 1.2, least norm": {"polydispersity": 0.0, "size_ratio": 1.2, "loads": "least_norm"},
+    "bidisperse 1.4, least norm": {"polydispersity": 0.0, "size_ratio": 1.4, "loads": "least_norm"},
+    "bidisperse 1.4, tributary": {"polydispersity": 0.0, "size_ratio": 1.4, "loads": "tributary"},
+    "equal, gap <= 0.05 r, least norm": {
+        "polydispersity": 0.0,
+        "gap_tolerance": 0.05,
+        "loads": "least_norm",
+    },
+    "equal, forces only": {"polydispersity": 0.0, "loads": "forces_only"},
+    "poly 0.2, forces only": {"polydispersity": 0.2, "loads": "forces_only"},
+    "bidisperse 1.4, forces only": {
+        "polydispersity": 0.0,
+        "size_ratio": 1.4,
+        "loads": "forces_only",
+    },
 }
 
 
@@ -46,6 +58,7 @@ def summarize(res: dict) -> dict:
         row[f"signs_{c}_C"] = a["table2"]["continuum"]["sign_agreements"]
         row[f"signs_{c}_D"] = a["table2"]["discrete_fit"]["sign_agreements"]
         row[f"W_{c}_ratio"] = a["table3"]["work_total_ratio_to_paper"]
+        row[f"stretch_share_{c}"] = a["table3"]["stretch_fraction"]["jaxgran"]
         t3 = res["cases"][c]["table3"]["goodness_of_fit_R"]
         row[f"R_{c}_ux"] = t3["u_x"]["jaxgran"]
         row[f"R_{c}_uy"] = t3["u_y"]["jaxgran"]
@@ -66,7 +79,9 @@ def main() -> None:
     configure_xla_cpu()
     from jaxgran.reproduce import reproduce
 
-    rows = []
+    out = Path(args.out)
+    old = json.loads(out.read_text())["rows"] if out.exists() else []
+    rows = [r for r in old if r["variant"] not in args.variants and r["variant"] in VARIANTS]
     head = (
         f"{'variant':34s}{'seed':>5s}{'psi6 c/p':>11s}{'a':>6s}{'signs':>6s}{'I C/D':>7s}"
         f"{'II C/D':>7s}{'W_I':>6s}{'W_II':>6s}{'R_I ux/uy':>11s}{'R_II ux/uy':>11s}"
@@ -98,6 +113,7 @@ def main() -> None:
                     f"{r['CvsD_I_all']:7.2f}/{r['CvsD_II_all']:.2f}",
                     flush=True,
                 )
+    rows.sort(key=lambda r: (list(VARIANTS).index(r["variant"]), r["seed"]))
     p = rows[0]
     print(
         f"paper: C-D eps I/II {p['CvsD_I_eps_paper']:.2f}/{p['CvsD_II_eps_paper']:.2f}, "
@@ -105,7 +121,7 @@ def main() -> None:
         "R_I 0.995/0.986, R_II 0.998/1.000"
     )
     ranking = []
-    for name in args.variants:
+    for name in dict.fromkeys(r["variant"] for r in rows):
         rs = [r for r in rows if r["variant"] == name]
         signs = sum(r["signs"] for r in rs)
         logw = sum(abs(math.log(r["W_I_ratio"])) + abs(math.log(r["W_II_ratio"])) for r in rs)
@@ -114,7 +130,6 @@ def main() -> None:
     print("ranking (signs summed over seeds, then mean |log W/W_paper|):")
     for neg, logw, name in ranking:
         print(f"  {name:34s} signs {-neg:4d}   mean |log W ratio| {logw:.3f}")
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"rows": rows, "ranking": [r[2] for r in ranking]}, indent=2) + "\n")
     print("wrote", out)
