@@ -49,6 +49,7 @@ def _normals(obj) -> np.ndarray:
     return np.asarray(n, dtype=np.float64)
 
 
+@float64
 def fabric_anisotropy(obj) -> dict:
     """Second-order fabric anisotropy of a packing's (or an (M, d) array's) normals.
 
@@ -72,6 +73,7 @@ def fabric_anisotropy(obj) -> dict:
     return {"a": a, "deviatoric_norm": float(np.linalg.norm(dev)), "direction_deg": direction}
 
 
+@float64
 def bond_order(obj, k: int = 6) -> complex:
     """``<exp(k i theta)>`` over the contacts of a 2D packing (or (M, 2) normals); its
     modulus is the k-fold order of the contact network (k even: a normal and its
@@ -82,6 +84,7 @@ def bond_order(obj, k: int = 6) -> complex:
     return complex(np.mean(np.exp(1j * k * theta)))
 
 
+@float64
 def particle_bond_order(packing, k: int = 6) -> np.ndarray:
     """(N,) complex ``psi_k^a = (1/z_a) sum_{b ~ a} exp(k i theta_ab)`` of a 2D packing
     (NaN for a particle without contacts)."""
@@ -99,12 +102,13 @@ def particle_bond_order(packing, k: int = 6) -> np.ndarray:
     return out
 
 
+@float64
 def fabric_measures(packing) -> dict:
     """Fabric anisotropy (``fabric_anisotropy``) and, in 2D, the six-fold order of the
     contacts (``psi6_contacts``) and the mean per-particle ``|psi_6^a|``
     (``psi6_particles``), as plain floats."""
     out = {f"anisotropy_{k}": v for k, v in fabric_anisotropy(packing).items()}
-    if np.asarray(packing.normals).shape[1] == 2:
+    if int(np.asarray(packing.positions).shape[1]) == 2:
         out["psi6_contacts"] = abs(bond_order(packing, 6))
         p = np.abs(particle_bond_order(packing, 6))
         p = p[np.isfinite(p)]

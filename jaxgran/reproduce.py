@@ -64,6 +64,7 @@ TABLE2_ROWS = (
 (obtained from eqns 26-27 -- the text says so) and the rotation gradient."""
 
 
+@float64
 def table2_quantities(eps) -> np.ndarray:
     """The 12 quantities of Table 2 (``TABLE2_ROWS``) from a 2D strain vector (12,):
     ``u_i,jk = eps_ijk - e_ijz kappa_zk - e_ikz kappa_zj`` (true second derivatives; the

@@ -60,10 +60,13 @@ cells = [
     ),
     nbf.v4.new_markdown_cell(
         "## Loads for the stresses of Table 1\n\n"
-        "Table 1 has sigma_xy != sigma_yx, which forces alone in overall moment equilibrium cannot "
-        "produce. The default loads are forces and moments on the boundary particles, least "
-        "norm weighted by each particle's tributary length of the boundary; they reproduce "
-        "Table 1 exactly."
+        "The paper deforms the packing 'through external forces applied to the boundary "
+        "particles', and its Table 1 obeys M_xz = T_xxy - T_xyx and M_yz = T_xyy - T_yyx, as "
+        "forces alone give (eqn 56). But sigma_xy != sigma_yx: such forces carry a net moment "
+        "V (sigma_xy - sigma_yx), which a support must take. The default loads are forces only "
+        "on the boundary particles (least norm weighted by each particle's tributary length of "
+        "the boundary, net force zero), and the particle nearest the centroid, held fixed, "
+        "carries their net moment. They reproduce Table 1 exactly."
     ),
     nbf.v4.new_code_cell(
         "law = jaxgran.LinearContactLaw(kn=EXAMPLE['kn'], ks=EXAMPLE['ks'], G=EXAMPLE['G'])\n"
@@ -72,7 +75,8 @@ cells = [
         "for c, l in loads.items():\n"
         "    got = l.achieved.table()\n"
         "    err = max(abs(got[k] - v) for k, v in zip(t1['rows'], t1[f'case_{c}'], strict=True))\n"
-        "    print(f'case {c}: {len(l.particles)} loaded particles, max |stress - Table 1| = {err:.1e}')"
+        "    print(f'case {c}: {len(l.particles)} loaded particles, max |stress - Table 1| = {err:.1e}, '\n"
+        "          f'net moment {float(l.net_moment[0]):.3f} lb-in')"
     ),
     nbf.v4.new_markdown_cell(
         "## Discrete method, fit and continuum method (Table 2)\n\n"
@@ -84,7 +88,7 @@ cells = [
         "res = {c: solve_case(packing, law, loads[c]) for c in CASES}\n"
         "t2 = paper_tables()['table2_strains_times_1e-4']\n"
         "table2 = {}\n"
-        "for c, (sol, fit, cont) in res.items():\n"
+        "for c, (_sol, fit, cont) in res.items():\n"
         "    table2[c] = {'C': 1e4 * table2_quantities(cont.strain), 'D': 1e4 * table2_quantities(fit.strain)}\n"
         'print(f"{\'\':10s}" + \'\'.join(f\'{c + " C":>8s}{"[paper]":>8s}{c + " D":>8s}{"[paper]":>8s}\' for c in CASES))\n'
         "for i, lab in enumerate(TABLE2_ROWS):\n"
@@ -135,12 +139,16 @@ cells = [
         "M = packing.num_contacts\n"
         "assert fabric['psi6_contacts'] < 6 / np.sqrt(M) and fabric['anisotropy_a'] < 12 / np.sqrt(M)\n"
         "assert ag['sign_agreements'] >= 40, ag['sign_agreements']  # of 48\n"
-        "for c in CASES:\n"
-        "    a = ag['cases'][c]\n"
-        "    assert a['table1_max_abs_difference'] < 1e-9\n"
-        "    assert 0.6 < a['table3']['work_total_ratio_to_paper'] < 1.0\n"
-        "    assert all(0.95 < float(res[c][1].goodness_of_fit[k]) < 1 for k in ('u_x', 'u_y'))\n"
-        "assert ag['cases']['I']['discrete_vs_continuum']['eps_ij']['jaxgran'] < 0.25\n"
+        "I, II = ag['cases']['I'], ag['cases']['II']\n"
+        "assert I['table1_max_abs_difference'] < 1e-9 and II['table1_max_abs_difference'] < 1e-9\n"
+        "assert 0.6 < I['table3']['work_total_ratio_to_paper'] < 0.85\n"
+        "assert 0.8 < II['table3']['work_total_ratio_to_paper'] < 1.2\n"
+        "assert I['table3']['stretch_fraction']['jaxgran'] > 0.98\n"
+        "assert 0.75 < II['table3']['stretch_fraction']['jaxgran'] < 0.9\n"
+        "R = {c: {k: float(v) for k, v in res[c][1].goodness_of_fit.items()} for c in CASES}\n"
+        "assert all(0.95 < R['I'][k] < 1 for k in ('u_x', 'u_y'))\n"
+        "assert all(0.995 < R['II'][k] <= 1 for k in ('u_x', 'u_y'))\n"
+        "assert I['discrete_vs_continuum']['eps_ij']['jaxgran'] < 0.25\n"
         "print('signs as the paper:', ag['sign_agreements'], 'of', ag['of'], '-- all checks passed')"
     ),
 ]
