@@ -1,10 +1,12 @@
 """The paper's example end to end (Chang & Liao 1990, section 4): ``jaxgran reproduce``.
 
-Steps: a paper-like random packing (or the user's), spring constants kn, ks, G, loading
-cases I and II with the stresses of Table 1 (loads on the boundary particles found by
-:func:`jaxgran.loads.loads_for_stress`), the discrete method, the polynomial fit of its
-fields, the microstructural continuum method, and Tables 1-3 beside the paper's values,
-Figures 2, 3, 5, 6, 7 and every number in one JSON file.
+Steps: a paper-like random packing (:func:`paper_packing`, or the user's), spring constants
+kn, ks, G, loading cases I and II with the stresses of Table 1 (loads on the boundary
+particles, :func:`paper_loads`), the discrete method, the polynomial fit of its fields, the
+microstructural continuum method (:func:`solve_case`), Tables 1-3 beside the paper's values
+with the agreement as numbers (:func:`agreement`), Figures 2, 3, 5, 6, 7 and every number in
+one JSON file. :data:`DEFAULTS` is the set-up that ``tools/study_paper_example.py`` found
+closest to the paper (README, "The paper's example, and what differs").
 """
 
 from __future__ import annotations
@@ -80,8 +82,12 @@ def table2_quantities(eps) -> np.ndarray:
 DEFAULTS = MappingProxyType(
     {"polydispersity": 0.2, "size_ratio": None, "gap_tolerance": None, "loads": "forces_only"}
 )
-"""The set-up of the generated example that ``reproduce`` uses unless told otherwise (the
-study in ``tools/study_paper_example.py`` chose it; see the README)."""
+"""The set-up of the generated example that ``reproduce`` uses unless told otherwise: radii
+spread by +-20 % (a random, isotropic contact network; equal disks jam nearly crystalline),
+the closest pairs as contacts (z = 5.03), forces only on the boundary particles. Of the
+variants of ``tools/study_paper_example.py`` it has the most Table 2 entries with the
+paper's sign over seeds 0-4 (tied with tributary forces and moments) and the energies
+closest to the paper's (see the README)."""
 
 
 def paper_packing(
