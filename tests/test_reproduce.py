@@ -73,6 +73,18 @@ def test_cli_options_select_the_variant(run):
     assert set(fb) >= {"anisotropy_a", "psi6_contacts", "psi6_particles"}
 
 
+def test_tables_print_the_agreement(run):
+    out, res = run
+    text = (out / "tables.txt").read_text()
+    ag = res["agreement"]
+    assert f"Agreement with the paper (signs of Table 2: {ag['sign_agreements']} of 48)" in text
+    for c in ("I", "II"):
+        n = ag["cases"][c]["table2"]["continuum"]["sign_agreements"]
+        assert f"{n}/12" in text
+    fb = res["packing"]["fabric"]
+    assert f"psi6 = {fb['psi6_contacts']:.3f} over contacts" in text
+
+
 def test_existing_output_is_not_overwritten(run, capsys):
     out, _ = run
     before = (out / "results.json").read_bytes()
