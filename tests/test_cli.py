@@ -347,40 +347,27 @@ def _dead_pid() -> int:
 
 def test_reproduce_folder_is_complete_or_left_as_it_was(tmp_path, capsys, monkeypatch):
     import jaxgran.plot
-    from jaxgran import LinearContactLaw, solve_discrete
-    from jaxgran.loads import loads_for_stress, stress_from_table
-    from jaxgran.packings import random_disks
-    from jaxgran.paper import EXAMPLE, paper_tables
+    from jaxgran import LinearContactLaw
+    from jaxgran.paper import EXAMPLE
+    from jaxgran.reproduce import paper_loads, paper_packing, solve_case
 
     out = tmp_path / "out"
     base = ["reproduce", "--out", str(out), "--particles", "60", "--quiet"]
     assert main(base + ["--seed", "0"]) == 0
     res = json.loads((out / "results.json").read_text())
     # the JSON against the API: the same packing, loads and discrete solution
-    gen = random_disks(
-        60,
-        EXAMPLE["radius"],
-        target_coordination=EXAMPLE["mean_coordination"],
-        aspect=EXAMPLE["box"][0] / EXAMPLE["box"][1],
-        seed=0,
-    )
-    pk = gen.packing
+    pk = paper_packing(60, seed=0).packing
     assert res["packing"]["contacts"] == pk.num_contacts
     assert res["packing"]["mean_coordination"] == pytest.approx(pk.coordination_number())
-    t1 = paper_tables()["table1_applied_stress"]
-    loads = loads_for_stress(
-        pk, stress_from_table(dict(zip(t1["rows"], t1["case_I"], strict=True)), 2), moments=True
-    )
-    sol = solve_discrete(
-        pk,
-        LinearContactLaw(EXAMPLE["kn"], EXAMPLE["ks"], EXAMPLE["G"]),
-        forces=loads.forces,
-        moments=loads.moments,
-    )
+    loads = paper_loads(pk, "I")
+    law = LinearContactLaw(EXAMPLE["kn"], EXAMPLE["ks"], EXAMPLE["G"])
+    sol, fit, _ = solve_case(pk, law, loads)
     w = res["cases"]["I"]["table3"]["work"]
     assert w["stretch_springs"]["jaxgran"] == pytest.approx(float(sol.energy_stretch), rel=1e-8)
     assert w["rotation_springs"]["jaxgran"] == pytest.approx(float(sol.energy_rotation), rel=1e-8)
     assert res["cases"]["I"]["discrete"]["loaded_particles"] == list(map(int, loads.particles))
+    R = res["cases"]["I"]["table3"]["goodness_of_fit_R"]
+    assert R["u_x"]["jaxgran"] == pytest.approx(float(fit.goodness_of_fit["u_x"]), rel=1e-8)
     # tables.txt prints the same numbers
     tables = (out / "tables.txt").read_text()
     row = next(ln for ln in tables.splitlines() if ln.startswith("W total"))

@@ -3,16 +3,21 @@ numbers obey the identities they must, and an existing folder is not overwritten
 
 import json
 
+import numpy as np
 import pytest
 
 from jaxgran.cli import main
 from jaxgran.conventions import strain_labels, stress_labels
+from jaxgran.paper import EXAMPLE
+from jaxgran.reproduce import DEFAULTS, paper_work_check, reproduce
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro") / "out"
-    rc = main(["reproduce", "--out", str(out), "--particles", "90", "--seed", "3", "--quiet"])
+    # the former default set-up (equal disks, least-norm loads), through the CLI's options
+    argv = ["reproduce", "--out", str(out), "--particles", "90", "--seed", "3", "--quiet"]
+    rc = main([*argv, "--polydispersity", "0", "--loads", "least_norm"])
     assert rc == 0
     return out, json.loads((out / "results.json").read_text())
 
@@ -76,6 +81,25 @@ def test_numbers_obey_identities(run):
             assert 0.0 <= e["jaxgran"] <= 1.0, k
 
 
+def test_cli_options_select_the_variant(run):
+    _, res = run
+    assert res["loads_method"] == "least_norm"
+    fb = res["packing"]["fabric"]
+    assert set(fb) >= {"anisotropy_a", "psi6_contacts", "psi6_particles"}
+
+
+def test_tables_print_the_agreement(run):
+    out, res = run
+    text = (out / "tables.txt").read_text()
+    ag = res["agreement"]
+    assert f"Agreement with the paper (signs of Table 2: {ag['sign_agreements']} of 48)" in text
+    for c in ("I", "II"):
+        n = ag["cases"][c]["table2"]["continuum"]["sign_agreements"]
+        assert f"{n}/12" in text
+    fb = res["packing"]["fabric"]
+    assert f"psi6 = {fb['psi6_contacts']:.3f} over contacts" in text
+
+
 def test_existing_output_is_not_overwritten(run, capsys):
     out, _ = run
     before = (out / "results.json").read_bytes()
@@ -83,3 +107,93 @@ def test_existing_output_is_not_overwritten(run, capsys):
     assert rc == 2
     assert "--overwrite" in capsys.readouterr().err
     assert (out / "results.json").read_bytes() == before
+
+
+# --------------------------------------------------------------------------- the default run
+# The README ("The paper's example, and what differs") states these for the default set-up
+# (276 disks, radii 0.25 in +- 20 %, seed 0, forces only on the boundary particles). The
+# bounds hold for every seed 0-4 of tools/study_paper_example.py, so that they do not hang
+# on the exact packing (a CPU with other round-off may jam another one).
+
+
+@pytest.fixture(scope="module")
+def default(tmp_path_factory):
+    out = tmp_path_factory.mktemp("default") / "out"
+    return reproduce(out, figures=False, progress=False)
+
+
+def test_default_is_the_studied_set_up(default):
+    assert default["loads_method"] == DEFAULTS["loads"] == "forces_only"
+    assert DEFAULTS["polydispersity"] == 0.2
+    assert "radius 0.25" in default["packing"]["generator"]
+    assert default["packing"]["particles"] == EXAMPLE["particles"]
+    assert abs(default["packing"]["mean_coordination"] - 5.03) < 2.0 / EXAMPLE["particles"]
+    for c in ("I", "II"):  # forces only: the fixed particle carries V (sigma_xy - sigma_yx)
+        t1 = default["cases"][c]["table1_applied_stress"]
+        net = default["packing"]["volume"] * (t1["sigma_xy"]["paper"] - t1["sigma_yx"]["paper"])
+        disc = default["cases"][c]["discrete"]
+        assert disc["loads_net_moment"][0] == pytest.approx(net, rel=1e-9, abs=1e-12)
+        assert disc["reaction_at_reference"][2] == pytest.approx(-net, rel=1e-6)
+
+
+def test_default_fabric_is_random_and_isotropic(default):
+    fb = default["packing"]["fabric"]
+    M = default["packing"]["contacts"]
+    # README: psi6 0.07-0.12 over contacts, a 0.008-0.021, psi6 0.62-0.68 per particle;
+    # random normals give psi6 and a/2 of order 1/sqrt(M) = 0.038; equal disks 0.83-0.94
+    # per particle
+    assert fb["psi6_contacts"] < 6.0 / np.sqrt(M)
+    assert fb["anisotropy_a"] < 2.0 * 6.0 / np.sqrt(M)
+    assert fb["psi6_particles"] < 0.75
+
+
+def test_default_agreement_with_the_paper(default):
+    ag = default["agreement"]
+    assert ag["of"] == 48
+    assert ag["sign_agreements"] >= 40  # README: 48 for seed 0, 40-48 over seeds 0-4
+    I, II = ag["cases"]["I"], ag["cases"]["II"]
+    for a in (I, II):
+        assert a["table1_max_abs_difference"] < 1e-9
+    # README: total work / paper 0.69-0.75 (I), 0.90-1.09 (II)
+    assert 0.6 < I["table3"]["work_total_ratio_to_paper"] < 0.85
+    assert 0.8 < II["table3"]["work_total_ratio_to_paper"] < 1.2
+    # README: stretch share 0.99 (I; paper 0.995) and 0.80-0.83 (II; paper 0.963)
+    assert I["table3"]["stretch_fraction"]["jaxgran"] > 0.98
+    assert 0.75 < II["table3"]["stretch_fraction"]["jaxgran"] < 0.9
+    # README: R(u) 0.96-0.995 in case I, above 0.999 in case II (paper 0.986-0.9995)
+    R = {c: default["cases"][c]["table3"]["goodness_of_fit_R"] for c in ("I", "II")}
+    assert all(0.95 < R["I"][k]["jaxgran"] < 1.0 for k in ("u_x", "u_y"))
+    assert all(0.995 < R["II"][k]["jaxgran"] <= 1.0 for k in ("u_x", "u_y"))
+    # discrete vs continuum, first-order strains, case I: README 0.16-0.21 (paper 0.14)
+    assert I["discrete_vs_continuum"]["eps_ij"]["jaxgran"] < 0.25
+
+
+def test_agreement_numbers_are_those_of_the_tables(default):
+    for c, case in default["cases"].items():
+        a = default["agreement"]["cases"][c]
+        t2 = case["table2_strains_times_1e-4"]
+        for col, key in (
+            ("continuum", "jaxgran_continuum"),
+            ("discrete_fit", "jaxgran_discrete_fit"),
+        ):
+            paper = "paper_" + col.split("_")[0]
+            signs = sum((e[key] > 0) == (e[paper] > 0) for e in t2.values())
+            assert a["table2"][col]["sign_agreements"] == signs
+            for row, e in t2.items():
+                assert a["table2"][col]["ratio_to_paper"][row] == pytest.approx(e[key] / e[paper])
+        e = t2["eps_yy"]
+        pc, pd = e["paper_continuum"], e["paper_discrete"]
+        # the paper's case I eps_yy: 13.96 vs 15.84, about 12 %
+        assert a["discrete_vs_continuum"]["rows"]["eps_yy"]["paper"] == pytest.approx(
+            abs(pc - pd) / abs(pd)
+        )
+    assert default["agreement"]["cases"]["I"]["discrete_vs_continuum"]["rows"]["eps_yy"][
+        "paper"
+    ] == pytest.approx(0.12, abs=0.01)
+
+
+def test_paper_work_is_about_V_sigma_eps_not_half():
+    # README: the paper's Table 3 work is V {sigma}.{eps} of its Tables 1-2 (discrete column,
+    # V = 7 x 8.1 in) to within 10 %, twice the strain energy of linear springs
+    for c, row in paper_work_check().items():
+        assert 0.9 < row["V_sigma_eps_discrete"] / row["work_total"] < 1.1, c
