@@ -266,9 +266,8 @@ def test_info_plots_format_units_2d_and_3d(tmp_path, hex2d, fcc3d, capsys):
     w, _ = _png_size(tmp_path / "p3" / "packing.png")
     assert w < 800  # 40 dpi
     capsys.readouterr()
-    with pytest.raises(SystemExit):
-        main(["info", str(tmp_path / "hex.json"), "--plots", str(tmp_path / "p4"),
-              "--format", "jpg"])  # fmt: skip
+    bad = ["info", str(tmp_path / "hex.json"), "--plots", str(tmp_path / "p4"), "--format", "jpg"]
+    assert main(bad) == 2  # a bad option: one line, exit status 2
     capsys.readouterr()
 
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..errors import FormatError, MissingDependencyError
 from ..packing import Packing
-from .atomic import atomic_path, atomic_write, check_writable
+from .atomic import atomic_path, atomic_write, check_output_folder, check_writable
 
 __all__ = ["particle_stress", "write_vtk", "write_vtk_series"]
 
@@ -221,8 +221,8 @@ def write_vtk_series(
         raise FormatError(f"{len(times)} times for {len(states)} states")
     folder = path.parent / f"{path.stem}_steps"
     steps = [folder / f"{path.stem}_{i:04d}.vtu" for i in range(len(states))]
-    for p in [path, *steps]:
-        check_writable(p, overwrite)
+    check_writable(path, overwrite)  # and the step files, in a folder that may not exist yet
+    check_output_folder(folder, overwrite=overwrite, owned={s.name for s in steps})
     folder.mkdir(parents=True, exist_ok=True)
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     coll = ET.SubElement(root, "Collection")
