@@ -3,6 +3,8 @@ hand-worked problems, invariances and the differentiable solve."""
 
 from __future__ import annotations
 
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +27,8 @@ from jaxgran.discrete import (
     stiffness_pattern,
 )
 from jaxgran.errors import ContactLawError, ConvergenceError, LoadError, SingularSystemError
-from jaxgran.law import LinearContactLaw
+from jaxgran.kinematics import contact_deformation
+from jaxgran.law import LinearContactLaw, stiffness_tensors
 from jaxgran.packing import Packing
 
 # --------------------------------------------------------------------------- packings
@@ -188,9 +191,41 @@ def test_solved_state_is_in_equilibrium(d, solver):
     assert sol.constrained[c].all() and sol.constrained.sum() == sol.constrained.shape[1]
     assert np.abs(sol.u[c]).max() == 0.0 and np.abs(sol.omega[c]).max() == 0.0
     assert np.abs(sol.reactions).max() < 1e-9 * np.abs(f).max()
-    # contact forces are those of the contact law: f = K delta, tension positive
+    # contact forces are those of the contact law: f = K delta, m = G theta (tension positive)
     assert sol.contact_forces.shape == (p.num_contacts, d)
     assert sol.contact_couples.shape == (p.num_contacts, 1 if d == 2 else 3)
+    _check_contact_law_and_particle_balance(sol, p, law, f, m)
+
+
+def _check_contact_law_and_particle_balance(sol, p, law, f, m, tol=1e-9):
+    """f^c = K^c delta^c and m^c = G^c theta^c recomputed from the solved motions, and every
+    particle in force and moment equilibrium under its applied loads, its reaction and the
+    contact forces/couples (on a: +f, +r^ac x f + m; on b: -f, -(r^bc x f) - m)."""
+    K, Gt = (np.asarray(t) for t in stiffness_tensors(law, p.normals))
+    delta, theta = (np.asarray(t) for t in contact_deformation(p, sol.u, sol.omega))
+    fc = np.einsum("cij,cj->ci", K, delta)
+    mc = np.einsum("cij,cj->ci", Gt, theta)
+    fscale = np.abs(fc).max()
+    assert np.abs(np.asarray(sol.contact_forces) - fc).max() <= 1e-12 * fscale
+    assert np.abs(np.asarray(sol.contact_couples) - mc).max() <= 1e-12 * np.abs(mc).max()
+
+    def cr(r, v):
+        return (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])[:, None] if p.dim == 2 else np.cross(r, v)
+
+    a, b = np.asarray(p.contacts).T
+    ra, rb = np.asarray(p.r_ac), np.asarray(p.r_bc)
+    net_f = np.array(f, dtype=float)
+    net_m = np.array(m, dtype=float)
+    np.add.at(net_f, a, fc)
+    np.add.at(net_f, b, -fc)
+    np.add.at(net_m, a, cr(ra, fc) + mc)
+    np.add.at(net_m, b, -cr(rb, fc) - mc)
+    R = np.asarray(sol.reactions)
+    net_f += R[:, : p.dim]
+    net_m += R[:, p.dim :]
+    mscale = max(np.abs(mc).max(), np.abs(cr(ra, fc)).max())
+    assert np.abs(net_f).max() <= tol * fscale
+    assert np.abs(net_m).max() <= tol * mscale
 
 
 def test_cg_agrees_with_direct():
@@ -222,12 +257,14 @@ def test_linear_solve_operators_and_solvers():
     K = assemble(stiffness_pattern(p), p, law_for(p)).tocsr()
     K = K + 1e-3 * np.abs(K).max() * __import__("scipy").sparse.eye(K.shape[0])  # SPD
     b = np.random.default_rng(0).normal(size=K.shape[0])
+    t0 = time.perf_counter()
     x1, s1 = linear_solve(SparseOperator(K), b, solver=DirectSolver())
+    elapsed = time.perf_counter() - t0
     x2, s2 = linear_solve(SparseOperator(K), b, solver="cg", tol=1e-12)
     assert s1.solver == "direct" and s2.solver == "cg"
     assert s1.residual < 1e-13 and s2.residual < 1e-11
     assert rel(x2, x1) < 1e-9
-    assert s1.wall_time >= 0 and s2.iterations > 0
+    assert 0 < s1.wall_time <= elapsed and s2.iterations > 0  # seconds, within the call
 
 
 # --------------------------------------------------------------------------- hand-worked

@@ -216,12 +216,33 @@ def test_get_solver_names_and_auto():
     assert get_solver("cholmod").name == "cholmod"
     assert get_solver("amg", tol=1e-9, maxiter=7).maxiter == 7
     assert get_solver("cg").name == "cg"
-    assert get_solver("auto", size=100).name in ("direct", "cg")
-    assert get_solver("auto", size=10**7).name in ("amg", "cg")
-    assert get_solver("auto", size=10**5, dim=3).name in ("amg", "cg")
-    assert get_solver("auto", size=10**5, dim=2).name in ("direct", "cg")
     with pytest.raises(ValueError, match="unknown solver"):
         get_solver("lu")
+
+
+@pytest.mark.parametrize(
+    "backend, installed, size, dim, expected",
+    [
+        ("cpu", {"amg", "cholmod"}, 100, 2, "direct"),
+        ("cpu", {"amg", "cholmod"}, 300_000, 2, "direct"),  # the threshold itself is small
+        ("cpu", {"amg", "cholmod"}, 300_001, 2, "amg"),
+        ("cpu", {"amg", "cholmod"}, 10**5, 2, "direct"),
+        ("cpu", {"amg", "cholmod"}, 10**5, 3, "amg"),
+        ("cpu", {"amg", "cholmod"}, 20_000, 3, "direct"),
+        ("cpu", {"cholmod"}, 10**7, 2, "cholmod"),
+        ("cpu", set(), 10**7, 2, "direct"),
+        ("gpu", {"amg", "cholmod"}, 100, 2, "cg"),
+        ("gpu", set(), 10**7, 3, "cg"),
+    ],
+)
+def test_auto_solver_choice(monkeypatch, backend, installed, size, dim, expected):
+    """The documented rule of "auto": cg on an accelerator; on a CPU amg, else cholmod, else
+    direct above AUTO_LARGE[dim] unknowns (2e4 in 3D, 3e5 in 2D), direct below."""
+    import jaxgran.discrete.solvers as solvers
+
+    monkeypatch.setattr(solvers, "available", lambda name: name in installed)
+    monkeypatch.setattr(solvers.jax, "default_backend", lambda: backend)
+    assert get_solver("auto", size=size, dim=dim).name == expected
 
 
 def test_missing_optional_package_raises_missing_dependency(monkeypatch):
