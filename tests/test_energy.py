@@ -77,3 +77,37 @@ def test_energy_is_jittable_and_differentiable_in_constants(rng):
     g = jax.jit(jax.grad(W))(1000.0)
     # W is linear in kn: dW/dkn = (W(2) - W(1)) / 1
     assert float(g) == pytest.approx(float(W(2.0) - W(1.0)), rel=1e-10)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_energy_of_the_solved_state_is_half_the_work_of_the_applied_loads(d):
+    """Clapeyron's theorem without the reactions: the supports (held particles, u = omega = 0)
+    do no work, so W(u, omega) from the energy functional equals 1/2 (F.u + M.omega) of the
+    applied loads alone. Unbalanced loads on a packing held at two particles: the reactions
+    are large, which a check built on F + R would absorb."""
+    from jaxgran.discrete import solve_discrete
+
+    rng = np.random.default_rng(11)
+    if d == 2:
+        j, i = np.meshgrid(np.arange(4), np.arange(5), indexing="ij")
+        pos = np.stack([(i + 0.5 * (j % 2)).ravel(), (j * np.sqrt(3) / 2).ravel()], 1)
+    else:
+        pos = np.stack(np.meshgrid(*[np.arange(m) for m in (3, 3, 2)], indexing="ij"), -1)
+        pos = pos.reshape(-1, 3).astype(float)
+    pos = pos + rng.uniform(-0.02, 0.02, pos.shape)
+    p = Packing.from_arrays(pos, 0.5, gap_tolerance=0.1)
+    law = (
+        LinearContactLaw(1000.0, 100.0, 10.0)
+        if d == 2
+        else LinearContactLaw(1000.0, 100.0, 10.0, Gn=3.0)
+    )
+    N, r = p.num_particles, rotation_dim(d)
+    F = rng.normal(size=(N, d))  # not self-equilibrated
+    M = rng.normal(size=(N, r)) * 0.3
+    held = [0, N - 1]
+    sol = solve_discrete(p, law, forces=F, moments=M, fixed=held, solver="direct")
+    assert np.abs(sol.reactions).max() > 0.1 * np.abs(F).max()  # the supports carry load
+    assert np.abs(sol.u[held]).max() == 0.0 and np.abs(sol.omega[held]).max() == 0.0
+    W = float(strain_energy(p, law, jnp.asarray(sol.u), jnp.asarray(sol.omega)))
+    work = 0.5 * (np.sum(F * sol.u) + np.sum(M * sol.omega))
+    assert W == pytest.approx(work, rel=1e-10)
