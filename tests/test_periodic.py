@@ -213,6 +213,22 @@ def test_pytree_jit_and_npz_round_trip(tmp_path):
 # --------------------------------------------------------------------------- jamming
 
 
+def harmonic_pair_forces(p, pairs, eps):
+    """Net harmonic soft-sphere force on each particle from the pairs (a, b, *image) and
+    each pair's virial r |f| (U = eps/2 (1 - r/sigma)^2, repulsive)."""
+    pos, rad, cell = (np.asarray(a) for a in (p.positions, p.radii, p.cell))
+    F = np.zeros_like(pos)
+    vir = []
+    for a, b, *k in pairs:
+        l = pos[b] + np.array(k) @ cell - pos[a]
+        r, sig = np.linalg.norm(l), rad[a] + rad[b]
+        fm = eps / sig * (1.0 - r / sig)  # -U'(r)
+        F[a] -= fm * l / r
+        F[b] += fm * l / r
+        vir.append(fm * r)
+    return F, np.array(vir)
+
+
 @pytest.fixture(scope="module")
 def jammed2d():
     return random_jammed(48, seed=5)
@@ -221,11 +237,37 @@ def jammed2d():
 def test_random_jammed_is_relaxed_stable_and_deterministic(jammed2d):
     res = jammed2d
     p = res.packing
-    assert res.max_force <= 1e-12
-    np.testing.assert_allclose(p.packing_fraction(), 0.88, rtol=1e-12)
+    pos, rad, cell = (np.asarray(a) for a in (p.positions, p.radii, p.cell))
+    # the packing fraction of the particles, by hand
+    area = np.sum(np.pi * rad**2) / abs(np.linalg.det(cell))
+    assert p.packing_fraction() == pytest.approx(area, rel=1e-12)
     cnt = p.contacts_per_particle()
     assert np.all((cnt == 0) | (cnt >= 3))  # rattlers have no contacts, others >= d + 1
-    assert np.all(np.asarray(p.gaps) < 0)  # contacts are overlaps
+    # the contacts are the overlapping pairs (found here by brute force over images), less
+    # those of the particles remove_rattlers strips
+    over = brute_force_contacts(pos, rad, cell, 0.0, reach=1)
+    over = {
+        c
+        for c in over
+        if np.linalg.norm(pos[c[1]] + np.array(c[2:]) @ cell - pos[c[0]]) < rad[c[0]] + rad[c[1]]
+    }
+    kept = {
+        (int(a), int(b), *map(int, k))
+        for (a, b), k in zip(np.asarray(p.contacts), np.asarray(p.image), strict=True)
+    }
+    assert kept <= over
+    rattler = set(int(i) for i in res.rattlers)
+    assert all(a in rattler or b in rattler for a, b, *_ in over - kept)
+
+    # every particle is in force balance under the harmonic pair forces of its overlaps,
+    # recomputed here from the pair list (not from the jammer's all-pairs gradient)
+    F_all, _ = harmonic_pair_forces(p, over, res.energy_scale)
+    F_kept, fr = harmonic_pair_forces(p, kept, res.energy_scale)
+    scale = np.mean(fr / (2 * rad.mean()))  # a typical contact force
+    assert np.abs(F_all).max() <= 1e-8 * scale
+    assert np.abs(F_kept).max() <= 1e-8 * scale  # the dropped contacts carry no force
+    # the pressure is the virial of those forces, -(1/(d V)) sum l . f
+    assert res.pressure == pytest.approx(np.sum(fr) / (2 * abs(np.linalg.det(cell))), rel=1e-12)
     assert res.pressure > 0
     assert (
         4.0 <= p.coordination_number() * p.num_particles / (p.num_particles - len(res.rattlers)) < 6
@@ -238,8 +280,15 @@ def test_random_jammed_is_relaxed_stable_and_deterministic(jammed2d):
 def test_jam_from_a_compressed_lattice_and_rattler_removal():
     lat = jittered_hexagonal(3, 2, jitter=0.05, seed=2)
     res = jam(np.asarray(lat.positions), 0.53, np.diag(np.asarray(lat.cell)))
-    assert res.packing.num_contacts == 3 * res.packing.num_particles  # stays hexagonal
-    assert res.max_force <= 1e-12
+    pk = res.packing
+    assert pk.num_contacts == 3 * pk.num_particles  # stays hexagonal
+    pairs = [
+        (int(a), int(b), *map(int, k))
+        for (a, b), k in zip(np.asarray(pk.contacts), np.asarray(pk.image), strict=True)
+    ]
+    F, vir = harmonic_pair_forces(pk, pairs, res.energy_scale)
+    assert np.all(vir > 0)  # every contact compressed
+    assert np.abs(F).max() <= 1e-8 * vir.mean()  # and every particle balanced
     # a particle with two contacts loses them, then so may its neighbours
     pk = PeriodicPacking.from_arrays(
         [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], 0.5, [10.0, 10.0], gap_tolerance=1e-9
