@@ -273,9 +273,21 @@ def test_singular_C_names_the_undetermined_strains():
     msg = str(exc.value)
     assert "singular" in msg and "eps_xy" in msg and "eps_yx" in msg and "kappa_z" in msg
     assert exc.value.kind == "mechanism"
-    # least-norm strains on request
-    sol = solve_continuum(p, law, np.ones(12) * 0.0, allow_singular=True)
-    assert np.abs(np.asarray(sol.strain)).max() == 0.0
+    # least-norm strains on request, for a stress in the range of C: C eps = sigma, and eps
+    # has no component along the null space (the strains the stress does not determine)
+    C = np.asarray(constitutive_matrix(p, law))
+    lam, V = np.linalg.eigh(C)
+    null = V[:, lam <= 1e-10 * lam.max()]
+    assert 0 < null.shape[1] < 12
+    eps0 = np.random.default_rng(3).normal(size=12)
+    sigma = C @ eps0
+    sol = solve_continuum(p, law, sigma, allow_singular=True)
+    eps = np.asarray(sol.strain)
+    assert np.linalg.norm(C @ eps - sigma) <= 1e-10 * np.linalg.norm(sigma)
+    assert np.linalg.norm(null.T @ eps) <= 1e-10 * np.linalg.norm(eps)
+    # and so it is eps0 less its null-space part
+    expect = eps0 - null @ (null.T @ eps0)
+    assert np.linalg.norm(eps - expect) <= 1e-10 * np.linalg.norm(expect)
 
 
 def _affine_loads(p, law, eps):
@@ -284,7 +296,7 @@ def _affine_loads(p, law, eps):
 
 
 def test_hex_lattice_discrete_fit_equals_continuum_under_uniform_strain_loading():
-    discrete = pytest.importorskip("jaxgran.discrete")
+    from jaxgran import discrete
     from jaxgran.fit import fit_polynomial_fields
 
     p = hex_lattice(5)
@@ -305,21 +317,25 @@ def test_hex_lattice_discrete_fit_equals_continuum_under_uniform_strain_loading(
     np.testing.assert_allclose(u_c, sol.u, rtol=0, atol=1e-10 * np.abs(sol.u).max())
 
 
-def test_hex_lattice_discrete_fit_near_continuum_under_uniform_stress_tractions():
-    discrete = pytest.importorskip("jaxgran.discrete")
+def test_hex_lattice_discrete_fit_approaches_continuum_with_size_under_tractions():
+    """Uniform-stress tractions on the rim of a hexagonal patch: the discrete solution has a
+    boundary layer the continuum does not, so the fitted strains differ from the continuum's
+    by an error that must shrink as the patch grows (side 3 to 6: 37 to 127 disks)."""
+    from jaxgran import discrete
     from jaxgran.fit import fit_polynomial_fields
     from jaxgran.loads import uniform_stress_loads
 
-    p = hex_lattice(5)
     law = LinearContactLaw(1000.0, 100.0, 100.0)
     sigma = np.array([[-1.0, 0.4], [0.4, -2.0]])
-    loads = uniform_stress_loads(p, sigma)
-    sol = discrete.solve_discrete(p, law, forces=loads.forces, moments=loads.moments)
-    fit = fit_polynomial_fields(p, sol.u, sol.omega)
-    cont = solve_continuum(p, law, loads.achieved)
-    e_c, e_d = np.asarray(cont.strain)[:4], np.asarray(fit.strain)[:4]
-    assert np.abs(e_d - e_c).max() <= REL_TRACTION * np.abs(e_c).max()
-    assert np.asarray(fit.R)[:2].min() > 0.99
-
-
-REL_TRACTION = 0.02  # measured 0.0142 for this lattice (0.0104 for side 8: boundary layer)
+    err = []
+    for R in (3, 6):
+        p = hex_lattice(R)
+        loads = uniform_stress_loads(p, sigma)
+        sol = discrete.solve_discrete(p, law, forces=loads.forces, moments=loads.moments)
+        fit = fit_polynomial_fields(p, sol.u, sol.omega)
+        cont = solve_continuum(p, law, loads.achieved)
+        e_c, e_d = np.asarray(cont.strain)[:4], np.asarray(fit.strain)[:4]
+        err.append(np.abs(e_d - e_c).max() / np.abs(e_c).max())
+        assert np.asarray(fit.R)[:2].min() > 0.98
+    # a boundary layer of fixed width: the error falls at least like R^-1/2 (0.0182 -> 0.0127)
+    assert err[1] < 0.8 * err[0] and err[0] < 0.05, err

@@ -316,7 +316,7 @@ def test_prestressed_soft_spheres_match_the_pair_potential_hessian(dim, jammed, 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_prestressed_soft_spheres_match_jax_md(dim, jammed, jammed3d):
     # optional: pip install ".[validation]"; the dense pair-potential check above always runs
-    jax_md = pytest.importorskip("jax_md", reason="jax-md not installed (extra 'validation')")
+    pytest.importorskip("jax_md", reason="jax-md not installed (extra 'validation')")
     from jax_md import elasticity, energy, space
 
     res = jammed if dim == 2 else jammed3d
@@ -337,7 +337,9 @@ def test_prestressed_soft_spheres_match_jax_md(dim, jammed, jammed3d):
     assert m.bulk == pytest.approx(float(iso["B"]), rel=1e-7)
     assert m.shear == pytest.approx(float(iso["G"]), rel=1e-7)
     assert m.poisson == pytest.approx(float(iso["nu"]), rel=1e-7)
-    assert jax_md is not None
+    # the agreement is not that of two affine (Born) estimates: the relaxation is large
+    relax = np.abs(np.asarray(e.relaxed)).max()
+    assert relax > 0.05 * np.abs(np.asarray(e.affine)).max()
 
 
 # --------------------------------------------------------------------------- moduli
