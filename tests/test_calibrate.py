@@ -116,13 +116,15 @@ def test_forward_models_match_the_energy(packing):
     assert np.max(np.abs(Kf - H)) <= 1e-12 * np.max(np.abs(H))
     assert np.allclose(Kx, H @ np.asarray(x), rtol=1e-12, atol=1e-9)
     assert model.fixed_particles.tolist() == [reference_particle(packing)]
-    continuum = pytest.importorskip("jaxgran.continuum")
+    from jaxgran import continuum
+
     C_lib = np.asarray(continuum.constitutive_matrix(packing, law))
     assert np.max(np.abs(C_op - C_lib)) <= 1e-12 * np.max(np.abs(C_lib))
 
 
 def test_discrete_model_equals_solve_discrete(packing, loads):
-    discrete = pytest.importorskip("jaxgran.discrete")
+    from jaxgran import discrete
+
     f, m = loads[0]
     sol = discrete.solve_discrete(packing, LAW, forces=f, moments=m, warn_imbalance=False)
     for solver in ("dense", "cg"):
@@ -233,34 +235,49 @@ def test_fixed_constants_and_init(packing, stresses):
 # --------------------------------------------------------------------------- noise, uncertainty
 
 
-def test_truth_lies_within_two_standard_errors_in_most_noisy_trials(packing, stresses, loads):
+def _check_calibrated(trials):
+    """Over noisy trials (estimates, standard errors), the scatter of the estimates is what
+    the standard errors say: the ratio of the empirical std to the mean reported standard
+    error lies in [0.55, 1.7] for every constant (20 trials: the ratio's own sampling error
+    is ~16 %; measured 0.63 to 1.26), so standard errors off by 2x fail; and the estimates
+    are unbiased (their mean within 3 standard errors of the mean of the truth).
+    The noise is small enough for the linearization behind the standard errors to hold (at
+    2 % on the markers G is sometimes estimated at its bound 0, with an infinite error)."""
+    n = len(trials)
+    for k, v in TRUE.items():
+        est = np.array([t[0][k] for t in trials])
+        se = np.array([t[1][k] for t in trials])
+        ratio = est.std(ddof=1) / se.mean()
+        assert 0.55 <= ratio <= 1.7, (k, ratio)
+        assert abs(est.mean() - v) <= 3.0 * se.mean() / np.sqrt(n), (k, est.mean(), v)
+        assert se.std() <= 0.5 * se.mean()  # the standard errors themselves are stable
+
+
+def _trial(res):
+    return res.estimates, {k: res.standard_error(k) for k in TRUE}
+
+
+def test_standard_errors_match_the_scatter_of_noisy_estimates(packing, stresses, loads):
     clean = synthetic_cases(packing, LAW, stresses=stresses)
-    hits = {k: 0 for k in TRUE}
-    for seed in range(20):
-        res = calibrate(packing, perturb(clean, 0.01, seed=seed), steps=0)
-        for k, v in TRUE.items():
-            lo, hi = res.interval(k, 2.0)
-            hits[k] += lo <= v <= hi
-    assert all(h >= 14 for h in hits.values()), hits
+    trials = [
+        _trial(calibrate(packing, perturb(clean, 0.01, seed=seed), steps=0)) for seed in range(20)
+    ]
+    _check_calibrated(trials)
     # without stds the residual variance is estimated: still calibrated
-    hits = {k: 0 for k in TRUE}
+    trials = []
     for seed in range(20):
         noisy = [dataclasses.replace(c, std=None) for c in perturb(clean, 0.01, seed=100 + seed)]
         res = calibrate(packing, noisy, steps=0)
         assert res.residual_variance < 1.0  # relative units: ~ (1% of the RMS)^2 / RMS^2
-        for k, v in TRUE.items():
-            lo, hi = res.interval(k, 2.0)
-            hits[k] += lo <= v <= hi
-    assert all(h >= 14 for h in hits.values()), hits
-    # route (b), markers in a free frame
+        trials.append(_trial(res))
+    _check_calibrated(trials)
+    # route (b), markers in a free frame (0.2 % noise: see _check_calibrated)
     clean_b = marker_cases(packing, loads)
-    hits = {k: 0 for k in TRUE}
-    for seed in range(20):
-        res = calibrate(packing, perturb(clean_b, 0.02, seed=seed), steps=0)
-        for k, v in TRUE.items():
-            lo, hi = res.interval(k, 2.0)
-            hits[k] += lo <= v <= hi
-    assert all(h >= 14 for h in hits.values()), hits
+    trials = [
+        _trial(calibrate(packing, perturb(clean_b, 0.002, seed=seed), steps=0))
+        for seed in range(20)
+    ]
+    _check_calibrated(trials)
 
 
 def test_case_I_alone_does_not_determine_G(packing):
@@ -469,9 +486,9 @@ def test_json_stress_forms_and_csv(tmp_path, packing):
     )
     b = _stress_from_mapping(labels, 2, what="x")[0]
     assert np.array_equal(a, b)
+    from jaxgran import loads as loads_mod
     from jaxgran.stress import paper_to_conjugate
 
-    loads_mod = pytest.importorskip("jaxgran.loads")
     sm = loads_mod.stress_from_table(labels, 2)
     assert np.allclose(np.asarray(paper_to_conjugate(sm)), a)
 

@@ -55,9 +55,12 @@ def test_default_volume_is_hull_of_centers():
 
 def test_degenerate_centers_fall_back_to_particle_hull():
     p = Packing.from_arrays([[0.0, 0.0], [2.0, 0.0]], 1.0)
-    # two unit disks and the 2x2 rectangle between them (32-gon sampling of the circles)
-    exact = np.pi + 4.0
-    assert float(p.volume) == pytest.approx(exact, rel=0.01)
+    # two unit disks, each sampled as a regular 32-gon with vertices at k pi/16 (so at
+    # +-pi/2 too): the hull is the 2x2 rectangle between them plus two half 32-gons, i.e.
+    # 4 + one 32-gon of area (32/2) sin(2 pi/32); the disks' own hull would be 4 + pi
+    exact = 4.0 + 16.0 * np.sin(np.pi / 16)
+    assert float(p.volume) == pytest.approx(exact, rel=1e-12)
+    assert abs(exact - (4.0 + np.pi)) > 1e-3 * exact  # the sampling shows at this tolerance
     np.testing.assert_allclose(p.origin, [1.0, 0.0], atol=1e-12)
 
 
