@@ -85,7 +85,8 @@ def test_vmapped_sweep_equals_a_python_loop(packing):
         law = LinearContactLaw(g.points["kn"][b], g.points["ks"][b], g.points["G"][b])
         ref = np.asarray(f(law))
         assert np.max(np.abs(C[b] - ref)) <= 1e-12 * np.max(np.abs(ref))
-    continuum = pytest.importorskip("jaxgran.continuum")
+    from jaxgran import continuum
+
     ref = np.asarray(
         continuum.constitutive_matrix(packing, LinearContactLaw(700.0, 0.05 * 700.0, 35.0))
     )
