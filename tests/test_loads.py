@@ -38,10 +38,20 @@ def pack3():
     return Packing.from_arrays(rng.uniform(0, 4.0, (220, 3)), 0.5, gap_tolerance=0.1)
 
 
-def _check_equilibrium(loads):
-    F = np.abs(np.asarray(loads.forces)).sum()
-    assert np.abs(loads.net_force).max() <= 1e-12 * F
-    assert np.abs(loads.net_moment).max() <= 1e-11 * F * 10
+def _check_equilibrium(loads, p):
+    """Net force and moment about the origin recomputed from the loads: zero relative to the
+    loads' own scale (sum |f| and sum |f| times the packing's size), and as reported."""
+    f, m = np.asarray(loads.forces), np.asarray(loads.moments)
+    X = np.asarray(p.X)
+    F = np.abs(f).sum()
+    size = np.abs(X).max()
+    mom = X[:, 0] * f[:, 1] - X[:, 1] * f[:, 0] if p.dim == 2 else np.cross(X, f)
+    net_f = f.sum(axis=0)
+    net_m = (m.reshape(len(X), -1) + mom.reshape(len(X), -1)).sum(axis=0)
+    assert np.abs(net_f).max() <= 1e-12 * F
+    assert np.abs(net_m).max() <= 1e-12 * F * size
+    np.testing.assert_allclose(loads.net_force, net_f, rtol=0, atol=1e-12 * F)
+    np.testing.assert_allclose(np.ravel(loads.net_moment), net_m, rtol=0, atol=1e-12 * F * size)
 
 
 def test_stress_from_table_orders():
@@ -73,7 +83,7 @@ def test_table1_reproduced_with_moments(pack2, case):
     loads = loads_for_stress(pack2, target, moments=True)
     assert loads.residual <= 1e-10
     assert loads.achieved.max_abs_difference(target) <= 1e-10
-    _check_equilibrium(loads)
+    _check_equilibrium(loads, pack2)
     off = np.setdiff1d(np.arange(pack2.num_particles), loads.particles)
     assert np.abs(np.asarray(loads.forces)[off]).max() == 0.0
     assert np.array_equal(loads.particles, boundary_particles(pack2))
@@ -93,7 +103,7 @@ def test_forces_only_feasible_target(pack2, rng):
     loads = loads_for_stress(pack2, target)
     assert loads.residual <= 1e-10 * np.abs(T).max()
     assert np.abs(np.asarray(loads.moments)).max() == 0.0
-    _check_equilibrium(loads)
+    _check_equilibrium(loads, pack2)
     # the conjugate vector gives the same loads
     again = loads_for_stress(pack2, np.asarray(paper_to_conjugate(target)))
     np.testing.assert_allclose(again.forces, loads.forces, atol=1e-12 * np.abs(loads.forces).max())
@@ -122,7 +132,7 @@ def test_3d_loads_for_stress(pack3, rng):
     loads = loads_for_stress(pack3, vec, moments=True)
     assert loads.residual <= 1e-10 * np.abs(vec).max()
     np.testing.assert_allclose(paper_to_conjugate(loads.achieved), vec, atol=1e-10)
-    _check_equilibrium(loads)
+    _check_equilibrium(loads, pack3)
     with pytest.raises(LoadError, match="sigma_xy == sigma_yx"):
         loads_for_stress(pack3, vec)
     # forces only: symmetric sigma and M_ij = e_jkl T_ikl
@@ -132,7 +142,7 @@ def test_3d_loads_for_stress(pack3, rng):
     target = StressMeasures(sigma=sig + sig.T, T=T, M=np.einsum("jkl,ikl->ij", levi_civita(), T))
     fl = loads_for_stress(pack3, target)
     assert fl.residual <= 1e-10 * np.abs(T).max()
-    _check_equilibrium(fl)
+    _check_equilibrium(fl, pack3)
 
 
 def test_boundary_particles_of_a_hex_lattice():
@@ -150,18 +160,20 @@ def test_uniform_stress_loads(pack2, pack3, rng, d):
     sig = rng.normal(size=(d, d))
     sig = sig + sig.T
     loads = uniform_stress_loads(p, sig)
-    np.testing.assert_allclose(loads.achieved.sigma, sig, atol=1e-12)
+    np.testing.assert_allclose(loads.achieved.sigma, sig, rtol=0, atol=1e-12 * np.abs(sig).max())
     assert loads.residual <= 1e-12
-    _check_equilibrium(loads)
+    _check_equilibrium(loads, p)
     # tractions: every loaded particle is pushed along sigma . n_out (outward for tension)
     X = np.asarray(p.X)[loads.particles]
-    f = np.asarray(loads.forces)[loads.particles]
     iso = uniform_stress_loads(p, np.eye(d))
     fi = np.asarray(iso.forces)[iso.particles]
     loaded = np.linalg.norm(fi, axis=1) > 1e-3 * np.linalg.norm(fi, axis=1).max()
     assert loaded.mean() > 0.8  # most boundary particles get a tributary area
     assert np.all(np.einsum("ai,ai->a", fi, X)[loaded] > 0)  # outward under tension
-    assert f.shape == X.shape
+    # the stress of the loads (eqn 43), recomputed: sigma_ji = (1/V) sum X_j f_i
+    s_loads = np.einsum("aj,ai->ji", np.asarray(p.X), np.asarray(loads.forces)) / float(p.volume)
+    assert np.abs(s_loads - sig).max() <= 1e-12 * np.abs(sig).max()
+    assert np.all(np.abs(np.asarray(loads.moments)) == 0.0)  # forces alone
     with pytest.raises(LoadError, match="symmetric"):
         uniform_stress_loads(p, sig + np.diag(np.ones(d - 1), 1))
 
@@ -173,7 +185,7 @@ def test_linear_traction_bending_gives_polar_stress(pack2):
     loads = linear_traction_loads(pack2, g)
     a = loads.achieved.table()
     assert loads.residual <= 1e-12
-    _check_equilibrium(loads)
+    _check_equilibrium(loads, pack2)
     assert a["M_xz"] == pytest.approx(a["T_xxy"] - a["T_xyx"], abs=1e-12)
     assert a["T_xyx"] > 0 and a["M_xz"] < 0
     # T_xyx = c <y^2> over the hull of the centers (V = hull area here)
