@@ -201,8 +201,9 @@ def _check_contact_law_and_particle_balance(sol, p, law, f, m, tol=1e-9):
     """f^c = K^c delta^c and m^c = G^c theta^c recomputed from the solved motions, and every
     particle in force and moment equilibrium under its applied loads, its reaction and the
     contact forces/couples (on a: +f, +r^ac x f + m; on b: -f, -(r^bc x f) - m)."""
-    K, Gt = (np.asarray(t) for t in stiffness_tensors(law, p.normals))
-    delta, theta = (np.asarray(t) for t in contact_deformation(p, sol.u, sol.omega))
+    with jax.enable_x64(True):  # pure functions: float64 whatever the global setting
+        K, Gt = (np.asarray(t) for t in stiffness_tensors(law, p.normals))
+        delta, theta = (np.asarray(t) for t in contact_deformation(p, sol.u, sol.omega))
     fc = np.einsum("cij,cj->ci", K, delta)
     mc = np.einsum("cij,cj->ci", Gt, theta)
     fscale = np.abs(fc).max()

@@ -108,6 +108,7 @@ def test_energy_of_the_solved_state_is_half_the_work_of_the_applied_loads(d):
     sol = solve_discrete(p, law, forces=F, moments=M, fixed=held, solver="direct")
     assert np.abs(sol.reactions).max() > 0.1 * np.abs(F).max()  # the supports carry load
     assert np.abs(sol.u[held]).max() == 0.0 and np.abs(sol.omega[held]).max() == 0.0
-    W = float(strain_energy(p, law, jnp.asarray(sol.u), jnp.asarray(sol.omega)))
+    with jax.enable_x64(True):  # a pure function: float64 whatever the global setting
+        W = float(strain_energy(p, law, jnp.asarray(sol.u), jnp.asarray(sol.omega)))
     work = 0.5 * (np.sum(F * sol.u) + np.sum(M * sol.omega))
     assert W == pytest.approx(work, rel=1e-10)

@@ -107,11 +107,12 @@ def test_C_of_a_rotated_packing_is_the_rotated_C(d):
     p = random_packing(d)
     law = per_contact_law(p.num_contacts, d)
     Q = rotation(d, 5)
-    pr = p.replace(
-        positions=jnp.asarray(np.asarray(p.positions) @ Q.T),
-        contact_points=jnp.asarray(np.asarray(p.contact_points) @ Q.T),
-        origin=jnp.asarray(Q @ np.asarray(p.origin)),
-    )
+    with jax.enable_x64(True):
+        pr = p.replace(
+            positions=jnp.asarray(np.asarray(p.positions) @ Q.T),
+            contact_points=jnp.asarray(np.asarray(p.contact_points) @ Q.T),
+            origin=jnp.asarray(Q @ np.asarray(p.origin)),
+        )
     C = np.asarray(constitutive_matrix(p, law))
     Cr = np.asarray(constitutive_matrix(pr, law))
     T = strain_transform(Q)
