@@ -320,7 +320,7 @@ def test_hex_lattice_discrete_fit_equals_continuum_under_uniform_strain_loading(
 def test_hex_lattice_discrete_fit_approaches_continuum_with_size_under_tractions():
     """Uniform-stress tractions on the rim of a hexagonal patch: the discrete solution has a
     boundary layer the continuum does not, so the fitted strains differ from the continuum's
-    by an error that must shrink as the patch grows (side 3 to 6: 37 to 127 disks)."""
+    by an error that must shrink as the patch grows (side 5 to 10: 91 to 331 disks)."""
     from jaxgran import discrete
     from jaxgran.fit import fit_polynomial_fields
     from jaxgran.loads import uniform_stress_loads
@@ -328,7 +328,7 @@ def test_hex_lattice_discrete_fit_approaches_continuum_with_size_under_tractions
     law = LinearContactLaw(1000.0, 100.0, 100.0)
     sigma = np.array([[-1.0, 0.4], [0.4, -2.0]])
     err = []
-    for R in (3, 6):
+    for R in (5, 10):
         p = hex_lattice(R)
         loads = uniform_stress_loads(p, sigma)
         sol = discrete.solve_discrete(p, law, forces=loads.forces, moments=loads.moments)
@@ -337,5 +337,5 @@ def test_hex_lattice_discrete_fit_approaches_continuum_with_size_under_tractions
         e_c, e_d = np.asarray(cont.strain)[:4], np.asarray(fit.strain)[:4]
         err.append(np.abs(e_d - e_c).max() / np.abs(e_c).max())
         assert np.asarray(fit.R)[:2].min() > 0.98
-    # a boundary layer of fixed width: the error falls at least like R^-1/2 (0.0182 -> 0.0127)
+    # a boundary layer of fixed width: the error falls at least like R^-1/2 (0.0142 -> 0.0088)
     assert err[1] < 0.8 * err[0] and err[0] < 0.05, err

@@ -87,28 +87,28 @@ def test_energy_of_the_solved_state_is_half_the_work_of_the_applied_loads(d):
     are large, which a check built on F + R would absorb."""
     from jaxgran.discrete import solve_discrete
 
-    rng = np.random.default_rng(11)
+    # the jittered patches of tests/test_discrete.py, with per-contact constants: the same
+    # shapes, so the solve's compiled code is shared
     if d == 2:
-        j, i = np.meshgrid(np.arange(4), np.arange(5), indexing="ij")
+        j, i = np.meshgrid(np.arange(3), np.arange(4), indexing="ij")
         pos = np.stack([(i + 0.5 * (j % 2)).ravel(), (j * np.sqrt(3) / 2).ravel()], 1)
+        pos = pos + np.random.default_rng(0).uniform(-0.02, 0.02, pos.shape)
     else:
-        pos = np.stack(np.meshgrid(*[np.arange(m) for m in (3, 3, 2)], indexing="ij"), -1)
-        pos = pos.reshape(-1, 3).astype(float)
-    pos = pos + rng.uniform(-0.02, 0.02, pos.shape)
+        pos = np.stack(np.meshgrid(*[np.arange(m) for m in (3, 2, 2)], indexing="ij"), -1)
+        pos = pos.reshape(-1, 3) + np.random.default_rng(1).uniform(-0.02, 0.02, (12, 3))
     p = Packing.from_arrays(pos, 0.5, gap_tolerance=0.1)
-    law = (
-        LinearContactLaw(1000.0, 100.0, 10.0)
-        if d == 2
-        else LinearContactLaw(1000.0, 100.0, 10.0, Gn=3.0)
-    )
+    rng = np.random.default_rng(11)
+    M = p.num_contacts
+    kn, ks, G = rng.uniform(800, 1200, M), rng.uniform(50, 150, M), rng.uniform(5, 15, M)
+    law = LinearContactLaw(kn, ks, G) if d == 2 else LinearContactLaw(kn, ks, G, Gn=G / 3)
     N, r = p.num_particles, rotation_dim(d)
     F = rng.normal(size=(N, d))  # not self-equilibrated
-    M = rng.normal(size=(N, r)) * 0.3
+    Mo = rng.normal(size=(N, r)) * 0.3
     held = [0, N - 1]
-    sol = solve_discrete(p, law, forces=F, moments=M, fixed=held, solver="direct")
+    sol = solve_discrete(p, law, forces=F, moments=Mo, fixed=held, solver="direct")
     assert np.abs(sol.reactions).max() > 0.1 * np.abs(F).max()  # the supports carry load
     assert np.abs(sol.u[held]).max() == 0.0 and np.abs(sol.omega[held]).max() == 0.0
     with jax.enable_x64(True):  # a pure function: float64 whatever the global setting
         W = float(strain_energy(p, law, jnp.asarray(sol.u), jnp.asarray(sol.omega)))
-    work = 0.5 * (np.sum(F * sol.u) + np.sum(M * sol.omega))
+    work = 0.5 * (np.sum(F * sol.u) + np.sum(Mo * sol.omega))
     assert W == pytest.approx(work, rel=1e-10)
