@@ -26,8 +26,8 @@ def raw_packing(seed: int):
 
     A tree of particles (each at a small gap or overlap from a random earlier one, well
     clear of the others), a link broken now and then by a gap wider than TOL: most trees
-    are connected (solvable), some split into rattlers or loose clusters. About one packing
-    in four is corrupted, and one in four has G = 0 (rolling mechanisms: a tree has no loop).
+    are connected (solvable), some split into rattlers or loose clusters. One packing in four
+    is corrupted, and about one in seven has G = 0 (rolling mechanisms: a tree has no loop).
     Trees keep the contact count at n - 1 mostly, and the gap tolerance is one fixed TOL
     (it is static in the Packing pytree), so the few array shapes compile once: each new
     shape or tolerance costs seconds of XLA compilation."""
@@ -91,6 +91,14 @@ def _check_singular(exc, p, law, held):
     Kf = K[np.ix_(free, free)]
     if exc.kind == "unsupported":
         assert len(named) and held not in named
+        # exactly the particles that no chain of contacts joins to the held one
+        con = np.asarray(p.contacts)
+        reach = np.zeros(N, dtype=bool)
+        reach[held] = True
+        for _ in range(N):
+            reach[con[reach[con[:, 0]], 1]] = True
+            reach[con[reach[con[:, 1]], 0]] = True
+        assert set(named) == set(np.nonzero(~reach)[0])
         v = np.zeros((N, k))
         v[named, 0] = 1.0  # the named clusters translate along x: no spring deforms
         assert np.linalg.norm(K @ v.reshape(-1)) <= 1e-10 * np.abs(K).max() * np.sqrt(N)
