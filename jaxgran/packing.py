@@ -289,7 +289,7 @@ class Packing(ContactStatistics):
             if volume is None:
                 vol, cen = _hull_volume_and_centroid(pos, rad)
             else:
-                vol = float(volume)
+                vol = _positive_volume(volume)
                 cen = pos.mean(axis=0)
             if origin is not None:
                 cen = _as_float_array("origin", origin, "(d,)")
@@ -444,6 +444,16 @@ def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
             contacts=rows,
         )
     return con
+
+
+def _positive_volume(volume) -> float:
+    try:
+        vol = float(volume)
+    except (TypeError, ValueError, OverflowError):
+        raise PackingError(f"volume must be a positive number, got {volume!r}") from None
+    if not (np.isfinite(vol) and vol > 0):
+        raise PackingError(f"volume must be positive and finite, got {volume!r}")
+    return vol
 
 
 def _check_coincident(pos: np.ndarray, con: np.ndarray) -> None:

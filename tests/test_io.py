@@ -370,7 +370,7 @@ def test_npz_json_crafted_and_truncated(tmp_path):
         ({"contact_point_rule": np.array("magic")}, "contact_point_rule"),
         ({"gap_tolerance": np.array([1.0, 2.0])}, "gap_tolerance"),
         ({"volume": None}, "missing"),
-        ({"radii": np.array([object()] * 4, dtype=object)}, "readable"),  # needs a pickle
+        ({"radii": np.array([object()] * 4, dtype=object)}, "pickled"),
     ]
     for change, message in crafted:
         with pytest.raises(ParseError, match=message) as err:

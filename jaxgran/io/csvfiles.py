@@ -64,7 +64,8 @@ def _is_number(tok: str) -> bool:
 
 
 def _read_table(path) -> tuple[list[str] | None, int | None, list[list[str]], list[int], dict]:
-    """Header (or None) and its line, data rows of tokens, their line numbers, metadata."""
+    """Header (or None) and its line, data rows of tokens, their line numbers, metadata
+    (its line number under the key ``_line``)."""
     header, header_line, rows, linenos, meta = None, None, [], [], {}
     with open_binary(path) as f:
         for ln, content, comment in data_lines(f, path):
@@ -77,6 +78,7 @@ def _read_table(path) -> tuple[list[str] | None, int | None, list[list[str]], li
                     ) from None
                 if not isinstance(meta, dict):
                     raise ParseError("jaxgran metadata must be a JSON object", path=path, line=ln)
+                meta = {**meta, "_line": ln}
             if not content:
                 continue
             fields = split_fields(content)
@@ -142,18 +144,21 @@ def _meta_value(meta: dict, key: str, path):
     v = meta.get(key)
     if v is None:
         return None
+    line = meta.get("_line")
     if key == "contact_point_rule":
         if v not in _RULES:
-            raise ParseError(f"metadata contact_point_rule {v!r} is not one of {_RULES}", path=path)
+            raise ParseError(
+                f"metadata contact_point_rule {v!r} is not one of {_RULES}", path=path, line=line
+            )
         return v
     try:
         arr = np.asarray(v, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
-        raise ParseError(f"metadata {key} {v!r} is not numeric", path=path) from None
+        raise ParseError(f"metadata {key} {v!r} is not numeric", path=path, line=line) from None
     want_ndim = 1 if key == "origin" else 0
     if isinstance(v, bool) or arr.ndim != want_ndim or not np.all(np.isfinite(arr)):
         what = "a list of finite numbers" if want_ndim else "a finite number"
-        raise ParseError(f"metadata {key} {v!r} is not {what}", path=path)
+        raise ParseError(f"metadata {key} {v!r} is not {what}", path=path, line=line)
     return float(arr) if arr.ndim == 0 else arr
 
 
@@ -262,9 +267,13 @@ def read_csv(
     flags = None
     if "flags" in col:
         f = col["flags"]
-        bad = np.nonzero(f != np.round(f))[0]
+        bad = np.nonzero((f != np.round(f)) | (np.abs(f) >= 2.0**63))[0]
         if len(bad):
-            raise ParseError("flags must be integers", path=path, line=int(lines[bad[0]]))
+            raise ParseError(
+                f"flags must be integers within int64, got {float(f[bad[0]])!r}",
+                path=path,
+                line=int(lines[bad[0]]),
+            )
         flags = f.astype(np.int64)
 
     rule_meta = _meta_value(meta, "contact_point_rule", path)
@@ -297,7 +306,10 @@ def read_csv(
             label = packing.contact_point_rule
         packing = packing.replace(contact_point_rule=label, gap_tolerance=tol)
     if return_info:
-        return packing, {"flags": flags, "metadata": meta}
+        return packing, {
+            "flags": flags,
+            "metadata": {k: v for k, v in meta.items() if k != "_line"},
+        }
     return packing
 
 

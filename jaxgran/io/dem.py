@@ -16,6 +16,7 @@ import numpy as np
 from ..errors import FormatError, ParseError
 from ..packing import ContactPointRule, Packing
 from ._common import (
+    MAX_FILE_PARTICLES,
     build_packing,
     check_particles,
     data_lines,
@@ -124,6 +125,13 @@ def _read_header(lines: _Lines, first: str) -> dict:
             n = _int_line(lines, "the number of atoms")
             if n < 0:
                 raise ParseError(f"negative number of atoms {n}", path=path, line=lines.n)
+            if n > MAX_FILE_PARTICLES:
+                raise ParseError(
+                    f"{n} atoms; jaxgran reads at most {MAX_FILE_PARTICLES} "
+                    "(jaxgran.io._common.MAX_FILE_PARTICLES)",
+                    path=path,
+                    line=lines.n,
+                )
             head["n"] = n
         elif item.startswith("ITEM: BOX BOUNDS"):
             flags = item.split()[3:]
@@ -273,14 +281,18 @@ def _int_column(rows, j: int, linenos, path, what: str) -> np.ndarray:
     try:
         return np.array([int(r[j]) for r in rows], dtype=np.int64)
     except (ValueError, OverflowError):
-        for r, ln in zip(rows, linenos, strict=True):
-            try:
-                int(r[j])
-            except (ValueError, OverflowError):
-                raise ParseError(
-                    f"{what} {r[j]!r} is not an integer", path=path, line=int(ln)
-                ) from None
-        raise  # pragma: no cover
+        pass
+    lo, hi = np.iinfo(np.int64).min, np.iinfo(np.int64).max
+    for r, ln in zip(rows, linenos, strict=True):
+        try:
+            ok = lo <= int(r[j]) <= hi
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ParseError(
+                f"{what} {r[j][:40]!r} is not an integer within int64", path=path, line=int(ln)
+            )
+    raise ParseError(f"cannot read the {what} column", path=path)  # pragma: no cover
 
 
 def read_lammps_dump(

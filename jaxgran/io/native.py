@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from ..errors import FormatError, PackingError, ParseError
 from ..packing import Packing
-from ._common import open_binary
+from ._common import check_counts, check_particles, read_json, read_npz
 from .atomic import atomic_write
 
 __all__ = ["load_packing", "save_packing"]
@@ -117,6 +118,8 @@ def _build(path, f: dict) -> Packing:
     for key in _FLOATS:
         if not np.all(np.isfinite(f[key])):
             raise ParseError(f"{key} has NaN or infinite values", path=path)
+    check_counts(path, n, len(f["contacts"]))
+    check_particles(pos, f["radii"], None, path)
     try:
         p = Packing.from_arrays(
             pos,
@@ -131,22 +134,36 @@ def _build(path, f: dict) -> Packing:
         raise ParseError(f"not a valid packing: {exc}", path=path) from exc
 
 
+_NPZ_FIELDS = ("format", "version", "contact_point_rule", "gap_tolerance", "contacts", *_FLOATS)
+
+
+def _npz_shapes(path):
+    """Check the members' declared sizes (from their headers, before inflating them)."""
+
+    def check(heads: dict) -> None:
+        pos, con = heads["positions"][0], heads["contacts"][0]
+        if len(pos) != 2 or pos[1] not in (2, 3):
+            raise ParseError(f"positions must have shape (N, 2 or 3), got {pos}", path=path)
+        if len(con) != 2 or con[1] != 2:
+            raise ParseError(f"contacts must have shape (M, 2), got {con}", path=path)
+        n, m, d = pos[0], con[0], pos[1]
+        check_counts(path, n, m)
+        most = {"positions": n * d, "contacts": 2 * m, "radii": n, "contact_points": m * d}
+        most["origin"] = d
+        for key in _NPZ_FIELDS:
+            size = math.prod(heads[key][0])
+            if size > most.get(key, 1) or heads[key][1].itemsize > 4096:
+                raise ParseError(
+                    f"{key} has shape {heads[key][0]} and dtype {heads[key][1]}, which do not "
+                    f"fit {n} particles and {m} contacts",
+                    path=path,
+                )
+
+    return check
+
+
 def _load_npz(path) -> dict:
-    with open_binary(path) as fh:
-        try:
-            with np.load(fh, allow_pickle=False) as z:
-                keys = set(z.files)
-                need = {"format", "version", "contact_point_rule", "gap_tolerance", "contacts"}
-                need |= set(_FLOATS)
-                if not need <= keys:
-                    raise ParseError(f"missing field(s) {sorted(need - keys)}", path=path)
-                raw = {k: z[k] for k in need}
-        except ParseError:
-            raise
-        except Exception as exc:  # a crafted or truncated file: zip, zlib, header errors...
-            raise ParseError(
-                f"not a readable .npz file: {type(exc).__name__}: {exc}", path=path
-            ) from exc
+    raw = read_npz(path, _NPZ_FIELDS, check=_npz_shapes(path))
     out = {}
     for k in ("format", "contact_point_rule"):
         a = raw[k]
@@ -167,10 +184,6 @@ def _load_npz(path) -> dict:
         raise ParseError(f"contacts must be integers, got dtype {raw['contacts'].dtype}", path=path)
     out["contacts"] = raw["contacts"].astype(np.int64)
     return out
-
-
-def _no_constant(name: str):
-    raise ValueError(f"{name} is not allowed in a packing file")
 
 
 def _json_array(doc: dict, key: str, kind: str, path) -> np.ndarray:
@@ -196,16 +209,7 @@ def _json_array(doc: dict, key: str, kind: str, path) -> np.ndarray:
 
 
 def _load_json(path) -> dict:
-    with open_binary(path) as fh:
-        raw = fh.read()
-    try:
-        doc = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
-    except UnicodeDecodeError as exc:
-        raise ParseError(f"not UTF-8 text: {exc.reason}", path=path) from exc
-    except json.JSONDecodeError as exc:
-        raise ParseError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from exc
-    except (ValueError, RecursionError) as exc:
-        raise ParseError(f"not a valid packing file: {exc}", path=path) from exc
+    doc = read_json(path)
     if not isinstance(doc, dict):
         raise ParseError("a packing file holds one JSON object", path=path)
     out = {k: doc.get(k) for k in ("format", "version", "contact_point_rule")}
