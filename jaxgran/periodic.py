@@ -466,15 +466,18 @@ class PeriodicPacking(ContactStatistics):
 
     @classmethod
     def load_npz(cls, path) -> PeriodicPacking:
-        """Read a file written by :meth:`save_npz` (validated)."""
-        with np.load(path, allow_pickle=False) as f:
-            missing = {"positions", "radii", "cell", "contacts", "image"} - set(f.files)
-            if missing:
-                raise PackingError(
-                    f"{path}: not a periodic packing file (missing {sorted(missing)})"
-                )
-            tol = float(f["gap_tolerance"]) if "gap_tolerance" in f.files else np.nan
-            with jax.enable_x64(True):
+        """Read a file written by :meth:`save_npz` (validated).
+
+        Raises :class:`~jaxgran.errors.ParseError` naming the file for a missing, unreadable
+        or non-regular file, a file that is not an ``.npz`` of plain arrays, a missing
+        member, members of the wrong shape or dtype (contacts and images must be integers),
+        more than :data:`jaxgran.io._common.MAX_FILE_PARTICLES` particles (checked from the
+        members' headers before they are inflated) or an image offset larger than
+        :func:`max_image_offset`; and :class:`~jaxgran.errors.PackingError`, its message
+        starting with the file, for a packing that fails :func:`validate_periodic`."""
+        f = _read_periodic_npz(path)
+        with jax.enable_x64(True):
+            try:
                 return cls(
                     positions=jnp.asarray(f["positions"], dtype=jnp.float64),
                     radii=jnp.asarray(f["radii"], dtype=jnp.float64),
@@ -482,11 +485,118 @@ class PeriodicPacking(ContactStatistics):
                     contacts=jnp.asarray(f["contacts"], dtype=jnp.int64),
                     image=jnp.asarray(f["image"], dtype=jnp.int64),
                     contact_points=jnp.asarray(f["contact_points"], dtype=jnp.float64),
-                    contact_point_rule=str(f["contact_point_rule"])
-                    if "contact_point_rule" in f.files
-                    else "given",
-                    gap_tolerance=None if np.isnan(tol) else tol,
+                    contact_point_rule=f["contact_point_rule"],
+                    gap_tolerance=f["gap_tolerance"],
                 )
+            except PackingError as exc:
+                raise PackingError(
+                    f"{path}: {exc}", particles=exc.particles, contacts=exc.contacts
+                ) from exc
+
+
+# --------------------------------------------------------------------------- file reading
+
+_NPZ_ARRAYS = ("positions", "radii", "cell", "contacts", "image", "contact_points")
+_NPZ_INTS = ("contacts", "image")
+
+
+def _npz_header_check(path):
+    """Sizes of the members from their headers (before inflating them)."""
+    from .errors import ParseError
+    from .io._common import check_counts
+
+    def check(heads: dict) -> None:
+        pos, con = heads["positions"][0], heads["contacts"][0]
+        if len(pos) != 2 or pos[1] not in (2, 3):
+            raise ParseError(f"positions must have shape (N, 2 or 3), got {pos}", path=path)
+        n, d = pos
+        m = con[0] if len(con) else 0
+        check_counts(path, n, m)
+        most = {"positions": n * d, "radii": n, "cell": d * d, "contacts": 2 * m}
+        most.update(image=m * d, contact_points=m * d)
+        for key, (shape, dtype) in heads.items():
+            if int(np.prod(shape)) > most.get(key, 1) or dtype.itemsize > 4096:
+                raise ParseError(
+                    f"{key} has shape {shape} and dtype {dtype}, which do not fit {n} "
+                    f"particles and {m} contacts",
+                    path=path,
+                )
+
+    return check
+
+
+def _read_periodic_npz(path) -> dict:
+    """The checked fields of a periodic packing file (ParseError naming the file)."""
+    from .errors import ParseError
+    from .io._common import read_npz
+
+    raw = read_npz(
+        path,
+        _NPZ_ARRAYS,
+        ("contact_point_rule", "gap_tolerance"),
+        check=_npz_header_check(path),
+    )
+    for key in _NPZ_ARRAYS:
+        kinds = "iu" if key in _NPZ_INTS else "fiu"
+        if raw[key].dtype.kind not in kinds:
+            what = "integers" if key in _NPZ_INTS else "numbers"
+            raise ParseError(f"{key} must hold {what}, got dtype {raw[key].dtype}", path=path)
+        if key in _NPZ_INTS and raw[key].size and raw[key].max() > np.iinfo(np.int64).max:
+            raise ParseError(f"{key} has a value beyond int64", path=path)
+    out = dict(raw)
+    rule = raw.get("contact_point_rule")
+    if rule is not None and (rule.dtype.kind != "U" or rule.ndim != 0):
+        raise ParseError("contact_point_rule must be a string", path=path)
+    out["contact_point_rule"] = "given" if rule is None else str(rule)
+    tol = raw.get("gap_tolerance")
+    if tol is not None and (tol.dtype.kind != "f" or tol.ndim != 0):
+        raise ParseError("gap_tolerance must be a float scalar", path=path)
+    out["gap_tolerance"] = None if tol is None or np.isnan(tol) else float(tol)
+    _check_image_offsets(out, path)
+    return out
+
+
+def max_image_offset(positions, radii, cell) -> np.ndarray:
+    """(d,) the largest image offset (in cells, per cell vector) a contact can need: the
+    spread of the particles' fractional coordinates, plus the number of cell widths that
+    a pair of the largest particles spans, plus one."""
+    pos = np.asarray(positions, dtype=np.float64)
+    cell = np.asarray(cell, dtype=np.float64)
+    frac = pos @ np.linalg.inv(cell)
+    spread = np.ptp(frac, axis=0) if len(frac) else np.zeros(cell.shape[0])
+    vol = abs(np.linalg.det(cell))
+    inv_rows = np.linalg.norm(np.linalg.inv(cell).T, axis=1)  # 1 / width between faces
+    widths = 1.0 / inv_rows if vol > 0 else np.full(cell.shape[0], np.inf)
+    rmax = float(np.max(radii)) if np.size(radii) else 0.0
+    return np.ceil(spread) + np.ceil(4.0 * rmax / widths) + 1.0
+
+
+def _check_image_offsets(f: dict, path) -> None:
+    from .errors import ParseError
+
+    pos, cell, img = f["positions"], f["cell"], f["image"]
+    d = pos.shape[1]
+    ok = (
+        cell.shape == (d, d)
+        and np.isfinite(cell).all()
+        and np.isfinite(pos).all()
+        and np.isfinite(f["radii"]).all()
+        and img.ndim == 2
+        and img.shape[1] == d
+        and abs(np.linalg.det(cell)) > 0
+    )
+    if not ok or len(img) == 0:
+        return  # validate_periodic reports the shapes and values
+    bound = max_image_offset(pos, f["radii"], cell)
+    bad = np.nonzero((np.abs(img) > bound).any(axis=1))[0]
+    if len(bad):
+        k = int(bad[0])
+        raise ParseError(
+            f"contact(s) {bad[:20].tolist()} have image offsets such as {img[k].tolist()} cells, "
+            f"beyond the {bound.astype(int).tolist()} that particles of radius up to "
+            f"{float(np.max(f['radii'])):.6g} in this cell can reach",
+            path=path,
+        )
 
 
 # --------------------------------------------------------------------------- validation

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgran.errors import PackingError
+from jaxgran.errors import PackingError, ParseError
 from jaxgran.periodic import (
     PeriodicPacking,
     cubic_lattice,
@@ -206,7 +206,7 @@ def test_pytree_jit_and_npz_round_trip(tmp_path):
     assert r.gap_tolerance == p.gap_tolerance
     np.save(tmp_path / "bad.npy", np.zeros(3))
     np.savez(tmp_path / "bad.npz", positions=np.zeros((2, 2)))
-    with pytest.raises(PackingError, match="missing"):
+    with pytest.raises(ParseError, match="missing"):
         PeriodicPacking.load_npz(tmp_path / "bad.npz")
 
 
