@@ -160,7 +160,7 @@ def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0)
     labels = stress_labels(d)
     factors = _table_factors(d)
     m = dict(m)
-    scale = float(m.pop("scale", 1.0))
+    scale = _number(m.pop("scale", 1.0), f"{what}.scale")
     std = m.pop("std", None)
     weight = m.pop("weight", None)
     if "conjugate" in m:
@@ -194,7 +194,7 @@ def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0)
         for k in list(m):
             i = _stress_label_index(k, labels)
             if i is not None:
-                vals[i] = float(m.pop(k)) * factors[i]
+                vals[i] = _number(m.pop(k), f"{what}.{k}") * factors[i]
         conj_factor = factors
     if m:
         raise LoadError(f"{what}: unknown key(s) {sorted(m)}; stress labels are {list(labels)}")
@@ -207,9 +207,9 @@ def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0)
             for k, v in x.items():
                 if k not in labels:
                     raise LoadError(f"{what}.{name}: unknown stress label {k!r}")
-                arr[labels.index(k)] = float(v)
+                arr[labels.index(k)] = _number(v, f"{what}.{name}.{k}")
         else:
-            arr = np.broadcast_to(np.asarray(x, dtype=np.float64), (n,)).copy()
+            arr = np.broadcast_to(_as_floats(x, f"{what}.{name}"), (n,)).copy()
         return arr
 
     std_a = per_entry(std, "std")
@@ -237,8 +237,19 @@ def _stress_label_index(label: str, labels: Sequence[str]) -> int | None:
     return None
 
 
+def _as_floats(x, what: str) -> np.ndarray:
+    """Floats from an array or from (nested) lists of numbers and nulls (NaN); a string or
+    another object where a number belongs is a LoadError."""
+    if isinstance(x, np.ndarray | np.number | int | float) and not isinstance(x, bool):
+        try:
+            return np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise LoadError(f"{what}: not numbers: {exc}") from None
+    return _float_array(x, what)
+
+
 def _vector(x, n: int, *, what: str) -> np.ndarray:
-    arr = np.asarray([np.nan if v is None else v for v in x] if isinstance(x, list) else x, float)
+    arr = _as_floats(x, what)
     if arr.shape != (n,):
         raise LoadError(f"{what}: expected {n} numbers, got shape {arr.shape}")
     return arr
@@ -253,7 +264,7 @@ def _strain_vector(x, d: int, *, what: str, fill=np.nan) -> np.ndarray:
         for k, v in x.items():
             if k not in labels:
                 raise LoadError(f"{what}: unknown strain label {k!r}; labels are {list(labels)}")
-            out[labels.index(k)] = np.nan if v is None else float(v)
+            out[labels.index(k)] = np.nan if v is None else _number(v, f"{what}.{k}")
         return out
     return _vector(x if not isinstance(x, np.ndarray) else x.astype(float), n, what=what)
 
@@ -268,18 +279,31 @@ def _per_entry(x, shape: tuple[int, ...], *, what: str, labels=None) -> np.ndarr
         for k, v in x.items():
             if k not in labels:
                 raise LoadError(f"{what}: unknown label {k!r}")
-            arr[labels.index(k)] = float(v)
+            arr[labels.index(k)] = _number(v, f"{what}.{k}")
         return arr
     try:
-        arr = np.broadcast_to(np.asarray(x, dtype=np.float64), shape).copy()
+        arr = np.broadcast_to(_as_floats(x, what), shape).copy()
     except ValueError as exc:
         raise LoadError(f"{what}: cannot broadcast shape {np.shape(x)} to {shape}") from exc
     return arr
 
 
+def _check_no_inf(arr, what: str) -> None:
+    """Measured values, stds and weights are finite numbers or NaN (not measured)."""
+    if arr is None:
+        return
+    bad = np.isinf(np.asarray(arr, dtype=np.float64))
+    if bad.any():
+        raise LoadError(
+            f"{what} must be finite (NaN marks a value not measured); entries "
+            f"{np.flatnonzero(bad)[:10].tolist()} are infinite"
+        )
+
+
 def _check_positive(arr: np.ndarray | None, what: str) -> None:
     if arr is None:
         return
+    _check_no_inf(arr, what)
     bad = np.isfinite(arr) & (arr <= 0)
     if bad.any():
         raise LoadError(
@@ -341,6 +365,7 @@ class StrainCase:
                 )
         if not np.all(np.isfinite(self.stress)):
             raise LoadError(f"case {self.name!r}: the applied stress must be finite")
+        _check_no_inf(self.strain, f"case {self.name!r}: the measured strain")
         if not np.isfinite(self.strain).any():
             raise LoadError(f"case {self.name!r}: no strain component is measured")
         _check_positive(self.std, f"case {self.name!r}: std")
@@ -403,6 +428,8 @@ class DisplacementCase:
             raise LoadError(f"case {self.name!r}: an observed particle is listed twice")
         if self.u is None and self.omega is None:
             raise LoadError(f"case {self.name!r}: neither u nor omega is measured")
+        for fld in ("u", "omega"):
+            _check_no_inf(getattr(self, fld), f"case {self.name!r}: the measured {fld}")
         for fld, k in (("u", d), ("omega", r)):
             v = getattr(self, fld)
             if v is not None and np.shape(v) != (len(p), k):
@@ -466,6 +493,7 @@ class StressStrainCase:
             raise LoadError(f"case {self.name!r}: strain has shape {e.shape}")
         if not np.all(np.isfinite(e)):
             raise LoadError(f"case {self.name!r}: the imposed strain must be finite")
+        _check_no_inf(s, f"case {self.name!r}: the measured stress")
         if not np.isfinite(s).any():
             raise LoadError(f"case {self.name!r}: no stress component is measured")
         for fld in ("std", "weight"):
@@ -535,46 +563,129 @@ def load_packing_file(path: str | Path):
     return load_any(str(path))
 
 
-def _packing_from_spec(spec: Mapping, base: Path, path) -> Any:
+MAX_GENERATED_PARTICLES = 20_000
+"""The most particles a measurement file may ask a generator for (``"generate"``): a larger
+``n`` is refused before anything is generated (a few bytes must not exhaust memory)."""
+
+
+def _spec_int(spec: dict, key: str, path, line) -> int:
+    v = spec.pop(key, None)
+    if v is None:
+        raise ParseError(f"packing generator: {key!r} is missing", path=path, line=line)
+    if isinstance(v, bool) or not isinstance(v, int | float) or v != int(v) or v < 1:
+        raise ParseError(
+            f"packing generator: {key!r} must be a positive integer, got {v!r}",
+            path=path,
+            line=line,
+        )
+    return int(v)
+
+
+def _spec_number(spec: dict, key: str, path, line) -> float:
+    v = spec.pop(key, None)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+        raise ParseError(
+            f"packing generator: {key!r} must be a positive number, got {v!r}",
+            path=path,
+            line=line,
+        )
+    return float(v)
+
+
+def _generated_packing(spec: dict, path, line) -> Any:
+    from . import packings as gen_mod
+    from .errors import JaxgranError
+
+    kind = spec.pop("generate")
+    fn = getattr(gen_mod, kind, None) if isinstance(kind, str) and kind.isidentifier() else None
+    if fn is None or kind.startswith("_") or not callable(fn):
+        raise ParseError(f"unknown packing generator {kind!r}", path=path, line=line)
+    n = _spec_int(spec, "n", path, line)
+    if n > MAX_GENERATED_PARTICLES:
+        raise ParseError(
+            f"packing generator: n = {n} particles asked; a measurement file may generate at "
+            f"most {MAX_GENERATED_PARTICLES} (jaxgran.measurements.MAX_GENERATED_PARTICLES)",
+            path=path,
+            line=line,
+        )
+    radius = _spec_number(spec, "radius", path, line)
+    try:
+        return fn(n, radius, **spec).packing
+    except (JaxgranError, TypeError, ValueError, AttributeError) as exc:
+        raise ParseError(f"generator {kind!r}: {exc}", path=path, line=line) from exc
+
+
+def _packing_from_spec(spec: Mapping, base: Path, path, line: int | None = None) -> Any:
+    if not isinstance(spec, Mapping):
+        raise ParseError(
+            f"'packing' must be an object ('file', 'generate' or 'positions'), got {spec!r:.60}",
+            path=path,
+            line=line,
+        )
     spec = dict(spec)
     if "file" in spec:
+        if not isinstance(spec["file"], str) or not spec["file"]:
+            raise ParseError(f"packing file must be a path, got {spec['file']!r}", path=path)
         f = Path(spec["file"])
         if not f.is_absolute():
             f = base / f
-        if not f.exists():
-            raise ParseError(f"packing file {f} does not exist", path=path)
         return load_packing_file(f)
     if "generate" in spec:
-        kind = spec.pop("generate")
-        from . import packings as gen_mod
-
-        fn = getattr(gen_mod, str(kind), None)
-        if fn is None:
-            raise ParseError(f"unknown packing generator {kind!r}", path=path)
-        n = int(spec.pop("n"))
-        radius = float(spec.pop("radius"))
-        try:
-            return fn(n, radius, **spec).packing
-        except TypeError as exc:
-            raise ParseError(f"generator {kind!r}: {exc}", path=path) from exc
+        return _generated_packing(spec, path, line)
     if "positions" in spec:
+        from .errors import JaxgranError
         from .packing import Packing
 
-        return Packing.from_arrays(
-            np.asarray(spec["positions"], float),
-            np.asarray(spec["radii"], float),
-            None if spec.get("contacts") is None else np.asarray(spec["contacts"]),
-            volume=spec.get("volume"),
-            origin=spec.get("origin"),
-            gap_tolerance=float(spec.get("gap_tolerance", 0.0)),
-        )
-    raise ParseError("packing: give 'file', 'generate' or 'positions'", path=path)
+        try:
+            contacts = spec.get("contacts")
+            return Packing.from_arrays(
+                _float_array(spec["positions"], "packing.positions"),
+                _float_array(spec.get("radii"), "packing.radii"),
+                None if contacts is None else _int_array(contacts, "packing.contacts"),
+                volume=spec.get("volume"),
+                origin=spec.get("origin"),
+                gap_tolerance=_number(spec.get("gap_tolerance", 0.0), "packing.gap_tolerance"),
+            )
+        except (JaxgranError, TypeError, ValueError) as exc:
+            raise ParseError(f"packing: {exc}", path=path, line=line) from exc
+    raise ParseError("packing: give 'file', 'generate' or 'positions'", path=path, line=line)
+
+
+def _number(x, what: str) -> float:
+    """A finite number (not a string, not a bool) or LoadError."""
+    if isinstance(x, bool) or not isinstance(x, int | float | np.number) or not np.isfinite(x):
+        raise LoadError(f"{what} must be a finite number, got {x!r:.60}")
+    return float(x)
+
+
+def _float_array(x, what: str) -> np.ndarray:
+    """A float array from nested lists of numbers (null -> NaN); LoadError otherwise."""
+    try:
+        obj = np.array(x, dtype=object)
+    except (ValueError, TypeError, RecursionError):
+        raise LoadError(f"{what} is not a rectangular array of numbers") from None
+    flat = obj.reshape(-1)
+    for v in flat:
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float | np.number)):
+            raise LoadError(f"{what} must hold numbers, got {v!r:.40}")
+    return np.array([np.nan if v is None else float(v) for v in flat]).reshape(obj.shape)
+
+
+def _int_array(x, what: str) -> np.ndarray:
+    """An int64 array of whole numbers (1.5 and 1e30 are refused, not truncated)."""
+    a = _float_array(x, what)
+    bad = ~np.isfinite(a) | (a != np.round(a)) | (np.abs(a) >= 2.0**63)
+    if bad.any():
+        raise LoadError(f"{what} must hold integers, got {float(a[bad].ravel()[0])!r}")
+    return a.astype(np.int64)
 
 
 # --------------------------------------------------------------------------- JSON
 
 
 def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
+    if not isinstance(c, Mapping):
+        raise ParseError(f"case {i} must be an object, got {c!r:.60}", path=path)
     name = str(c.get("name", f"case {i}"))
     route = c.get("route")
     if route is None:
@@ -583,7 +694,7 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
     try:
         if route == "strain":
             st = c["strain"]
-            scale = float(st.get("scale", 1.0))
+            scale = _number(st.get("scale", 1.0), f"{where} strain.scale")
             strain = _strain_vector(st["values"], d, what=f"{where} strain") * scale
             std = _per_entry(
                 st.get("std"), (strain_size(d),), what=f"{where} std", labels=strain_labels(d)
@@ -602,7 +713,7 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
         if route == "stress_strain":
             block = c.get("block", "full")
             st = c["strain"]
-            scale = float(st.get("scale", 1.0))
+            scale = _number(st.get("scale", 1.0), f"{where} strain.scale")
             strain = _strain_vector(st["values"], d, what=f"{where} strain", fill=0.0) * scale
             vals, std, weight = _stress_from_mapping(
                 c["stress"], d, what=f"{where} stress", missing=np.nan
@@ -632,16 +743,22 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
                     loads.get("moments", []), N, r, what=f"{where} loads.moments"
                 )
             ob = c["observed"]
-            parts = np.asarray(ob.get("particles", np.arange(N)), dtype=np.int64)
-            scale = float(ob.get("scale", 1.0))
+            if not isinstance(ob, Mapping):
+                raise LoadError(f"{where}: 'observed' must be an object")
+            parts = (
+                _int_array(ob["particles"], f"{where} observed.particles")
+                if "particles" in ob
+                else np.arange(N)
+            )
+            if parts.ndim != 1:
+                raise LoadError(f"{where}: observed.particles must be a list of integers")
+            scale = _number(ob.get("scale", 1.0), f"{where} observed.scale")
 
             def arr(key, k):
                 v = ob.get(key)
                 if v is None:
                     return None
-                a = np.asarray(
-                    [[np.nan if x is None else x for x in row] for row in v], dtype=np.float64
-                )
+                a = _float_array(v, f"{where} observed.{key}")
                 if a.shape != (len(parts), k):
                     raise ParseError(
                         f"{where}: observed.{key} must have shape ({len(parts)}, {k})", path=path
@@ -650,7 +767,7 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
 
             def sc(key):
                 v = ob.get(key)
-                return None if v is None else np.asarray(v, float) * scale
+                return None if v is None else _float_array(v, f"{where} observed.{key}") * scale
 
             return DisplacementCase(
                 forces=forces,
@@ -665,43 +782,53 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path) -> Case:
                 frame=c.get("frame", "reference"),
                 name=name,
             )
-    except (KeyError, TypeError) as exc:
-        raise ParseError(f"{where}: missing or malformed entry {exc}", path=path) from exc
     except LoadError as exc:
         raise ParseError(str(exc), path=path) from exc
-    raise ParseError(f"{where}: unknown route {route!r}", path=path)
+    except KeyError as exc:
+        raise ParseError(f"{where}: missing entry {exc}", path=path) from exc
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise ParseError(f"{where}: malformed entry: {exc}", path=path) from exc
+    raise ParseError(f"{where}: unknown route {route!r:.40}", path=path)
 
 
 def _sparse_rows(rows, N: int, k: int, *, what: str) -> np.ndarray:
     out = np.zeros((N, k))
     for j, row in enumerate(rows):
-        if len(row) != k + 1:
-            raise LoadError(f"{what}: row {j} must be [particle, {k} components], got {row}")
-        p = int(row[0])
+        if not isinstance(row, list | tuple) or len(row) != k + 1:
+            raise LoadError(f"{what}: row {j} must be [particle, {k} components], got {row!r:.60}")
+        p = int(_int_array([row[0]], f"{what}: row {j}: the particle")[0])
         if not 0 <= p < N:
             raise LoadError(f"{what}: row {j}: particle {p} out of range 0..{N - 1}")
-        out[p] += np.asarray(row[1:], float)
+        vals = _float_array(list(row[1:]), f"{what}: row {j}")
+        if not np.isfinite(vals).all():
+            raise LoadError(f"{what}: row {j}: loads must be finite numbers")
+        out[p] += vals
     return out
 
 
 def _read_json(path: Path, packing) -> Measurements:
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ParseError(f"invalid JSON: {exc.msg}", path=path, line=exc.lineno) from exc
+    from .io._common import read_json
+
+    doc = read_json(path)
     if (
         not isinstance(doc, dict)
         or doc.get("format", "jaxgran-measurements") != "jaxgran-measurements"
     ):
         raise ParseError('not a jaxgran-measurements file ("format" key)', path=path)
-    if int(doc.get("version", 1)) != 1:
-        raise ParseError(f"unsupported version {doc.get('version')}", path=path)
+    version = doc.get("version", 1)
+    if isinstance(version, bool) or version != 1:
+        raise ParseError(f"unsupported version {version!r:.40} (this reader reads 1)", path=path)
     source = doc.get("packing")
     if packing is None and source is not None:
         packing = _packing_from_spec(source, path.parent, path)
     cases_doc = doc.get("cases")
+    if not isinstance(cases_doc, list):
+        raise ParseError(f"'cases' must be a list of cases, got {cases_doc!r:.40}", path=path)
     if not cases_doc:
         raise ParseError("no cases", path=path)
+    for i, c in enumerate(cases_doc):
+        if not isinstance(c, Mapping):
+            raise ParseError(f"case {i} must be an object, got {c!r:.60}", path=path)
     d = packing.dim if packing is not None else _json_dim(cases_doc)
     cases = tuple(_case_from_json(c, i, packing, d, path) for i, c in enumerate(cases_doc))
     return Measurements(
@@ -734,8 +861,10 @@ _CSV_HEADER = ["case", "route", "quantity", "particle", "component", "value", "s
 
 
 def _read_csv(path: Path, packing) -> Measurements:
-    lines = path.read_text().splitlines()
-    source = None
+    from .io._common import read_text
+
+    lines = read_text(path).splitlines()
+    source, source_line = None, None
     body = []
     for lineno, line in enumerate(lines, start=1):
         s = line.strip()
@@ -743,12 +872,12 @@ def _read_csv(path: Path, packing) -> Measurements:
             key, _, rest = s[1:].partition(":")
             key = key.strip().lower()
             if key == "packing":
-                source = {"file": rest.strip()}
+                source, source_line = {"file": rest.strip()}, lineno
             elif key == "generate":
                 toks = rest.split()
                 if not toks:
                     raise ParseError("'# generate:' needs a generator name", path=path, line=lineno)
-                source = {"generate": toks[0]}
+                source, source_line = {"generate": toks[0]}, lineno
                 for t in toks[1:]:
                     k, _, v = t.partition("=")
                     try:
@@ -764,19 +893,14 @@ def _read_csv(path: Path, packing) -> Measurements:
     if header[: len(_CSV_HEADER) - 1] != _CSV_HEADER[:-1]:
         raise ParseError(f"CSV header must be {','.join(_CSV_HEADER)}", path=path, line=body[0][0])
     if packing is None and source is not None:
-        packing = _packing_from_spec(source, path.parent, path)
+        packing = _packing_from_spec(source, path.parent, path, source_line)
     groups: dict[str, dict] = {}
     order: list[str] = []
     for lineno, line in body[1:]:
         row = [x.strip() for x in next(csv.reader([line]))]
         row += [""] * (len(_CSV_HEADER) - len(row))
         case, route, qty, part, comp, val, std = row[:7]
-        try:
-            value = float(val)
-            sd = float(std) if std else None
-            pi = int(part) if part else None
-        except ValueError as exc:
-            raise ParseError(f"bad number: {exc}", path=path, line=lineno) from exc
+        value, sd, pi = _csv_numbers(val, std, part, path, lineno)
         if case not in groups:
             groups[case] = {"route": route, "rows": []}
             order.append(case)
@@ -799,6 +923,25 @@ def _read_csv(path: Path, packing) -> Measurements:
     )
     cases = tuple(_case_from_csv(name, groups[name], packing, d, path) for name in order)
     return Measurements(cases=cases, packing=packing, packing_source=source, path=str(path))
+
+
+def _csv_numbers(val: str, std: str, part: str, path, lineno: int):
+    """(value, std or None, particle or None) of a CSV row; ParseError naming the line for a
+    token that is not a finite number (NaN and infinities included) or not an integer."""
+    try:
+        value = float(val)
+        sd = float(std) if std else None
+        pi = int(part) if part else None
+    except ValueError as exc:
+        raise ParseError(f"bad number: {exc}", path=path, line=lineno) from exc
+    if not np.isfinite(value) or (sd is not None and not np.isfinite(sd)):
+        raise ParseError(
+            f"value {val!r} and std {std!r} must be finite numbers (leave a missing std empty, "
+            "and leave out a quantity that was not measured)",
+            path=path,
+            line=lineno,
+        )
+    return value, sd, pi
 
 
 def _case_from_csv(name: str, g: dict, packing, d: int, path) -> Case:
@@ -924,8 +1067,6 @@ def read_measurements(path: str | Path, *, packing=None) -> Measurements:
     and a case is a displacement case). Raises :class:`jaxgran.errors.ParseError` naming the
     file (and line, for CSV) on malformed input."""
     path = Path(path)
-    if not path.exists():
-        raise ParseError("no such file", path=path)
     if path.suffix.lower() == ".csv":
         return _read_csv(path, packing)
     return _read_json(path, packing)
