@@ -84,7 +84,7 @@ from .conventions import (
     tensors_to_strain_vector,
 )
 from .energy import contact_energy, strain_energy_of_strain
-from .errors import JaxgranError, SingularSystemError
+from .errors import JaxgranError, LoadError, OptionError, SingularSystemError
 from .kinematics import PolynomialFields, contact_deformation_from_strain, evaluate_fields
 from .kinematics import fields_from_strain as _fields_from_strain
 from .law import LinearContactLaw, stiffness_tensors
@@ -582,16 +582,82 @@ class ContinuumSolution:
 def _as_conjugate(stress, d: int) -> jax.Array:
     if isinstance(stress, StressMeasures):
         if stress.dim != d:
-            raise ValueError(f"stress measures are {stress.dim}D, the packing is {d}D")
-        return _paper_to_conjugate(stress)
-    vec = jnp.asarray(stress, jnp.float64)
-    n = strain_size(d)
-    if vec.shape != (n,):
-        raise ValueError(
-            f"stress must be a StressMeasures or a conjugate stress vector of shape ({n},), "
-            f"got shape {vec.shape}"
+            raise LoadError(f"stress measures are {stress.dim}D, the packing is {d}D")
+        vec = _paper_to_conjugate(stress)
+    else:
+        try:
+            vec = jnp.asarray(stress, jnp.float64)
+        except (TypeError, ValueError) as exc:
+            raise LoadError(f"stress must be numbers: {exc}") from None
+        n = strain_size(d)
+        if vec.shape != (n,):
+            raise LoadError(
+                f"stress must be a StressMeasures or a conjugate stress vector of shape ({n},), "
+                f"got shape {vec.shape}"
+            )
+    bad = np.flatnonzero(~np.isfinite(np.asarray(vec)))
+    if len(bad):
+        labels = strain_labels(d)
+        raise LoadError(
+            "the stress has NaN or infinite entries, conjugate to "
+            + ", ".join(labels[i] for i in bad[:12])
         )
     return vec
+
+
+# how far from symmetric a user's [C] may be, relative to its largest entry
+_SYMMETRY_RTOL = 1e-8
+
+
+def _check_user_C(C, d: int) -> np.ndarray:
+    """A user's [C]: (n, n), finite, symmetric and positive semi-definite, each judged
+    relative to the matrix's own scale (its largest entry; its largest Jacobi-scaled
+    eigenvalue); OptionError naming what is wrong."""
+    n = strain_size(d)
+    try:
+        Cn = np.asarray(C, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise OptionError(f"C must be a numeric ({n}, {n}) matrix: {exc}") from None
+    if Cn.shape != (n, n):
+        raise OptionError(f"C must have shape ({n}, {n}) for a {d}D packing, got {Cn.shape}")
+    if not np.isfinite(Cn).all():
+        raise OptionError("C has NaN or infinite entries")
+    big = np.abs(Cn).max()
+    if big == 0:
+        raise OptionError("C is zero")
+    asym = np.abs(Cn - Cn.T).max()
+    if asym > _SYMMETRY_RTOL * big:
+        i, j = np.unravel_index(np.argmax(np.abs(Cn - Cn.T)), Cn.shape)
+        labels = strain_labels(d)
+        raise OptionError(
+            f"C is not symmetric: |C[{labels[i]}, {labels[j]}] - C[{labels[j]}, {labels[i]}]| = "
+            f"{asym:.3g}, {asym / big:.2g} of its largest entry (a stiffness matrix is the "
+            "Hessian of an energy)"
+        )
+    diag = np.diag(Cn)
+    if (diag < -_SYMMETRY_RTOL * big).any():
+        k = int(np.argmin(diag))
+        raise OptionError(
+            f"C is indefinite: its diagonal entry for {strain_labels(d)[k]} is {diag[k]:.3g} < 0"
+        )
+    s = np.where(diag > 0, 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0)), 1.0)
+    w = np.linalg.eigvalsh(0.5 * (Cn + Cn.T) * s[:, None] * s[None, :])
+    if w[0] < -_SYMMETRY_RTOL * max(w[-1], 0.0) or w[-1] <= 0:
+        raise OptionError(
+            f"C is indefinite: its (Jacobi-scaled) eigenvalues range from {w[0]:.3g} to "
+            f"{w[-1]:.3g}; a stiffness matrix is positive semi-definite"
+        )
+    return Cn
+
+
+def _check_rtol(rtol) -> float:
+    try:
+        r = float(rtol)
+    except (TypeError, ValueError):
+        raise OptionError(f"rtol must be a number in (0, 1), got {rtol!r}") from None
+    if not 0.0 < r < 1.0:
+        raise OptionError(f"rtol must be a number in (0, 1), got {rtol!r}")
+    return r
 
 
 @float64
@@ -611,12 +677,15 @@ def solve_continuum(
         stress: the paper's stress measures (:class:`~jaxgran.stress.StressMeasures`,
             converted by :func:`~jaxgran.stress.paper_to_conjugate`) or the conjugate stress
             vector (n,).
-        C: a precomputed [C] to reuse.
+        C: a precomputed [C] to reuse; it must be (n, n), finite, symmetric and positive
+            semi-definite (each relative to its own scale), else OptionError.
         allow_singular: if [C] is singular, return the least-norm strains instead of
             raising.
-        rtol: eigenvalues of the Jacobi-scaled [C] below ``rtol`` x the largest count as zero.
+        rtol: eigenvalues of the Jacobi-scaled [C] below ``rtol`` x the largest count as zero
+            (a number in (0, 1), else OptionError).
 
     Raises:
+        LoadError: the stress has the wrong shape or NaN / infinite entries.
         SingularSystemError: [C] is singular (``kind="mechanism"``); the message names the
             undetermined strain combinations (null-space vectors, by label).
 
@@ -626,8 +695,9 @@ def solve_continuum(
     """
     _check_inputs(packing, law)
     d = packing.dim
+    rtol = _check_rtol(rtol)
     sig = _as_conjugate(stress, d)
-    Cm = constitutive_matrix(packing, law) if C is None else jnp.asarray(C, jnp.float64)
+    Cm = constitutive_matrix(packing, law) if C is None else jnp.asarray(_check_user_C(C, d))
     Cn = np.asarray(Cm)
     if allow_singular:
         eps = jnp.asarray(np.linalg.lstsq(Cn, np.asarray(sig), rcond=rtol)[0])

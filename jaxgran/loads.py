@@ -275,7 +275,10 @@ def _as_target(packing: Packing, target, vector: str) -> StressMeasures:
         )
     if isinstance(target, Mapping):
         return stress_from_table(target, d)
-    vec = np.asarray(target, dtype=np.float64)
+    try:
+        vec = np.asarray(target, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise LoadError(f"target must be numbers: {exc}") from None
     n = len(stress_labels(d))
     if vec.shape != (n,):
         raise LoadError(
@@ -287,6 +290,24 @@ def _as_target(packing: Packing, target, vector: str) -> StressMeasures:
     if vector == "paper":
         return stress_from_table(vec, d)
     raise LoadError(f"vector must be 'conjugate' or 'paper', got {vector!r}")
+
+
+def _finite_target(t: StressMeasures) -> StressMeasures:
+    """LoadError naming the entries of a target that are NaN or infinite."""
+    bad = []
+    for name, x in (("sigma", t.sigma), ("T", t.T), ("M", t.M)):
+        a = np.asarray(x, dtype=np.float64)
+        bad += [f"{name}{list(map(int, i))}" for i in np.argwhere(~np.isfinite(a))]
+    if bad:
+        raise LoadError(f"the target stress has NaN or infinite entries: {', '.join(bad[:12])}")
+    return t
+
+
+def _number(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        raise LoadError(f"length_scale must be a positive number, got {x!r}") from None
 
 
 def _forces_only_conditions(t: StressMeasures, d: int) -> list[str]:
@@ -452,10 +473,10 @@ def loads_for_stress(
         raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
     d = packing.dim
     r = rotation_dim(d)
-    tgt = _as_target(packing, target, vector)
+    tgt = _finite_target(_as_target(packing, target, vector))
     parts = _check_particles(packing, particles)
     nb = len(parts)
-    L = float(np.mean(np.asarray(packing.radii))) if length_scale is None else float(length_scale)
+    L = float(np.mean(np.asarray(packing.radii))) if length_scale is None else _number(length_scale)
     if not np.isfinite(L) or L <= 0:
         raise LoadError(f"length_scale must be positive, got {length_scale}")
     N = packing.num_particles
