@@ -96,7 +96,7 @@ import scipy.sparse as sps
 
 from .conventions import dofs_per_particle, float64, rotation_dim, strain_size
 from .energy import strain_energy_of_strain
-from .errors import ConvergenceError, LoadError, SingularSystemError
+from .errors import ConvergenceError, LoadError, OptionError, SingularSystemError
 from .kinematics import contact_deformation_from_strain, pair_deformation, split_dofs
 from .law import LinearContactLaw, stiffness_tensors
 from .measurements import (
@@ -835,7 +835,11 @@ class CalibrationResult:
         energy_fraction: per case ``{constant: share of the strain energy}``.
         loss_history: (steps,) objective ``1/2 sum e^2`` (+ prior) per step; phases:
             ``[(phase name, first step)]``.
-        converged: the refinement met its tolerance; iterations (LM plus Newton); message.
+        converged: the refinement met its tolerance and no estimate diverged; iterations
+            (LM plus Newton); message.
+        diverged: names of the estimates that ran off (not finite, or more than
+            :data:`DIVERGENCE_DECADES` decades from their start): not determined by the data
+            (also in ``poorly_determined`` and ``reasons``).
         cases: the case names; routes: the routes used.
         seconds: wall time.
     """
@@ -871,6 +875,7 @@ class CalibrationResult:
     routes: tuple[str, ...]
     seconds: float
     thresholds: dict = dataclasses.field(default_factory=dict)
+    diverged: tuple[str, ...] = ()
 
     def standard_error(self, name: str):
         """Standard error of a constant (float, or (M,) for a per-contact one)."""
@@ -961,6 +966,7 @@ class CalibrationResult:
             "loss_history": f(self.loss_history),
             "phases": [list(p) for p in self.phases],
             "converged": bool(self.converged),
+            "diverged": list(self.diverged),
             "iterations": int(self.iterations),
             "message": self.message,
             "cases": list(self.cases),
@@ -1218,6 +1224,92 @@ def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, hist
 # --------------------------------------------------------------------------- main entry
 
 
+DIVERGENCE_DECADES = 10.0
+"""An estimate that ends more than this many decades from its starting value has run off
+(the data do not bound it): it is reported in ``CalibrationResult.diverged``, flagged as
+poorly determined, and the result is not ``converged``."""
+
+
+def _finite_number(x, what: str, *, positive: bool = False) -> float:
+    """A finite number (``>= 0``, or ``> 0`` with ``positive``) or OptionError."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise OptionError(f"{what} must be a number, got {x!r:.60}") from None
+    if not np.isfinite(v) or v < 0 or (positive and v == 0):
+        need = "positive" if positive else "non-negative"
+        raise OptionError(f"{what} must be a finite {need} number, got {x!r:.60}")
+    return v
+
+
+def _finite_values(x, what: str, *, positive: bool) -> None:
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise OptionError(f"{what} must be numbers, got {x!r:.60}") from None
+    bad = ~np.isfinite(a) | (a <= 0 if positive else a < 0)
+    if bad.any():
+        need = "positive" if positive else "non-negative"
+        raise OptionError(f"{what} must be finite and {need}; got {float(a[bad].ravel()[0])!r}")
+
+
+def _count(x, what: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int | np.integer) or x < 0:
+        raise OptionError(f"{what} must be a non-negative integer, got {x!r:.60}")
+    return int(x)
+
+
+def _check_options(
+    *, optimizer, init, fixed, prior, smoothness, steps, patience, max_iter, restarts, xtol
+) -> None:
+    """OptionError for every option calibrate does not accept, before any work."""
+    if isinstance(optimizer, str):
+        if optimizer not in ("adam", "lbfgs"):
+            raise OptionError(
+                f"optimizer must be 'adam', 'lbfgs' or an optax GradientTransformation, "
+                f"got {optimizer!r}"
+            )
+    elif not (
+        callable(getattr(optimizer, "init", None)) and callable(getattr(optimizer, "update", None))
+    ):
+        raise OptionError(
+            f"optimizer must be 'adam', 'lbfgs' or an optax GradientTransformation, got "
+            f"{type(optimizer).__name__}"
+        )
+    for k, v in dict(init or {}).items():
+        _finite_values(v, f"init[{k!r}] (a starting value, on a log scale)", positive=True)
+    if isinstance(fixed, Mapping):
+        for k, v in fixed.items():
+            _finite_values(v, f"fixed[{k!r}]", positive=False)
+    for k, pv in dict(prior or {}).items():
+        if not isinstance(pv, Sequence) or isinstance(pv, str) or len(pv) != 2:
+            raise OptionError(f"prior[{k!r}] must be (median, log_std), got {pv!r:.60}")
+        _finite_number(pv[0], f"prior[{k!r}] median", positive=True)
+        _finite_number(pv[1], f"prior[{k!r}] log_std", positive=True)
+    items = smoothness.items() if isinstance(smoothness, Mapping) else [("", smoothness)]
+    for k, v in items:
+        _finite_number(v, f"smoothness{f'[{k!r}]' if k else ''}")
+    for v, what in ((steps, "steps"), (patience, "patience"), (max_iter, "max_iter")):
+        _count(v, what)
+    _count(restarts, "restarts")
+    _finite_number(xtol, "xtol", positive=True)
+
+
+def _diverged(spec: _Spec, theta0: np.ndarray, theta: np.ndarray) -> dict:
+    """``{flat name: why}`` for estimates that are not finite or ran off from the start."""
+    out = {}
+    for name, t0, t in zip(spec.flat_names(), theta0, theta, strict=True):
+        decades = abs(t - t0) / math.log(10.0)
+        if not np.isfinite(t):
+            out[name] = "the estimate is not finite: the calibration diverged"
+        elif decades > DIVERGENCE_DECADES:
+            out[name] = (
+                f"diverged: ran to {math.exp(t):.3g}, {decades:.0f} decades from its start "
+                f"{math.exp(t0):.3g}; these data do not determine it"
+            )
+    return out
+
+
 def _as_cases(data) -> tuple[list, Packing | None]:
     if isinstance(data, Measurements):
         return list(data.cases), data.packing
@@ -1294,6 +1386,18 @@ def calibrate(
         :class:`CalibrationResult`.
     """
     t_start = time.perf_counter()
+    _check_options(
+        optimizer=optimizer,
+        init=init,
+        fixed=fixed,
+        prior=prior,
+        smoothness=smoothness,
+        steps=steps,
+        patience=patience,
+        max_iter=max_iter,
+        restarts=restarts,
+        xtol=xtol,
+    )
     cases, pk = _as_cases(data)
     packing = packing if packing is not None else pk
     if packing is None:
@@ -1441,6 +1545,18 @@ def calibrate(
         amplification_threshold,
         cond_threshold,
     )
+    diverged = _diverged(spec, np.asarray(theta0), np.asarray(theta))
+    if diverged:
+        conv = False
+        msg = f"diverged ({', '.join(diverged)} not determined by the data); {msg}"
+        old = dict(report["reasons"])
+        report["reasons"] = {
+            **{n: "; ".join(filter(None, (why, old.pop(n, "")))) for n, why in diverged.items()},
+            **old,
+        }
+        report["poorly_determined"] = tuple(
+            dict.fromkeys([*diverged, *report["poorly_determined"]])
+        )
     fractions = []
     for row in table:
         fr = {n: float(v) for n, v in zip(spec.names, row, strict=True)}
@@ -1465,6 +1581,7 @@ def calibrate(
             "fisher_condition_number": cond_threshold,
             "eigenvector_loading": _LOADING,
         },
+        diverged=tuple(diverged),
         **report,
     )
 
