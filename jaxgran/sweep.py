@@ -53,7 +53,7 @@ from .calibrate import (
     strain_operator,
 )
 from .conventions import float64, rotation_dim
-from .errors import LoadError, OutputExistsError, PackingError
+from .errors import LoadError, OptionError, OutputExistsError, PackingError
 from .law import LinearContactLaw
 from .packing import Packing
 from .runtime import warn_if_unconfigured
@@ -128,6 +128,27 @@ def _law_from_points(pts: Mapping[str, np.ndarray], d: int) -> LinearContactLaw:
 _ALLOWED = ("kn", "ks", "ks_over_kn", "kt", "G", "G_over_kn", "Gn", "Gs", "Gt")
 
 
+def _check_values(arrays: Mapping[str, np.ndarray]) -> None:
+    """Every constant finite and >= 0, and kn > 0 (OptionError naming the constant)."""
+    for k, a in arrays.items():
+        bad = ~np.isfinite(a) | (a < 0) | ((a == 0) if k == "kn" else False)
+        if bad.any():
+            need = "positive" if k == "kn" else "non-negative"
+            raise OptionError(
+                f"{k} must be finite and {need}; got {float(a[bad][0])!r} (every modulus of a "
+                "packing without normal springs, or with a NaN constant, is undefined)"
+            )
+
+
+def _arrays(values: Mapping) -> dict[str, np.ndarray]:
+    try:
+        arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    except (TypeError, ValueError) as exc:
+        raise OptionError(f"the constants must be numbers: {exc}") from None
+    _check_values(arrays)
+    return arrays
+
+
 def _check_names(values: Mapping) -> None:
     bad = [k for k in values if k not in _ALLOWED]
     if bad:
@@ -150,7 +171,7 @@ def law_grid(*, d: int = 2, **values) -> LawGrid:
     has shape (10, 3)."""
     _check_names(values)
     values = {"kn": 1.0, **values} if "kn" not in values else values
-    arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    arrays = _arrays(values)
     for k, a in arrays.items():
         if a.ndim != 1 or a.size == 0:
             raise LoadError(f"{k}: give a number or a non-empty 1-D sequence")
@@ -174,7 +195,7 @@ def law_samples(*, d: int = 2, **values) -> LawGrid:
     samples; a scalar is repeated. Keywords as :func:`law_grid`."""
     _check_names(values)
     values = {"kn": 1.0, **values} if "kn" not in values else values
-    arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    arrays = _arrays(values)
     B = max(a.size for a in arrays.values())
     for k, a in arrays.items():
         if a.size not in (1, B):
@@ -402,7 +423,17 @@ def _cmodel_type():
 def sweep_moduli(
     packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
 ) -> dict[str, np.ndarray]:
-    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n)."""
+    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n) and
+    ``"defined"`` (B,): whether every modulus of that law is finite (a modulus is NaN where
+    the packing does not define it, e.g. the relaxed moduli of a packing whose higher-order
+    block is singular, such as particles all on a line)."""
+    out = _sweep_moduli(packing, laws, shard=shard, chunk_size=chunk_size)
+    scalars = [np.asarray(v) for k, v in out.items() if np.ndim(v) == 1]
+    out["defined"] = np.logical_and.reduce([np.isfinite(v) for v in scalars])
+    return out
+
+
+def _sweep_moduli(packing: Packing, laws, *, shard, chunk_size) -> dict[str, np.ndarray]:
     law, _ = _as_batch(laws)
     model = cached_model(_cmodel_type(), packing)
     d = packing.dim
@@ -666,12 +697,21 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "packing": {**source, **packing.summary()},
         "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
         "columns": cols,
-        "rows": table.tolist(),
+        "rows": [[float(v) if np.isfinite(v) else None for v in row] for row in table],
+        "undefined": {  # null above: moduli this packing does not define
+            c: int(k) for c, k in zip(cols, (~np.isfinite(table)).sum(axis=0), strict=True) if k
+        },
         "constitutive_matrices": np.asarray(mod["C"]).tolist() if args.with_C else None,
         "devices": jax.device_count(),
         "seconds": time.perf_counter() - t0,
     }
-    _write_text(out / "sweep.json", json.dumps(doc, indent=1))
+    _write_text(out / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
+    if doc["undefined"] and not args.quiet:
+        print(
+            "sweep: moduli undefined for this packing (NaN in sweep.csv, null in sweep.json): "
+            + ", ".join(f"{c} at {k} point(s)" for c, k in doc["undefined"].items()),
+            file=sys.stderr,
+        )
     if not args.no_plot:
         from . import plot
 
