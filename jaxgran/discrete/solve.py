@@ -159,6 +159,13 @@ class DiscreteSolution:
 # --------------------------------------------------------------------------- input parsing
 
 
+def _whole(x, what: str) -> int:
+    """An integer index (1.7, "1" and True are refused, not truncated)."""
+    if isinstance(x, bool) or not isinstance(x, int | np.integer):
+        raise LoadError(f"{what}, got {x!r:.40}")
+    return int(x)
+
+
 def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
     """Loads as an (N, width) float array; ``value`` is None, an array or {particle: vec}."""
     out = np.zeros((N, width))
@@ -166,10 +173,7 @@ def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
         return out
     if isinstance(value, Mapping):
         for key, vec in value.items():
-            try:
-                p = int(key)
-            except (TypeError, ValueError) as exc:
-                raise LoadError(f"{name}: keys must be particle indices, got {key!r}") from exc
+            p = _whole(key, f"{name}: keys must be particle indices")
             if not 0 <= p < N:
                 raise LoadError(f"{name}: particle {p} is out of range 0..{N - 1}", particles=[p])
             try:
@@ -262,7 +266,8 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                         particles=[p],
                     )
                 j = labels.index(j)
-            p, j = int(p), int(j)
+            p = _whole(p, "prescribed: the particle must be an index")
+            j = _whole(j, f"prescribed: the dof of particle {p} must be an index or a label")
             if not 0 <= p < N:
                 raise LoadError(
                     f"prescribed: particle {p} is out of range 0..{N - 1}", particles=[p]
@@ -271,7 +276,13 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                 raise LoadError(
                     f"prescribed: dof {j} of particle {p} is out of range 0..{k - 1}", particles=[p]
                 )
-            v = float(value)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise LoadError(
+                    f"prescribed {labels[j]} of particle {p} must be a number, got {value!r:.40}",
+                    particles=[p],
+                ) from None
             if not np.isfinite(v):
                 raise LoadError(
                     f"prescribed {labels[j]} of particle {p} is NaN or infinite", particles=[p]
@@ -279,7 +290,10 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
             mask[p, j] = True
             vals[p, j] = v
         return mask, vals
-    arr = np.asarray(prescribed, dtype=np.float64)
+    try:
+        arr = np.asarray(prescribed, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise LoadError(f"prescribed must be a dict or a numeric ({N}, {k}) array: {exc}") from None
     if arr.shape != (N, k):
         raise LoadError(
             f"prescribed must be a dict or an ({N}, {k}) array with NaN at free dofs, "
