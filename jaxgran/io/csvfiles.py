@@ -280,6 +280,10 @@ def read_csv(
     tol_meta = _meta_value(meta, "gap_tolerance", path)
     vol = volume if volume is not None else _meta_value(meta, "volume", path)
     org = origin if origin is not None else _meta_value(meta, "origin", path)
+    if origin is None and org is not None and org.shape != (d,):
+        raise ParseError(
+            f"metadata origin {org.tolist()} must have {d} entries", path=path, line=meta["_line"]
+        )
     rule = contact_point_rule or (rule_meta if rule_meta in ("center_line", "gap_middle") else None)
     tol = gap_tolerance if gap_tolerance is not None else tol_meta
     contacts = points = None
