@@ -1232,6 +1232,8 @@ poorly determined, and the result is not ``converged``."""
 
 def _finite_number(x, what: str, *, positive: bool = False) -> float:
     """A finite number (``>= 0``, or ``> 0`` with ``positive``) or OptionError."""
+    if isinstance(x, str | bytes | bool):
+        raise OptionError(f"{what} must be a number, got {x!r:.60}")
     try:
         v = float(x)
     except (TypeError, ValueError):
@@ -1244,7 +1246,10 @@ def _finite_number(x, what: str, *, positive: bool = False) -> float:
 
 def _finite_values(x, what: str, *, positive: bool) -> None:
     try:
-        a = np.asarray(x, dtype=np.float64)
+        a = np.asarray(x)
+        if a.dtype.kind not in "iuf":
+            raise TypeError
+        a = a.astype(np.float64)
     except (TypeError, ValueError):
         raise OptionError(f"{what} must be numbers, got {x!r:.60}") from None
     bad = ~np.isfinite(a) | (a <= 0 if positive else a < 0)

@@ -141,10 +141,12 @@ def _check_values(arrays: Mapping[str, np.ndarray]) -> None:
 
 
 def _arrays(values: Mapping) -> dict[str, np.ndarray]:
-    try:
-        arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
-    except (TypeError, ValueError) as exc:
-        raise OptionError(f"the constants must be numbers: {exc}") from None
+    arrays = {}
+    for k, v in values.items():
+        a = np.atleast_1d(np.asarray(v))
+        if a.dtype.kind not in "iuf":
+            raise OptionError(f"{k} must be numbers, got {v!r:.60}")
+        arrays[k] = a.astype(np.float64)
     _check_values(arrays)
     return arrays
 
