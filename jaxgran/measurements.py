@@ -863,7 +863,7 @@ _CSV_HEADER = ["case", "route", "quantity", "particle", "component", "value", "s
 def _read_csv(path: Path, packing) -> Measurements:
     from .io._common import read_text
 
-    lines = read_text(path).splitlines()
+    lines = read_text(path).split("\n")  # physical lines (str.splitlines also splits at \x85)
     source, source_line = None, None
     body = []
     for lineno, line in enumerate(lines, start=1):

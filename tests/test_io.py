@@ -296,8 +296,32 @@ CSV_TOKENS = list("0123456789.,-+eE #\nnaif x y r z\t") + ["1.5", "\n0,0,1\n", "
 CSV_TEXT = st.lists(st.sampled_from(CSV_TOKENS), max_size=80).map("".join)
 
 
+def _csv_text(rows, header: bool, sep: str, junk: str, at: int) -> str:
+    """A valid particles CSV (``x y r`` rows, optional header, a comment), then ``junk``
+    inserted at character ``at``: often still valid, often not."""
+    lines = ["# particles"] + (["x" + sep + "y" + sep + "r"] if header else [])
+    lines += [sep.join(repr(float(v)) for v in row) for row in rows]
+    text = "\n".join(lines) + "\n"
+    return text[:at] + junk + text[at:]
+
+
+VALID_CSV = st.builds(
+    _csv_text,
+    st.lists(
+        st.tuples(st.integers(-50, 50), st.integers(-50, 50), st.sampled_from([0.25, 0.5, 1.5])),
+        min_size=2,
+        max_size=8,
+        unique_by=lambda t: t[:2],
+    ),
+    st.booleans(),
+    st.sampled_from([",", " ", ", ", "\t"]),
+    st.sampled_from(CSV_TOKENS + ["", "", "#", "nan", "-1", "1e999"]),
+    st.integers(0, 300),
+)
+
+
 @settings(max_examples=80, deadline=None)
-@given(text=st.one_of(st.text(max_size=200), CSV_TEXT))
+@given(text=st.one_of(st.text(max_size=200), CSV_TEXT, VALID_CSV))
 def test_random_csv_text_gives_parse_error_or_packing(text):
     with tempfile.TemporaryDirectory() as tmp:
         f = Path(tmp) / "r.csv"
@@ -309,8 +333,36 @@ def test_random_csv_text_gives_parse_error_or_packing(text):
                 p = read_csv(f, **kwargs)
             except ParseError as exc:
                 assert exc.path is not None
-            else:
-                assert isinstance(p, Packing)
+            else:  # a parse that succeeds reads exactly the numbers the text holds
+                pos, rad = _reference_csv(text)
+                np.testing.assert_array_equal(np.asarray(p.positions), pos)
+                np.testing.assert_array_equal(np.asarray(p.radii), rad)
+
+
+def _reference_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
+    """Positions and radii of a particles CSV, read independently of jaxgran.io (only for
+    text that read_csv accepted): '#' comments, a header row of names or columns by count."""
+    header, rows = None, []
+    for line in text.split("\n"):
+        content = line.split("#", 1)[0].strip()
+        if not content:
+            continue
+        fields = [t.strip() for t in content.split(",")] if "," in content else content.split()
+        try:
+            rows.append([float(t) for t in fields])
+        except ValueError:
+            assert header is None and not rows, f"a second header {fields}"
+            header = [t.lower() for t in fields]
+    table = np.asarray(rows)
+    aliases = {"radius": "r", "diameter": "d", "flag": "flags"}
+    names = [aliases.get(t, t) for t in header] if header else ["x", "y", "z", "r", "flags"]
+    if header is None and table.shape[1] == 3:
+        names = ["x", "y", "r"]
+    if header is None and table.shape[1] == 4:
+        names = ["x", "y", "z", "r"]
+    col = dict(zip(names, table.T, strict=False))
+    pos = np.stack([col[a] for a in "xyz" if a in col], axis=1)
+    return pos, col["r"] if "r" in col else 0.5 * col["d"]
 
 
 @settings(max_examples=60, deadline=None)
@@ -554,14 +606,38 @@ def test_lammps_2d_needs_flat_z(tmp_path):
 @given(cut=st.integers(0, 400), junk=st.text(max_size=30))
 def test_lammps_truncated_or_crafted(cut, junk):
     text = "\n".join(_frame(0, [1, 2, 3, 4], XYZ, [1.0] * 4) * 2) + "\n"
+    crafted = text[:cut] + junk + text[cut:]
     with tempfile.TemporaryDirectory() as tmp:
         f = Path(tmp) / "t.dump"
-        f.write_text(text[:cut] + junk + text[cut:])
-        for kwargs in ({}, {"frame": 0}):
+        f.write_text(crafted)
+        for kwargs, which in (({}, -1), ({"frame": 0}, 0)):
             try:
-                read_lammps_dump(f, **kwargs)
-            except ParseError:
-                pass
+                p = read_lammps_dump(f, **kwargs)
+            except ParseError as exc:
+                assert exc.path == str(f)
+            else:  # a parse that succeeds reads exactly the atoms of the frame asked for
+                pos, rad = _reference_frame(crafted, which)
+                np.testing.assert_array_equal(np.asarray(p.positions), pos)
+                np.testing.assert_array_equal(np.asarray(p.radii), rad)
+
+
+def _reference_frame(text: str, which: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (positions, radii) of frame ``which`` of a dump with plain ``x y [z]`` and
+    ``radius`` or ``diameter`` columns, read independently of jaxgran.io."""
+    lines = [t.strip() for t in text.split("\n")]
+    starts = [k for k, t in enumerate(lines) if t.startswith("ITEM: ATOMS")]
+    k = starts[which]
+    count = max(j for j in range(k) if lines[j].startswith("ITEM: NUMBER OF ATOMS"))
+    n = int(lines[count + 1])
+    cols = lines[k].split()[2:]
+    rows = np.asarray([[float(v) for v in t.split()] for t in lines[k + 1 : k + 1 + n]])
+    if "id" in cols:
+        rows = rows[np.argsort(rows[:, cols.index("id")], kind="stable")]
+    xyz = [cols.index(a) for a in "xyz" if a in cols]
+    rad = (
+        rows[:, cols.index("radius")] if "radius" in cols else 0.5 * rows[:, cols.index("diameter")]
+    )
+    return rows[:, xyz], rad
 
 
 # --------------------------------------------------------------------------- YADE
