@@ -1865,12 +1865,16 @@ def _parse_assign(text: str | None, *, pair: bool = False) -> dict:
     for item in text.split(","):
         k, _, v = item.partition("=")
         if not v:
-            raise LoadError(f"expected NAME=VALUE, got {item!r}")
-        if pair:
-            med, _, lstd = v.partition(":")
-            out[k.strip()] = (float(med), float(lstd or 0.5))
-        else:
-            out[k.strip()] = float(v)
+            raise OptionError(f"expected NAME=VALUE, got {item!r}")
+        try:
+            if pair:
+                med, _, lstd = v.partition(":")
+                out[k.strip()] = (float(med), float(lstd or 0.5))
+            else:
+                out[k.strip()] = float(v)
+        except ValueError:
+            what = "NAME=MEDIAN[:LOG_STD]" if pair else "NAME=VALUE"
+            raise OptionError(f"{item!r}: expected {what} with numbers") from None
     return out
 
 
