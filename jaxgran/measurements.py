@@ -83,6 +83,13 @@ One measured value a row, with the header ``case,route,quantity,particle,compone
 Lines starting with ``#`` are comments, except ``# packing: FILE`` (relative to the CSV) and
 ``# generate: random_disks n=60 radius=0.5 target_coordination=4.6 seed=0``, which name the
 packing (else pass it on the command line).
+
+Reading: every failure is a :class:`~jaxgran.errors.ParseError` naming the file (and the line,
+for CSV): bytes that are not UTF-8 (a BOM is accepted), a folder or other non-regular file,
+invalid or too deeply nested JSON, ``NaN``/``Infinity`` or numbers beyond float64, entries of
+the wrong type (a string where a number belongs, ``1.5`` where a particle index belongs),
+infinite measured values. A generator may be asked for at most
+:data:`MAX_GENERATED_PARTICLES` particles.
 """
 
 from __future__ import annotations
