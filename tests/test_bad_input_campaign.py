@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import signal
 import tempfile
 from pathlib import Path
@@ -43,7 +44,14 @@ from jaxgran.packing import Packing
 from jaxgran.periodic import PeriodicPacking, hexagonal_lattice
 from jaxgran.sweep import law_grid
 
-EXAMPLES = {"reader": 40, "periodic": 30, "measurements": 30, "stress": 25, "options": 25}
+EXAMPLES = {
+    "reader": 40,
+    "periodic": 30,
+    "measurements": 30,
+    "stress": 25,
+    "options": 25,
+    "cli": 20,
+}
 READER_KINDS = ("csv", "json", "npz", "lammps", "yade")
 CAMPAIGN_CASES = EXAMPLES["reader"] * len(READER_KINDS) + sum(
     v for k, v in EXAMPLES.items() if k != "reader"
@@ -55,7 +63,11 @@ def _settings(n: int):
         max_examples=n,
         deadline=None,
         derandomize=True,
-        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+        suppress_health_check=[
+            HealthCheck.too_slow,
+            HealthCheck.data_too_large,
+            HealthCheck.function_scoped_fixture,
+        ],
     )
 
 
@@ -437,3 +449,43 @@ def test_bad_options_are_option_errors(hexa, which, bad):
         else:
             calibrate(p, [case], steps=0, refine=False, **kwargs[which])
     assert str(err.value)
+
+
+# --------------------------------------------------------------------------- command line
+
+
+@_settings(EXAMPLES["cli"])
+@given(
+    command=st.sampled_from(["info csv", "info json", "homogenize"]),
+    corruption=st.none() | CORRUPTION,
+)
+def test_cli_answers_or_prints_one_located_line(capsys, command, corruption):
+    from jaxgran.cli import main
+    from jaxgran.packings import hexagonal_disks
+
+    capsys.readouterr()
+    with tempfile.TemporaryDirectory() as tmp:
+        if command == "homogenize":
+            f = Path(tmp) / "cell.npz"
+            hexagonal_lattice(1, 1).save_npz(f)
+            argv = ["homogenize", str(f), "--rotations", "held"]
+        else:
+            f = Path(tmp) / f"p.{command.split()[1]}"
+            p = hexagonal_disks(3, 2)
+            write_csv(p, f) if f.suffix == ".csv" else save_packing(p, f)
+            argv = ["info", str(f), "--json"]
+        if corruption is not None:
+            f.write_bytes(_corrupt(f.read_bytes(), corruption))
+        with _deadline(60):
+            rc = main(argv)
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err
+    if corruption is None:
+        assert rc == 0, err
+    assert rc in (0, 2)
+    if rc == 2:
+        lines = [t for t in err.splitlines() if t.strip()]
+        assert len(lines) == 1 and str(f) in lines[0], err
+    elif command != "homogenize":
+        summary = json.loads(out[: out.rindex("}") + 1])
+        assert summary["particles"] >= 1 and np.isfinite(summary["mean_coordination"])
