@@ -505,6 +505,23 @@ def test_api_index_and_number_options():
         Packing.from_arrays(np.asarray(POS), 0.5, volume=float("nan"))
 
 
+def test_reader_volume_options(tmp_path):
+    c = tmp_path / "p.csv"
+    c.write_text("x,y,r\n0,0,1\n2,0,1\n0,2,1\n")
+    d = tmp_path / "d.dump"
+    d.write_text(
+        "ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS pp pp pp\n0 5\n0 5\n0 5\n"
+        "ITEM: ATOMS id type x y z radius\n1 1 1 1 1 0.5\n2 1 2 1 1 0.5\n"
+    )
+    for bad in ("abc", [1.0, 2.0], np.array([1.0, 2.0]), -1.0):
+        _raises_located(lambda bad=bad: read_csv(c, volume=bad), c, match="volume")
+        if not isinstance(bad, str):
+            _raises_located(lambda bad=bad: read_lammps_dump(d, volume=bad), d, match="volume")
+    assert float(read_csv(c, volume=2.5).volume) == 2.5
+    assert float(read_lammps_dump(d, volume=2.5).volume) == 2.5
+    assert float(read_lammps_dump(d).volume) == 125.0
+
+
 # --------------------------------------------------------------------------- stress and [C]
 
 

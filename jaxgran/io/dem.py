@@ -385,7 +385,7 @@ def read_lammps_dump(
             )
         org = origin if origin is not None else lo + 0.5 * size
     else:
-        vol = None if volume == "hull" else float(volume)
+        vol = None if isinstance(volume, str) else volume  # "hull"; a number: from_arrays checks
         org = origin
     packing = _finish(
         path,
