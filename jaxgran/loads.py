@@ -106,7 +106,10 @@ def stress_from_table(values, d: int = 2, labels: Sequence[str] | None = None) -
     if isinstance(values, Mapping):
         items = list(values.items())
     else:
-        vals = np.asarray(values, dtype=np.float64).ravel()
+        try:
+            vals = np.asarray(values, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as exc:
+            raise LoadError(f"stress table values must be numbers: {exc}") from None
         labs = tuple(stress_labels(d) if labels is None else labels)
         if len(vals) != len(labs):
             raise LoadError(f"{len(vals)} values for {len(labs)} labels {list(labs)}")
@@ -117,6 +120,8 @@ def stress_from_table(values, d: int = 2, labels: Sequence[str] | None = None) -
     M = np.full((d, r), np.nan)
     for lab, v in items:
         name, ii = _parse_label(str(lab), d)
+        if isinstance(v, str | bytes | bool) or not isinstance(v, int | float | np.number):
+            raise LoadError(f"{lab} must be a number, got {v!r:.40}")
         v = float(v)
         if not np.isfinite(v):
             raise LoadError(f"{lab} is NaN or infinite")

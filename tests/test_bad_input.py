@@ -548,6 +548,19 @@ def test_non_finite_stress_is_refused(hexa, bad):
         jaxgran.loads_for_stress(p, s, moments=True, vector="paper")
 
 
+def test_stress_mappings_with_strings(hexa):
+    p, _, _ = hexa
+    table = {lab: 0.0 for lab in jaxgran.conventions.stress_labels(2)}
+    for bad in ("abc", "1", None, True):
+        with pytest.raises(LoadError, match="sigma_xy must be a number"):
+            jaxgran.loads_for_stress(p, {**table, "sigma_xy": bad}, moments=True)
+    with pytest.raises(LoadError, match="must be numbers"):
+        jaxgran.loads_for_stress(p, ["a"] * 12, moments=True, vector="paper")
+    loads = jaxgran.loads_for_stress(p, {**table, "sigma_xx": 2.0}, moments=True)
+    achieved = jaxgran.stress_from_loads(p, loads.forces, loads.moments)
+    assert float(achieved.sigma[0, 0]) == pytest.approx(2.0, rel=1e-9)
+
+
 def test_user_C_must_be_a_stiffness_matrix(hexa):
     p, law, C = hexa
     s = np.zeros(12)
