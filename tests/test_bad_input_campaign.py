@@ -51,6 +51,7 @@ EXAMPLES = {
     "stress": 25,
     "options": 25,
     "cli": 20,
+    "loads": 20,
 }
 READER_KINDS = ("csv", "json", "npz", "lammps", "yade")
 CAMPAIGN_CASES = EXAMPLES["reader"] * len(READER_KINDS) + sum(
@@ -412,6 +413,38 @@ def test_stress_inputs_answer_correctly_or_refuse(hexa, values):
             assert np.abs(C @ eps - s).max() <= 1e-8 * scale
         else:
             assert np.isfinite(np.asarray(out.forces)).all()
+
+
+@_settings(EXAMPLES["loads"])
+@given(
+    key=st.one_of(
+        st.integers(-2, 5), st.floats(-1, 5), st.sampled_from(["1", True, None, np.int64(2)])
+    ),
+    vec=st.lists(st.floats(-10, 10) | st.sampled_from([np.nan, np.inf]), min_size=1, max_size=3),
+)
+def test_discrete_load_mappings_answer_or_refuse(hexa, key, vec):
+    from jaxgran.packings import hexagonal_disks
+
+    p = hexagonal_disks(2, 2)
+    law = jaxgran.LinearContactLaw(1000.0, 100.0, 10.0)
+    ok = (
+        isinstance(key, int | np.integer)
+        and not isinstance(key, bool)
+        and 0 <= key < p.num_particles
+        and len(vec) == 2
+        and np.isfinite(vec).all()
+    )
+    with _deadline():
+        try:
+            sol = jaxgran.solve_discrete(p, law, forces={key: vec}, fixed=[0, 1])
+        except LoadError as exc:
+            assert not ok, str(exc)
+            assert "forces" in str(exc)
+            return
+    assert ok, f"forces={{{key!r}: {vec}}} was accepted"
+    if int(key) > 1:  # particles 0 and 1 are held: their external force adds the reaction
+        np.testing.assert_array_equal(np.asarray(sol.external_forces)[int(key)], vec)
+    assert np.isfinite(np.asarray(sol.u)).all()
 
 
 BAD_OPTION = st.one_of(
