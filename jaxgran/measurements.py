@@ -618,7 +618,7 @@ def _generated_packing(spec: dict, path, line) -> Any:
     radius = _spec_number(spec, "radius", path, line)
     try:
         return fn(n, radius, **spec).packing
-    except (JaxgranError, TypeError, ValueError, AttributeError) as exc:
+    except (JaxgranError, TypeError, ValueError, AttributeError, ArithmeticError) as exc:
         raise ParseError(f"generator {kind!r}: {exc}", path=path, line=line) from exc
 
 
@@ -632,7 +632,9 @@ def _packing_from_spec(spec: Mapping, base: Path, path, line: int | None = None)
     spec = dict(spec)
     if "file" in spec:
         if not isinstance(spec["file"], str) or not spec["file"]:
-            raise ParseError(f"packing file must be a path, got {spec['file']!r}", path=path)
+            raise ParseError(
+                f"packing file must be a path, got {spec['file']!r}", path=path, line=line
+            )
         f = Path(spec["file"])
         if not f.is_absolute():
             f = base / f
