@@ -129,6 +129,29 @@ def _law_from_points(pts: Mapping[str, np.ndarray], d: int) -> LinearContactLaw:
 _ALLOWED = ("kn", "ks", "ks_over_kn", "kt", "G", "G_over_kn", "Gn", "Gs", "Gt")
 
 
+def _check_values(arrays: Mapping[str, np.ndarray]) -> None:
+    """Every constant finite and >= 0, and kn > 0 (OptionError naming the constant)."""
+    for k, a in arrays.items():
+        bad = ~np.isfinite(a) | (a < 0) | ((a == 0) if k == "kn" else False)
+        if bad.any():
+            need = "positive" if k == "kn" else "non-negative"
+            raise OptionError(
+                f"{k} must be finite and {need}; got {float(a[bad][0])!r} (every modulus of a "
+                "packing without normal springs, or with a NaN constant, is undefined)"
+            )
+
+
+def _arrays(values: Mapping) -> dict[str, np.ndarray]:
+    arrays = {}
+    for k, v in values.items():
+        a = np.atleast_1d(np.asarray(v))
+        if a.dtype.kind not in "iuf":
+            raise OptionError(f"{k} must be numbers, got {v!r:.60}")
+        arrays[k] = a.astype(np.float64)
+    _check_values(arrays)
+    return arrays
+
+
 def _check_names(values: Mapping) -> None:
     bad = [k for k in values if k not in _ALLOWED]
     if bad:
@@ -151,7 +174,7 @@ def law_grid(*, d: int = 2, **values) -> LawGrid:
     has shape (10, 3)."""
     _check_names(values)
     values = {"kn": 1.0, **values} if "kn" not in values else values
-    arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    arrays = _arrays(values)
     for k, a in arrays.items():
         if a.ndim != 1 or a.size == 0:
             raise LoadError(f"{k}: give a number or a non-empty 1-D sequence")
@@ -175,7 +198,7 @@ def law_samples(*, d: int = 2, **values) -> LawGrid:
     samples; a scalar is repeated. Keywords as :func:`law_grid`."""
     _check_names(values)
     values = {"kn": 1.0, **values} if "kn" not in values else values
-    arrays = {k: np.atleast_1d(np.asarray(v, dtype=float)) for k, v in values.items()}
+    arrays = _arrays(values)
     B = max(a.size for a in arrays.values())
     for k, a in arrays.items():
         if a.size not in (1, B):
@@ -416,8 +439,18 @@ def sweep_moduli(
     chunk_size: int | None = None,
     progress=None,
 ) -> dict[str, np.ndarray]:
-    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n).
-    ``progress``: as for :func:`batched_map` (one step a chunk of points)."""
+    """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n) and
+    ``"defined"`` (B,): whether every modulus of that law is finite (a modulus is NaN where
+    the packing does not define it, e.g. the relaxed moduli of a packing whose higher-order
+    block is singular, such as particles all on a line). ``progress``: as for
+    :func:`batched_map` (one step a chunk of points)."""
+    out = _sweep_moduli(packing, laws, shard=shard, chunk_size=chunk_size, progress=progress)
+    scalars = [np.asarray(v) for k, v in out.items() if np.ndim(v) == 1]
+    out["defined"] = np.logical_and.reduce([np.isfinite(v) for v in scalars])
+    return out
+
+
+def _sweep_moduli(packing: Packing, laws, *, shard, chunk_size, progress) -> dict[str, np.ndarray]:
     law, _ = _as_batch(laws)
     model = cached_model(_cmodel_type(), packing)
     d = packing.dim
@@ -653,6 +686,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
         "columns": cols,
         "rows": _json_numbers(table),
+        "undefined": {  # null in "rows": moduli this packing does not define
+            c: int(k) for c, k in zip(cols, (~np.isfinite(table)).sum(axis=0), strict=True) if k
+        },
         "constitutive_matrices": _json_numbers(np.asarray(mod["C"])) if args.with_C else None,
         "devices": jax.device_count(),
         "seconds": time.perf_counter() - t0,
@@ -660,9 +696,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     undefined = int(np.count_nonzero(~np.isfinite(table[:, 4:]).all(axis=1)))
     if undefined:  # said even with --quiet: NaN moduli are no result
         print(
-            f"sweep: warning: {undefined} of {len(table)} points have undefined moduli (a "
-            "spring constant of 0 leaves a mode without stiffness there); they are nan in "
-            "sweep.csv and null in sweep.json",
+            f"sweep: warning: {undefined} of {len(table)} points have undefined moduli ("
+            + ", ".join(f"{c} at {k}" for c, k in doc["undefined"].items())
+            + "); they are nan in sweep.csv and null in sweep.json",
             file=sys.stderr,
         )
     fig = None
