@@ -7,6 +7,19 @@ user never sees a traceback from deep inside JAX for bad input.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
+
+def fmt_ids(ids: Iterable, limit: int = 20) -> str:
+    """Indices (particles, contacts, dofs; numpy or Python ints) as a plain list for a
+    message, e.g. ``[3, 16]`` (never ``[np.int64(16)]``); past ``limit`` entries
+    ``[0, 1, ... (57 in all)]``."""
+    vals = [int(i) for i in ids]
+    shown = ", ".join(str(i) for i in vals[:limit])
+    if len(vals) > limit:
+        shown += f", ... ({len(vals)} in all)"
+    return f"[{shown}]"
+
 
 class JaxgranError(Exception):
     """Base class of every error jaxgran raises on purpose."""

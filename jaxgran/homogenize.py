@@ -80,7 +80,7 @@ import scipy.sparse.linalg as spla
 
 from .conventions import float64, levi_civita, levi_civita_2d, rotation_dim
 from .energy import contact_energy
-from .errors import OptionError, SingularSystemError
+from .errors import OptionError, SingularSystemError, fmt_ids
 from .kinematics import pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
 from .periodic import PeriodicPacking
@@ -442,23 +442,58 @@ def _assemble(packing: PeriodicPacking, law: LinearContactLaw, free: bool) -> _S
     return _System(Kmat, Xi, born, k)
 
 
+#: a dof whose (dimensionless) row of |K| is below this times the largest row has no stiffness
+_INACTIVE = 1e-12
+#: a dof without stiffness whose (dimensionless) strain coupling exceeds this times the
+#: stiffness scale is loaded by the strain (a mechanism); round-off couplings are ~1e-16
+_LOOSE = 1e-10
+
+
+def _dimensionless_rows(sys_: _System, packing: PeriodicPacking):
+    """Row sums of |K| and of |Xi| in units of the packing's own stiffness scale.
+
+    Lengths are measured in ``L = max |l|`` and energies in ``S L^2`` with ``S = max |born| /
+    L^2`` (a stiffness ~ kn, non-zero whenever any spring is): a translation dof scales by L,
+    a rotation by 1, so ``K'_ij = K_ij s_i s_j / (S L^2)`` and ``Xi'_ij = Xi_ij s_i / (S L^2)``
+    are unit-free and independent of the units of the packing and the springs. Returns
+    ``(rowsum' (ndof,), xi' (ndof,), scale')`` with ``scale' = max(rowsum', |born'|)`` (0 only
+    when every spring constant is 0)."""
+    d, k, n = packing.dim, sys_.k, packing.num_particles
+    L = float(np.abs(_np_geometry(packing)[0]).max()) if packing.num_contacts else 1.0
+    L = L if np.isfinite(L) and L > 0 else 1.0
+    energy = float(np.abs(sys_.born).max()) if sys_.born.size else 0.0
+    s = np.tile(np.where(np.arange(k) < d, L, 1.0), n)  # (ndof,) dof scales
+    if energy == 0.0:  # no affine stiffness: measure in the fluctuation stiffness alone
+        energy = float((abs(sys_.K) @ s * s).max()) if sys_.K.shape[0] else 0.0
+    if energy == 0.0:
+        z = np.zeros(n * k)
+        return z, z, 0.0
+    Ks = abs(sp.diags(s) @ sys_.K @ sp.diags(s))
+    rowsum = np.asarray(Ks.sum(axis=1)).ravel() / energy
+    xi = np.abs(sys_.Xi).sum(axis=1) * s / energy
+    born = float(np.abs(sys_.born).max()) / energy
+    return rowsum, xi, max(float(rowsum.max(initial=0.0)), born)
+
+
 def _reduce(sys_: _System, packing: PeriodicPacking, free: bool, mean_rotation: bool):
-    """Active dofs, pinned dofs and the constraint columns (mean rotation)."""
+    """Active dofs, pinned dofs and the constraint columns (mean rotation).
+
+    Every threshold is relative to the system's own scale (:func:`_dimensionless_rows`): a
+    dof is active when its row of |K| exceeds ``_INACTIVE`` times the largest row, and an
+    inactive dof whose strain coupling exceeds ``_LOOSE`` times the stiffness scale is a
+    loaded mechanism (an exactly zero K with round-off couplings is not)."""
     d = packing.dim
     k = sys_.k
     n = packing.num_particles
-    Kabs = abs(sys_.K)
-    rowsum = np.asarray(Kabs.sum(axis=1)).ravel()
-    scale = rowsum.max() if len(rowsum) else 0.0
-    active = rowsum > 1e-12 * scale if scale > 0 else np.zeros(len(rowsum), bool)
-    xi_abs = np.abs(sys_.Xi).sum(axis=1)
-    lscale = float(np.abs(_np_geometry(packing)[0]).max()) if packing.num_contacts else 1.0
-    loose = ~active & (xi_abs > 1e-10 * max(scale * lscale, 1e-300))
+    rowsum, xi_abs, scale = _dimensionless_rows(sys_, packing)
+    top = float(rowsum.max(initial=0.0))
+    active = rowsum > _INACTIVE * top if top > 0 else np.zeros(len(rowsum), bool)
+    loose = ~active & (xi_abs > _LOOSE * scale) if scale > 0 else np.zeros(len(rowsum), bool)
     if loose.any():
         parts = np.unique(np.nonzero(loose)[0] // k)
         raise SingularSystemError(
             f"degrees of freedom without stiffness are loaded by the strain (particles "
-            f"{parts[:20].tolist()})",
+            f"{fmt_ids(parts)})",
             particles=parts,
             kind="mechanism",
         )

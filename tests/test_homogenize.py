@@ -473,3 +473,49 @@ def test_errors():
     # a square lattice with central springs only: rows slide freely -> a mechanism
     with pytest.raises(SingularSystemError):
         effective_stiffness(square_lattice(3, 3), LinearContactLaw(1.0, 0.0, 0.0), rotations="held")
+
+
+# Issue 10, item 1: a one-particle hexagonal cell with central springs only has K = 0
+# exactly; the rotation row's strain coupling is round-off (-1.3e-16, and its value depends
+# on the CPU's fused multiply-adds). The zero-stiffness test must judge it against the
+# cell's own stiffness scale, not an absolute threshold.
+@pytest.mark.parametrize("roundoff", [0.0, -1.33e-16, 3e-15])
+def test_zero_stiffness_cell_with_roundoff_coupling(roundoff):
+    from jaxgran.homogenize import _assemble, _reduce
+
+    kn, radius = 2.0, 0.7
+    p = hexagonal_lattice(1, 1, radius=radius, primitive=True)
+    law = LinearContactLaw(kn, 0.0, 0.0)
+    with jax.enable_x64(True):
+        sys_ = _assemble(p, law, True)
+    assert abs(sys_.K).max() == 0.0
+    sys_.Xi[2] = 0.0
+    sys_.Xi[2, 1:3] = roundoff  # the rotation row's coupling to E_xy, E_yx
+    keep, pinned, B, ncomp, dropped = _reduce(sys_, p, True, False)
+    assert not keep.any() and dropped == 3
+    e = effective_stiffness(p, law)
+    assert e.moduli().bulk == pytest.approx(SQ3 * kn / 2, rel=1e-12)
+
+
+def test_zero_stiffness_dof_loaded_by_the_strain_is_reported():
+    # the guard still fires: a dof without stiffness whose coupling is not round-off
+    from jaxgran.homogenize import _assemble, _reduce
+
+    p = hexagonal_lattice(1, 1, radius=0.7, primitive=True)
+    with jax.enable_x64(True):
+        sys_ = _assemble(p, LinearContactLaw(2.0, 0.0, 0.0), True)
+    sys_.Xi[2, 1] = 1e-6 * np.abs(sys_.born).max() / 1.4  # 1e-6 of the coupling scale
+    with pytest.raises(SingularSystemError, match=r"particles \[0\]") as info:
+        _reduce(sys_, p, True, False)
+    assert info.value.particles == (0,)
+
+
+@pytest.mark.parametrize("unit", [1e-9, 1.0, 1e9])
+def test_zero_stiffness_threshold_is_unit_free(unit):
+    # the same cell in units scaled by 1e-9 and 1e9 (lengths, and springs consistently:
+    # kn ~ force / length is unchanged in a unit system where force scales like length)
+    p = hexagonal_lattice(2, 2, radius=0.7 * unit, primitive=False)
+    law = LinearContactLaw(2.0, 0.3, 0.1 * unit**2)
+    e = effective_stiffness(p, law)
+    assert e.moduli().bulk == pytest.approx(SQ3 * 2.0 / 2, rel=1e-12)
+    assert e.moduli().shear == pytest.approx(SQ3 * 2.3 / 4, rel=1e-12)

@@ -32,7 +32,7 @@ from ..conventions import (
 )
 from ..energy import contact_forces as _contact_forces
 from ..energy import energy_split, strain_energy
-from ..errors import ConvergenceError, LoadError, SingularSystemError
+from ..errors import ConvergenceError, LoadError, SingularSystemError, fmt_ids
 from ..kinematics import split_dofs
 from ..law import LinearContactLaw
 from ..packing import Packing
@@ -297,11 +297,6 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
 # --------------------------------------------------------------------------- singularity checks
 
 
-def _fmt(ids, limit: int = 20) -> str:
-    ids = list(ids)
-    return str(ids[:limit])[:-1] + (f", ... ({len(ids)} in all)]" if len(ids) > limit else "]")
-
-
 def _check_supports(packing: Packing, constrained: np.ndarray, pattern_components=None) -> None:
     """Raise for rattlers with free dofs and clusters whose rigid-body motions the
     constrained dofs do not all stop (a rank test on the rigid-body modes, exact)."""
@@ -311,7 +306,7 @@ def _check_supports(packing: Packing, constrained: np.ndarray, pattern_component
     ratt = np.nonzero((nc == 0) & ~constrained.all(axis=1))[0]
     if len(ratt):
         raise SingularSystemError(
-            f"particle(s) {_fmt(ratt)} have no contact (rattlers) and free dofs: nothing "
+            f"particle(s) {fmt_ids(ratt)} have no contact (rattlers) and free dofs: nothing "
             "holds them. Remove them from the packing, or fix them (fixed=[...]).",
             particles=ratt,
             kind="rattler",
@@ -357,7 +352,7 @@ def _check_supports(packing: Packing, constrained: np.ndarray, pattern_component
         raise SingularSystemError(
             f"{len(bad)} cluster(s) of particles connected by contacts have {what} "
             f"(constrained dofs per cluster: {held}{' ...' if len(bad) > 5 else ''}): "
-            f"particle(s) {_fmt(parts)} can move rigidly. Fix a particle of each cluster "
+            f"particle(s) {fmt_ids(parts)} can move rigidly. Fix a particle of each cluster "
             f"(fixed=[...]) or prescribe enough dofs ({d + r} independent ones in {d}D).",
             particles=parts,
             kind="unsupported",
