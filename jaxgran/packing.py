@@ -6,6 +6,7 @@ for signs and the meaning of ``X`` (positions measured from the packing's origin
 
 from __future__ import annotations
 
+import itertools
 from typing import Literal
 
 import jax
@@ -14,7 +15,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from .conventions import check_dim, float64, pytree_dataclass
-from .errors import PackingError
+from .errors import PackingError, fmt_ids
 
 ContactPointRule = Literal["center_line", "gap_middle"]
 
@@ -40,29 +41,182 @@ def _check_finite(name: str, arr: np.ndarray, *, kind: str = "particles") -> Non
         )
 
 
+#: lengths (radii, branch lengths, distances of the centers from the origin) must lie in
+#: ``[LENGTH_MIN, LENGTH_MAX]``: the squares and products of lengths that the geometry and the
+#: mechanics form (|l|^2, J = X X) stay normal float64 numbers (about 1e-308 .. 1e308)
+LENGTH_MIN, LENGTH_MAX = 1e-150, 1e150
+#: contact detection refuses to build more candidate pairs than this many per particle (plus
+#: a constant): a mistyped radius or gap tolerance would otherwise consider every pair
+MAX_NEIGHBOURS = 128
+#: two centers closer than this many ulps of their coordinates are the same point
+_COINCIDENT_ULPS = 16
+#: ... and so are two centers closer than this fraction of the sum of their radii
+_COINCIDENT_SIZE = 1e-12
+
+
+def row_norms(v: np.ndarray) -> np.ndarray:
+    """(M,) Euclidean norms of the rows of ``v`` (M, d), without overflow or underflow of
+    the squares (each row is scaled by its largest component first)."""
+    v = np.asarray(v, dtype=np.float64)
+    m = np.abs(v).max(axis=1, initial=0.0)
+    safe = np.where(m > 0, m, 1.0)
+    return m * np.sqrt(((v / safe[:, None]) ** 2).sum(axis=1))
+
+
+def _normalised(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Positions mapped to ``[-1, 1]^d``: ``(xn (N, d), mid (d,), s)`` with
+    ``positions ~= mid + s xn``; ``s`` is the largest half extent (1 for one point).
+    Overflow-free for any finite positions (no difference of two large numbers is formed
+    before scaling)."""
+    lo, hi = positions.min(axis=0), positions.max(axis=0)
+    half = hi * 0.5 - lo * 0.5
+    mid = lo * 0.5 + hi * 0.5
+    s = float(half.max())
+    if not s > 0:
+        s = 1.0
+    return positions / s - mid / s, mid, s
+
+
+def _check_gap_tolerance(gap_tolerance) -> float:
+    try:
+        g = float(gap_tolerance)
+    except (TypeError, ValueError) as exc:
+        raise PackingError(f"gap_tolerance must be a number, got {gap_tolerance!r}") from exc
+    if not np.isfinite(g):
+        raise PackingError(f"gap_tolerance must be finite, got {g}")
+    return g
+
+
+def _size_classes(radii: np.ndarray) -> list[np.ndarray]:
+    """Particle indices grouped by radius, a factor of 2 a class (smallest first)."""
+    level = np.floor(np.log2(radii / radii.min())).astype(np.int64)
+    order = np.argsort(level, kind="stable")
+    cuts = np.nonzero(np.diff(level[order]))[0] + 1
+    return np.split(order, cuts)
+
+
 def detect_contacts(
-    positions: np.ndarray, radii: np.ndarray, gap_tolerance: float = 0.0
+    positions: np.ndarray,
+    radii: np.ndarray,
+    gap_tolerance: float = 0.0,
+    *,
+    max_neighbours: int = MAX_NEIGHBOURS,
 ) -> np.ndarray:
     """Pairs ``(a, b)``, ``a < b``, whose surface gap ``|X^b - X^a| - r_a - r_b`` is at most
-    ``gap_tolerance`` (overlaps have negative gaps). O(N log N) with a KD-tree.
+    ``gap_tolerance`` (overlaps have negative gaps). O(N log N) with KD-trees.
 
     positions: (N, d); radii: (N,). Returns an int array (M, 2) sorted lexicographically.
+
+    Scale-aware: the search runs in coordinates normalised by the packing's extent (any
+    finite coordinates, any units; the gaps are then tested in the given coordinates), and
+    particles are grouped by size (a factor 2 a group), each group searching the groups of
+    smaller particles within its own reach, so that one huge radius does not make every
+    pair a candidate. The candidate pairs are counted before any is built: more than
+    ``max_neighbours`` a particle (a mistyped radius or gap tolerance) raises
+    :class:`PackingError` naming the particle with the most candidates. A non-finite
+    ``gap_tolerance`` raises too.
     """
     positions = np.asarray(positions, dtype=np.float64)
     radii = np.asarray(radii, dtype=np.float64)
-    if len(radii) < 2:
+    g = _check_gap_tolerance(gap_tolerance)
+    n = len(radii)
+    if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    tree = cKDTree(positions)
-    reach = 2.0 * float(radii.max()) + max(float(gap_tolerance), 0.0)
-    pairs = tree.query_pairs(reach, output_type="ndarray")
+    xn, _, s = _normalised(positions)
+    rn = radii / s
+    reach_g = max(g / s, 0.0)
+    groups = _size_classes(radii)
+    rmax = [float(rn[idx].max()) for idx in groups]
+    # the pairs of groups (i >= j) and their search radii, a little more than the reach so
+    # that round-off in the normalised coordinates never loses a pair
+    plan = [
+        (i, j, (rmax[i] + rmax[j] + reach_g) * (1.0 + 1e-9))
+        for i in range(len(groups))
+        for j in range(i + 1)
+    ]
+    limit = int(max_neighbours) * n + 1024
+    total, bounds = 0, []
+    trees: dict[int, cKDTree] = {}
+
+    def tree(i: int) -> cKDTree:
+        if i not in trees:
+            trees[i] = cKDTree(xn[groups[i]])
+        return trees[i]
+
+    for i, j, reach in plan:  # counted before any pair is built: a grid bound, else exact
+        xi = xn[groups[i]] if len(groups) > 1 else xn
+        per = _grid_neighbours(xi, xi if i == j else xn[groups[j]], reach)
+        bounds.append(per)
+        c = None if per is None else int(per.sum())
+        if c is None or limit < c <= 16 * limit:  # the bound over-counts 3x-7x: count
+            c = int(tree(i).count_neighbors(tree(j), reach))
+        total += (c - len(groups[i])) // 2 if i == j else c
+        if total > limit:
+            raise _too_many_pairs(radii, s, groups, plan, bounds, (total, limit, g))
+    found = []
+    for i, j, reach in plan:
+        if i == j:
+            pr = tree(i).query_pairs(reach, output_type="ndarray")
+            a, b = groups[i][pr[:, 0]], groups[i][pr[:, 1]]
+        else:
+            dm = tree(i).sparse_distance_matrix(tree(j), reach, output_type="ndarray")
+            a, b = groups[i][dm["i"]], groups[j][dm["j"]]
+        found.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1))
+    pairs = np.concatenate(found).astype(np.int64)
     if len(pairs) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.sort(pairs, axis=1)
-    dist = np.linalg.norm(positions[pairs[:, 1]] - positions[pairs[:, 0]], axis=1)
-    gap = dist - radii[pairs[:, 0]] - radii[pairs[:, 1]]
-    pairs = pairs[gap <= gap_tolerance]
+    gap = contact_gaps_np(positions, radii, pairs)
+    pairs = pairs[gap <= g]
     order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    return pairs[order].astype(np.int64)
+    return pairs[order]
+
+
+def _grid_neighbours(xa: np.ndarray, xb: np.ndarray, reach: float) -> np.ndarray | None:
+    """(A,) for each point of ``xa`` (A, d) an upper bound on the points of ``xb`` (B, d)
+    within ``reach`` (both in ``[-1, 1]^d``): the points of B in the ``3^d`` grid cells of
+    side ``reach`` around its own. O((A + B) log B) time, O(A + B) memory; ``None`` when
+    the grid would be too fine to number (the KD-tree counts instead)."""
+    d = xa.shape[1]
+    m = 2.0 / reach + 4.0
+    if not m < 2.0 ** (62 // d):
+        return None
+    weights = int(m) ** np.arange(d, dtype=np.int64)
+
+    def keys(x):
+        return (np.floor((x + 1.0) / reach).astype(np.int64) + 1) @ weights  # cells 1..m-2
+
+    if xa is xb:
+        kb, inv, nb = np.unique(keys(xb), return_inverse=True, return_counts=True)
+        ka = kb
+    else:
+        kb, nb = np.unique(keys(xb), return_counts=True)
+        ka, inv = np.unique(keys(xa), return_inverse=True)
+    per_cell = np.zeros(len(ka), dtype=np.int64)
+    for off in itertools.product((-1, 0, 1), repeat=d):
+        key = ka + int(np.asarray(off, dtype=np.int64) @ weights)
+        pos = np.minimum(np.searchsorted(kb, key), len(kb) - 1)
+        hit = kb[pos] == key
+        per_cell[hit] += nb[pos[hit]]
+    return per_cell[inv.ravel()]
+
+
+def _too_many_pairs(radii, s, groups, plan, bounds, what) -> PackingError:
+    """The error for a search that would build ``total > limit`` candidate pairs, naming
+    the particle with the most candidates (by the grid bounds: counted, not built)."""
+    total, limit, g = what
+    counts = np.zeros(len(radii), dtype=np.int64)
+    for (i, _, _), per in zip(plan, bounds, strict=True):
+        if per is not None:
+            counts[groups[i]] += per  # the larger particle of a pair counts it
+    worst = int(np.argmax(counts)) if counts.any() else int(np.argmax(radii))
+    return PackingError(
+        f"contact detection would consider {total} or more candidate pairs (limit {limit}): "
+        f"particle {worst} (radius {radii[worst]:.6g}, the packing spans {2 * s:.6g}) "
+        f"reaches up to {max(int(counts[worst]) - 1, 0)} particles with gap_tolerance={g:g}. "
+        "Check that particle's radius and the gap tolerance, raise max_neighbours, or pass "
+        "contacts=",
+        particles=[worst],
+    )
 
 
 def place_contact_points(
@@ -85,7 +239,7 @@ def place_contact_points(
     """
     a, b = contacts[:, 0], contacts[:, 1]
     l = positions[b] - positions[a] if branch is None else branch
-    dist = np.linalg.norm(l, axis=1)
+    dist = vector_norms(l)
     n = l / dist[:, None]
     if rule == "center_line":
         s = radii[a]
@@ -111,15 +265,17 @@ def _hull_volume_and_centroid(positions: np.ndarray, radii: np.ndarray) -> tuple
     """Volume (area in 2D) and centroid of the convex hull of the particle centers.
 
     When the centers are degenerate (fewer than d + 1, or all on a line/plane) the hull of
-    the particles themselves (sampled surfaces) is used instead."""
+    the particles themselves (sampled surfaces) is used instead. Computed in coordinates
+    normalised by the packing's extent (any units); a volume that float64 cannot hold
+    raises :class:`PackingError`."""
     d = positions.shape[1]
+    xn, mid, s = _normalised(positions)
+    rn = radii / s
     try:
-        hull = ConvexHull(positions)
-        pts = positions
+        hull = ConvexHull(xn)
+        pts = xn
     except (QhullError, ValueError):
-        pts = (positions[:, None, :] + radii[:, None, None] * _sphere_samples(d)[None]).reshape(
-            -1, d
-        )
+        pts = (xn[:, None, :] + rn[:, None, None] * _sphere_samples(d)[None]).reshape(-1, d)
         try:
             hull = ConvexHull(pts)
         except (QhullError, ValueError) as exc:
@@ -129,7 +285,14 @@ def _hull_volume_and_centroid(positions: np.ndarray, radii: np.ndarray) -> tuple
     edges = simp - inner[None, None, :]
     vols = np.abs(np.linalg.det(edges)) / (2.0 if d == 2 else 6.0)
     cents = (simp.sum(axis=1) + inner) / (d + 1)
-    return float(hull.volume), (cents * vols[:, None]).sum(0) / vols.sum()
+    with np.errstate(over="ignore"):
+        volume = float(hull.volume) * s**d
+    if not np.isfinite(volume) or volume <= 0:
+        raise PackingError(
+            f"the volume of the convex hull ({float(hull.volume):.6g} x {s:.6g}^{d}) is not a "
+            f"positive float64 number{_UNITS_HINT}, or pass volume="
+        )
+    return volume, mid + s * ((cents * vols[:, None]).sum(0) / vols.sum())
 
 
 class ContactStatistics:
@@ -259,13 +422,15 @@ class Packing(ContactStatistics):
                     f"{rad[bad[:5]].tolist()}",
                     particles=bad,
                 )
+            _check_magnitudes(pos, rad)
             given_contacts = contacts is not None
             if contacts is None:
                 con = detect_contacts(pos, rad, gap_tolerance)
             else:
                 con = _check_contacts(np.asarray(contacts), pos.shape[0])
+            _check_coincident(pos, con, rad)
+            _check_branch_lengths(pos, con)
             if contact_points is None:
-                _check_coincident(pos, con)
                 cp = place_contact_points(pos, rad, con, contact_point_rule)
                 rule = contact_point_rule
             else:
@@ -393,9 +558,28 @@ class Packing(ContactStatistics):
         }
 
 
+def vector_norms(l: np.ndarray) -> np.ndarray:
+    """(M,) norms of the rows of ``l`` (M, d): ``np.linalg.norm`` where its squares are
+    normal numbers (the values every other routine computes), :func:`row_norms` where they
+    would overflow or underflow."""
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        dist = np.linalg.norm(l, axis=1)
+    odd = ~np.isfinite(dist) | (dist < LENGTH_MIN)
+    if odd.any():
+        with np.errstate(over="ignore", invalid="ignore"):
+            dist[odd] = row_norms(l[odd])
+    return dist
+
+
+def branch_lengths_np(pos: np.ndarray, con: np.ndarray) -> np.ndarray:
+    """(M,) ``|X^b - X^a|`` of the contacts (see :func:`vector_norms`)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return vector_norms(pos[con[:, 1]] - pos[con[:, 0]])
+
+
 def contact_gaps_np(pos: np.ndarray, rad: np.ndarray, con: np.ndarray) -> np.ndarray:
-    l = pos[con[:, 1]] - pos[con[:, 0]]
-    return np.linalg.norm(l, axis=1) - rad[con[:, 0]] - rad[con[:, 1]]
+    """(M,) surface gaps ``|X^b - X^a| - r_a - r_b`` (negative for overlaps)."""
+    return branch_lengths_np(pos, con) - rad[con[:, 0]] - rad[con[:, 1]]
 
 
 def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
@@ -446,17 +630,63 @@ def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
     return con
 
 
-def _check_coincident(pos: np.ndarray, con: np.ndarray) -> None:
+def _check_coincident(pos: np.ndarray, con: np.ndarray, rad: np.ndarray | None = None) -> None:
+    """Raise for contacts whose centers coincide: closer than the round-off of their
+    coordinates (``_COINCIDENT_ULPS`` ulps: the normal is undefined) or than
+    ``_COINCIDENT_SIZE`` of the sum of their radii (duplicate particles). Both are relative:
+    any units work."""
     if len(con) == 0:
         return
-    dist = np.linalg.norm(pos[con[:, 1]] - pos[con[:, 0]], axis=1)
-    bad = np.nonzero(dist <= 1e-12 * max(1.0, float(np.abs(pos).max())))[0]
+    xa, xb = pos[con[:, 0]], pos[con[:, 1]]
+    dist = branch_lengths_np(pos, con)
+    coord = np.maximum(np.abs(xa).max(axis=1), np.abs(xb).max(axis=1))
+    tol = _COINCIDENT_ULPS * np.finfo(np.float64).eps * coord
+    if rad is not None:
+        tol = np.maximum(tol, _COINCIDENT_SIZE * (rad[con[:, 0]] + rad[con[:, 1]]))
+    bad = np.nonzero(dist <= tol)[0]
     if len(bad):
         raise PackingError(
-            f"contact(s) {bad[:20].tolist()} join particles at the same position "
+            f"contact(s) {fmt_ids(bad)} join particles at the same position "
             f"(pairs {con[bad[:5]].tolist()}): duplicate particles?",
             contacts=bad,
             particles=con[bad].ravel(),
+        )
+
+
+_UNITS_HINT = "; express the packing in other units (lengths between 1e-150 and 1e150)"
+
+
+def _check_magnitudes(pos: np.ndarray, rad: np.ndarray) -> None:
+    """Radii and coordinates must lie within ``[LENGTH_MIN, LENGTH_MAX]`` (see there); else
+    a PackingError naming the particles and asking for other units."""
+    small = np.nonzero(rad < LENGTH_MIN)[0]
+    big = np.nonzero(rad > LENGTH_MAX)[0]
+    far = np.nonzero(np.abs(pos).max(axis=1, initial=0.0) > LENGTH_MAX)[0]
+    for what, ids, vals in (
+        (f"radii below {LENGTH_MIN:g}", small, rad),
+        (f"radii above {LENGTH_MAX:g}", big, rad),
+        (f"coordinates above {LENGTH_MAX:g}", far, np.abs(pos).max(axis=1, initial=0.0)),
+    ):
+        if len(ids):
+            raise PackingError(
+                f"{what} at particle(s) {fmt_ids(ids)} ({vals[ids[:3]].tolist()}){_UNITS_HINT}",
+                particles=ids,
+            )
+
+
+def _check_branch_lengths(pos: np.ndarray, con: np.ndarray) -> None:
+    """Branch lengths ``|X^b - X^a|`` below ``LENGTH_MIN`` (their squares underflow) raise
+    a PackingError naming the contacts."""
+    if len(con) == 0:
+        return
+    lens = branch_lengths_np(pos, con)
+    short = np.nonzero((lens < LENGTH_MIN) & (lens > 0))[0]
+    if len(short):
+        raise PackingError(
+            f"contact(s) {fmt_ids(short)} have branch lengths below {LENGTH_MIN:g} "
+            f"(pairs {con[short[:5]].tolist()}){_UNITS_HINT}",
+            contacts=short,
+            particles=con[short].ravel(),
         )
 
 
@@ -476,8 +706,10 @@ def validate(p: Packing) -> None:
         raise PackingError(
             f"radii must be positive; particle(s) {bad[:20].tolist()}", particles=bad
         )
+    _check_magnitudes(pos, rad)
     con = _check_contacts(np.asarray(p.contacts), pos.shape[0])
-    _check_coincident(pos, con)
+    _check_coincident(pos, con, rad)
+    _check_branch_lengths(pos, con)
     cp = np.asarray(p.contact_points, dtype=np.float64)
     if cp.shape != (len(con), pos.shape[1]):
         raise PackingError(

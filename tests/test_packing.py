@@ -108,3 +108,86 @@ def test_pytree_round_trip_skips_validation():
     q = jax.tree_util.tree_unflatten(tree, leaves)
     assert q.contact_point_rule == "center_line" and q.gap_tolerance == 0.25
     np.testing.assert_array_equal(q.contacts, p.contacts)
+
+
+# --------------------------------------------------------------------------- issue 10: scale
+
+
+def _brute_force_contacts(pos, r, gap):
+    i, j = np.triu_indices(len(r), 1)
+    dist = np.linalg.norm(pos[j] - pos[i], axis=1)
+    keep = dist - r[i] - r[j] <= gap
+    return np.stack([i[keep], j[keep]], 1)
+
+
+@pytest.mark.parametrize("unit", [1e-13, 1e-100, 1e100, 1e140])
+def test_lattice_in_any_units(unit):
+    # a touching hexagonal lattice in tiny or huge units: the same contacts, volume and
+    # origin (in units of the radius); 1e-13 used to be rejected as "duplicate particles",
+    # 1e140 with "origin must be finite"
+    from jaxgran.packings import hexagonal_disks
+
+    ref = hexagonal_disks(4, 4)
+    pos, r = np.asarray(ref.positions) * unit, np.asarray(ref.radii) * unit
+    p = Packing.from_arrays(pos, r, gap_tolerance=1e-9 * unit)
+    np.testing.assert_array_equal(p.contacts, ref.contacts)
+    v1 = float(Packing.from_arrays(pos / unit, r / unit, gap_tolerance=1e-9).volume)
+    assert float(p.volume) / unit**2 == pytest.approx(v1, rel=1e-12)
+    np.testing.assert_allclose(np.asarray(p.origin) / unit, pos.mean(0) / unit, rtol=1e-12)
+
+
+@pytest.mark.parametrize("big", [1e154, 1e200, 1e300])
+def test_coordinates_beyond_float64_squares_give_a_located_error(big):
+    pos = np.array([[0.0, 0.0], [2.0, 0.0], [big, 0.0]])
+    with pytest.raises(PackingError, match=r"coordinates above .* particle\(s\) \[2\]") as info:
+        Packing.from_arrays(pos, 1.0)
+    assert info.value.particles == (2,)
+
+
+def test_detection_of_any_finite_coordinates_is_scale_aware():
+    # detect_contacts itself (public) works in normalised coordinates: no cKDTree overflow
+    pos = np.array([[0.0, 0.0], [2.0, 0.0], [5.0, 0.0]]) * 1e200
+    assert detect_contacts(pos, np.full(3, 1e200)).tolist() == [[0, 1]]
+
+
+@pytest.mark.parametrize("gap", [float("nan"), float("inf"), -float("inf"), "abc"])
+def test_non_finite_gap_tolerance_is_an_error(gap):
+    pos, r = three_disks()
+    with pytest.raises(PackingError, match="gap_tolerance"):
+        Packing.from_arrays(pos, r, gap_tolerance=gap)
+
+
+def test_polydisperse_detection_matches_brute_force():
+    # radii over six decades, one of them huge: the size classes find exactly the pairs
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0, 30, (300, 2))
+    r = 10.0 ** rng.uniform(-3, 0, 300)
+    r[17] = 1e3  # covers everything
+    for gap in (0.0, 0.2, -0.05):
+        np.testing.assert_array_equal(
+            detect_contacts(pos, r, gap), _brute_force_contacts(pos, r, gap)
+        )
+
+
+def test_one_huge_radius_keeps_detection_bounded():
+    # one radius typed as 1e6 among 4000 unit disks: the huge disk touches all, the others
+    # only their neighbours (not every pair as candidates)
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 120, (4000, 2))
+    r = np.full(4000, 1.0)
+    normal = detect_contacts(pos, r)
+    r[17] = 1e6
+    con = detect_contacts(pos, r)
+    with17 = (con == 17).any(axis=1)
+    assert with17.sum() == 3999
+    np.testing.assert_array_equal(con[~with17], normal[~(normal == 17).any(axis=1)])
+
+
+def test_gap_tolerance_that_reaches_every_pair_is_refused_before_building():
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 120, (3000, 2))
+    with pytest.raises(PackingError, match=r"candidate pairs .* particle \d+ ") as info:
+        Packing.from_arrays(pos, 1.0, gap_tolerance=1e300)
+    assert len(info.value.particles) == 1
+    # the bound can be raised on purpose
+    assert len(detect_contacts(pos[:200], np.ones(200), 1e300, max_neighbours=200)) == 19900
