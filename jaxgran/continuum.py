@@ -84,7 +84,7 @@ from .conventions import (
     tensors_to_strain_vector,
 )
 from .energy import contact_energy, strain_energy_of_strain
-from .errors import JaxgranError, SingularSystemError
+from .errors import JaxgranError, OptionError, SingularSystemError
 from .kinematics import PolynomialFields, contact_deformation_from_strain, evaluate_fields
 from .kinematics import fields_from_strain as _fields_from_strain
 from .law import LinearContactLaw, stiffness_tensors
@@ -228,7 +228,7 @@ def constitutive_matrix(
     """
     _check_inputs(packing, law)
     if method not in ("jacobian", "hessian"):
-        raise ValueError(f"method must be 'jacobian' or 'hessian', got {method!r}")
+        raise OptionError(f"method must be 'jacobian' or 'hessian', got {method!r}")
     n = strain_size(packing.dim)
     if packing.num_contacts == 0:
         return jnp.zeros((n, n))
@@ -449,7 +449,7 @@ def constitutive_tensors(
         if packing.num_contacts == 0:
             return _tensors_from_matrix(jnp.zeros((strain_size(d),) * 2), d=d)
         return _tensors_sums(packing, law, int(max(1, chunk)))
-    raise ValueError(f"method must be 'hessian' or 'sums', got {method!r}")
+    raise OptionError(f"method must be 'hessian' or 'sums', got {method!r}")
 
 
 # --------------------------------------------------------------------------- solution

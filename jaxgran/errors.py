@@ -65,12 +65,21 @@ class SingularSystemError(JaxgranError):
 
 
 class ConvergenceError(JaxgranError):
-    """An iterative solve did not reach its tolerance (see the attached statistics)."""
+    """An iterative solve did not reach its tolerance (see the attached statistics);
+    ``particles`` names those with the largest residuals where the solver knows them."""
 
-    def __init__(self, message: str, *, iterations: int = -1, residual: float = float("nan")):
+    def __init__(
+        self,
+        message: str,
+        *,
+        iterations: int = -1,
+        residual: float = float("nan"),
+        particles=(),
+    ):
         super().__init__(message)
         self.iterations = iterations
         self.residual = residual
+        self.particles = tuple(int(i) for i in particles)
 
 
 class ParseError(JaxgranError, ValueError):

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConvergenceError, MissingDependencyError
+from ..errors import ConvergenceError, MissingDependencyError, SingularSystemError, fmt_ids
 
 __all__ = ["AMGSolver", "rigid_body_modes", "v_cycle"]
 
@@ -119,7 +119,10 @@ class AMGSolver:
             backward sweep after the coarse correction (a symmetric V-cycle, as CG needs,
             with half of pyamg's default smoothing: 28 instead of 22 iterations at 1e5
             disks, 0.8 s instead of 1.1 s a cycle at 1e6; ``benchmarks/README.md``).
-        raise_on_failure: raise :class:`ConvergenceError` when ``tol`` is missed (default).
+        raise_on_failure: raise when ``tol`` is missed (default): :class:`ConvergenceError`,
+            or :class:`SingularSystemError` when the iterate passed ``xcap`` (a mechanism
+            takes up the load), each naming the particles (``dofs_per_node`` dofs a particle).
+        xcap: stop once ``max |x|`` passes this (``None``: never).
     """
 
     tol: float = 1e-10
@@ -135,6 +138,8 @@ class AMGSolver:
     restarts: int = 3
     raise_on_failure: bool = True
     name: str = "amg"
+    xcap: float | None = None
+    dofs_per_node: int = 1
     needs_matrix = True
 
     def with_packing(self, positions: np.ndarray, dim: int) -> AMGSolver:
@@ -169,40 +174,57 @@ class AMGSolver:
             postsmoother=self.postsmoother,
         )
 
-    def solve(self, op, b: np.ndarray, x0: np.ndarray | None = None):
-        """Solve ``A x = b`` (op: a :class:`SparseOperator`), returns ``(x, SolveStats)``."""
-        from .solvers import SolveStats, _rel
+    def solve(self, op, b: np.ndarray, x0: np.ndarray | None = None, *, hierarchy=None):
+        """Solve ``A x = b`` (op: a :class:`SparseOperator`), returns ``(x, SolveStats)``;
+        ``hierarchy``: a :meth:`setup` of the same matrix to reuse."""
+        from .solvers import SolveStats, _rel, largest_entries
 
         t0 = time.perf_counter()
         A = self._matrix(op.matrix)  # BSR stays BSR: its products are as fast as CSR's
         b = np.asarray(b, dtype=np.float64)
         bn = float(np.linalg.norm(b))
-        ml = self.setup(A)
+        ml = self.setup(A) if hierarchy is None else hierarchy
         t_setup = time.perf_counter() - t0
         count = [0]
+        cap = np.inf if self.xcap is None else float(self.xcap)
 
-        def cb(_xk):
+        def cb(xk):
             count[0] += 1
+            if not np.abs(xk).max() <= cap:
+                raise _Blowup(np.array(xk))
 
         M = v_cycle(ml)
         x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)
         res = _rel(float(np.linalg.norm(A @ x - b)), bn)
+        blown = False
         # CG's recursive residual drifts from the true one on ill-conditioned systems:
         # restart from the current x (true residual) until the true residual meets tol
         for _ in range(1 + self.restarts):
             left = self.maxiter - count[0]
             if res <= self.tol or left <= 0 or bn == 0.0:
                 break
-            x, _ = spla.cg(A, b, x0=x, rtol=0.0, atol=self.tol * bn, maxiter=left, M=M, callback=cb)
+            try:
+                x, _ = spla.cg(
+                    A, b, x0=x, rtol=0.0, atol=self.tol * bn, maxiter=left, M=M, callback=cb
+                )
+            except _Blowup as stop:
+                x, blown = stop.x, True
             res = _rel(float(np.linalg.norm(A @ x - b)), bn)
+            if blown:
+                break
         k = count[0]
-        ok = bool(np.isfinite(res) and res <= self.tol)
-        why = (
-            ""
-            if ok
-            else f"AMG-CG did not reach tol={self.tol:g} in {k} iterations "
-            f"(relative residual {res:.3g})"
-        )
+        ok = bool(np.isfinite(res) and res <= self.tol) and not blown
+        why = ""
+        if blown:
+            why = (
+                f"AMG-CG stopped after {k} iterations: the iterate passed {cap:.3g} (a "
+                "mechanism takes up the load)"
+            )
+        elif not ok:
+            why = (
+                f"AMG-CG did not reach tol={self.tol:g} in {k} iterations "
+                f"(relative residual {res:.3g})"
+            )
         stats = SolveStats(
             solver=self.name,
             status="converged" if ok else "failed",
@@ -215,9 +237,30 @@ class AMGSolver:
             phases=(("setup", t_setup), ("cg", time.perf_counter() - t0 - t_setup)),
         )
         if not ok and self.raise_on_failure:
+            kk = self.dofs_per_node
+            what = "particle(s)" if kk > 1 else "dof(s)"
+            if blown:
+                parts = largest_entries(x, kk)
+                raise SingularSystemError(
+                    f"{why}, moving mostly {what} {fmt_ids(parts)}. Check the springs (ks, G) "
+                    "and the supports.",
+                    particles=parts,
+                    kind="mechanism",
+                )
+            parts = largest_entries(A @ x - b, kk)
             raise ConvergenceError(
-                why + "; raise maxiter, loosen tol or use solver='cholmod'/'direct'",
+                f"{why}, largest residuals at {what} {fmt_ids(parts)}; raise maxiter, loosen "
+                "tol or use solver='cholmod'/'direct'",
                 iterations=k,
                 residual=res,
+                particles=parts if kk > 1 else (),
             )
         return x, stats
+
+
+class _Blowup(Exception):
+    """Raised inside scipy's CG callback to stop at an iterate past ``xcap``."""
+
+    def __init__(self, x: np.ndarray):
+        super().__init__("iterate past xcap")
+        self.x = x

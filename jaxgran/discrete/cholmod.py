@@ -78,12 +78,13 @@ class CholmodSolver:
     def factor(self, A: sp.spmatrix) -> CholmodFactorization:
         return CholmodFactorization(A)
 
-    def solve(self, op, b: np.ndarray):
-        """Factor and solve ``A x = b`` (op: a :class:`SparseOperator`)."""
+    def solve(self, op, b: np.ndarray, *, factorization: CholmodFactorization | None = None):
+        """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``
+        (op: a :class:`SparseOperator`)."""
         from .solvers import SolveStats, _rel
 
         t0 = time.perf_counter()
-        fact = self.factor(op.matrix)
+        fact = self.factor(op.matrix) if factorization is None else factorization
         t_factor = time.perf_counter() - t0
         b = np.asarray(b, dtype=np.float64)
         bn = float(np.linalg.norm(b))

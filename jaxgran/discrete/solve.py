@@ -55,6 +55,7 @@ from .solvers import (
     SolveStats,
     SparseOperator,
     get_solver,
+    largest_entries,
     solve_linear,
 )
 
@@ -66,7 +67,8 @@ __all__ = [
     "solve_displacements",
 ]
 
-#: a free dof whose stiffness (diagonal of K) is below this times the largest is a mechanism
+#: a free dof whose stiffness (diagonal of K; a rotation's over the mean radius squared) is
+#: below this times the largest is a mechanism
 ZERO_STIFFNESS = 1e-12
 #: a direct solve whose relative residual stays above this is singular (a mechanism)
 MAX_RESIDUAL = 1e-8
@@ -74,6 +76,55 @@ MAX_RESIDUAL = 1e-8
 #: (near) mechanism: condition numbers of real packings are far smaller, a zero pivot gives
 #: about 1 / machine epsilon
 MAX_GAIN = 1e13
+#: a particle whose own block of K (its free dofs, Jacobi-scaled, eigenvalues in [0, k]) has
+#: an eigenvalue below this can move alone without deforming any spring (a floppy particle)
+FLOPPY = 1e-13
+
+
+def probe_tolerance(nfree: int) -> float:
+    """The relative residual to which the random probe load is solved by an iterative
+    solver. A singular K leaves at least the probe's null-space part ``P w`` in the
+    residual (``P (w - K y) = P w``, K symmetric), and for a Gaussian probe ``|P w| / |w|``
+    is below ``1e-4 / sqrt(nfree)`` with probability below 1e-4 per null vector: a probe
+    solved this far certifies that K is regular."""
+    return min(1e-6, 1e-4 / np.sqrt(max(int(nfree), 1)))
+
+
+def _probe_load(diag: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(n,) the probe ``w = D^(1/2) g`` on the free dofs (g standard normal, seed 0; D the
+    diagonal of K), 0 on the constrained ones: every dof loaded in its own scale."""
+    g = np.random.default_rng(0).standard_normal(len(diag))
+    return np.where(free, np.sqrt(np.where(free, np.abs(diag), 0.0)) * g, 0.0)
+
+
+def _gain(y: np.ndarray, w: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float:
+    """``max |D^(1/2) y| / max |D^(-1/2) w|`` over the free dofs: how much larger the answer
+    to the probe is than load / stiffness, dof by dof (unit-free; ~1 / lambda_min of the
+    Jacobi-scaled K)."""
+    sd = np.sqrt(np.where(free, np.abs(diag), 1.0))
+    top = np.abs(np.where(free, w / sd, 0.0)).max(initial=0.0)
+    if top == 0.0:
+        return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.abs(np.where(free, sd * y, 0.0)).max() / top)
+
+
+def _xcap(b: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float | None:
+    """A bound on |x| past which an iterative solve of ``K x = b`` stops: ``MAX_GAIN``
+    times the largest ``|b_i| / D_ii`` (None for b = 0)."""
+    ratio = np.abs(np.where(free, b / np.where(free, np.abs(diag), 1.0), 0.0))
+    top = float(ratio.max(initial=0.0))
+    return None if top == 0.0 else 10.0 * MAX_GAIN * top
+
+
+def _with(slv, **fields):
+    """``slv`` with those of ``fields`` that it has (a dataclass solver), else as it is."""
+    import dataclasses
+
+    if not dataclasses.is_dataclass(slv):
+        return slv
+    names = {f.name for f in dataclasses.fields(slv)}
+    return dataclasses.replace(slv, **{k: v for k, v in fields.items() if k in names})
 
 
 _stress_contacts_jit = jax.jit(stress_measures)
@@ -374,6 +425,98 @@ def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
     )
 
 
+def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, free) -> None:
+    """Structural checks on K before any solve: free dofs without stiffness (the diagonal,
+    relative to the largest of the same kind of dof) and floppy particles (a particle that
+    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY)."""
+    N, d = packing.num_particles, packing.dim
+    k = dofs_per_particle(d)
+    if N == 0:
+        return
+    dg = diag.reshape(N, k)
+    # unit-free: a rotation's stiffness (moment / radian) over L^2 is a force / length, as
+    # a translation's is (L the mean radius)
+    L = float(np.mean(np.asarray(packing.radii)))
+    per_length = dg / np.where(np.arange(k) < d, 1.0, L * L)
+    top = float(np.abs(per_length).max())
+    zero = np.nonzero(free & (per_length.reshape(-1) <= ZERO_STIFFNESS * top))[0]
+    if len(zero):
+        raise _mechanism_error(zero, d, "these free dofs have no stiffness")
+    if len(blocks) == 0:
+        return
+    con = np.asarray(packing.contacts)
+    own = np.zeros((N, k * k))
+    for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
+        part = blocks[:, sl, sl].reshape(len(con), k * k)
+        for j in range(k * k):
+            own[:, j] += np.bincount(con[:, side], weights=part[:, j], minlength=N)
+    own = own.reshape(N, k, k)
+    fr = free.reshape(N, k)
+    sd = np.where(fr, 1.0 / np.sqrt(np.where(fr, np.abs(dg), 1.0)), 0.0)
+    scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]
+    lam, vec = np.linalg.eigh(scaled)
+    floppy = np.nonzero(lam[:, 0] <= FLOPPY)[0]
+    if len(floppy):
+        p0 = int(floppy[0])
+        v = vec[p0, :, 0]
+        moves = ", ".join(
+            f"{lab} {c:+.3f}" for lab, c in zip(dof_labels(d), v, strict=True) if abs(c) > 1e-3
+        )
+        raise SingularSystemError(
+            f"the stiffness matrix is singular: particle(s) {fmt_ids(floppy)} can move alone "
+            f"without deforming any spring (a floppy particle, e.g. particle {p0} along "
+            f"{moves}): too few contacts, or contacts in a line with ks = 0. Give it more "
+            "contacts or stiffer springs (ks > 0, G > 0), or fix it (fixed=[...]).",
+            particles=floppy,
+            kind="mechanism",
+        )
+
+
+def _probe_error(y: np.ndarray, d: int, gain: float, what: str) -> SingularSystemError:
+    """The error of a probe that revealed a (near) mechanism; ``y`` the probe's answer (or
+    residual) in the natural dof order: its largest entries show who moves."""
+    a = np.abs(np.asarray(y, dtype=np.float64))
+    bad = ~np.isfinite(a)
+    top = np.nanmax(np.where(bad, np.nan, a)) if (~bad).any() else 0.0
+    big = np.nonzero(bad | (a >= 0.1 * top) & (a > 0))[0]
+    return _mechanism_error(
+        big,
+        d,
+        f"{what} (a random load gives displacements {gain:.2g} times load / stiffness), "
+        "a mechanism moving mostly",
+    )
+
+
+def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
+    """The spectral check of an iterative solve: solve the probe ``w`` (:func:`_probe_load`)
+    to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe that
+    breaks down, blows up or stagnates, or whose answer is more than ``MAX_GAIN`` times
+    load / stiffness, raises SingularSystemError naming the particles."""
+    tp = time.perf_counter()
+    w = _probe_load(diag, free)
+    tol = probe_tolerance(int(free.sum()))
+    try:
+        y, _ = solve(w, tol, _xcap(w, diag, free))
+    except SingularSystemError as exc:
+        raise SingularSystemError(
+            f"the stiffness matrix is singular: a random load could not be solved: {exc}",
+            particles=exc.particles,
+            kind="mechanism",
+        ) from exc
+    except ConvergenceError as exc:
+        raise SingularSystemError(
+            "the stiffness matrix is singular or nearly so: a random load could not be solved "
+            f"to {tol:.2g} ({exc}); a mechanism, with residual left mostly at particle(s) "
+            f"{fmt_ids(exc.particles)}. Check ks and G, and the supports.",
+            particles=exc.particles,
+            kind="mechanism",
+        ) from exc
+    phases["probe"] = time.perf_counter() - tp
+    gain = _gain(y, w, diag, free)
+    if not np.isfinite(gain) or gain > MAX_GAIN:
+        raise _probe_error(np.where(free, y, 0.0), d, gain, "the system is nearly singular")
+
+
 # --------------------------------------------------------------------------- pattern cache
 
 # the patterns (nested-dissection CSR for the direct solver, BSR for AMG) of the last packing
@@ -383,12 +526,47 @@ _LAST_PATTERN: list = []
 _LAST_BLOCK_PATTERN: list = []
 
 
-def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, phases: dict):
-    """``A x = b`` by a matrix solver (CHOLMOD, AMG); a residual above MAX_RESIDUAL is a
-    (near) mechanism. Records the ``solve`` phase."""
-    tp = time.perf_counter()
-    x, stats = slv.solve(SparseOperator(A), b)
-    phases["solve"] = time.perf_counter() - tp
+def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, diag, free, d: int, phases: dict):
+    """``A x = b`` by a matrix solver (CHOLMOD, AMG), with the probe of the spectral check
+    (CHOLMOD: a second right-hand side of the same factor; AMG: a second solve with the
+    same hierarchy, :func:`_certify_iterative`); a residual above MAX_RESIDUAL is a (near)
+    mechanism. Records the ``factor``/``setup``, ``solve`` and ``probe`` phases."""
+    k = dofs_per_particle(d)
+    op = SparseOperator(A)
+    if hasattr(slv, "factor"):  # CHOLMOD
+        tp = time.perf_counter()
+        fact = slv.factor(A)
+        phases["factor"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        w = _probe_load(diag, free)
+        y = fact.solve(np.ascontiguousarray(w))
+        gain = _gain(y, w, diag, free)
+        phases["probe"] = time.perf_counter() - tp
+        if not np.isfinite(gain) or gain > MAX_GAIN:
+            raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
+        tp = time.perf_counter()
+        x, stats = slv.solve(op, b, factorization=fact)
+        phases["solve"] = time.perf_counter() - tp
+    elif hasattr(slv, "setup"):  # AMG: one hierarchy for the solve and the probe
+        tp = time.perf_counter()
+        ml = slv.setup(slv._matrix(A))
+        phases["setup"] = time.perf_counter() - tp
+        slv = _with(slv, dofs_per_node=k)
+        tp = time.perf_counter()
+        x, stats = _with(slv, xcap=_xcap(b, diag, free)).solve(op, b, hierarchy=ml)
+        phases["solve"] = time.perf_counter() - tp
+        _certify_iterative(
+            lambda w, t, cap: _with(slv, tol=t, xcap=cap).solve(op, w, hierarchy=ml),
+            diag,
+            free,
+            d,
+            phases,
+        )
+    else:  # another matrix solver: its own solve and the probe
+        tp = time.perf_counter()
+        x, stats = slv.solve(op, b)
+        phases["solve"] = time.perf_counter() - tp
+        _certify_iterative(lambda w, t, cap: slv.solve(op, w), diag, free, d, phases)
     if stats.residual > MAX_RESIDUAL:
         raise SingularSystemError(
             f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
@@ -563,10 +741,7 @@ def solve_discrete(
     phases["blocks"] = time.perf_counter() - tp
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
-    scale = float(np.max(np.abs(diag))) if n else 0.0
-    zero = np.nonzero(free & (diag <= ZERO_STIFFNESS * scale))[0]
-    if len(zero):
-        raise _mechanism_error(zero, d, "these free dofs have no stiffness")
+    _check_stiffness(packing, blocks, diag, free)
 
     F = np.concatenate([F_u, F_w], axis=1).reshape(-1)
     qc = np.where(constrained, values, 0.0).reshape(-1)
@@ -612,20 +787,15 @@ def solve_discrete(
         # with two right-hand sides); a mechanism (a ~zero pivot) blows the answer up by
         # ~1/eps, and its largest entries show where
         tp = time.perf_counter()
-        w = np.where(fp, np.random.default_rng(0).standard_normal(n), 0.0)
+        w = _probe_load(diag, free)
         bo = b[o]
-        Y = fact.solve(np.column_stack([bo, w]))
-        y = Y[:, 1]
-        gain = np.abs(y).max() * np.abs(A.diagonal()).max() / np.abs(w).max()
+        Y = fact.solve(np.column_stack([bo, w[o]]))
+        y = np.empty(n)
+        y[o] = Y[:, 1]
+        gain = _gain(y, w, diag, free)
         phases["probe"] = time.perf_counter() - tp
         if not np.isfinite(gain) or gain > MAX_GAIN:
-            big = np.nonzero(~np.isfinite(y) | (np.abs(y) >= 0.1 * np.nanmax(np.abs(y))))[0]
-            raise _mechanism_error(
-                np.sort(o[big]),
-                d,
-                f"the factorization is (nearly) singular (a random load gives displacements "
-                f"{gain:.2g} times too large), a mechanism moving mostly",
-            )
+            raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         tp = time.perf_counter()
         xp, stats = slv.solve_factored(fact, bo, t0=t0, x=np.ascontiguousarray(Y[:, 0]))
         phases["solve"] = time.perf_counter() - tp
@@ -675,7 +845,7 @@ def solve_discrete(
             A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - K @ qc, 0.0)
         phases["assembly"] = time.perf_counter() - tp
-        x, stats = _solve_assembled(slv, A, b, phases)
+        x, stats = _solve_assembled(slv, A, b, diag, free, d, phases)
         q = np.where(free, x, qc)
         Kq = K @ q
     else:
@@ -684,8 +854,12 @@ def solve_discrete(
         b = np.where(free, F - Kqc, 0.0)
         op = MatrixFreeOperator(_masked_hvp, args, n, np.where(free, diag, 1.0))
         tp = time.perf_counter()
-        x, stats = slv.solve(op, b)
+        slv = _with(slv, dofs_per_node=k)
+        x, stats = _with(slv, xcap=_xcap(b, diag, free)).solve(op, b)
         phases["solve"] = time.perf_counter() - tp
+        _certify_iterative(
+            lambda w, t, cap: _with(slv, tol=t, xcap=cap).solve(op, w), diag, free, d, phases
+        )
         q = np.where(free, x, qc)
         Kq = np.asarray(_hvp_jit(args, jnp.asarray(q)))
 
@@ -759,7 +933,7 @@ def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, to
     return u, omega, k, rel
 
 
-_solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(6, 7))
+_solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(7,))
 
 
 def solve_displacements(
@@ -772,6 +946,7 @@ def solve_displacements(
     *,
     tol: float = 1e-10,
     maxiter: int | None = None,
+    check: bool = True,
 ):
     """The discrete solve (eqns 7-10) in pure JAX, differentiable with respect to the law,
     the loads, the prescribed values and the positions: CG inside
@@ -782,10 +957,16 @@ def solve_displacements(
         forces (N, d), moments (N, r): applied loads. constrained: (N, k) bool.
         prescribed_values: (N, k), used at constrained dofs (default 0).
         tol, maxiter: CG tolerance and cap (default 10 n).
+        check: called outside transformations (concrete packing, law and constraints),
+            first run the checks of :func:`solve_discrete`: rattlers, unsupported clusters,
+            dofs without stiffness, floppy particles, and the spectral probe (a random load
+            solved by the same CG to :func:`probe_tolerance`; about the cost of one more
+            solve). Under ``jit``/``grad`` nothing can be checked: validate the set-up
+            once with concrete values (or with :func:`solve_discrete`).
 
-    No singularity checks: validate the set-up with :func:`solve_discrete` first. Run in
-    float64 (``jax.enable_x64`` or ``jax_enable_x64``). Returns u (N, d), omega (N, r).
-    Called outside transformations, a CG that misses ``tol`` raises ConvergenceError.
+    Run in float64 (``jax.enable_x64`` or ``jax_enable_x64``). Returns u (N, d), omega (N, r).
+    Raises (outside transformations) :class:`SingularSystemError` for a singular system
+    and :class:`ConvergenceError` for a CG that misses ``tol``.
     """
     F = jnp.asarray(forces)
     qv = (
@@ -793,6 +974,10 @@ def solve_displacements(
         if prescribed_values is None
         else jnp.asarray(prescribed_values)
     )
+    mi = None if maxiter is None else int(maxiter)
+    leaves = jax.tree_util.tree_leaves((packing, law, constrained))
+    if check and not any(isinstance(v, jax.core.Tracer) for v in leaves):
+        _check_jax_route(packing, law, np.asarray(constrained, dtype=bool), mi)
     u, omega, k, rel = _solve_displacements_jit(
         packing,
         law,
@@ -801,7 +986,7 @@ def solve_displacements(
         jnp.asarray(constrained, dtype=bool),
         qv,
         float(tol),
-        None if maxiter is None else int(maxiter),
+        mi,
     )
     if not isinstance(rel, jax.core.Tracer) and not float(rel) <= tol:
         raise ConvergenceError(
@@ -811,6 +996,44 @@ def solve_displacements(
             residual=float(rel),
         )
     return u, omega
+
+
+def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) -> None:
+    """The checks of :func:`solve_displacements` (concrete inputs): structure, then the
+    spectral probe solved by the same jitted CG."""
+    N, d = packing.num_particles, packing.dim
+    k = dofs_per_particle(d)
+    if constrained.shape != (N, k):
+        raise LoadError(f"constrained must have shape ({N}, {k}), got {constrained.shape}")
+    _check_supports(packing, constrained)
+    blocks = contact_blocks(packing, law)
+    diag = stiffness_diagonal(packing, law, blocks=blocks)
+    free = ~constrained.reshape(-1)
+    _check_stiffness(packing, blocks, diag, free)
+
+    def probe(w, t, _cap):
+        wq = w.reshape(N, k)
+        u, om, it, rel = _solve_displacements_jit(
+            packing,
+            law,
+            jnp.asarray(wq[:, :d]),
+            jnp.asarray(wq[:, d:]),
+            jnp.asarray(constrained),
+            jnp.zeros((N, k)),
+            float(t),
+            maxiter,
+        )
+        y = np.concatenate([np.asarray(u), np.asarray(om).reshape(N, -1)], 1).reshape(-1)
+        if not (float(rel) <= t and np.all(np.isfinite(y))):
+            raise ConvergenceError(
+                f"CG stopped after {int(it)} iterations at a relative residual of {float(rel):.3g}",
+                iterations=int(it),
+                residual=float(rel),
+                particles=largest_entries(y, k),
+            )
+        return y, None
+
+    _certify_iterative(probe, diag, free, d, {})
 
 
 def _diag_jax(packing: Packing, law: LinearContactLaw) -> jax.Array:

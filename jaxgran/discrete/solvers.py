@@ -40,7 +40,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..conventions import float64
-from ..errors import ConvergenceError
+from ..errors import ConvergenceError, OptionError, SingularSystemError, fmt_ids
 
 __all__ = [
     "CGSolver",
@@ -264,47 +264,85 @@ class DirectSolver:
 # --------------------------------------------------------------------------- CG
 
 
-def _pcg_loop(matvec, b, x0, minv, tol, maxiter):
-    """Jacobi-preconditioned CG in a ``lax.while_loop``. Returns ``(x, iterations,
-    recursive relative residual, breakdown)``; stops when ``||r|| <= tol ||b||``."""
+#: CG breaks down when ``p.Ap <= BREAKDOWN p.D.p`` (D = diag A): a Rayleigh quotient of the
+#: Jacobi-scaled matrix below 1e-13, i.e. a condition number past what float64 resolves (as
+#: :data:`jaxgran.discrete.solve.MAX_GAIN`); unit-free
+BREAKDOWN = 1e-13
+
+
+@dataclasses.dataclass(frozen=True)
+class PCGResult:
+    """What :func:`_pcg_loop` ends with: the iterate x, iterations, the recursive relative
+    residual, why it stopped (``breakdown``: p.Ap too small; ``blowup``: |x| passed
+    ``xcap``) and the last search direction p and residual r (for diagnostics)."""
+
+    x: Any
+    iterations: Any
+    rel: Any
+    breakdown: Any
+    blowup: Any
+    p: Any
+    r: Any
+
+
+def _pcg_loop(matvec, b, x0, minv, tol, maxiter, dscale=None, xcap=None):
+    """Jacobi-preconditioned CG in a ``lax.while_loop``; stops when ``||r|| <= tol ||b||``,
+    at ``maxiter``, at a breakdown (``p.Ap <= BREAKDOWN p.D.p``, ``D = dscale``, default
+    ``1 / minv``: a direction with no stiffness, relative to the matrix's own scale) or when
+    ``max |x|`` passes ``xcap`` (default: never; a solution that large reveals a
+    mechanism). Returns a :class:`PCGResult`."""
     bnorm = jnp.linalg.norm(b)
     r = b - matvec(x0)
     z = minv * r
     rz = jnp.vdot(r, z)
     thresh = tol * bnorm
+    dsc = 1.0 / minv if dscale is None else dscale
+    cap = jnp.inf if xcap is None else xcap
 
     def cond(s):
-        k, x, r, p, rz, rn, bad = s
-        return (k < maxiter) & (rn > thresh) & jnp.logical_not(bad)
+        k, x, r, p, rz, rn, bad, big = s
+        return (k < maxiter) & (rn > thresh) & jnp.logical_not(bad | big)
 
     def body(s):
-        k, x, r, p, rz, rn, bad = s
+        k, x, r, p, rz, rn, bad, big = s
         Ap = matvec(p)
         pAp = jnp.vdot(p, Ap)
-        bad = jnp.logical_not(pAp > 0)
+        bad = jnp.logical_not(pAp > BREAKDOWN * jnp.vdot(p, dsc * p))
         alpha = jnp.where(bad, 0.0, rz / jnp.where(bad, 1.0, pAp))
         x = x + alpha * p
         r = r - alpha * Ap
         z = minv * r
         rz_new = jnp.vdot(r, z)
         beta = rz_new / jnp.where(rz == 0, 1.0, rz)
-        p = z + beta * p
-        return k + 1, x, r, p, rz_new, jnp.linalg.norm(r), bad
+        p_next = jnp.where(bad, p, z + beta * p)
+        big = jnp.max(jnp.abs(x)) > cap
+        return k + 1, x, r, p_next, rz_new, jnp.linalg.norm(r), bad, big
 
-    init = (jnp.asarray(0), x0, r, z, rz, jnp.linalg.norm(r), jnp.asarray(False))
-    k, x, r, _, _, rn, bad = jax.lax.while_loop(cond, body, init)
+    f = jnp.asarray(False)
+    init = (jnp.asarray(0), x0, r, z, rz, jnp.linalg.norm(r), f, f)
+    k, x, r, p, _, rn, bad, big = jax.lax.while_loop(cond, body, init)
     rel = jnp.where(bnorm > 0, rn / jnp.where(bnorm > 0, bnorm, 1.0), 0.0)
-    return x, k, rel, bad
+    return PCGResult(x, k, rel, bad, big, p, r)
 
 
-def _pcg_impl(fn, args, b, x0, minv, tol, maxiter):
+def _pcg_impl(fn, args, b, x0, minv, tol, maxiter, dscale, xcap):
     mv = lambda x: fn(args, x)
-    x, k, rel, bad = _pcg_loop(mv, b, x0, minv, tol, maxiter)
-    true = jnp.linalg.norm(b - mv(x))
-    return x, k, rel, bad, true
+    res = _pcg_loop(mv, b, x0, minv, tol, maxiter, dscale, xcap)
+    true = jnp.linalg.norm(b - mv(res.x))
+    return res.x, res.iterations, res.rel, res.breakdown, res.blowup, res.p, res.r, true
 
 
 _pcg_jit = jax.jit(_pcg_impl, static_argnums=(0,))
+
+
+def largest_entries(v: np.ndarray, k: int, frac: float = 0.1) -> np.ndarray:
+    """The particles (dof // k) whose dofs carry the largest entries of ``v`` (at least
+    ``frac`` of the largest; all non-finite ones), sorted: who moves in a near-null vector."""
+    v = np.abs(np.asarray(v, dtype=np.float64))
+    bad = ~np.isfinite(v)
+    top = float(v[~bad].max()) if (~bad).any() else 0.0
+    sel = bad | ((v >= frac * top) & (v > 0))
+    return np.unique(np.nonzero(sel)[0] // max(int(k), 1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -316,8 +354,13 @@ class CGSolver:
             residual is the true one, recomputed at the end).
         maxiter: iteration cap (default ``10 n``).
         jacobi: precondition with A's diagonal (the operator must provide it).
-        raise_on_failure: raise :class:`ConvergenceError` when the tolerance is not met
-            (default); else return status ``"failed"``.
+        raise_on_failure: raise when the tolerance is not met (default): a breakdown
+            (``p.Ap <= BREAKDOWN p.D.p``, a direction without stiffness) or an iterate past
+            ``xcap`` raises :class:`SingularSystemError`, a solve that runs out of iterations
+            :class:`ConvergenceError`, each naming the particles involved (``dofs_per_node``
+            dofs a particle); with ``False`` the status is ``"failed"``.
+        xcap: stop once ``max |x|`` passes this (``None``: never).
+        dofs_per_node: dofs a particle, to name particles in the errors (1: name dofs).
     """
 
     tol: float = 1e-10
@@ -325,6 +368,8 @@ class CGSolver:
     jacobi: bool = True
     raise_on_failure: bool = True
     name: str = "cg"
+    xcap: float | None = None
+    dofs_per_node: int = 1
 
     @float64
     def solve(self, op, b, x0=None) -> tuple[np.ndarray, SolveStats]:
@@ -332,31 +377,58 @@ class CGSolver:
         n = op.size
         b = jnp.asarray(b, dtype=jnp.float64)
         x0 = jnp.zeros(n, jnp.float64) if x0 is None else jnp.asarray(x0, jnp.float64)
-        if self.jacobi:
+        dg = None
+        try:
             dg = np.asarray(op.diagonal(), dtype=np.float64)
+        except ValueError:
+            if self.jacobi:
+                raise
+        if self.jacobi:
             minv = np.where(dg > 0, 1.0 / np.where(dg > 0, dg, 1.0), 1.0)
+            dscale = np.where(dg > 0, dg, 1.0)
         else:
             minv = np.ones(n)
+            top = float(np.abs(dg).max()) if dg is not None and dg.size else 1.0
+            dscale = np.full(n, top if top > 0 else 1.0)
         maxiter = 10 * n if self.maxiter is None else int(self.maxiter)
+        cap = np.inf if self.xcap is None else float(self.xcap)
         fn, args = op.jax_matvec()
-        x, k, rel, bad, true = _pcg_jit(
-            fn, args, b, x0, jnp.asarray(minv), jnp.asarray(self.tol), jnp.asarray(maxiter)
+        x, k, rel, bad, big, p, r, true = _pcg_jit(
+            fn,
+            args,
+            b,
+            x0,
+            jnp.asarray(minv),
+            jnp.asarray(self.tol),
+            jnp.asarray(maxiter),
+            jnp.asarray(dscale),
+            jnp.asarray(cap),
         )
         x = np.asarray(x)
         bn = float(jnp.linalg.norm(b))
         res = _rel(float(true), bn)
         k = int(k)
-        ok = (float(rel) <= self.tol) and not bool(bad) and np.isfinite(res)
+        bad, big = bool(bad), bool(big)
+        ok = (float(rel) <= self.tol) and not (bad or big) and np.isfinite(res)
         # the true residual may sit a little above the recursive one: accept up to 10 tol
         ok = ok and res <= 10 * self.tol
         why = ""
         if not ok:
-            why = (
-                "CG broke down (p.Ap <= 0: the matrix is not positive definite, a mechanism?)"
-                if bool(bad)
-                else f"CG did not reach tol={self.tol:g} in {k} iterations "
-                f"(relative residual {res:.3g})"
-            )
+            if bad:
+                why = (
+                    f"CG broke down after {k} iterations: a search direction without "
+                    f"stiffness (p.Ap <= {BREAKDOWN:g} p.D.p), a mechanism"
+                )
+            elif big:
+                why = (
+                    f"CG stopped after {k} iterations: the iterate passed {cap:.3g} (a "
+                    "mechanism takes up the load)"
+                )
+            else:
+                why = (
+                    f"CG did not reach tol={self.tol:g} in {k} iterations "
+                    f"(relative residual {res:.3g})"
+                )
         stats = SolveStats(
             solver=self.name,
             status="converged" if ok else "failed",
@@ -366,10 +438,23 @@ class CGSolver:
             info=why or ("Jacobi-preconditioned CG" if self.jacobi else "CG"),
         )
         if not ok and self.raise_on_failure:
+            kk = self.dofs_per_node
+            what = "particle(s)" if kk > 1 else "dof(s)"
+            if bad or big:
+                parts = largest_entries(np.asarray(p) if bad else x, kk)
+                raise SingularSystemError(
+                    f"{why}, moving mostly {what} {fmt_ids(parts)}. Check the springs (ks, G) "
+                    "and the supports.",
+                    particles=parts,
+                    kind="mechanism",
+                )
+            parts = largest_entries(np.asarray(r), kk)
             raise ConvergenceError(
-                why + "; raise maxiter, loosen tol or use solver='direct'",
+                f"{why}, largest residuals at {what} {fmt_ids(parts)}; raise maxiter, loosen "
+                "tol or use solver='direct'",
                 iterations=k,
                 residual=res,
+                particles=parts if kk > 1 else (),
             )
         return x, stats
 
@@ -382,6 +467,11 @@ class CGSolver:
 #: 4.4 s; 1e6 disks AMG 42.7 s, SuperLU 123.6 s, CHOLMOD 120.1 s; 3D 1e3 spheres AMG 1.2 s,
 #: SuperLU 1.2 s; 1e4 spheres AMG 2.3 s, SuperLU 8.3 s, CHOLMOD 7.9 s); keyed by dimension
 AUTO_LARGE = {2: 300_000, 3: 20_000}
+
+
+def on_accelerator() -> bool:
+    """Whether JAX's default backend is an accelerator (what ``solver="auto"`` asks)."""
+    return jax.default_backend() != "cpu"
 
 
 def available(name: str) -> bool:
@@ -412,14 +502,14 @@ def get_solver(
     """
     if not isinstance(solver, str):
         if not hasattr(solver, "solve"):
-            raise ValueError(
+            raise OptionError(
                 f"solver must be 'direct', 'cholmod', 'amg', 'cg', 'auto' or a solver, "
                 f"got {solver!r}"
             )
         return solver
     if solver == "auto":
         large = size is not None and size > AUTO_LARGE.get(dim, AUTO_LARGE[3])
-        if jax.default_backend() != "cpu":
+        if on_accelerator():
             solver = "cg"
         elif large and available("amg"):
             solver = "amg"
@@ -441,7 +531,7 @@ def get_solver(
 
         _pyamg()
         return AMGSolver(tol=tol) if maxiter is None else AMGSolver(tol=tol, maxiter=maxiter)
-    raise ValueError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")
+    raise OptionError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")
 
 
 def linear_solve(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:
@@ -481,8 +571,11 @@ def solve_linear(
         return_info: also return ``(iterations, relative residual)`` (arrays).
 
     Returns ``x`` (n,), or ``(x, (iterations, residual))``. Outside transformations a
-    solve that misses ``tol`` raises :class:`ConvergenceError`; under ``jit``/``grad`` it
-    cannot raise, so check the info (or call once without transformations).
+    solve that misses ``tol`` raises :class:`ConvergenceError`, and a breakdown (a search
+    direction without stiffness: ``p.Ap <= BREAKDOWN p.D.p`` with the preconditioner's
+    diagonal, ``p.Ap <= 0`` without one) :class:`SingularSystemError`; under
+    ``jit``/``grad`` it cannot raise, so check the info (or call once without
+    transformations).
     """
     b = jnp.asarray(b)
     n = b.shape[0]
@@ -490,22 +583,32 @@ def solve_linear(
     cap = 10 * n if maxiter is None else int(maxiter)
     start = jnp.zeros_like(b) if x0 is None else jnp.asarray(x0, b.dtype)
 
+    # breakdown relative to the Jacobi scale; without a preconditioner only p.Ap <= 0
+    dscale = jnp.zeros_like(b) if preconditioner is None else 1.0 / minv
+
     def _solve(mv, rhs):
-        x, k, rel, bad = _pcg_loop(mv, rhs, start, minv, tol, cap)
-        return x, (k, rel)
+        res = _pcg_loop(mv, rhs, start, minv, tol, cap, dscale)
+        return res.x, (res.iterations, res.rel, res.breakdown)
 
     def _solve_adjoint(mv, rhs):  # the adjoint system starts from zero, not from x0
-        x, k, rel, bad = _pcg_loop(mv, rhs, jnp.zeros_like(rhs), minv, tol, cap)
-        return x, (k, rel)
+        res = _pcg_loop(mv, rhs, jnp.zeros_like(rhs), minv, tol, cap, dscale)
+        return res.x, (res.iterations, res.rel, res.breakdown)
 
-    x, (k, rel) = jax.lax.custom_linear_solve(
+    x, (k, rel, bad) = jax.lax.custom_linear_solve(
         matvec, b, _solve, transpose_solve=_solve_adjoint, symmetric=True, has_aux=True
     )
-    if not isinstance(rel, jax.core.Tracer) and not float(rel) <= tol:
-        raise ConvergenceError(
-            f"CG in solve_linear did not reach tol={tol:g} in {int(k)} iterations "
-            f"(relative residual {float(rel):.3g})",
-            iterations=int(k),
-            residual=float(rel),
-        )
+    if not isinstance(rel, jax.core.Tracer):
+        if bool(bad):
+            raise SingularSystemError(
+                f"CG in solve_linear broke down after {int(k)} iterations: a direction "
+                f"without stiffness (p.Ap <= {BREAKDOWN:g} p.D.p), the matrix is singular",
+                kind="mechanism",
+            )
+        if not float(rel) <= tol:
+            raise ConvergenceError(
+                f"CG in solve_linear did not reach tol={tol:g} in {int(k)} iterations "
+                f"(relative residual {float(rel):.3g})",
+                iterations=int(k),
+                residual=float(rel),
+            )
     return (x, (k, rel)) if return_info else x
