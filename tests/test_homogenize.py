@@ -38,6 +38,16 @@ from jaxgran.periodic import (
 SQ3 = np.sqrt(3.0)
 
 
+def assert_near(actual, desired, rel, scale=None):
+    """``|actual - desired| <= rel * scale`` entrywise, ``scale`` by default the largest
+    entry of ``desired`` (or of ``actual``): a tolerance relative to what is judged."""
+    actual, desired = np.asarray(actual, dtype=float), np.asarray(desired, dtype=float)
+    if scale is None:
+        scale = max(np.abs(desired).max(initial=0.0), np.abs(actual).max(initial=0.0))
+    assert scale > 0 or np.array_equal(actual, desired)
+    np.testing.assert_allclose(actual, desired, rtol=0, atol=rel * scale)
+
+
 @pytest.fixture(scope="module")
 def jammed():
     return random_jammed(64, seed=3)
@@ -75,19 +85,15 @@ def test_hexagonal_lattice_closed_form(primitive, ks, G):
         assert m.shear == pytest.approx(SQ3 * (kn + ks) / 4, rel=1e-12)
         assert m.poisson == pytest.approx((kn - ks) / (3 * kn + ks), rel=1e-12)
         assert m.anisotropy < 1e-12
-        np.testing.assert_allclose(
-            e.symmetric(), isotropic_tensor(SQ3 * kn / 2, SQ3 * (kn + ks) / 4, 2), atol=1e-12
-        )
+        assert_near(e.symmetric(), isotropic_tensor(SQ3 * kn / 2, SQ3 * (kn + ks) / 4, 2), 1e-12)
         # exact and affine coincide on symmetric strains, and fully unless the mean
         # rotation is free to relax the skew part
-        np.testing.assert_allclose(e.symmetric(), symmetrize(e.affine), atol=1e-12)
+        assert_near(e.symmetric(), symmetrize(e.affine), 1e-12)
         if rot == "held" or mr:
-            np.testing.assert_allclose(e.C, e.affine, atol=1e-12)
+            assert_near(e.C, e.affine, 1e-12)
     if ks == 0.0:
         lam_mu = SQ3 * kn / 4
-        np.testing.assert_allclose(
-            e.symmetric(), isotropic_tensor(2 * lam_mu, lam_mu, 2), atol=1e-12
-        )
+        assert_near(e.symmetric(), isotropic_tensor(2 * lam_mu, lam_mu, 2), 1e-12)
 
 
 # Square lattice, spacing a, one particle per cell of area a^2, contacts along x and y.
@@ -115,7 +121,7 @@ def test_square_lattice_closed_form():
         S = e.symmetric()
         assert S[0, 1, 0, 1] == pytest.approx(ks / 2)
         assert e.moduli().zener == pytest.approx(ks / kn)
-        np.testing.assert_allclose(mandel(e.C), np.diag([kn, kn, ks]), atol=1e-12)
+        assert_near(mandel(e.C), np.diag([kn, kn, ks]), 1e-12)
 
 
 # 3D: simple cubic (spacing a, V0 = a^3, contacts along the axes): C_xxxx = kn/a, C_xxyy = 0,
@@ -128,7 +134,7 @@ def test_cubic_lattices_closed_form():
     a = 2 * radius
     e = effective_stiffness(sc, LinearContactLaw(kn, ks, 0.1))
     M = e.mandel()
-    np.testing.assert_allclose(M, np.diag([kn / a] * 3 + [ks / a] * 3), atol=1e-12)
+    assert_near(M, np.diag([kn / a] * 3 + [ks / a] * 3), 1e-12)
     fcc = cubic_lattice(1, radius=radius, kind="fcc")
     a = 2 * np.sqrt(2) * radius
     for rot in ("held", "free"):  # free with ks = G = 0: the rotations are dropped
@@ -137,7 +143,7 @@ def test_cubic_lattices_closed_form():
         assert S[0, 0, 0, 0] == pytest.approx(2 * kn / a, rel=1e-12)
         assert S[0, 0, 1, 1] == pytest.approx(kn / a, rel=1e-12)
         assert S[1, 2, 1, 2] == pytest.approx(kn / a, rel=1e-12)
-        np.testing.assert_allclose(e.C, e.affine, atol=1e-12) if rot == "held" else None
+        assert_near(e.C, e.affine, 1e-12) if rot == "held" else None
     assert e.stats["dropped"] == 4 * 3
 
 
@@ -150,27 +156,27 @@ def test_random_packing_relaxes_below_the_affine_bound(jammed):
     A = uniform_strain_tensor(p, law)
     for rot, mr in (("free", False), ("held", False), ("free", True)):
         e = effective_stiffness(p, law, rotations=rot, mean_rotation=mr)
-        np.testing.assert_allclose(e.affine, A, atol=1e-13)  # Born part = eqn 62
-        np.testing.assert_allclose(e.C, e.affine - e.relaxed, atol=1e-14)
+        assert_near(e.affine, A, 1e-13)  # Born part = eqn 62
+        assert_near(e.C, e.affine - e.relaxed, 1e-14)
         # major symmetry C_ijkl = C_lkji (energy Hessian)
-        np.testing.assert_allclose(e.C, e.C.transpose(3, 2, 1, 0), atol=1e-13)
+        assert_near(e.C, e.C.transpose(3, 2, 1, 0), 1e-13)
         # affine - exact is PSD on all strains the tensor acts on (and clearly non-zero)
         d = 2
         H = np.swapaxes(e.relaxed, 0, 1).reshape(d * d, d * d)
         ev = np.linalg.eigvalsh(0.5 * (H + H.T))
-        assert ev.min() > -1e-12
-        assert np.linalg.eigvalsh(mandel(e.relaxed)).min() > 1e-3
+        assert ev.min() > -1e-12 * np.abs(ev).max()
+        assert np.linalg.eigvalsh(mandel(e.relaxed)).min() > 1e-3 * np.abs(ev).max()
         m, ma = e.moduli(), moduli(A)
         assert m.bulk < 0.95 * ma.bulk and m.shear < 0.95 * ma.shear
         assert e.stats["residual"] < 1e-12
     free = effective_stiffness(p, law)
     # free rotations: classical elasticity -- the minor symmetries, skew strains cost nothing
-    np.testing.assert_allclose(free.C, free.C.transpose(1, 0, 2, 3), atol=1e-13)
+    assert_near(free.C, free.C.transpose(1, 0, 2, 3), 1e-13)
     skew = np.array([[0.0, 1.0], [-1.0, 0.0]])
-    np.testing.assert_allclose(free.stress(skew), 0.0, atol=1e-13)
+    assert_near(free.stress(skew), 0.0, 1e-13, scale=np.abs(free.C).max())
     # relaxing the mean rotation of the micropolar answer gives the free one
     mp = effective_stiffness(p, law, mean_rotation=True)
-    np.testing.assert_allclose(relax_mean_rotation(mp.C), free.C, atol=1e-12)
+    assert_near(relax_mean_rotation(mp.C), free.C, 1e-12)
     # holding the rotations stiffens
     held = effective_stiffness(p, law, rotations="held")
     assert np.linalg.eigvalsh(mandel(held.C) - mandel(free.C)).min() > -1e-12
@@ -214,8 +220,8 @@ def test_dense_path_agrees_and_differentiates(jammed):
 
         with jax.enable_x64(True):
             C, fl = jax.jit(dense)(law)
-        np.testing.assert_allclose(np.asarray(C), sp_.C, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(fl), sp_.fluctuation, atol=1e-10)
+        assert_near(np.asarray(C), sp_.C, 1e-12)
+        assert_near(np.asarray(fl), sp_.fluctuation, 1e-10)
 
     def bulk(k):  # k = (kn, ks, G)
         C = effective_stiffness(p, LinearContactLaw(k[0], k[1], k[2]), method="dense").C
@@ -244,12 +250,12 @@ def test_per_contact_law_and_3d_random(jammed3d):
     law = LinearContactLaw(rng.uniform(0.5, 1.5, m), rng.uniform(0.1, 0.5, m), 0.05)
     e = effective_stiffness(p, law)
     assert e.C.shape == (3, 3, 3, 3)
-    np.testing.assert_allclose(e.C, e.C.transpose(3, 2, 1, 0), atol=1e-12)
-    np.testing.assert_allclose(e.C, e.C.transpose(1, 0, 2, 3), atol=1e-12)
+    assert_near(e.C, e.C.transpose(3, 2, 1, 0), 1e-12)
+    assert_near(e.C, e.C.transpose(1, 0, 2, 3), 1e-12)
     assert np.linalg.eigvalsh(mandel(e.relaxed)).min() > 0
-    np.testing.assert_allclose(e.affine, uniform_strain_tensor(p, law), atol=1e-12)
+    assert_near(e.affine, uniform_strain_tensor(p, law), 1e-12)
     mp = effective_stiffness(p, law, mean_rotation=True)
-    np.testing.assert_allclose(relax_mean_rotation(mp.C), e.C, atol=1e-12)
+    assert_near(relax_mean_rotation(mp.C), e.C, 1e-12)
 
 
 # --------------------------------------------------------------------------- prestress
@@ -403,7 +409,7 @@ def test_cell_matrix_equals_the_continuum_module(jammed):
     np.testing.assert_allclose(mine, theirs, atol=1e-12 * np.abs(theirs).max())
     # its first-order block is eqn 62's A (energy order: rows eps_ij row-major)
     A = uniform_strain_tensor(p, law)
-    np.testing.assert_allclose(mine[:4, :4], np.swapaxes(A, 0, 1).reshape(4, 4), atol=1e-12)
+    assert_near(mine[:4, :4], np.swapaxes(A, 0, 1).reshape(4, 4), 1e-12)
 
 
 def test_sweep_matches_closed_form_and_direct_solves():
@@ -458,7 +464,7 @@ def test_two_interpenetrating_clusters_are_pinned_apart():
     one = effective_stiffness(lat, law)
     both = effective_stiffness(two, law)
     assert both.stats["clusters"] == 2 and both.stats["pinned"] == [0, n]
-    np.testing.assert_allclose(both.C, 2 * one.C, atol=1e-12)
+    assert_near(both.C, 2 * one.C, 1e-12)
 
 
 def test_errors():

@@ -24,7 +24,7 @@ def test_contact_point_rules_differ_with_gaps():
     p2 = Packing.from_arrays(pos, r, gap_tolerance=0.25, contact_point_rule="gap_middle")
     np.testing.assert_allclose(p1.contact_points, [[1.0, 0.0], [3.0, 0.0]])
     np.testing.assert_allclose(p2.contact_points, [[1.0, 0.0], [3.1, 0.0]])
-    np.testing.assert_allclose(p1.gaps, [0.0, 0.2], atol=1e-12)
+    np.testing.assert_allclose(p1.gaps, [0.0, 0.2], atol=1e-12 * r.max())  # of the size
 
 
 def test_geometry_by_hand():
@@ -41,7 +41,8 @@ def test_geometry_by_hand():
     np.testing.assert_allclose(p.contact_X[0], [0.0, -1.0])
     np.testing.assert_allclose(np.trace(p.fabric_tensor()), 1.0)
     # three normals at 0, 60, 120 degrees: isotropic fabric I/2
-    np.testing.assert_allclose(p.fabric_tensor(), np.eye(2) / 2, atol=1e-12)
+    # the fabric tensor is dimensionless, trace 1: its own scale is 1
+    np.testing.assert_allclose(p.fabric_tensor(), np.eye(2) / 2, atol=1e-12 * 1.0)
     np.testing.assert_allclose(np.sort(p.normal_angles()), [0, np.pi / 3, 2 * np.pi / 3])
 
 
@@ -49,16 +50,17 @@ def test_default_volume_is_hull_of_centers():
     pos = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [1.0, 1.0]])
     p = Packing.from_arrays(pos, 0.5, gap_tolerance=0.5)
     assert float(p.volume) == pytest.approx(4.0)
-    np.testing.assert_allclose(p.origin, [1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(p.origin, [1.0, 1.0], atol=1e-12 * np.abs(pos).max())
     assert p.packing_fraction() == pytest.approx(5 * np.pi * 0.25 / 4.0)
 
 
 def test_degenerate_centers_fall_back_to_particle_hull():
-    p = Packing.from_arrays([[0.0, 0.0], [2.0, 0.0]], 1.0)
+    pos = np.array([[0.0, 0.0], [2.0, 0.0]])
+    p = Packing.from_arrays(pos, 1.0)
     # two unit disks and the 2x2 rectangle between them (32-gon sampling of the circles)
     exact = np.pi + 4.0
     assert float(p.volume) == pytest.approx(exact, rel=0.01)
-    np.testing.assert_allclose(p.origin, [1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(p.origin, [1.0, 0.0], atol=1e-12 * np.abs(pos).max())
 
 
 @pytest.mark.parametrize(

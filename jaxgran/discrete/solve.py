@@ -391,7 +391,7 @@ def _check_supports(packing: Packing, constrained: np.ndarray, pattern_component
     gram = np.zeros((ncomp, nrb, nrb))
     np.add.at(gram, lab[pi], rows[:, :, None] * rows[:, None, :])
     ev = np.linalg.eigvalsh(gram)  # ascending
-    bad = np.nonzero(ev[:, 0] <= 1e-9 * np.maximum(ev[:, -1], 1.0))[0]
+    bad = np.nonzero(ev[:, 0] <= 1e-9 * ev[:, -1])[0]  # (all 0 without a constrained dof)
     if len(bad):
         parts = np.nonzero(np.isin(lab, bad))[0]
         held = [int(np.sum(constrained[lab == c])) for c in bad[:5]]
@@ -622,6 +622,12 @@ def _masked_hvp(args, x):
     return jnp.where(free, y, x)
 
 
+def _scaled_masked_hvp(args_sc, y):
+    """``S K_ff S y`` (the identity on the constrained dofs), ``S`` the Jacobi scaling."""
+    args, sc = args_sc
+    return sc * _masked_hvp(args, sc * y)
+
+
 _hvp_jit = jax.jit(_hvp)
 
 
@@ -715,8 +721,7 @@ def solve_discrete(
     scale_f = np.abs(F_u).sum()
     scale_m = np.abs(F_w).sum() + np.abs(mom).sum()
     balanced = bool(
-        np.all(np.abs(net_f) <= 1e-9 * max(scale_f, 1e-300))
-        and np.all(np.abs(net_m) <= 1e-9 * max(scale_m, 1e-300))
+        np.all(np.abs(net_f) <= 1e-9 * scale_f) and np.all(np.abs(net_m) <= 1e-9 * scale_m)
     )
     imbalance = LoadImbalance(force=net_f, moment=net_m, balanced=balanced)
     if warn_imbalance and not balanced and isinstance(fixed, str) and prescribed is None:
@@ -742,6 +747,13 @@ def solve_discrete(
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
     _check_stiffness(packing, blocks, diag, free)
+    # every solver works on the Jacobi-scaled system S K S y = S b, q = S y (S = D^(-1/2) on
+    # the free dofs, 1 on the constrained): unit-free, so residuals, stopping tests and AMG's
+    # hierarchy do not depend on the units of lengths, forces and moments
+    sc = np.where(free, 1.0 / np.sqrt(np.where(free, diag, 1.0)), 1.0)
+    ones = np.ones(n)
+    if getattr(slv, "near_null_space", None) is not None:
+        slv = _with(slv, near_null_space=slv.near_null_space / sc[:, None])
 
     F = np.concatenate([F_u, F_w], axis=1).reshape(-1)
     qc = np.where(constrained, values, 0.0).reshape(-1)
@@ -767,7 +779,8 @@ def solve_discrete(
         rows = pattern.row_indices()
         # K_ff in place, the identity on constrained dofs; K is symmetric, so its CSR arrays
         # read as CSC are the same matrix (no transposition for SuperLU)
-        data = K.data * (fp[rows] & fp[pattern.indices])
+        so = sc[o]
+        data = K.data * (fp[rows] & fp[pattern.indices]) * so[rows] * so[pattern.indices]
         data[pattern.diagonal_positions[~free]] = 1.0
         A = sp.csc_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - Kmul(qc), 0.0)
@@ -787,12 +800,12 @@ def solve_discrete(
         # with two right-hand sides); a mechanism (a ~zero pivot) blows the answer up by
         # ~1/eps, and its largest entries show where
         tp = time.perf_counter()
-        w = _probe_load(diag, free)
-        bo = b[o]
+        w = _probe_load(ones, free)  # of the scaled system
+        bo = (sc * b)[o]
         Y = fact.solve(np.column_stack([bo, w[o]]))
         y = np.empty(n)
         y[o] = Y[:, 1]
-        gain = _gain(y, w, diag, free)
+        gain = _gain(y, w, ones, free)
         phases["probe"] = time.perf_counter() - tp
         if not np.isfinite(gain) or gain > MAX_GAIN:
             raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
@@ -800,7 +813,7 @@ def solve_discrete(
         xp, stats = slv.solve_factored(fact, bo, t0=t0, x=np.ascontiguousarray(Y[:, 0]))
         phases["solve"] = time.perf_counter() - tp
         q = np.empty(n)
-        q[o] = xp
+        q[o] = so * xp
         if stats.residual > MAX_RESIDUAL:
             raise SingularSystemError(
                 f"the direct solve left a relative residual of {stats.residual:.3g} (> "
@@ -828,6 +841,8 @@ def solve_discrete(
             sel = np.nonzero(touched[brows] | touched[bpat.indices])[0]
             data = K.data.copy()
             data[sel] *= fr[brows[sel]][:, :, None] & fr[bpat.indices[sel]][:, None, :]
+            sb = sc.reshape(N, k)
+            data *= sb[brows][:, :, None] * sb[bpat.indices][:, None, :]
             held_p, held_j = np.nonzero(~fr)
             data[bpat.diagonal[held_p], held_j, held_j] = 1.0
             A = sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
@@ -841,26 +856,27 @@ def solve_discrete(
             K = assemble(pattern, packing, law, blocks=blocks)
             rows = pattern.row_indices()
             data = K.data * (free[rows] & free[pattern.indices])
+            data *= sc[rows] * sc[pattern.indices]
             data[pattern.diagonal_positions[~free]] = 1.0
             A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - K @ qc, 0.0)
         phases["assembly"] = time.perf_counter() - tp
-        x, stats = _solve_assembled(slv, A, b, diag, free, d, phases)
-        q = np.where(free, x, qc)
+        x, stats = _solve_assembled(slv, A, sc * b, ones, free, d, phases)
+        q = np.where(free, sc * x, qc)
         Kq = K @ q
     else:
         args = (packing, law_a, jnp.asarray(free))
         Kqc = np.asarray(_hvp_jit(args, jnp.asarray(qc)))
-        b = np.where(free, F - Kqc, 0.0)
-        op = MatrixFreeOperator(_masked_hvp, args, n, np.where(free, diag, 1.0))
+        b = sc * np.where(free, F - Kqc, 0.0)
+        op = MatrixFreeOperator(_scaled_masked_hvp, (args, jnp.asarray(sc)), n, ones)
         tp = time.perf_counter()
         slv = _with(slv, dofs_per_node=k)
-        x, stats = _with(slv, xcap=_xcap(b, diag, free)).solve(op, b)
+        x, stats = _with(slv, xcap=_xcap(b, ones, free)).solve(op, b)
         phases["solve"] = time.perf_counter() - tp
         _certify_iterative(
-            lambda w, t, cap: _with(slv, tol=t, xcap=cap).solve(op, w), diag, free, d, phases
+            lambda w, t, cap: _with(slv, tol=t, xcap=cap).solve(op, w), ones, free, d, phases
         )
-        q = np.where(free, x, qc)
+        q = np.where(free, sc * x, qc)
         Kq = np.asarray(_hvp_jit(args, jnp.asarray(q)))
 
     # reactions, residual, derived quantities
@@ -918,17 +934,18 @@ def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, to
     args = (packing, law, free)
     b = jnp.where(free, F - _hvp(args, qc), 0.0)
     # Jacobi from the diagonal of the blocks (no gradient needed through the preconditioner)
+    # (a constant: no gradient through the scaling) -- the Jacobi-scaled system, unit-free
     diag = jax.lax.stop_gradient(_diag_jax(packing, law))
-    minv = jnp.where(free & (diag > 0), 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)
-    x, (k, rel) = solve_linear(
-        lambda v: _masked_hvp(args, v),
-        b,
+    sc = jnp.where(free & (diag > 0), 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)
+    y, (k, rel) = solve_linear(
+        lambda v: _scaled_masked_hvp((args, sc), v),
+        sc * b,
         tol=tol,
         maxiter=maxiter,
-        preconditioner=minv,
+        preconditioner=jnp.ones_like(b),
         return_info=True,
     )
-    q = jnp.where(free, x, qc)
+    q = jnp.where(free, sc * y, qc)
     u, omega = split_dofs(q, d)
     return u, omega, k, rel
 

@@ -361,6 +361,8 @@ class CGSolver:
             dofs a particle); with ``False`` the status is ``"failed"``.
         xcap: stop once ``max |x|`` passes this (``None``: never).
         dofs_per_node: dofs a particle, to name particles in the errors (1: name dofs).
+        restarts: CG restarts from the current iterate while the true residual is above
+            ``tol`` (all within ``maxiter`` iterations).
     """
 
     tol: float = 1e-10
@@ -370,6 +372,7 @@ class CGSolver:
     name: str = "cg"
     xcap: float | None = None
     dofs_per_node: int = 1
+    restarts: int = 3
 
     @float64
     def solve(self, op, b, x0=None) -> tuple[np.ndarray, SolveStats]:
@@ -393,25 +396,31 @@ class CGSolver:
         maxiter = 10 * n if self.maxiter is None else int(self.maxiter)
         cap = np.inf if self.xcap is None else float(self.xcap)
         fn, args = op.jax_matvec()
-        x, k, rel, bad, big, p, r, true = _pcg_jit(
-            fn,
-            args,
-            b,
-            x0,
-            jnp.asarray(minv),
-            jnp.asarray(self.tol),
-            jnp.asarray(maxiter),
-            jnp.asarray(dscale),
-            jnp.asarray(cap),
-        )
-        x = np.asarray(x)
         bn = float(jnp.linalg.norm(b))
-        res = _rel(float(true), bn)
-        k = int(k)
-        bad, big = bool(bad), bool(big)
-        ok = (float(rel) <= self.tol) and not (bad or big) and np.isfinite(res)
+        x, k = x0, 0
+        # the recursive residual drifts from the true one on ill-conditioned systems (by
+        # ~eps cond): restart from the current x while the true residual misses tol
+        for _ in range(1 + self.restarts):
+            x, it, rel, bad, big, p, r, true = _pcg_jit(
+                fn,
+                args,
+                b,
+                x,
+                jnp.asarray(minv),
+                jnp.asarray(self.tol),
+                jnp.asarray(max(maxiter - k, 0)),
+                jnp.asarray(dscale),
+                jnp.asarray(cap),
+            )
+            k += int(it)
+            res = _rel(float(true), bn)
+            bad, big = bool(bad), bool(big)
+            if bad or big or res <= self.tol or k >= maxiter or not np.isfinite(res):
+                break
+            r = b - fn(args, x)  # the true residual, for the diagnostics
+        x = np.asarray(x)
         # the true residual may sit a little above the recursive one: accept up to 10 tol
-        ok = ok and res <= 10 * self.tol
+        ok = not (bad or big) and np.isfinite(res) and res <= 10 * self.tol
         why = ""
         if not ok:
             if bad:
