@@ -445,20 +445,23 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
     if len(blocks) == 0:
         return
     con = np.asarray(packing.contacts)
+    M = len(con)
     own = np.zeros((N, k * k))
     for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
-        part = blocks[:, sl, sl].reshape(len(con), k * k)
-        for j in range(k * k):
-            own[:, j] += np.bincount(con[:, side], weights=part[:, j], minlength=N)
+        P = sp.csr_matrix((np.ones(M), (con[:, side], np.arange(M))), shape=(N, M))
+        own += P @ blocks[:, sl, sl].reshape(M, k * k)
     own = own.reshape(N, k, k)
     fr = free.reshape(N, k)
     sd = np.where(fr, 1.0 / np.sqrt(np.where(fr, np.abs(dg), 1.0)), 0.0)
     scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]
-    lam, vec = np.linalg.eigh(scaled)
-    floppy = np.nonzero(lam[:, 0] <= FLOPPY)[0]
+    # unit diagonal, PSD, eigenvalues in [0, k]: lambda_min >= det / k^(k-1), so only the
+    # blocks with a small determinant need their eigenvalues
+    cand = np.nonzero(np.linalg.det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
+    lam, vec = np.linalg.eigh(scaled[cand])
+    floppy = cand[lam[:, 0] <= FLOPPY]
     if len(floppy):
         p0 = int(floppy[0])
-        v = vec[p0, :, 0]
+        v = vec[int(np.nonzero(cand == p0)[0][0]), :, 0]
         moves = ", ".join(
             f"{lab} {c:+.3f}" for lab, c in zip(dof_labels(d), v, strict=True) if abs(c) > 1e-3
         )
