@@ -1,5 +1,7 @@
 """Packing construction, derived contact geometry and validation errors."""
 
+import tracemalloc
+
 import numpy as np
 import pytest
 
@@ -179,7 +181,12 @@ def test_one_huge_radius_keeps_detection_bounded():
     r = np.full(4000, 1.0)
     normal = detect_contacts(pos, r)
     r[17] = 1e6
+    tracemalloc.start()
     con = detect_contacts(pos, r)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    # memory bounded by the contacts found (every pair would take 128 MB as int64)
+    assert peak < 2000 * (len(con) + len(r)), peak
     with17 = (con == 17).any(axis=1)
     assert with17.sum() == 3999
     np.testing.assert_array_equal(con[~with17], normal[~(normal == 17).any(axis=1)])

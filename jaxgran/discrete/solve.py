@@ -694,12 +694,24 @@ def solve_discrete(
     Raises:
         LoadError: loads or prescribed motions of the wrong shape, NaN, out of range.
         ContactLawError: per-contact constants of the wrong length.
-        SingularSystemError: before solving, for rattlers (``kind="rattler"``), clusters
-            whose rigid-body motions are not all stopped (``"unsupported"``) and free dofs
-            without stiffness (``"mechanism"``); after factoring, for a (nearly) singular
-            factor or a residual above 1e-8 (``"mechanism"``).
+        SingularSystemError: the same from every solver. Before solving, for rattlers
+            (``kind="rattler"``), clusters whose rigid-body motions are not all stopped
+            (``"unsupported"``), free dofs without stiffness and floppy particles (one that
+            can move alone; ``"mechanism"``). Then a spectral check, a random probe load
+            ``w`` (every dof in its own stiffness scale) solved with the same factor or
+            iteration: a factor that fails, a probe answer more than ``MAX_GAIN`` times load
+            / stiffness, an iterative probe that breaks down, blows up or cannot reach
+            :func:`probe_tolerance` (a singular K keeps ``w``'s null-space part in the
+            residual), or a residual above 1e-8 (``"mechanism"``, naming the particles that
+            move where the solver can tell). The probe costs a second right-hand side for
+            SuperLU and CHOLMOD (0.35 s and 0.08 s of 14 s at 1e5 disks) and a second,
+            looser CG for AMG and CG (AMG: 5.7 s beside the 8.9 s solve at 1e5 disks).
         ConvergenceError: CG did not converge (unless the solver has
             ``raise_on_failure=False``).
+
+    Every solver works on the Jacobi-scaled system ``S K S y = S b``, ``q = S y``
+    (``S = diag(K)^(-1/2)``): its residuals and stopping tests are unit-free, so the same
+    packing in other units gives the same answer. ``stats.residual`` is the scaled one.
     """
     t_start = time.perf_counter()
     if not isinstance(packing, Packing):
