@@ -204,3 +204,25 @@ def test_unknown_solver_is_an_option_error():
         solve_discrete(p, law, solver=object())
     with pytest.raises(OptionError, match="method"):
         jaxgran.constitutive_matrix(p, law, method="bogus")
+
+
+def test_solve_linear_breakdown_is_a_singular_system():
+    # A = [[1, 1], [1, 1]] is singular and b = (1, -1) lies in its null space: the first
+    # search direction has no stiffness (p.Ap = 0), with or without a preconditioner
+    import jax.numpy as jnp
+
+    from jaxgran.discrete import solve_linear
+
+    A = jnp.array([[1.0, 1.0], [1.0, 1.0]]) * 1e-30  # any scale
+    with jax.enable_x64(True):
+        b = jnp.array([1.0, -1.0])
+        for pre in (None, jnp.full(2, 1e30)):
+            with pytest.raises(SingularSystemError, match="broke down"):
+                solve_linear(lambda x: A @ x, b, preconditioner=pre)
+
+
+def test_unknown_ordering_is_an_option_error():
+    from jaxgran.discrete import stiffness_pattern
+
+    with pytest.raises(OptionError, match="ordering"):
+        stiffness_pattern(_hex(), ordering="bogus")

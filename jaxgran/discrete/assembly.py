@@ -32,6 +32,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..conventions import dofs_per_particle, float64
 from ..energy import pair_energy, strain_energy
+from ..errors import OptionError
 from ..kinematics import split_dofs
 from ..law import LinearContactLaw, stiffness_tensors
 from ..packing import Packing
@@ -174,7 +175,7 @@ def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) ->
         porder = np.arange(N)
     elif isinstance(ordering, str):
         if ordering != "nested_dissection":
-            raise ValueError(f"unknown ordering {ordering!r}: use None or 'nested_dissection'")
+            raise OptionError(f"unknown ordering {ordering!r}: use None or 'nested_dissection'")
         porder, pnode, depth = nested_dissection(
             np.asarray(packing.positions), con, leaf_size, return_tree=True
         )
@@ -182,7 +183,7 @@ def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) ->
     else:
         porder = np.asarray(ordering, dtype=np.int64)
         if porder.shape != (N,) or not np.array_equal(np.sort(porder), np.arange(N)):
-            raise ValueError(f"ordering must be a permutation of the {N} particles")
+            raise OptionError(f"ordering must be a permutation of the {N} particles")
     new = np.empty(N, dtype=np.int64)
     new[porder] = np.arange(N)  # new index of each particle
     cnew = new[con]
