@@ -705,7 +705,8 @@ def solve_discrete(
             residual), or a residual above 1e-8 (``"mechanism"``, naming the particles that
             move where the solver can tell). The probe costs a second right-hand side for
             SuperLU and CHOLMOD (0.35 s and 0.08 s of 14 s at 1e5 disks) and a second,
-            looser CG for AMG and CG (AMG: 5.7 s beside the 8.9 s solve at 1e5 disks).
+            looser CG for AMG and CG (at 1e5 disks, 2 CPU cores: AMG 5.7 s beside the 8.9 s
+            solve; Jacobi CG 137 s beside 157 s).
         ConvergenceError: CG did not converge (unless the solver has
             ``raise_on_failure=False``).
 
