@@ -226,3 +226,24 @@ def test_unknown_ordering_is_an_option_error():
 
     with pytest.raises(OptionError, match="ordering"):
         stiffness_pattern(_hex(), ordering="bogus")
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"forces": {1.7: (1.0, 0.0)}}, "integer index, got 1.7"),
+        ({"forces": {True: (1.0, 0.0)}}, "integer index"),
+        ({"prescribed": {(1.5, 0): 0.0}}, "integer index, got 1.5"),
+        ({"prescribed": {(1, "u_x"): "abc"}}, "must be a number, got 'abc'"),
+        ({"prescribed": {(1, "spin"): 0.0}}, "use one of"),
+    ],
+)
+def test_load_keys_and_values_are_checked(kw, match):
+    from jaxgran.errors import LoadError
+
+    with pytest.raises(LoadError, match=match):
+        solve_discrete(_hex(), LinearContactLaw(1000.0, 100.0, 10.0), **kw)
+    # integral spellings of an index still work
+    F = {2.0: (1.0, 0.0), "3": (-1.0, 0.0), np.int64(4): (0.0, 0.0)}
+    sol = solve_discrete(_hex(), LinearContactLaw(1000.0, 100.0, 10.0), forces=F)
+    assert sol.external_forces[2, 0] == 1.0 and sol.external_forces[3, 0] == -1.0

@@ -210,6 +210,20 @@ class DiscreteSolution:
 # --------------------------------------------------------------------------- input parsing
 
 
+def _index(value, what: str) -> int:
+    """An index from an int, a numpy integer, an integral float (2.0) or a decimal string
+    ("2"); anything else (1.7, True, "a") raises LoadError naming ``what``."""
+    if isinstance(value, (bool, np.bool_)):
+        raise LoadError(f"{what} must be an integer index, got {value!r}")
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():
+        return int(value)
+    if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+        return int(value)
+    raise LoadError(f"{what} must be an integer index, got {value!r}")
+
+
 def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
     """Loads as an (N, width) float array; ``value`` is None, an array or {particle: vec}."""
     out = np.zeros((N, width))
@@ -217,10 +231,7 @@ def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
         return out
     if isinstance(value, Mapping):
         for key, vec in value.items():
-            try:
-                p = int(key)
-            except (TypeError, ValueError) as exc:
-                raise LoadError(f"{name}: keys must be particle indices, got {key!r}") from exc
+            p = _index(key, f"{name}: a key (particle index)")
             if not 0 <= p < N:
                 raise LoadError(f"{name}: particle {p} is out of range 0..{N - 1}", particles=[p])
             try:
@@ -306,14 +317,15 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                 raise LoadError(
                     f"prescribed keys must be (particle, dof) pairs, got {key!r}"
                 ) from exc
-            if isinstance(j, str):
-                if j not in labels:
-                    raise LoadError(
-                        f"prescribed dof {j!r} of particle {p}: use one of {labels}",
-                        particles=[p],
-                    )
+            p = _index(p, f"prescribed: the particle of key {key!r}")
+            if isinstance(j, str) and j in labels:
                 j = labels.index(j)
-            p, j = int(p), int(j)
+            elif isinstance(j, str) and not j.strip().isdigit():
+                raise LoadError(
+                    f"prescribed dof {j!r} of particle {p}: use one of {labels}",
+                    particles=[p] if 0 <= p < N else [],
+                )
+            j = _index(j, f"prescribed: the dof of key {key!r}")
             if not 0 <= p < N:
                 raise LoadError(
                     f"prescribed: particle {p} is out of range 0..{N - 1}", particles=[p]
@@ -322,7 +334,13 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                 raise LoadError(
                     f"prescribed: dof {j} of particle {p} is out of range 0..{k - 1}", particles=[p]
                 )
-            v = float(value)
+            try:
+                v = float(value)
+            except (TypeError, ValueError) as exc:
+                raise LoadError(
+                    f"prescribed {labels[j]} of particle {p} must be a number, got {value!r}",
+                    particles=[p],
+                ) from exc
             if not np.isfinite(v):
                 raise LoadError(
                     f"prescribed {labels[j]} of particle {p} is NaN or infinite", particles=[p]
