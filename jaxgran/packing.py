@@ -454,7 +454,12 @@ class Packing(ContactStatistics):
             if volume is None:
                 vol, cen = _hull_volume_and_centroid(pos, rad)
             else:
-                vol = float(volume)
+                try:
+                    vol = float(volume)
+                except (TypeError, ValueError) as exc:
+                    raise PackingError(f"volume must be a number, got {volume!r}") from exc
+                if not (np.isfinite(vol) and vol > 0):
+                    raise PackingError(f"volume must be positive and finite, got {vol}")
                 cen = pos.mean(axis=0)
             if origin is not None:
                 cen = _as_float_array("origin", origin, "(d,)")

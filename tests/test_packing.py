@@ -200,3 +200,10 @@ def test_gap_tolerance_that_reaches_every_pair_is_refused_before_building():
     assert len(info.value.particles) == 1
     # the bound can be raised on purpose
     assert len(detect_contacts(pos[:200], np.ones(200), 1e300, max_neighbours=200)) == 19900
+
+
+@pytest.mark.parametrize("volume", ["abc", float("nan"), -1.0, 0.0, [1.0, 2.0]])
+def test_bad_volume_is_a_packing_error(volume):
+    pos, r = three_disks()
+    with pytest.raises(PackingError, match="volume must be"):
+        Packing.from_arrays(pos, r, volume=volume)
