@@ -143,6 +143,8 @@ def test_singular_systems_raise_the_same_error_on_every_route(name, monkeypatch)
         monkeypatch.undo()
         seen[route] = info.value.kind
         assert "np.int64" not in str(info.value), str(info.value)
+        # every route names the particles involved
+        assert 0 < len(info.value.particles) <= packing.num_particles, (route, str(info.value))
     assert set(seen.values()) == {kind}, seen
 
 

@@ -508,6 +508,26 @@ def _probe_error(y: np.ndarray, d: int, gain: float, what: str) -> SingularSyste
     )
 
 
+def _null_space_particles(A, free, k: int, order=None) -> np.ndarray:
+    """The particles that move most in a near-null vector of the Jacobi-scaled ``A``
+    (unit diagonal on the free dofs; ``order[i]`` the natural dof of row i): one solve of
+    ``(A + 1e-8 I) y = w`` for the random probe ``w`` (only when A failed to factor)."""
+    import scipy.sparse.linalg as spla
+
+    n = A.shape[0]
+    try:
+        lu = spla.splu(sp.csc_matrix(A + 1e-8 * sp.identity(n)), permc_spec="MMD_AT_PLUS_A")
+        y = lu.solve(_probe_load(np.ones(n), free))
+    except RuntimeError:
+        return np.zeros(0, dtype=np.int64)
+    y = np.where(free, y, 0.0)
+    if order is not None:
+        yn = np.empty(n)
+        yn[order] = y
+        y = yn
+    return largest_entries(y, k)
+
+
 def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
     """The spectral check of an iterative solve: solve the probe ``w`` (:func:`_probe_load`)
     to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe that
@@ -556,7 +576,15 @@ def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, diag, free, d: int, pha
     op = SparseOperator(A)
     if hasattr(slv, "factor"):  # CHOLMOD
         tp = time.perf_counter()
-        fact = slv.factor(A)
+        try:
+            fact = slv.factor(A)
+        except SingularSystemError as exc:  # not positive definite: say who moves
+            parts = _null_space_particles(A, free, k)
+            raise SingularSystemError(
+                f"{exc}; moving mostly particle(s) {fmt_ids(parts)}",
+                particles=parts,
+                kind="mechanism",
+            ) from exc
         phases["factor"] = time.perf_counter() - tp
         tp = time.perf_counter()
         w = _probe_load(diag, free)
@@ -823,10 +851,13 @@ def solve_discrete(
         try:
             fact = slv.factor(A, preordered=not pattern.is_natural)
         except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+            parts = _null_space_particles(A, free[o], k, o)
             raise SingularSystemError(
                 f"the stiffness matrix of the free dofs is singular ({exc}): a mechanism, "
-                "a group of particles that can move without deforming any spring. Check "
-                "ks and G (rotations need ks > 0 or G > 0), and the supports.",
+                f"a group of particles that can move without deforming any spring, moving "
+                f"mostly particle(s) {fmt_ids(parts)}. Check ks and G (rotations need ks > 0 "
+                "or G > 0), and the supports.",
+                particles=parts,
                 kind="mechanism",
             ) from exc
         phases["factor"] = time.perf_counter() - t0
