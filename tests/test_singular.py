@@ -249,3 +249,13 @@ def test_load_keys_and_values_are_checked(kw, match):
     F = {2.0: (1.0, 0.0), "3": (-1.0, 0.0), np.int64(4): (0.0, 0.0)}
     sol = solve_discrete(_hex(), LinearContactLaw(1000.0, 100.0, 10.0), forces=F)
     assert sol.external_forces[2, 0] == 1.0 and sol.external_forces[3, 0] == -1.0
+
+
+def test_linear_solve_of_a_singular_matrix_is_a_singular_system():
+    import scipy.sparse as sp
+
+    from jaxgran.discrete import SparseOperator, linear_solve
+
+    A = SparseOperator(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])))
+    with pytest.raises(SingularSystemError):
+        linear_solve(A, np.array([1.0, 0.0]), solver="direct")

@@ -255,9 +255,16 @@ class DirectSolver:
         )
 
     def solve(self, op: SparseOperator, b: np.ndarray) -> tuple[np.ndarray, SolveStats]:
-        """Factor and solve; a singular factorization raises ``RuntimeError`` from SuperLU."""
+        """Factor and solve; an exactly singular matrix raises :class:`SingularSystemError`
+        (no probe here: :func:`jaxgran.discrete.solve_discrete` adds the spectral check)."""
         t0 = time.perf_counter()
-        fact = self.factor(op.matrix)
+        try:
+            fact = self.factor(op.matrix)
+        except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+            raise SingularSystemError(
+                f"SuperLU could not factor the matrix ({exc}): it is singular",
+                kind="mechanism",
+            ) from exc
         return self.solve_factored(fact, b, t0=t0)
 
 
@@ -548,7 +555,7 @@ def linear_solve(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats
     s = get_solver(solver, **kwargs)
     needs = isinstance(s, DirectSolver) or getattr(s, "needs_matrix", False)
     if needs and not isinstance(op, SparseOperator):
-        raise ValueError(f"the {s.name} solver needs a SparseOperator (an assembled matrix)")
+        raise OptionError(f"the {s.name} solver needs a SparseOperator (an assembled matrix)")
     return s.solve(op, b)
 
 
