@@ -495,7 +495,7 @@ def test_load_packing_validates_like_read_csv(tmp_path):
 def test_api_index_and_number_options():
     p = hexagonal_disks(2, 2)
     law = jaxgran.LinearContactLaw(1000.0, 100.0, 10.0)
-    with pytest.raises(LoadError, match="particle indices, got 1.7"):
+    with pytest.raises(LoadError, match="particle index.*got 1.7"):
         jaxgran.solve_discrete(p, law, forces={1.7: [1.0, 0.0]}, fixed=[0])
     with pytest.raises(LoadError, match="must be a number, got 'abc'"):
         jaxgran.solve_discrete(p, law, prescribed={(1, 0): "abc"}, fixed=[0])

@@ -32,7 +32,7 @@ from ..conventions import (
 )
 from ..energy import contact_forces as _contact_forces
 from ..energy import energy_split, strain_energy
-from ..errors import ConvergenceError, LoadError, SingularSystemError
+from ..errors import ConvergenceError, LoadError, SingularSystemError, fmt_ids
 from ..kinematics import split_dofs
 from ..law import LinearContactLaw
 from ..packing import Packing
@@ -56,6 +56,7 @@ from .solvers import (
     SolveStats,
     SparseOperator,
     get_solver,
+    largest_entries,
     solve_linear,
 )
 
@@ -67,7 +68,8 @@ __all__ = [
     "solve_displacements",
 ]
 
-#: a free dof whose stiffness (diagonal of K) is below this times the largest is a mechanism
+#: a free dof whose stiffness (diagonal of K; a rotation's over the mean radius squared) is
+#: below this times the largest is a mechanism
 ZERO_STIFFNESS = 1e-12
 #: a direct solve whose relative residual stays above this is singular (a mechanism)
 MAX_RESIDUAL = 1e-8
@@ -75,6 +77,55 @@ MAX_RESIDUAL = 1e-8
 #: (near) mechanism: condition numbers of real packings are far smaller, a zero pivot gives
 #: about 1 / machine epsilon
 MAX_GAIN = 1e13
+#: a particle whose own block of K (its free dofs, Jacobi-scaled, eigenvalues in [0, k]) has
+#: an eigenvalue below this can move alone without deforming any spring (a floppy particle)
+FLOPPY = 1e-13
+
+
+def probe_tolerance(nfree: int) -> float:
+    """The relative residual to which the random probe load is solved by an iterative
+    solver. A singular K leaves at least the probe's null-space part ``P w`` in the
+    residual (``P (w - K y) = P w``, K symmetric), and for a Gaussian probe ``|P w| / |w|``
+    is below ``1e-4 / sqrt(nfree)`` with probability below 1e-4 per null vector: a probe
+    solved this far certifies that K is regular."""
+    return min(1e-6, 1e-4 / np.sqrt(max(int(nfree), 1)))
+
+
+def _probe_load(diag: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(n,) the probe ``w = D^(1/2) g`` on the free dofs (g standard normal, seed 0; D the
+    diagonal of K), 0 on the constrained ones: every dof loaded in its own scale."""
+    g = np.random.default_rng(0).standard_normal(len(diag))
+    return np.where(free, np.sqrt(np.where(free, np.abs(diag), 0.0)) * g, 0.0)
+
+
+def _gain(y: np.ndarray, w: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float:
+    """``max |D^(1/2) y| / max |D^(-1/2) w|`` over the free dofs: how much larger the answer
+    to the probe is than load / stiffness, dof by dof (unit-free; ~1 / lambda_min of the
+    Jacobi-scaled K)."""
+    sd = np.sqrt(np.where(free, np.abs(diag), 1.0))
+    top = np.abs(np.where(free, w / sd, 0.0)).max(initial=0.0)
+    if top == 0.0:
+        return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.abs(np.where(free, sd * y, 0.0)).max() / top)
+
+
+def _xcap(b: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float | None:
+    """A bound on |x| past which an iterative solve of ``K x = b`` stops: ``MAX_GAIN``
+    times the largest ``|b_i| / D_ii`` (None for b = 0)."""
+    ratio = np.abs(np.where(free, b / np.where(free, np.abs(diag), 1.0), 0.0))
+    top = float(ratio.max(initial=0.0))
+    return None if top == 0.0 else 10.0 * MAX_GAIN * top
+
+
+def _with(slv, **fields):
+    """``slv`` with those of ``fields`` that it has (a dataclass solver), else as it is."""
+    import dataclasses
+
+    if not dataclasses.is_dataclass(slv):
+        return slv
+    names = {f.name for f in dataclasses.fields(slv)}
+    return dataclasses.replace(slv, **{k: v for k, v in fields.items() if k in names})
 
 
 _stress_contacts_jit = jax.jit(stress_measures)
@@ -160,11 +211,18 @@ class DiscreteSolution:
 # --------------------------------------------------------------------------- input parsing
 
 
-def _whole(x, what: str) -> int:
-    """An integer index (1.7, "1" and True are refused, not truncated)."""
-    if isinstance(x, bool) or not isinstance(x, int | np.integer):
-        raise LoadError(f"{what}, got {x!r:.40}")
-    return int(x)
+def _index(value, what: str) -> int:
+    """An index from an int, a numpy integer, an integral float (2.0) or a decimal string
+    ("2"); anything else (1.7, True, "a") raises LoadError naming ``what``."""
+    if isinstance(value, (bool, np.bool_)):
+        raise LoadError(f"{what} must be an integer index, got {value!r}")
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and float(value).is_integer():
+        return int(value)
+    if isinstance(value, str) and value.strip().lstrip("+-").isdigit():
+        return int(value)
+    raise LoadError(f"{what} must be an integer index, got {value!r}")
 
 
 def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
@@ -174,7 +232,7 @@ def _parse_loads(value, name: str, N: int, width: int, d: int) -> np.ndarray:
         return out
     if isinstance(value, Mapping):
         for key, vec in value.items():
-            p = _whole(key, f"{name}: keys must be particle indices")
+            p = _index(key, f"{name}: a key (particle index)")
             if not 0 <= p < N:
                 raise LoadError(f"{name}: particle {p} is out of range 0..{N - 1}", particles=[p])
             try:
@@ -260,15 +318,15 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                 raise LoadError(
                     f"prescribed keys must be (particle, dof) pairs, got {key!r}"
                 ) from exc
-            if isinstance(j, str):
-                if j not in labels:
-                    raise LoadError(
-                        f"prescribed dof {j!r} of particle {p}: use one of {labels}",
-                        particles=[p],
-                    )
+            p = _index(p, f"prescribed: the particle of key {key!r}")
+            if isinstance(j, str) and j in labels:
                 j = labels.index(j)
-            p = _whole(p, "prescribed: the particle must be an index")
-            j = _whole(j, f"prescribed: the dof of particle {p} must be an index or a label")
+            elif isinstance(j, str) and not j.strip().isdigit():
+                raise LoadError(
+                    f"prescribed dof {j!r} of particle {p}: use one of {labels}",
+                    particles=[p] if 0 <= p < N else [],
+                )
+            j = _index(j, f"prescribed: the dof of key {key!r}")
             if not 0 <= p < N:
                 raise LoadError(
                     f"prescribed: particle {p} is out of range 0..{N - 1}", particles=[p]
@@ -279,11 +337,11 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
                 )
             try:
                 v = float(value)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError) as exc:
                 raise LoadError(
-                    f"prescribed {labels[j]} of particle {p} must be a number, got {value!r:.40}",
+                    f"prescribed {labels[j]} of particle {p} must be a number, got {value!r}",
                     particles=[p],
-                ) from None
+                ) from exc
             if not np.isfinite(v):
                 raise LoadError(
                     f"prescribed {labels[j]} of particle {p} is NaN or infinite", particles=[p]
@@ -312,11 +370,6 @@ def _parse_constraints(packing: Packing, fixed, prescribed) -> tuple[np.ndarray,
 # --------------------------------------------------------------------------- singularity checks
 
 
-def _fmt(ids, limit: int = 20) -> str:
-    ids = list(ids)
-    return str(ids[:limit])[:-1] + (f", ... ({len(ids)} in all)]" if len(ids) > limit else "]")
-
-
 def _check_supports(packing: Packing, constrained: np.ndarray, pattern_components=None) -> None:
     """Raise for rattlers with free dofs and clusters whose rigid-body motions the
     constrained dofs do not all stop (a rank test on the rigid-body modes, exact)."""
@@ -326,7 +379,7 @@ def _check_supports(packing: Packing, constrained: np.ndarray, pattern_component
     ratt = np.nonzero((nc == 0) & ~constrained.all(axis=1))[0]
     if len(ratt):
         raise SingularSystemError(
-            f"particle(s) {_fmt(ratt)} have no contact (rattlers) and free dofs: nothing "
+            f"particle(s) {fmt_ids(ratt)} have no contact (rattlers) and free dofs: nothing "
             "holds them. Remove them from the packing, or fix them (fixed=[...]).",
             particles=ratt,
             kind="rattler",
@@ -360,7 +413,7 @@ def _check_supports(packing: Packing, constrained: np.ndarray, pattern_component
     gram = np.zeros((ncomp, nrb, nrb))
     np.add.at(gram, lab[pi], rows[:, :, None] * rows[:, None, :])
     ev = np.linalg.eigvalsh(gram)  # ascending
-    bad = np.nonzero(ev[:, 0] <= 1e-9 * np.maximum(ev[:, -1], 1.0))[0]
+    bad = np.nonzero(ev[:, 0] <= 1e-9 * ev[:, -1])[0]  # (all 0 without a constrained dof)
     if len(bad):
         parts = np.nonzero(np.isin(lab, bad))[0]
         held = [int(np.sum(constrained[lab == c])) for c in bad[:5]]
@@ -372,7 +425,7 @@ def _check_supports(packing: Packing, constrained: np.ndarray, pattern_component
         raise SingularSystemError(
             f"{len(bad)} cluster(s) of particles connected by contacts have {what} "
             f"(constrained dofs per cluster: {held}{' ...' if len(bad) > 5 else ''}): "
-            f"particle(s) {_fmt(parts)} can move rigidly. Fix a particle of each cluster "
+            f"particle(s) {fmt_ids(parts)} can move rigidly. Fix a particle of each cluster "
             f"(fixed=[...]) or prescribe enough dofs ({d + r} independent ones in {d}D).",
             particles=parts,
             kind="unsupported",
@@ -394,6 +447,121 @@ def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
     )
 
 
+def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, free) -> None:
+    """Structural checks on K before any solve: free dofs without stiffness (the diagonal,
+    relative to the largest of the same kind of dof) and floppy particles (a particle that
+    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY)."""
+    N, d = packing.num_particles, packing.dim
+    k = dofs_per_particle(d)
+    if N == 0:
+        return
+    dg = diag.reshape(N, k)
+    # unit-free: a rotation's stiffness (moment / radian) over L^2 is a force / length, as
+    # a translation's is (L the mean radius)
+    L = float(np.mean(np.asarray(packing.radii)))
+    per_length = dg / np.where(np.arange(k) < d, 1.0, L * L)
+    top = float(np.abs(per_length).max())
+    zero = np.nonzero(free & (per_length.reshape(-1) <= ZERO_STIFFNESS * top))[0]
+    if len(zero):
+        raise _mechanism_error(zero, d, "these free dofs have no stiffness")
+    if len(blocks) == 0:
+        return
+    con = np.asarray(packing.contacts)
+    M = len(con)
+    own = np.zeros((N, k * k))
+    for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
+        P = sp.csr_matrix((np.ones(M), (con[:, side], np.arange(M))), shape=(N, M))
+        own += P @ blocks[:, sl, sl].reshape(M, k * k)
+    own = own.reshape(N, k, k)
+    fr = free.reshape(N, k)
+    sd = np.where(fr, 1.0 / np.sqrt(np.where(fr, np.abs(dg), 1.0)), 0.0)
+    scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]
+    # unit diagonal, PSD, eigenvalues in [0, k]: lambda_min >= det / k^(k-1), so only the
+    # blocks with a small determinant need their eigenvalues
+    cand = np.nonzero(np.linalg.det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
+    lam, vec = np.linalg.eigh(scaled[cand])
+    floppy = cand[lam[:, 0] <= FLOPPY]
+    if len(floppy):
+        p0 = int(floppy[0])
+        v = vec[int(np.nonzero(cand == p0)[0][0]), :, 0]
+        moves = ", ".join(
+            f"{lab} {c:+.3f}" for lab, c in zip(dof_labels(d), v, strict=True) if abs(c) > 1e-3
+        )
+        raise SingularSystemError(
+            f"the stiffness matrix is singular: particle(s) {fmt_ids(floppy)} can move alone "
+            f"without deforming any spring (a floppy particle, e.g. particle {p0} along "
+            f"{moves}): too few contacts, or contacts in a line with ks = 0. Give it more "
+            "contacts or stiffer springs (ks > 0, G > 0), or fix it (fixed=[...]).",
+            particles=floppy,
+            kind="mechanism",
+        )
+
+
+def _probe_error(y: np.ndarray, d: int, gain: float, what: str) -> SingularSystemError:
+    """The error of a probe that revealed a (near) mechanism; ``y`` the probe's answer (or
+    residual) in the natural dof order: its largest entries show who moves."""
+    a = np.abs(np.asarray(y, dtype=np.float64))
+    bad = ~np.isfinite(a)
+    top = np.nanmax(np.where(bad, np.nan, a)) if (~bad).any() else 0.0
+    big = np.nonzero(bad | (a >= 0.1 * top) & (a > 0))[0]
+    return _mechanism_error(
+        big,
+        d,
+        f"{what} (a random load gives displacements {gain:.2g} times load / stiffness), "
+        "a mechanism moving mostly",
+    )
+
+
+def _null_space_particles(A, free, k: int, order=None) -> np.ndarray:
+    """The particles that move most in a near-null vector of the Jacobi-scaled ``A``
+    (unit diagonal on the free dofs; ``order[i]`` the natural dof of row i): one solve of
+    ``(A + 1e-8 I) y = w`` for the random probe ``w`` (only when A failed to factor)."""
+    import scipy.sparse.linalg as spla
+
+    n = A.shape[0]
+    try:
+        lu = spla.splu(sp.csc_matrix(A + 1e-8 * sp.identity(n)), permc_spec="MMD_AT_PLUS_A")
+        y = lu.solve(_probe_load(np.ones(n), free))
+    except RuntimeError:
+        return np.zeros(0, dtype=np.int64)
+    y = np.where(free, y, 0.0)
+    if order is not None:
+        yn = np.empty(n)
+        yn[order] = y
+        y = yn
+    return largest_entries(y, k)
+
+
+def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
+    """The spectral check of an iterative solve: solve the probe ``w`` (:func:`_probe_load`)
+    to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe that
+    breaks down, blows up or stagnates, or whose answer is more than ``MAX_GAIN`` times
+    load / stiffness, raises SingularSystemError naming the particles."""
+    tp = time.perf_counter()
+    w = _probe_load(diag, free)
+    tol = probe_tolerance(int(free.sum()))
+    try:
+        y, _ = solve(w, tol, _xcap(w, diag, free))
+    except SingularSystemError as exc:
+        raise SingularSystemError(
+            f"the stiffness matrix is singular: a random load could not be solved: {exc}",
+            particles=exc.particles,
+            kind="mechanism",
+        ) from exc
+    except ConvergenceError as exc:
+        raise SingularSystemError(
+            "the stiffness matrix is singular or nearly so: a random load could not be solved "
+            f"to {tol:.2g} ({exc}); a mechanism, with residual left mostly at particle(s) "
+            f"{fmt_ids(exc.particles)}. Check ks and G, and the supports.",
+            particles=exc.particles,
+            kind="mechanism",
+        ) from exc
+    phases["probe"] = time.perf_counter() - tp
+    gain = _gain(y, w, diag, free)
+    if not np.isfinite(gain) or gain > MAX_GAIN:
+        raise _probe_error(np.where(free, y, 0.0), d, gain, "the system is nearly singular")
+
+
 # --------------------------------------------------------------------------- pattern cache
 
 # the patterns (nested-dissection CSR for the direct solver, BSR for AMG) of the last packing
@@ -403,12 +571,55 @@ _LAST_PATTERN: list = []
 _LAST_BLOCK_PATTERN: list = []
 
 
-def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, phases: dict):
-    """``A x = b`` by a matrix solver (CHOLMOD, AMG); a residual above MAX_RESIDUAL is a
-    (near) mechanism. Records the ``solve`` phase."""
-    tp = time.perf_counter()
-    x, stats = slv.solve(SparseOperator(A), b)
-    phases["solve"] = time.perf_counter() - tp
+def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, diag, free, d: int, phases: dict):
+    """``A x = b`` by a matrix solver (CHOLMOD, AMG), with the probe of the spectral check
+    (CHOLMOD: a second right-hand side of the same factor; AMG: a second solve with the
+    same hierarchy, :func:`_certify_iterative`); a residual above MAX_RESIDUAL is a (near)
+    mechanism. Records the ``factor``/``setup``, ``solve`` and ``probe`` phases."""
+    k = dofs_per_particle(d)
+    op = SparseOperator(A)
+    if hasattr(slv, "factor"):  # CHOLMOD
+        tp = time.perf_counter()
+        try:
+            fact = slv.factor(A)
+        except SingularSystemError as exc:  # not positive definite: say who moves
+            parts = _null_space_particles(A, free, k)
+            raise SingularSystemError(
+                f"{exc}; moving mostly particle(s) {fmt_ids(parts)}",
+                particles=parts,
+                kind="mechanism",
+            ) from exc
+        phases["factor"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        w = _probe_load(diag, free)
+        y = fact.solve(np.ascontiguousarray(w))
+        gain = _gain(y, w, diag, free)
+        phases["probe"] = time.perf_counter() - tp
+        if not np.isfinite(gain) or gain > MAX_GAIN:
+            raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
+        tp = time.perf_counter()
+        x, stats = slv.solve(op, b, factorization=fact)
+        phases["solve"] = time.perf_counter() - tp
+    elif hasattr(slv, "setup"):  # AMG: one hierarchy for the solve and the probe
+        tp = time.perf_counter()
+        ml = slv.setup(slv._matrix(A))
+        phases["setup"] = time.perf_counter() - tp
+        slv = _with(slv, dofs_per_node=k)
+        tp = time.perf_counter()
+        x, stats = _with(slv, xcap=_xcap(b, diag, free)).solve(op, b, hierarchy=ml)
+        phases["solve"] = time.perf_counter() - tp
+        _certify_iterative(
+            lambda w, t, cap: _with(slv, tol=t, xcap=cap).solve(op, w, hierarchy=ml),
+            diag,
+            free,
+            d,
+            phases,
+        )
+    else:  # another matrix solver: its own solve and the probe
+        tp = time.perf_counter()
+        x, stats = slv.solve(op, b)
+        phases["solve"] = time.perf_counter() - tp
+        _certify_iterative(lambda w, t, cap: slv.solve(op, w), diag, free, d, phases)
     if stats.residual > MAX_RESIDUAL:
         raise SingularSystemError(
             f"the {stats.solver} solve left a relative residual of {stats.residual:.3g} "
@@ -462,6 +673,12 @@ def _masked_hvp(args, x):
     free = args[2]
     y = _hvp(args, jnp.where(free, x, 0.0))
     return jnp.where(free, y, x)
+
+
+def _scaled_masked_hvp(args_sc, y):
+    """``S K_ff S y`` (the identity on the constrained dofs), ``S`` the Jacobi scaling."""
+    args, sc = args_sc
+    return sc * _masked_hvp(args, sc * y)
 
 
 _hvp_jit = jax.jit(_hvp)
@@ -555,12 +772,25 @@ def solve_discrete(
     Raises:
         LoadError: loads or prescribed motions of the wrong shape, NaN, out of range.
         ContactLawError: per-contact constants of the wrong length.
-        SingularSystemError: before solving, for rattlers (``kind="rattler"``), clusters
-            whose rigid-body motions are not all stopped (``"unsupported"``) and free dofs
-            without stiffness (``"mechanism"``); after factoring, for a (nearly) singular
-            factor or a residual above 1e-8 (``"mechanism"``).
+        SingularSystemError: the same from every solver. Before solving, for rattlers
+            (``kind="rattler"``), clusters whose rigid-body motions are not all stopped
+            (``"unsupported"``), free dofs without stiffness and floppy particles (one that
+            can move alone; ``"mechanism"``). Then a spectral check, a random probe load
+            ``w`` (every dof in its own stiffness scale) solved with the same factor or
+            iteration: a factor that fails, a probe answer more than ``MAX_GAIN`` times load
+            / stiffness, an iterative probe that breaks down, blows up or cannot reach
+            :func:`probe_tolerance` (a singular K keeps ``w``'s null-space part in the
+            residual), or a residual above 1e-8 (``"mechanism"``, naming the particles that
+            move where the solver can tell). The probe costs a second right-hand side for
+            SuperLU and CHOLMOD (0.35 s and 0.08 s of 14 s at 1e5 disks) and a second,
+            looser CG for AMG and CG (at 1e5 disks, 2 CPU cores: AMG 5.7 s beside the 8.9 s
+            solve; Jacobi CG 137 s beside 157 s).
         ConvergenceError: CG did not converge (unless the solver has
             ``raise_on_failure=False``).
+
+    Every solver works on the Jacobi-scaled system ``S K S y = S b``, ``q = S y``
+    (``S = diag(K)^(-1/2)``): its residuals and stopping tests are unit-free, so the same
+    packing in other units gives the same answer. ``stats.residual`` is the scaled one.
     """
     t_start = time.perf_counter()
     if not isinstance(packing, Packing):
@@ -587,8 +817,7 @@ def solve_discrete(
     scale_f = np.abs(F_u).sum()
     scale_m = np.abs(F_w).sum() + np.abs(mom).sum()
     balanced = bool(
-        np.all(np.abs(net_f) <= 1e-9 * max(scale_f, 1e-300))
-        and np.all(np.abs(net_m) <= 1e-9 * max(scale_m, 1e-300))
+        np.all(np.abs(net_f) <= 1e-9 * scale_f) and np.all(np.abs(net_m) <= 1e-9 * scale_m)
     )
     imbalance = LoadImbalance(force=net_f, moment=net_m, balanced=balanced)
     if warn_imbalance and not balanced and isinstance(fixed, str) and prescribed is None:
@@ -613,10 +842,14 @@ def solve_discrete(
     phases["blocks"] = time.perf_counter() - tp
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
-    scale = float(np.max(np.abs(diag))) if n else 0.0
-    zero = np.nonzero(free & (diag <= ZERO_STIFFNESS * scale))[0]
-    if len(zero):
-        raise _mechanism_error(zero, d, "these free dofs have no stiffness")
+    _check_stiffness(packing, blocks, diag, free)
+    # every solver works on the Jacobi-scaled system S K S y = S b, q = S y (S = D^(-1/2) on
+    # the free dofs, 1 on the constrained): unit-free, so residuals, stopping tests and AMG's
+    # hierarchy do not depend on the units of lengths, forces and moments
+    sc = np.where(free, 1.0 / np.sqrt(np.where(free, diag, 1.0)), 1.0)
+    ones = np.ones(n)
+    if getattr(slv, "near_null_space", None) is not None:
+        slv = _with(slv, near_null_space=slv.near_null_space / sc[:, None])
 
     F = np.concatenate([F_u, F_w], axis=1).reshape(-1)
     qc = np.where(constrained, values, 0.0).reshape(-1)
@@ -642,7 +875,8 @@ def solve_discrete(
         rows = pattern.row_indices()
         # K_ff in place, the identity on constrained dofs; K is symmetric, so its CSR arrays
         # read as CSC are the same matrix (no transposition for SuperLU)
-        data = K.data * (fp[rows] & fp[pattern.indices])
+        so = sc[o]
+        data = K.data * (fp[rows] & fp[pattern.indices]) * so[rows] * so[pattern.indices]
         data[pattern.diagonal_positions[~free]] = 1.0
         A = sp.csc_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - Kmul(qc), 0.0)
@@ -651,10 +885,13 @@ def solve_discrete(
         try:
             fact = slv.factor(A, preordered=not pattern.is_natural)
         except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+            parts = _null_space_particles(A, free[o], k, o)
             raise SingularSystemError(
                 f"the stiffness matrix of the free dofs is singular ({exc}): a mechanism, "
-                "a group of particles that can move without deforming any spring. Check "
-                "ks and G (rotations need ks > 0 or G > 0), and the supports.",
+                f"a group of particles that can move without deforming any spring, moving "
+                f"mostly particle(s) {fmt_ids(parts)}. Check ks and G (rotations need ks > 0 "
+                "or G > 0), and the supports.",
+                particles=parts,
                 kind="mechanism",
             ) from exc
         phases["factor"] = time.perf_counter() - t0
@@ -662,25 +899,20 @@ def solve_discrete(
         # with two right-hand sides); a mechanism (a ~zero pivot) blows the answer up by
         # ~1/eps, and its largest entries show where
         tp = time.perf_counter()
-        w = np.where(fp, np.random.default_rng(0).standard_normal(n), 0.0)
-        bo = b[o]
-        Y = fact.solve(np.column_stack([bo, w]))
-        y = Y[:, 1]
-        gain = np.abs(y).max() * np.abs(A.diagonal()).max() / np.abs(w).max()
+        w = _probe_load(ones, free)  # of the scaled system
+        bo = (sc * b)[o]
+        Y = fact.solve(np.column_stack([bo, w[o]]))
+        y = np.empty(n)
+        y[o] = Y[:, 1]
+        gain = _gain(y, w, ones, free)
         phases["probe"] = time.perf_counter() - tp
         if not np.isfinite(gain) or gain > MAX_GAIN:
-            big = np.nonzero(~np.isfinite(y) | (np.abs(y) >= 0.1 * np.nanmax(np.abs(y))))[0]
-            raise _mechanism_error(
-                np.sort(o[big]),
-                d,
-                f"the factorization is (nearly) singular (a random load gives displacements "
-                f"{gain:.2g} times too large), a mechanism moving mostly",
-            )
+            raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         tp = time.perf_counter()
         xp, stats = slv.solve_factored(fact, bo, t0=t0, x=np.ascontiguousarray(Y[:, 0]))
         phases["solve"] = time.perf_counter() - tp
         q = np.empty(n)
-        q[o] = xp
+        q[o] = so * xp
         if stats.residual > MAX_RESIDUAL:
             raise SingularSystemError(
                 f"the direct solve left a relative residual of {stats.residual:.3g} (> "
@@ -708,6 +940,8 @@ def solve_discrete(
             sel = np.nonzero(touched[brows] | touched[bpat.indices])[0]
             data = K.data.copy()
             data[sel] *= fr[brows[sel]][:, :, None] & fr[bpat.indices[sel]][:, None, :]
+            sb = sc.reshape(N, k)
+            data *= sb[brows][:, :, None] * sb[bpat.indices][:, None, :]
             held_p, held_j = np.nonzero(~fr)
             data[bpat.diagonal[held_p], held_j, held_j] = 1.0
             A = sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
@@ -721,22 +955,27 @@ def solve_discrete(
             K = assemble(pattern, packing, law, blocks=blocks)
             rows = pattern.row_indices()
             data = K.data * (free[rows] & free[pattern.indices])
+            data *= sc[rows] * sc[pattern.indices]
             data[pattern.diagonal_positions[~free]] = 1.0
             A = sp.csr_matrix((data, K.indices, K.indptr), shape=K.shape)
         b = np.where(free, F - K @ qc, 0.0)
         phases["assembly"] = time.perf_counter() - tp
-        x, stats = _solve_assembled(slv, A, b, phases)
-        q = np.where(free, x, qc)
+        x, stats = _solve_assembled(slv, A, sc * b, ones, free, d, phases)
+        q = np.where(free, sc * x, qc)
         Kq = K @ q
     else:
         args = (packing, law_a, jnp.asarray(free))
         Kqc = np.asarray(_hvp_jit(args, jnp.asarray(qc)))
-        b = np.where(free, F - Kqc, 0.0)
-        op = MatrixFreeOperator(_masked_hvp, args, n, np.where(free, diag, 1.0))
+        b = sc * np.where(free, F - Kqc, 0.0)
+        op = MatrixFreeOperator(_scaled_masked_hvp, (args, jnp.asarray(sc)), n, ones)
         tp = time.perf_counter()
-        x, stats = slv.solve(op, b)
+        slv = _with(slv, dofs_per_node=k)
+        x, stats = _with(slv, xcap=_xcap(b, ones, free)).solve(op, b)
         phases["solve"] = time.perf_counter() - tp
-        q = np.where(free, x, qc)
+        _certify_iterative(
+            lambda w, t, cap: _with(slv, tol=t, xcap=cap).solve(op, w), ones, free, d, phases
+        )
+        q = np.where(free, sc * x, qc)
         Kq = np.asarray(_hvp_jit(args, jnp.asarray(q)))
 
     # reactions, residual, derived quantities
@@ -795,22 +1034,23 @@ def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, to
     args = (packing, law, free)
     b = jnp.where(free, F - _hvp(args, qc), 0.0)
     # Jacobi from the diagonal of the blocks (no gradient needed through the preconditioner)
+    # (a constant: no gradient through the scaling) -- the Jacobi-scaled system, unit-free
     diag = jax.lax.stop_gradient(_diag_jax(packing, law))
-    minv = jnp.where(free & (diag > 0), 1.0 / jnp.where(diag > 0, diag, 1.0), 1.0)
-    x, (k, rel) = solve_linear(
-        lambda v: _masked_hvp(args, v),
-        b,
+    sc = jnp.where(free & (diag > 0), 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)
+    y, (k, rel) = solve_linear(
+        lambda v: _scaled_masked_hvp((args, sc), v),
+        sc * b,
         tol=tol,
         maxiter=maxiter,
-        preconditioner=minv,
+        preconditioner=jnp.ones_like(b),
         return_info=True,
     )
-    q = jnp.where(free, x, qc)
+    q = jnp.where(free, sc * y, qc)
     u, omega = split_dofs(q, d)
     return u, omega, k, rel
 
 
-_solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(6, 7))
+_solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(7,))
 
 
 def solve_displacements(
@@ -823,6 +1063,7 @@ def solve_displacements(
     *,
     tol: float = 1e-10,
     maxiter: int | None = None,
+    check: bool = True,
 ):
     """The discrete solve (eqns 7-10) in pure JAX, differentiable with respect to the law,
     the loads, the prescribed values and the positions: CG inside
@@ -833,10 +1074,16 @@ def solve_displacements(
         forces (N, d), moments (N, r): applied loads. constrained: (N, k) bool.
         prescribed_values: (N, k), used at constrained dofs (default 0).
         tol, maxiter: CG tolerance and cap (default 10 n).
+        check: called outside transformations (concrete packing, law and constraints),
+            first run the checks of :func:`solve_discrete`: rattlers, unsupported clusters,
+            dofs without stiffness, floppy particles, and the spectral probe (a random load
+            solved by the same CG to :func:`probe_tolerance`; about the cost of one more
+            solve). Under ``jit``/``grad`` nothing can be checked: validate the set-up
+            once with concrete values (or with :func:`solve_discrete`).
 
-    No singularity checks: validate the set-up with :func:`solve_discrete` first. Run in
-    float64 (``jax.enable_x64`` or ``jax_enable_x64``). Returns u (N, d), omega (N, r).
-    Called outside transformations, a CG that misses ``tol`` raises ConvergenceError.
+    Run in float64 (``jax.enable_x64`` or ``jax_enable_x64``). Returns u (N, d), omega (N, r).
+    Raises (outside transformations) :class:`SingularSystemError` for a singular system
+    and :class:`ConvergenceError` for a CG that misses ``tol``.
     """
     F = jnp.asarray(forces)
     qv = (
@@ -844,6 +1091,10 @@ def solve_displacements(
         if prescribed_values is None
         else jnp.asarray(prescribed_values)
     )
+    mi = None if maxiter is None else int(maxiter)
+    leaves = jax.tree_util.tree_leaves((packing, law, constrained))
+    if check and not any(isinstance(v, jax.core.Tracer) for v in leaves):
+        _check_jax_route(packing, law, np.asarray(constrained, dtype=bool), mi)
     u, omega, k, rel = _solve_displacements_jit(
         packing,
         law,
@@ -852,7 +1103,7 @@ def solve_displacements(
         jnp.asarray(constrained, dtype=bool),
         qv,
         float(tol),
-        None if maxiter is None else int(maxiter),
+        mi,
     )
     if not isinstance(rel, jax.core.Tracer) and not float(rel) <= tol:
         raise ConvergenceError(
@@ -862,6 +1113,44 @@ def solve_displacements(
             residual=float(rel),
         )
     return u, omega
+
+
+def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) -> None:
+    """The checks of :func:`solve_displacements` (concrete inputs): structure, then the
+    spectral probe solved by the same jitted CG."""
+    N, d = packing.num_particles, packing.dim
+    k = dofs_per_particle(d)
+    if constrained.shape != (N, k):
+        raise LoadError(f"constrained must have shape ({N}, {k}), got {constrained.shape}")
+    _check_supports(packing, constrained)
+    blocks = contact_blocks(packing, law)
+    diag = stiffness_diagonal(packing, law, blocks=blocks)
+    free = ~constrained.reshape(-1)
+    _check_stiffness(packing, blocks, diag, free)
+
+    def probe(w, t, _cap):
+        wq = w.reshape(N, k)
+        u, om, it, rel = _solve_displacements_jit(
+            packing,
+            law,
+            jnp.asarray(wq[:, :d]),
+            jnp.asarray(wq[:, d:]),
+            jnp.asarray(constrained),
+            jnp.zeros((N, k)),
+            float(t),
+            maxiter,
+        )
+        y = np.concatenate([np.asarray(u), np.asarray(om).reshape(N, -1)], 1).reshape(-1)
+        if not (float(rel) <= t and np.all(np.isfinite(y))):
+            raise ConvergenceError(
+                f"CG stopped after {int(it)} iterations at a relative residual of {float(rel):.3g}",
+                iterations=int(it),
+                residual=float(rel),
+                particles=largest_entries(y, k),
+            )
+        return y, None
+
+    _certify_iterative(probe, diag, free, d, {})
 
 
 def _diag_jax(packing: Packing, law: LinearContactLaw) -> jax.Array:
