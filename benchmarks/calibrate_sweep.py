@@ -24,6 +24,7 @@ timings assume the cores are ours.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -65,8 +66,8 @@ def bench_sweep(packing, n_ratio: int, n_G: int, repeats: int, loop_repeats: int
     )
     B = len(grid)
     first, warm = timed(lambda: sweep.sweep_constitutive(packing, grid), repeats)
-    C_sweep = sweep.sweep_constitutive(packing, grid)
-    info = dict(sweep.LAST_RUN)
+    C_sweep, stats = sweep.sweep_constitutive(packing, grid, with_stats=True)
+    info = dataclasses.asdict(stats)
     pts = grid.points
     laws = [LinearContactLaw(pts["kn"][b], pts["ks"][b], pts["G"][b]) for b in range(B)]
 

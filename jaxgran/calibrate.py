@@ -79,8 +79,8 @@ Everything is deterministic: no random numbers unless ``restarts > 0`` (seeded).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -96,6 +96,7 @@ import numpy as np
 import optax
 import scipy.sparse as sps
 
+from .caching import ByKey, Unkeyed
 from .conventions import dofs_per_particle, float64, rotation_dim, strain_labels, strain_size
 from .energy import strain_energy_of_strain
 from .errors import ConvergenceError, LoadError, OptionError, SingularSystemError
@@ -118,7 +119,6 @@ __all__ = [
     "ConstitutiveModel",
     "DiscreteModel",
     "RSE_THRESHOLD",
-    "add_calibrate_command",
     "cached_model",
     "calibrate",
     "constitutive_from_operator",
@@ -1110,22 +1110,28 @@ class _Evaluator:
         return 0.5 * jnp.sum(r * r)
 
 
-_EVALUATORS: dict = {}
-_ADAM_UPDATES: dict = {}
+@functools.lru_cache(maxsize=16)
+def _evaluator(key: tuple, make: Unkeyed) -> _Evaluator:
+    """One :class:`_Evaluator` a problem structure ``key`` (``make.value()`` on a miss)."""
+    return make.value()
 
 
-def _jitted_update(opt, key):
-    if key is not None and key in _ADAM_UPDATES:
-        return _ADAM_UPDATES[key]
+def _jitted_update(opt):
+    """``(theta, state, grad) -> (theta, state)``, compiled, of an optax optimizer."""
 
     @jax.jit
     def update(theta, state, grad):
         updates, state = opt.update(grad, state, theta)
         return optax.apply_updates(theta, updates), state
 
-    if key is not None:
-        _ADAM_UPDATES[key] = update
     return update
+
+
+@functools.cache
+def _adam():
+    """The default optimizer and its update, compiled once a process for every calibration."""
+    opt = optax.adam(0.05)
+    return opt, _jitted_update(opt)
 
 
 def _optax_phase(optimizer, ev: _Evaluator, theta, steps, printer, history, phase, patience=0):
@@ -1149,8 +1155,7 @@ def _optax_phase(optimizer, ev: _Evaluator, theta, steps, printer, history, phas
             return jstep(theta, state, ev.data)
 
     else:
-        opt = optax.adam(0.05) if optimizer == "adam" else optimizer
-        update = _jitted_update(opt, "adam" if optimizer == "adam" else None)
+        opt, update = _adam() if optimizer == "adam" else (optimizer, _jitted_update(optimizer))
 
         def step(theta, state):
             value, grad = ev.value_and_grad(theta)
@@ -1505,12 +1510,7 @@ def calibrate(
         tuple(sorted(smooth.items())),
         _digest(edges),
     )
-    ev = _EVALUATORS.get(key)
-    if ev is None:
-        ev = _Evaluator(evaluate, spec.size, n_res)
-        if len(_EVALUATORS) >= 16:
-            _EVALUATORS.pop(next(iter(_EVALUATORS)))
-        _EVALUATORS[key] = ev
+    ev = _evaluator(key, Unkeyed(lambda: _Evaluator(evaluate, spec.size, n_res)))
     ev.set_data({**problem.data(), "fixed": dict(spec.fixed)})
 
     # initial values
@@ -1871,60 +1871,22 @@ def _solve_many(model: DiscreteModel, law, F):
     return jax.vmap(lambda f: model.solve(law, f, c))(F)
 
 
-_MODELS: dict = {}
-
-
 def cached_model(kind: type, packing: Packing, **kwargs):
     """A :class:`ConstitutiveModel` or :class:`DiscreteModel` of ``packing``, reused while the
     packing's arrays are the same (so its compiled functions are reused too)."""
-    key = (kind.__name__, _fingerprint(packing), tuple(sorted(kwargs.items())))
-    m = _MODELS.get(key)
-    if m is None:
-        m = kind(packing, **kwargs)
-        if len(_MODELS) >= 32:
-            _MODELS.pop(next(iter(_MODELS)))
-        _MODELS[key] = m
-    return m
+    return _model(kind, ByKey(packing, _fingerprint(packing)), tuple(sorted(kwargs.items())))
+
+
+@functools.lru_cache(maxsize=32)
+def _model(kind: type, packing: ByKey, kwargs: tuple):
+    return kind(packing.value, **dict(kwargs))
 
 
 _C_JIT = jax.jit(_c_call, static_argnums=0)
 _SOLVE_JIT = jax.jit(_solve_many, static_argnums=0)
 
 
-# --------------------------------------------------------------------------- CLI
-
-
-def _number(text: str, option: str, item: str, *, positive: bool = False) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not math.isfinite(v) or (positive and v <= 0):
-        what = "a positive number" if positive else "a finite number"
-        raise OptionError(f"{option}: {item!r} needs {what}, got {text.strip()!r}")
-    return v
-
-
-def _parse_assign(text: str | None, *, pair: bool = False, option: str = "--fixed") -> dict:
-    """``NAME=VALUE,...`` (or, with ``pair``, ``NAME=MEDIAN:LOGSTD,...``) as a dict of
-    finite numbers; anything else is an :class:`OptionError` naming the option."""
-    out: dict = {}
-    if not text:
-        return out
-    for item in text.split(","):
-        k, _, v = item.partition("=")
-        if not v or not k.strip():
-            form = "NAME=MEDIAN:LOGSTD" if pair else "NAME=VALUE"
-            raise OptionError(f"{option}: expected {form}, got {item!r}")
-        if pair:
-            med, _, lstd = v.partition(":")
-            out[k.strip()] = (
-                _number(med, option, item, positive=True),
-                _number(lstd or "0.5", option, item, positive=True),
-            )
-        else:
-            out[k.strip()] = _number(v, option, item)
-    return out
+# --------------------------------------------------------------------------- sample data
 
 
 def write_example(path, *, overwrite: bool = False) -> Path:
@@ -1934,7 +1896,6 @@ def write_example(path, *, overwrite: bool = False) -> Path:
     reads back with :func:`~jaxgran.measurements.read_measurements` and calibrates; the
     format is described in docs/measurements.md."""
     from .io.atomic import atomic_write, check_writable
-    from .measurements import read_measurements
     from .paper import paper_tables
 
     path = check_writable(path, overwrite)
@@ -1983,99 +1944,3 @@ def write_example(path, *, overwrite: bool = False) -> Path:
         }
     atomic_write(path, json.dumps(doc, indent=1) + "\n", overwrite=overwrite)
     return path
-
-
-def cmd_calibrate(args: argparse.Namespace) -> int:
-    """``jaxgran calibrate DATA``: read a measurement file, calibrate, print estimates."""
-    from .io.atomic import check_writable
-    from .progress import terminal_progress
-
-    if args.example:
-        path = write_example(args.example, overwrite=args.overwrite)
-        print(f"wrote a sample measurement file {path.resolve()}; calibrate it with")
-        print(f"  jaxgran calibrate {args.example}")
-        return 0
-    if args.data is None:
-        raise OptionError("give a measurement file DATA (or --example FILE to write one)")
-    if not math.isfinite(args.smoothness) or args.smoothness < 0:
-        raise OptionError(f"--smoothness must be a finite number >= 0, got {args.smoothness}")
-    fixed = _parse_assign(args.fixed, option="--fixed") or None
-    init = _parse_assign(args.init, option="--init") or None
-    prior = _parse_assign(args.prior, pair=True, option="--prior") or None
-    out = Path(args.out) if args.out else None
-    if out is not None:  # before the work
-        check_writable(out, args.overwrite)
-    packing = None
-    if args.packing:
-        from .measurements import load_packing_file
-
-        packing = load_packing_file(args.packing)
-    meas = read_measurements(args.data, packing=packing)
-    if meas.packing is None:
-        raise LoadError(f"{args.data} names no packing; pass --packing FILE")
-    res = calibrate(
-        meas.packing,
-        meas,
-        params=tuple(p.strip() for p in args.params.split(",") if p.strip()),
-        fixed=fixed,
-        init=init,
-        route=args.route,
-        per_contact=tuple(p for p in (args.per_contact or "").split(",") if p) or None,
-        prior=prior,
-        smoothness=args.smoothness,
-        optimizer=args.optimizer,
-        steps=args.steps,
-        solver=args.solver,
-        progress=terminal_progress(args.quiet),  # lines on a terminal, none on a pipe
-        progress_every=args.progress_every,
-    )
-    doc = res.to_dict()
-    doc["data"] = str(Path(args.data).resolve())
-    if args.json:
-        print(json.dumps(doc, indent=2))
-    else:
-        print(res.summary())
-    if out is not None:
-        from .io.atomic import atomic_write
-
-        atomic_write(out, json.dumps(doc, indent=2), overwrite=args.overwrite)
-        if not args.json:
-            print(f"results in {out.resolve()}")
-    return 0
-
-
-def add_calibrate_command(subparsers) -> argparse.ArgumentParser:
-    """Add ``calibrate`` to an argparse sub-parser set (``func(args) -> exit code``)."""
-    c = subparsers.add_parser(
-        "calibrate",
-        help="infer spring constants from measurements (strains, displacements, stress-strain)",
-        description="Calibrate kn, ks, G (3D: kt, Gn, Gs, Gt) from a measurement file "
-        "(JSON or CSV, format in docs/measurements.md) and print estimates with standard "
-        "errors and an identifiability report.",
-    )
-    c.add_argument("data", nargs="?", help="measurement file (.json or .csv)")
-    c.add_argument(
-        "--example",
-        metavar="FILE",
-        help="write a sample measurement file (JSON) there and stop; see docs/measurements.md",
-    )
-    c.add_argument("--packing", help="packing file (overrides the one the data names)")
-    c.add_argument("--params", default="kn,ks,G", help="constants to calibrate (default kn,ks,G)")
-    c.add_argument("--fixed", help="values of the others, e.g. G=100")
-    c.add_argument("--init", help="starting values, e.g. kn=500,ks=50,G=10")
-    c.add_argument(
-        "--route", default="auto", choices=["auto", "strain", "displacement", "stress_strain"]
-    )
-    c.add_argument("--per-contact", help="constants with one value a contact, e.g. kn")
-    c.add_argument("--prior", help="log-normal priors NAME=MEDIAN:LOGSTD, e.g. G=100:0.5")
-    c.add_argument("--smoothness", type=float, default=0.0, help="per-contact smoothness weight")
-    c.add_argument("--optimizer", default="adam", choices=["adam", "lbfgs"])
-    c.add_argument("--steps", type=int, default=200, help="optimiser steps before LM (default 200)")
-    c.add_argument("--solver", default="auto", choices=["auto", "dense", "cg"])
-    c.add_argument("--out", help="write the full report as JSON here")
-    c.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    c.add_argument("--json", action="store_true", help="print JSON instead of the table")
-    c.add_argument("--quiet", action="store_true", help="no progress lines")
-    c.add_argument("--progress-every", type=int, default=50)
-    c.set_defaults(func=cmd_calibrate)
-    return c

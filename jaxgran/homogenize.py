@@ -93,7 +93,6 @@ __all__ = [
     "Moduli",
     "compare_with_continuum",
     "effective_stiffness",
-    "format_report",
     "homogenize_report",
     "isotropic_tensor",
     "mandel",
@@ -1062,7 +1061,7 @@ def sweep(
     return out
 
 
-# --------------------------------------------------------------------------- report (CLI)
+# --------------------------------------------------------------------------- report
 
 
 def _law_summary(law: LinearContactLaw, d: int = 3) -> dict:
@@ -1139,47 +1138,3 @@ def homogenize_report(
         "moduli": cmp_,
         "stats": {k: v for k, v in ex.stats.items()},
     }
-
-
-def format_report(report: dict) -> str:
-    """A plain-text table of :func:`homogenize_report`'s dict."""
-    p = report["packing"]
-    lines = [
-        f"periodic packing: {p['particles']} particles, {p['contacts']} contacts "
-        f"(z = {p['mean_coordination']:.3f}), {p['dimension']}D, V = {p['volume']:.6g}, "
-        f"phi = {p['packing_fraction']:.4f}, {p['rattlers']} rattlers",
-        "law: "
-        + ", ".join(
-            f"{k}={v:g}" if isinstance(v, float) else f"{k}=[{v['min']:g}..{v['max']:g}]"
-            for k, v in report["law"].items()
-        ),
-        f"rotations: {report['rotations']}"
-        + (", mean rotation macroscopic" if report["mean_rotation"] else ""),
-        "",
-    ]
-    mods = report["moduli"]
-    cols = [c for c in ("exact", "uniform_strain", "polynomial") if c in mods]
-    keys = ("bulk", "shear", "poisson", "young", "longitudinal", "zener", "anisotropy")
-    lines.append(f"{'modulus':14s}" + "".join(f"{c:>18s}" for c in cols))
-    for k in keys:
-        lines.append(f"{k:14s}" + "".join(f"{mods[c][k]:18.6g}" for c in cols))
-    for c in cols[1:]:
-        r = mods[f"ratio_{c}"]
-        lines.append(
-            f"{c} / exact: bulk {r['bulk']:.4f}, shear {r['shear']:.4f}; "
-            f"tensor distance {mods[f'distance_{c}']:.3%}"
-        )
-    lines.append("")
-    lines.append("Mandel matrix (exact, symmetric part):")
-    for row in report["mandel"]:
-        lines.append("  " + " ".join(f"{v:14.6g}" for v in row))
-    s = report["stats"]
-    lines.append("")
-    lines.append(
-        f"solve: {s['ndof']} unknowns, {s.get('nnz', 0)} nonzeros, {s['dropped']} zero-stiffness "
-        f"dofs dropped, {len(s['pinned'])} cluster(s) pinned, "
-        f"residual {s.get('residual', 0.0):.2g}; "
-        f"assembly {s.get('assembly_s', 0.0):.3f} s, factor {s.get('factor_s', 0.0):.3f} s, "
-        f"solve {s.get('solve_s', 0.0):.3f} s"
-    )
-    return "\n".join(lines)

@@ -31,20 +31,17 @@ Shapes: B batch, N particles, M contacts, d, r, n = 12 (2D) or 36 (3D).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
+import functools
 import math
-import sys
-import time
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from .caching import Unkeyed
 from .calibrate import (
     DiscreteModel,
     cached_model,
@@ -56,18 +53,17 @@ from .conventions import float64, rotation_dim
 from .errors import LoadError, OptionError, PackingError
 from .law import LinearContactLaw
 from .packing import Packing
-from .progress import reporter, terminal_progress
+from .progress import reporter
 from .runtime import warn_if_unconfigured
 
 __all__ = [
-    "LAST_RUN",
     "LawGrid",
-    "add_sweep_command",
+    "RunStats",
     "batched_map",
     "law_grid",
     "law_samples",
     "moduli_from_C",
-    "parse_range",
+    "moduli_table",
     "stack_packings",
     "sweep_constitutive",
     "sweep_discrete",
@@ -233,25 +229,42 @@ def _as_batch(laws) -> tuple[LinearContactLaw, int]:
 
 # --------------------------------------------------------------------------- machinery
 
-_JITTED: dict = {}
-_FNS: dict = {}
-
 
 def _stable(model, kind: str, make: Callable) -> Callable:
     """The same function object for the same (cached) model, so that jit caches hit."""
-    key = (id(model), kind)
-    hit = _FNS.get(key)
-    if hit is None or hit[0] is not model:
-        if len(_FNS) >= 64:
-            _FNS.pop(next(iter(_FNS)))
-        hit = _FNS[key] = (model, make())
-    return hit[1]
+    return _stable_fn(model, kind, Unkeyed(make))
 
 
-LAST_RUN: dict = {}
-"""What the last :func:`batched_map` did: ``devices`` (in the mesh, 1 if not sharded),
-``sharded``, ``batch``, ``chunk``, ``chunks``, ``padded_to`` (last chunk's padded size),
-``output_devices`` (devices holding the last chunk's output)."""
+@functools.lru_cache(maxsize=64)
+def _stable_fn(model, kind: str, make: Unkeyed) -> Callable:
+    return make.value()
+
+
+@functools.lru_cache(maxsize=64)
+def _jitted(fn: Callable, devices: tuple | None):
+    """``(jit(vmap(fn)), sharding)``: one a (function, devices), so repeated sweeps reuse
+    it; sharded over a 1-D mesh of ``devices`` (None: not sharded, sharding None)."""
+    if devices is None:
+        return jax.jit(jax.vmap(fn)), None
+    sh = NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
+    return jax.jit(jax.vmap(fn), in_shardings=(sh,), out_shardings=sh), sh
+
+
+@dataclasses.dataclass(frozen=True)
+class RunStats:
+    """What one :func:`batched_map` did (``with_stats=True``).
+
+    Fields: ``devices`` (in the mesh, 1 if not sharded), ``sharded``, ``batch`` (B),
+    ``chunk`` (points a call), ``chunks`` (calls), ``padded_to`` (the last chunk's padded
+    size), ``output_devices`` (devices holding the last chunk's output)."""
+
+    devices: int
+    sharded: bool
+    batch: int
+    chunk: int
+    chunks: int
+    padded_to: int
+    output_devices: int
 
 
 def _put(x: np.ndarray, sharding) -> jax.Array:
@@ -277,8 +290,10 @@ def batched_map(
     chunk_size: int | None = None,
     devices: Sequence | None = None,
     progress=None,
+    with_stats: bool = False,
 ):
-    """``fn`` applied to every slice of a batched pytree, as numpy arrays (B, ...).
+    """``fn`` applied to every slice of a batched pytree, as numpy arrays (B, ...); with
+    ``with_stats=True``, ``(result, RunStats)``.
 
     Args:
         fn: a pure-JAX function of one unbatched pytree (closed-over arrays are
@@ -291,6 +306,7 @@ def batched_map(
         devices: the devices of the mesh (default ``jax.devices()``, all hosts').
         progress: None (silent), True (a tqdm bar over the B points on stderr) or a
             callable receiving :class:`jaxgran.progress.ProgressEvent` after every chunk.
+        with_stats: also return the :class:`RunStats` of the run (devices, chunks).
 
     Every chunk is padded (repeating its last point) to a multiple of the device count
     (and, after the first, to the chunk size, so one compilation serves all chunks).
@@ -306,31 +322,16 @@ def batched_map(
     devs = list(devices) if devices is not None else jax.devices()
     ndev = len(devs)
     use_shard = (shard == "auto" and ndev > 1) or shard is True
-    key = (fn, use_shard, tuple(devs) if use_shard else None)
-    if use_shard:
-        mesh = Mesh(np.asarray(devs), ("batch",))
-        sh = NamedSharding(mesh, PartitionSpec("batch"))
-        step = ndev
-    else:
-        sh = None
-        step = 1
-    jf = _JITTED.get(key)
-    fresh = jf is None
-    if jf is None:  # one jitted vmap per (function, devices): repeated sweeps reuse it
-        vf = jax.vmap(fn)
-        jf = jax.jit(vf, in_shardings=(sh,), out_shardings=sh) if use_shard else jax.jit(vf)
-        if len(_JITTED) >= 64:
-            _JITTED.pop(next(iter(_JITTED)))
-        _JITTED[key] = jf
+    step = ndev if use_shard else 1
+    misses = _jitted.cache_info().misses
+    jf, sh = _jitted(fn, tuple(devs) if use_shard else None)
+    fresh = _jitted.cache_info().misses > misses
     chunk = B if chunk_size is None else max(1, int(chunk_size))
     chunk = int(math.ceil(chunk / step) * step)
     outs = []
     rep = reporter(progress, "sweep", B, unit="point")
     rep.phase("compiling and evaluating" if fresh else "evaluating")
-    LAST_RUN.clear()
-    LAST_RUN.update(
-        devices=ndev if use_shard else 1, sharded=use_shard, batch=B, chunk=chunk, chunks=0
-    )
+    size = out_devs = 0
     for start in range(0, B, chunk):
         stop = min(start + chunk, B)
         size = chunk if B > chunk else int(math.ceil((stop - start) / step) * step)
@@ -339,13 +340,15 @@ def batched_map(
         if use_shard:
             part = jax.tree.map(lambda x: _put(np.ascontiguousarray(x), sh), part)
         res = jf(part)
-        LAST_RUN["chunks"] += 1
-        LAST_RUN["padded_to"] = size
-        LAST_RUN["output_devices"] = len(jax.tree.leaves(res)[0].sharding.device_set)
+        out_devs = len(jax.tree.leaves(res)[0].sharding.device_set)
         outs.append(jax.tree.map(lambda y, n=stop - start: _gather(y)[:n], res))
         rep.advance(stop - start, f"{stop}/{B} points")
     rep.close()
-    return jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
+    out = jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
+    if not with_stats:
+        return out
+    stats = RunStats(ndev if use_shard else 1, use_shard, B, chunk, len(outs), size, out_devs)
+    return out, stats
 
 
 # --------------------------------------------------------------------------- moduli
@@ -415,13 +418,19 @@ def moduli_from_C(C: jax.Array, d: int) -> dict[str, jax.Array]:
 
 @float64
 def sweep_constitutive(
-    packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
+    packing: Packing,
+    laws,
+    *,
+    shard: bool | str = "auto",
+    chunk_size: int | None = None,
+    with_stats: bool = False,
 ) -> np.ndarray:
-    """[C] (B, n, n) for every law of ``laws`` (a :class:`LawGrid` or batched law)."""
+    """[C] (B, n, n) for every law of ``laws`` (a :class:`LawGrid` or batched law);
+    ``with_stats``: as for :func:`batched_map`."""
     law, _ = _as_batch(laws)
     model = cached_model(_cmodel_type(), packing)
     fn = _stable(model, "C", lambda: lambda lw: model(lw))
-    return batched_map(fn, law, shard=shard, chunk_size=chunk_size)
+    return batched_map(fn, law, shard=shard, chunk_size=chunk_size, with_stats=with_stats)
 
 
 def _cmodel_type():
@@ -438,19 +447,13 @@ def sweep_moduli(
     shard: bool | str = "auto",
     chunk_size: int | None = None,
     progress=None,
+    with_stats: bool = False,
 ) -> dict[str, np.ndarray]:
     """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n) and
     ``"defined"`` (B,): whether every modulus of that law is finite (a modulus is NaN where
     the packing does not define it, e.g. the relaxed moduli of a packing whose higher-order
     block is singular, such as particles all on a line). ``progress``: as for
-    :func:`batched_map` (one step a chunk of points)."""
-    out = _sweep_moduli(packing, laws, shard=shard, chunk_size=chunk_size, progress=progress)
-    scalars = [np.asarray(v) for k, v in out.items() if np.ndim(v) == 1]
-    out["defined"] = np.logical_and.reduce([np.isfinite(v) for v in scalars])
-    return out
-
-
-def _sweep_moduli(packing: Packing, laws, *, shard, chunk_size, progress) -> dict[str, np.ndarray]:
+    :func:`batched_map` (one step a chunk of points), and ``with_stats``."""
     law, _ = _as_batch(laws)
     model = cached_model(_cmodel_type(), packing)
     d = packing.dim
@@ -462,9 +465,12 @@ def _sweep_moduli(packing: Packing, laws, *, shard, chunk_size, progress) -> dic
 
         return f
 
-    return batched_map(
-        _stable(model, "moduli", make), law, shard=shard, chunk_size=chunk_size, progress=progress
-    )
+    fn = _stable(model, "moduli", make)
+    opts = dict(shard=shard, chunk_size=chunk_size, progress=progress)
+    out, stats = batched_map(fn, law, **opts, with_stats=True)
+    scalars = [np.asarray(v) for k, v in out.items() if np.ndim(v) == 1]
+    out["defined"] = np.logical_and.reduce([np.isfinite(v) for v in scalars])
+    return (out, stats) if with_stats else out
 
 
 @float64
@@ -595,179 +601,13 @@ def sweep_packings(
     return batched_map(f, (batched, jnp.asarray(mask)), shard=shard, chunk_size=chunk_size)
 
 
-# --------------------------------------------------------------------------- CLI
+# --------------------------------------------------------------------------- tables
 
 
-def parse_range(text: str) -> np.ndarray:
-    """Values from ``"a:b:n"`` (n points from a to b), ``"log:a:b:n"`` (geometric),
-    ``"a,b,c"`` (a list) or ``"a"`` (one value)."""
-    t = text.strip()
-    try:
-        if t.startswith("log:"):
-            a, b, n = t[4:].split(":")
-            if float(a) <= 0 or float(b) <= 0:
-                raise LoadError(f"{text!r}: a geometric range needs positive ends")
-            return np.geomspace(float(a), float(b), int(n))
-        if ":" in t:
-            a, b, n = t.split(":")
-            return np.linspace(float(a), float(b), int(n))
-        return np.asarray([float(v) for v in t.split(",") if v.strip()])
-    except ValueError as exc:
-        raise LoadError(f"cannot read the range {text!r}: use a:b:n, log:a:b:n or a,b,c") from exc
-
-
-def _write_text(path: Path, text: str) -> None:
-    from .io.atomic import atomic_write
-
-    atomic_write(path, text, overwrite=True)
-
-
-def _json_numbers(a: np.ndarray) -> list:
-    """Nested lists of floats with ``None`` (JSON null) for NaN and infinity, which JSON
-    has no token for."""
-    a = np.asarray(a, dtype=float)
-    return np.where(np.isfinite(a), a, None).tolist()
-
-
-def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
+def moduli_table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
+    """The columns (inputs kn, ks, ks_over_kn, G, then the moduli and the relaxed moduli)
+    and the (B, columns) table of a :func:`sweep_moduli` result ``mod`` over ``grid``."""
     names = MODULI_NAMES_2D if d == 2 else MODULI_NAMES_3D
     cols = ["kn", "ks", "ks_over_kn", "G"] + list(names) + ["relaxed_" + n for n in names]
     data = [np.asarray(grid.points[c]) for c in cols[:4]] + [np.asarray(mod[c]) for c in cols[4:]]
     return cols, np.stack(data, axis=1)
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    """``jaxgran sweep``: moduli over a grid of spring constants; CSV, JSON and PNG."""
-    from .io.atomic import check_output_folder, staged_folder
-
-    out = Path(args.out)
-    fmt = getattr(args, "format", "png")
-    names = ["sweep.csv", "sweep.json"] + ([] if args.no_plot else [f"sweep.{fmt}"])
-    files = [out / n for n in names]
-    owned = {"sweep.csv", "sweep.json", "sweep.png", "sweep.pdf", "sweep.svg"}
-    if args.seed < 0:
-        raise OptionError(f"--seed must be an integer >= 0, got {args.seed}")
-    # before the work: a usable folder, and none of its files replaced without --overwrite
-    check_output_folder(out, overwrite=args.overwrite, owned=owned)
-    t0 = time.perf_counter()
-    if args.packing:
-        from .measurements import load_packing_file
-
-        packing = load_packing_file(args.packing)
-        source = {"file": str(Path(args.packing).resolve())}
-    else:
-        from .packings import random_disks
-
-        gen = random_disks(
-            args.particles, args.radius, target_coordination=args.coordination, seed=args.seed
-        )
-        packing = gen.packing
-        source = {"generator": gen.describe()}
-    values: dict = {"kn": parse_range(args.kn)}
-    if args.ks is not None:
-        values["ks"] = parse_range(args.ks)
-    else:
-        values["ks_over_kn"] = parse_range(args.ks_over_kn)
-    values["G"] = parse_range(args.G)
-    grid = law_grid(d=packing.dim, **values)
-    if not args.quiet:
-        print(
-            f"sweep: {len(grid)} points {grid.shape} over {list(grid.axes) or 'one point'} on "
-            f"{packing.num_particles} particles, {packing.num_contacts} contacts; "
-            f"{jax.device_count()} device(s)",
-            file=sys.stderr,
-        )
-    mod = sweep_moduli(packing, grid, chunk_size=args.chunk, progress=terminal_progress(args.quiet))
-    d = packing.dim
-    cols, table = _table(grid, mod, d)
-    lines = [",".join(cols)] + [",".join(f"{v:.10g}" for v in row) for row in table]
-    doc = {
-        "packing": {**source, **packing.summary()},
-        "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
-        "columns": cols,
-        "rows": _json_numbers(table),
-        "undefined": {  # null in "rows": moduli this packing does not define
-            c: int(k) for c, k in zip(cols, (~np.isfinite(table)).sum(axis=0), strict=True) if k
-        },
-        "constitutive_matrices": _json_numbers(np.asarray(mod["C"])) if args.with_C else None,
-        "devices": jax.device_count(),
-        "seconds": time.perf_counter() - t0,
-    }
-    undefined = int(np.count_nonzero(~np.isfinite(table[:, 4:]).all(axis=1)))
-    if undefined:  # said even with --quiet: NaN moduli are no result
-        print(
-            f"sweep: warning: {undefined} of {len(table)} points have undefined moduli ("
-            + ", ".join(f"{c} at {k}" for c, k in doc["undefined"].items())
-            + "); they are nan in sweep.csv and null in sweep.json",
-            file=sys.stderr,
-        )
-    fig = None
-    if not args.no_plot:
-        from . import plot
-
-        fig = plot.plot_sweep(
-            grid,
-            mod,
-            dim=d,
-            title=f"{packing.num_particles} particles, z = {packing.coordination_number():.2f}",
-            units=getattr(args, "units", None),
-        )
-    # CSV, JSON and figure together or not at all: staged, then the folder swapped in
-    try:
-        with staged_folder(out, overwrite=args.overwrite, owned=owned) as stage:
-            _write_text(stage / "sweep.csv", "\n".join(lines) + "\n")
-            _write_text(stage / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
-            if fig is not None:
-                dpi = getattr(args, "dpi", 150)
-                plot.save_figure(fig, stage / f"sweep.{fmt}", overwrite=True, dpi=dpi, format=fmt)
-    finally:
-        if fig is not None:
-            import matplotlib.pyplot as plt
-
-            plt.close(fig)
-    if not args.quiet:
-        shown = [
-            c for c in ("kn", "ks_over_kn", "G", "bulk", "shear", "relaxed_bulk", "relaxed_shear")
-        ]
-        shown += ["poisson"] if "poisson" in cols else []
-        idx = [cols.index(c) for c in shown]
-        rows = table if len(table) <= 30 else np.concatenate([table[:15], table[-15:]])
-        print(
-            "".join(f"{c:>14s}" for c in shown)
-            + ("   (first and last 15 rows)" if len(table) > 30 else "")
-        )
-        for row in rows:
-            print("".join(f"{row[i]:>14.6g}" for i in idx))
-        print(f"wrote {', '.join(str(f.resolve()) for f in files)}")
-    return 0
-
-
-def add_sweep_command(subparsers) -> argparse.ArgumentParser:
-    """Add ``sweep`` to an argparse sub-parser set (``func(args) -> exit code``)."""
-    s = subparsers.add_parser(
-        "sweep",
-        help="moduli over a grid of spring constants (CSV, JSON, PNG)",
-        description="Evaluate [C] and the bulk/shear moduli (A block and relaxed) over a grid "
-        "of spring constants, vmapped and sharded over all JAX devices. Ranges: a:b:n "
-        "(linear), log:a:b:n (geometric) or a,b,c.",
-    )
-    s.add_argument("--packing", help="packing file (default: a generated random packing)")
-    s.add_argument("--particles", type=int, default=276, help="generated disks (default 276)")
-    s.add_argument("--radius", type=float, default=0.25, help="their radius (default 0.25)")
-    s.add_argument("--coordination", type=float, default=5.03, help="target z (default 5.03)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--kn", default="1000", help="kn values (default 1000)")
-    s.add_argument("--ks", help="ks values (instead of --ks-over-kn)")
-    s.add_argument("--ks-over-kn", default="0.05:1:10", help="ks/kn values (default 0.05:1:10)")
-    s.add_argument("--G", default="0,10,100", help="G values (default 0,10,100)")
-    s.add_argument("--chunk", type=int, default=None, help="points evaluated at a time")
-    s.add_argument("--with-C", action="store_true", help="also write every [C] to the JSON")
-    s.add_argument("--out", default="jaxgran-sweep", help="output folder (default ./jaxgran-sweep)")
-    s.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    s.add_argument("--no-plot", action="store_true", help="skip the figure")
-    s.add_argument("--quiet", action="store_true", help="no progress (shown only on a terminal)")
-    from .cli import add_figure_options
-
-    add_figure_options(s)
-    s.set_defaults(func=cmd_sweep)
-    return s

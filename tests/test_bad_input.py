@@ -655,13 +655,13 @@ def test_calibrate_options_are_checked(hexa):
 
 
 def test_calibrate_command_line_values():
-    from jaxgran.calibrate import _parse_assign
+    from jaxgran.cli.calibrate import parse_assign
 
-    assert _parse_assign("G=2.5,kn=1e3") == {"G": 2.5, "kn": 1000.0}
-    assert _parse_assign("G=1:0.25", pair=True) == {"G": (1.0, 0.25)}
+    assert parse_assign("G=2.5,kn=1e3") == {"G": 2.5, "kn": 1000.0}
+    assert parse_assign("G=1:0.25", pair=True) == {"G": (1.0, 0.25)}
     for text, pair in (("G=abc", False), ("G=1:abc", True), ("G", False)):
         with pytest.raises(OptionError, match="G"):
-            _parse_assign(text, pair=pair)
+            parse_assign(text, pair=pair)
 
 
 def test_calibrate_reports_a_constant_that_runs_off(hexa):

@@ -18,7 +18,6 @@ from jaxgran import LinearContactLaw
 from jaxgran.calibrate import (
     ConstitutiveModel,
     DiscreteModel,
-    add_calibrate_command,
     calibrate,
     constitutive_matrix_jax,
     contact_adjacency,
@@ -26,6 +25,7 @@ from jaxgran.calibrate import (
     reference_particle,
     synthetic_cases,
 )
+from jaxgran.cli.calibrate import add_command as add_calibrate_command
 from jaxgran.energy import strain_energy
 from jaxgran.errors import LoadError, OutputExistsError, ParseError
 from jaxgran.measurements import (

@@ -12,7 +12,8 @@ import sys
 import numpy as np
 import pytest
 
-from jaxgran.cli import format_indices, main
+from jaxgran.cli import main
+from jaxgran.cli.info import format_indices
 from jaxgran.io import save_packing
 from jaxgran.packing import Packing
 from jaxgran.packings import hexagonal_disks, simple_cubic

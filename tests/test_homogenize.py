@@ -8,13 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxgran.cli.homogenize import format_report
 from jaxgran.errors import ContactLawError, OptionError, SingularSystemError
 from jaxgran.homogenize import (
     cell_as_packing,
     cell_constitutive_matrix,
     compare_with_continuum,
     effective_stiffness,
-    format_report,
     homogenize_report,
     isotropic_tensor,
     mandel,

@@ -15,15 +15,14 @@ import pytest
 
 from jaxgran import LinearContactLaw
 from jaxgran.calibrate import ConstitutiveModel, DiscreteModel
-from jaxgran.errors import LoadError, OutputExistsError, PackingError
+from jaxgran.cli.sweep import add_command as add_sweep_command
+from jaxgran.cli.sweep import parse_range
+from jaxgran.errors import LoadError, OptionError, OutputExistsError, PackingError
 from jaxgran.packings import random_disks
 from jaxgran.sweep import (
-    LAST_RUN,
-    add_sweep_command,
     law_grid,
     law_samples,
     moduli_from_C,
-    parse_range,
     stack_packings,
     sweep_constitutive,
     sweep_discrete,
@@ -50,7 +49,7 @@ def test_law_grid_and_ranges():
     assert np.allclose(parse_range("0.05:1:20"), np.linspace(0.05, 1, 20))
     assert np.allclose(parse_range("log:1:100:3"), [1, 10, 100])
     assert np.allclose(parse_range("0,10,100"), [0, 10, 100])
-    with pytest.raises(LoadError, match="cannot read"):
+    with pytest.raises(OptionError, match="cannot read"):
         parse_range("1:2")
     with pytest.raises(LoadError, match="not both"):
         law_grid(ks=1.0, ks_over_kn=0.5)
@@ -77,8 +76,8 @@ def test_moduli_of_an_isotropic_matrix():
 
 def test_vmapped_sweep_equals_a_python_loop(packing):
     g = law_grid(kn=700.0, ks_over_kn=np.linspace(0.05, 1.0, 5), G=[0.0, 35.0])
-    C = sweep_constitutive(packing, g)
-    assert C.shape == (10, 12, 12) and LAST_RUN["sharded"] is False
+    C, stats = sweep_constitutive(packing, g, with_stats=True)
+    assert C.shape == (10, 12, 12) and stats.sharded is False
     model = ConstitutiveModel(packing)
     f = jax.jit(model.__call__)
     for b in range(len(g)):
@@ -92,8 +91,8 @@ def test_vmapped_sweep_equals_a_python_loop(packing):
     )
     assert np.max(np.abs(C[1] - ref)) <= 1e-12 * np.max(np.abs(ref))
     # moduli: the A block holds no rotation spring, so they do not change with G
-    m = sweep_moduli(packing, g, chunk_size=3)
-    assert LAST_RUN["chunks"] == 4
+    m, stats = sweep_moduli(packing, g, chunk_size=3, with_stats=True)
+    assert stats.chunks == 4
     assert np.allclose(m["C"], C, rtol=0, atol=1e-12 * np.abs(C).max())
     bulk = m["bulk"].reshape(5, 2)
     assert np.allclose(bulk[:, 0], bulk[:, 1], rtol=1e-12)
@@ -140,17 +139,17 @@ def test_sweep_over_packings(packing):
 
 SHARDED = textwrap.dedent(
     """
-    import json, sys
+    import dataclasses, json, sys
     import jax
     jax.config.update("jax_enable_x64", True)
     import numpy as np
     from jaxgran.packings import random_disks
-    from jaxgran.sweep import LAST_RUN, law_grid, sweep_constitutive, sweep_discrete, sweep_packings
+    from jaxgran.sweep import law_grid, sweep_constitutive, sweep_discrete, sweep_packings
     from jaxgran import LinearContactLaw
     p = random_disks(24, 0.5, target_coordination=4.6, seed=1).packing
     g = law_grid(kn=700.0, ks_over_kn=np.linspace(0.1, 1.0, 7), G=[0.0, 35.0])  # 14: pads to 14
-    a = sweep_constitutive(p, g, shard=True, chunk_size=5)  # chunks of 6, last padded
-    info = dict(LAST_RUN)
+    a, stats = sweep_constitutive(p, g, shard=True, chunk_size=5, with_stats=True)  # chunks of 6
+    info = dataclasses.asdict(stats)
     b = sweep_constitutive(p, g, shard=False)
     f = np.zeros((p.num_particles, 2)); f[0] = [1.0, 0.0]; f[-1] = [-1.0, 0.0]
     ua, wa = sweep_discrete(p, g, f, shard=True)

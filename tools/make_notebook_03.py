@@ -47,8 +47,8 @@ cells = [
     code(
         "grid = sweep.law_grid(kn=1000.0, ks_over_kn=np.linspace(0.02, 1.0, 25), G=[0.0, 10.0, 100.0, 1000.0])\n"
         "t = time.perf_counter()\n"
-        "mod = sweep.sweep_moduli(packing, grid)\n"
-        "print(f'{len(grid)} points in {time.perf_counter() - t:.2f} s (compilation included);', sweep.LAST_RUN)\n"
+        "mod, stats = sweep.sweep_moduli(packing, grid, with_stats=True)\n"
+        "print(f'{len(grid)} points in {time.perf_counter() - t:.2f} s (compilation included);', stats)\n"
         "shape = grid.shape\n"
         "r = grid.axes['ks_over_kn']\n"
         "Gs = grid.axes['G']"
@@ -171,7 +171,7 @@ cells = [
     md(
         "On several devices (GPUs, or `XLA_FLAGS=--xla_force_host_platform_device_count=8` on a CPU, "
         "or several hosts after `jax.distributed.initialize()`) the same calls shard the batch "
-        "axis over all of them; `sweep.LAST_RUN` reports how. From the command line: "
+        "axis over all of them; `with_stats=True` reports how (`sweep.RunStats`). From the command line: "
         "`jaxgran sweep --ks-over-kn 0.05:1:10 --G 0,10,100` writes the table (CSV, JSON) and a plot."
     ),
 ]
