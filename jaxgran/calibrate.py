@@ -284,12 +284,12 @@ class DiscreteModel:
         self.N = N
         if isinstance(fixed, str):
             if fixed != "centroid":
-                raise LoadError(f"fixed must be 'centroid' or particle indices, got {fixed!r}")
+                raise OptionError(f"fixed must be 'centroid' or particle indices, got {fixed!r}")
             fixed_p = np.array([reference_particle(packing)])
         else:
             fixed_p = np.atleast_1d(np.asarray(fixed, dtype=np.int64))
             if fixed_p.size == 0 or fixed_p.min() < 0 or fixed_p.max() >= N:
-                raise LoadError(f"fixed particles must be in 0..{N - 1}, got {fixed_p.tolist()}")
+                raise OptionError(f"fixed particles must be in 0..{N - 1}, got {fixed_p.tolist()}")
         self.fixed_particles = fixed_p
         held = np.zeros(N * self.k, bool)
         for j in range(self.k):
@@ -309,7 +309,7 @@ class DiscreteModel:
         if solver == "auto":
             solver = "dense" if self.n_free <= 4000 else "cg"
         if solver not in ("dense", "cg"):
-            raise LoadError(f"solver must be 'auto', 'dense' or 'cg', got {solver!r}")
+            raise OptionError(f"solver must be 'auto', 'dense' or 'cg', got {solver!r}")
         self.solver = solver
         if solver == "dense":  # batched dense solves: jaxlib's CPU hang (jaxgran.runtime)
             warn_if_unconfigured("jaxgran.calibrate.DiscreteModel(solver='dense')")
@@ -503,13 +503,13 @@ def _make_spec(params, per_contact, fixed, d: int, M: int) -> _Spec:
     params = tuple(params)
     for n in params:
         if n not in allowed:
-            raise LoadError(f"unknown constant {n!r}; in {d}D calibrate any of {allowed}")
+            raise OptionError(f"unknown constant {n!r}; in {d}D calibrate any of {allowed}")
     if len(set(params)) != len(params):
-        raise LoadError(f"a constant is listed twice in params={params}")
+        raise OptionError(f"a constant is listed twice in params={params}")
     per_contact = tuple(per_contact or ())
     for n in per_contact:
         if n not in params:
-            raise LoadError(f"per_contact names {n!r}, which is not calibrated (params={params})")
+            raise OptionError(f"per_contact names {n!r}, which is not calibrated (params={params})")
     fixed_d: dict = {}
     if isinstance(fixed, LinearContactLaw):
         src = {"kn": fixed.kn, "ks": fixed.ks, "G": fixed.Gt}
@@ -523,13 +523,13 @@ def _make_spec(params, per_contact, fixed, d: int, M: int) -> _Spec:
         fixed_d = {k: v for k, v in dict(fixed).items() if k not in params}
         for k in fixed_d:
             if k not in allowed:
-                raise LoadError(f"unknown fixed constant {k!r}; allowed {allowed}")
+                raise OptionError(f"unknown fixed constant {k!r}; allowed {allowed}")
     need = ("kn", "ks", "G")
     missing = [n for n in need if n not in params and n not in fixed_d]
     if d == 3 and "G" in missing and all(g in params or g in fixed_d for g in ("Gn", "Gs", "Gt")):
         missing.remove("G")
     if missing:
-        raise LoadError(f"constant(s) {missing} are neither calibrated nor given in fixed=")
+        raise OptionError(f"constant(s) {missing} are neither calibrated nor given in fixed=")
     sizes = tuple(M if n in per_contact else 1 for n in params)
     fixed_j = {k: jnp.asarray(v, dtype=jnp.float64) for k, v in fixed_d.items()}
     return _Spec(names=params, sizes=sizes, fixed=fixed_j, d=d)
@@ -1452,7 +1452,7 @@ def calibrate(
         keep = {route} if isinstance(route, str) else set(route)
         unknown = keep - {"strain", "displacement", "stress_strain"}
         if unknown:
-            raise LoadError(f"unknown route(s) {sorted(unknown)}")
+            raise OptionError(f"unknown route(s) {sorted(unknown)}")
         cases = [c for c in cases if c.route in keep]
         if not cases:
             raise LoadError(f"no case of route(s) {sorted(keep)} in the data")
@@ -1471,7 +1471,7 @@ def calibrate(
     )
     for n in prior:
         if n not in spec.names:
-            raise LoadError(f"prior on {n!r}, which is not calibrated")
+            raise OptionError(f"prior on {n!r}, which is not calibrated")
     edges = (
         contact_adjacency(packing)
         if any(smooth[n] > 0 and s > 1 for n, s in zip(spec.names, spec.sizes, strict=True))
@@ -1483,7 +1483,7 @@ def calibrate(
         parts = []
         for n, (med, lstd) in prior.items():
             if not lstd > 0:
-                raise LoadError(f"prior on {n!r}: log_std must be positive")
+                raise OptionError(f"prior on {n!r}: log_std must be positive")
             parts.append((theta[slices[n]] - math.log(med)) / lstd)
         for n, s in zip(spec.names, spec.sizes, strict=True):
             if s > 1 and smooth[n] > 0 and len(edges):

@@ -228,7 +228,7 @@ def constitutive_matrix(
     """
     _check_inputs(packing, law)
     if method not in ("jacobian", "hessian"):
-        raise ValueError(f"method must be 'jacobian' or 'hessian', got {method!r}")
+        raise OptionError(f"method must be 'jacobian' or 'hessian', got {method!r}")
     n = strain_size(packing.dim)
     if packing.num_contacts == 0:
         return jnp.zeros((n, n))
@@ -449,7 +449,7 @@ def constitutive_tensors(
         if packing.num_contacts == 0:
             return _tensors_from_matrix(jnp.zeros((strain_size(d),) * 2), d=d)
         return _tensors_sums(packing, law, int(max(1, chunk)))
-    raise ValueError(f"method must be 'hessian' or 'sums', got {method!r}")
+    raise OptionError(f"method must be 'hessian' or 'sums', got {method!r}")
 
 
 # --------------------------------------------------------------------------- solution

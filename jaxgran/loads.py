@@ -44,7 +44,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from .conventions import AXES, float64, levi_civita, moment, rotation_dim, stress_labels
-from .errors import LoadError
+from .errors import LoadError, OptionError
 from .packing import Packing
 from .stress import StressMeasures, stress_from_loads
 
@@ -183,7 +183,7 @@ def boundary_particles(packing: Packing, *, width: float | None = None) -> np.nd
     if width is None:
         width = 1.5 * float(np.max(np.asarray(packing.radii)))
     if not np.isfinite(width) or width < 0:
-        raise LoadError(f"width must be a non-negative length, got {width}")
+        raise OptionError(f"width must be a non-negative length, got {width}")
     hull = _hull(pos)
     dist = _distance_to_hull(pos, hull)
     scale = 1e-12 * max(1.0, float(np.abs(pos).max()))
@@ -314,7 +314,7 @@ def _number(x) -> float:
     try:
         return float(x)
     except (TypeError, ValueError):
-        raise LoadError(f"length_scale must be a positive number, got {x!r}") from None
+        raise OptionError(f"length_scale must be a positive number, got {x!r}") from None
 
 
 def _forces_only_conditions(t: StressMeasures, d: int) -> list[str]:
@@ -485,7 +485,7 @@ def loads_for_stress(
     nb = len(parts)
     L = float(np.mean(np.asarray(packing.radii))) if length_scale is None else _number(length_scale)
     if not np.isfinite(L) or L <= 0:
-        raise LoadError(f"length_scale must be positive, got {length_scale}")
+        raise OptionError(f"length_scale must be positive, got {length_scale}")
     N = packing.num_particles
     kw = r if moments else 0
     nz = nb * (d + kw)
@@ -638,7 +638,7 @@ def _area_vectors(
     rad = np.asarray(packing.radii)
     h = 0.5 * float(rad.mean()) if spacing is None else float(spacing)
     if not np.isfinite(h) or h <= 0:
-        raise LoadError(f"spacing must be a positive length, got {spacing}")
+        raise OptionError(f"spacing must be a positive length, got {spacing}")
     xs, avec = _surface_samples(hull, pos, h)
     owner = cKDTree(pos[parts]).query(xs)[1]
     a0 = np.zeros((len(parts), d))
@@ -777,7 +777,7 @@ def linear_traction_loads(
         raise LoadError(f"sigma must be a finite ({d}, {d}) array, got shape {s0.shape}")
     _symmetric_divfree(s0, g, d)
     if exact_order not in (2, 3):
-        raise LoadError(f"exact_order must be 2 or 3 (equilibrium needs 2), got {exact_order}")
+        raise OptionError(f"exact_order must be 2 or 3 (equilibrium needs 2), got {exact_order}")
     parts = _check_particles(packing, particles)
     a, info = _area_vectors(packing, parts, spacing, int(exact_order))
     X = np.asarray(packing.X)[parts]
@@ -819,7 +819,7 @@ def tributary_lengths(packing: Packing, particles=None, *, spacing: float | None
     pos = np.asarray(packing.positions)
     h = 0.5 * float(np.mean(np.asarray(packing.radii))) if spacing is None else float(spacing)
     if not np.isfinite(h) or h <= 0:
-        raise LoadError(f"spacing must be a positive length, got {spacing}")
+        raise OptionError(f"spacing must be a positive length, got {spacing}")
     xs, avec = _surface_samples(_hull(pos), pos, h)
     owner = cKDTree(pos[parts]).query(xs)[1]
     return np.bincount(owner, weights=np.linalg.norm(avec, axis=1), minlength=len(parts))
@@ -859,7 +859,7 @@ def tributary_loads_for_stress(
     parts = _check_particles(packing, particles)
     L = float(np.mean(np.asarray(packing.radii))) if length_scale is None else float(length_scale)
     if not np.isfinite(L) or L <= 0:
-        raise LoadError(f"length_scale must be positive, got {length_scale}")
+        raise OptionError(f"length_scale must be positive, got {length_scale}")
     w = tributary_lengths(packing, parts, spacing=spacing)
     w = w + 1e-2 * max(float(w.mean()), 1e-300)
     nb = len(parts)

@@ -38,6 +38,8 @@ import os
 import warnings
 from collections.abc import MutableMapping
 
+from .errors import OptionError
+
 __all__ = [
     "SCHEDULER_FLAG",
     "OPT_OUT_VARIABLE",
@@ -88,7 +90,7 @@ def configure_xla_cpu(env: MutableMapping[str, str] | None = None, *, late: str 
         True when the flag was added.
     """
     if late not in ("warn", "skip"):
-        raise ValueError(f"late must be 'warn' or 'skip', got {late!r}")
+        raise OptionError(f"late must be 'warn' or 'skip', got {late!r}")
     target = os.environ if env is None else env
     if _left_alone(target):
         return False

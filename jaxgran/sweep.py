@@ -151,11 +151,11 @@ def _arrays(values: Mapping) -> dict[str, np.ndarray]:
 def _check_names(values: Mapping) -> None:
     bad = [k for k in values if k not in _ALLOWED]
     if bad:
-        raise LoadError(f"unknown constant(s) {bad}; use {list(_ALLOWED)}")
+        raise OptionError(f"unknown constant(s) {bad}; use {list(_ALLOWED)}")
     if "ks" in values and "ks_over_kn" in values:
-        raise LoadError("give ks or ks_over_kn, not both")
+        raise OptionError("give ks or ks_over_kn, not both")
     if "G" in values and "G_over_kn" in values:
-        raise LoadError("give G or G_over_kn, not both")
+        raise OptionError("give G or G_over_kn, not both")
 
 
 def law_grid(*, d: int = 2, **values) -> LawGrid:

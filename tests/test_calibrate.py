@@ -27,7 +27,7 @@ from jaxgran.calibrate import (
 )
 from jaxgran.cli.calibrate import add_command as add_calibrate_command
 from jaxgran.energy import strain_energy
-from jaxgran.errors import LoadError, OutputExistsError, ParseError
+from jaxgran.errors import LoadError, OptionError, OutputExistsError, ParseError
 from jaxgran.measurements import (
     DisplacementCase,
     StrainCase,
@@ -387,9 +387,9 @@ def test_progress_determinism_and_lbfgs(packing, stresses, capsys):
 
 def test_bad_input_is_named(packing, stresses):
     cases = synthetic_cases(packing, LAW, stresses=stresses[:1])
-    with pytest.raises(LoadError, match="unknown constant"):
+    with pytest.raises(OptionError, match="unknown constant"):
         calibrate(packing, cases, params=("kn", "kx"))
-    with pytest.raises(LoadError, match="neither calibrated nor given"):
+    with pytest.raises(OptionError, match="neither calibrated nor given"):
         calibrate(packing, cases, params=("kn",))
     with pytest.raises(LoadError, match="no case of route"):
         calibrate(packing, cases, route="displacement")

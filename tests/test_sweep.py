@@ -51,7 +51,7 @@ def test_law_grid_and_ranges():
     assert np.allclose(parse_range("0,10,100"), [0, 10, 100])
     with pytest.raises(OptionError, match="cannot read"):
         parse_range("1:2")
-    with pytest.raises(LoadError, match="not both"):
+    with pytest.raises(OptionError, match="not both"):
         law_grid(ks=1.0, ks_over_kn=0.5)
     with pytest.raises(LoadError, match="need"):
         law_samples(kn=[1.0, 2.0], ks=[1.0, 2.0, 3.0])

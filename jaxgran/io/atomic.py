@@ -53,7 +53,7 @@ from collections.abc import Callable, Collection, Iterator, Sequence
 from pathlib import Path
 from typing import IO
 
-from ..errors import JaxgranError, OutputExistsError, WriteError
+from ..errors import JaxgranError, OptionError, OutputExistsError, WriteError
 
 __all__ = [
     "atomic_files",
@@ -249,7 +249,7 @@ def atomic_open(
     """Open a temporary file for writing (``mode`` ``"w"`` or ``"wb"``); on a clean exit it
     becomes ``path`` atomically. Text is written as ``encoding`` with ``"\\n"`` newlines."""
     if mode not in ("w", "wb"):
-        raise ValueError(f"atomic_open writes only: mode must be 'w' or 'wb', got {mode!r}")
+        raise OptionError(f"atomic_open writes only: mode must be 'w' or 'wb', got {mode!r}")
     with atomic_path(path, overwrite) as tmp:
         if mode == "w":
             f = open(tmp, "w", encoding=encoding, newline="\n")

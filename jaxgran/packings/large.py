@@ -23,6 +23,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from ..errors import OptionError
 from ..packing import Packing, detect_contacts
 
 __all__ = ["large_random_disks", "large_random_spheres"]
@@ -117,7 +118,7 @@ def large_random_disks(
     About 5 s for n = 1e6.
     """
     if n < 2:
-        raise ValueError(f"n must be at least 2, got {n}")
+        raise OptionError(f"n must be at least 2, got {n}")
     sites, area_s = _hex_sites(int(math.ceil(n / (1.0 - vacancy))), 2.0 * radius)
     area = area_s * n / len(sites)
     return _build(sites, area, n, radius, seed, polydispersity, jitter, coordination)
@@ -139,7 +140,7 @@ def large_random_spheres(
     ``2 radius``, coordination up to 12); default target coordination 6. Not jammed.
     """
     if n < 2:
-        raise ValueError(f"n must be at least 2, got {n}")
+        raise OptionError(f"n must be at least 2, got {n}")
     sites, vol_s = _fcc_sites(int(math.ceil(n / (1.0 - vacancy))), 2.0 * radius)
     vol = vol_s * n / len(sites)
     return _build(sites, vol, n, radius, seed, polydispersity, jitter, coordination)
