@@ -557,10 +557,10 @@ class ContinuumSolution:
     residual: jax.Array
 
     @float64
-    def relative_fields(self, particle: int) -> PolynomialFields:
-        """The same strains with the rigid motion that holds ``particle`` fixed
-        (``u = 0`` and ``omega = 0`` at its center), as the discrete method's
-        ``fixed="centroid"`` does.
+    def fields_holding(self, particle: int) -> PolynomialFields:
+        """The polynomial fields of the same strains plus the rigid motion that holds
+        ``particle`` fixed (``u = 0`` and ``omega = 0`` at its center), as the discrete
+        method's ``fixed="centroid"`` does (values at the centers: :meth:`fields_relative_to`).
 
         A rigid motion is ``u -> u + a + phi x X``, ``omega -> omega + phi``: subtracting only
         ``u(X_p)`` and ``omega(X_p)`` would change ``eps_ij`` (its skew part, eqn 32) by
@@ -574,9 +574,9 @@ class ContinuumSolution:
     @float64
     def fields_relative_to(self, particle: int) -> tuple[jax.Array, jax.Array]:
         """u (N, d) and omega (N, r) at the particle centers relative to ``particle``
-        (see :meth:`relative_fields`): compare with the discrete solution that
+        (see :meth:`fields_holding`): compare with the discrete solution that
         fixes that particle."""
-        return _evaluate_fields(self.relative_fields(particle), self.packing.X)
+        return _evaluate_fields(self.fields_holding(particle), self.packing.X)
 
 
 def _as_conjugate(stress, d: int) -> jax.Array:

@@ -257,7 +257,7 @@ def test_solve_continuum_residual_and_round_trip(packs, rng, d):
     assert np.abs(ur[5]).max() < 1e-12 and np.abs(wr[5]).max() < 1e-12
     from jaxgran.kinematics import strain_from_fields
 
-    rel = jax.jit(strain_from_fields)(sol.relative_fields(5))
+    rel = jax.jit(strain_from_fields)(sol.fields_holding(5))
     np.testing.assert_allclose(rel, sol.strain, atol=1e-12)
     # a rigid motion apart: same contact deformations, same energy
     assert float(jax.jit(strain_energy)(p, law, ur, wr)) == pytest.approx(
