@@ -43,6 +43,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .caching import Unkeyed
 from .calibrate import (
+    ConstitutiveModel,
     DiscreteModel,
     cached_model,
     constitutive_from_operator,
@@ -428,15 +429,9 @@ def sweep_constitutive(
     """[C] (B, n, n) for every law of ``laws`` (a :class:`LawGrid` or batched law);
     ``with_stats``: as for :func:`batched_map`."""
     law, _ = _as_batch(laws)
-    model = cached_model(_cmodel_type(), packing)
+    model = cached_model(ConstitutiveModel, packing)
     fn = _stable(model, "C", lambda: lambda lw: model(lw))
     return batched_map(fn, law, shard=shard, chunk_size=chunk_size, with_stats=with_stats)
-
-
-def _cmodel_type():
-    from .calibrate import ConstitutiveModel
-
-    return ConstitutiveModel
 
 
 @float64
@@ -455,7 +450,7 @@ def sweep_moduli(
     block is singular, such as particles all on a line). ``progress``: as for
     :func:`batched_map` (one step a chunk of points), and ``with_stats``."""
     law, _ = _as_batch(laws)
-    model = cached_model(_cmodel_type(), packing)
+    model = cached_model(ConstitutiveModel, packing)
     d = packing.dim
 
     def make():
