@@ -45,7 +45,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from .conventions import AXES, float64, levi_civita, moment, rotation_dim, stress_labels
 from .errors import LoadError
-from .packing import Packing
+from .packing import Packing, roundoff
 from .stress import StressMeasures, stress_from_loads
 
 __all__ = [
@@ -186,8 +186,9 @@ def boundary_particles(packing: Packing, *, width: float | None = None) -> np.nd
         raise LoadError(f"width must be a non-negative length, got {width}")
     hull = _hull(pos)
     dist = _distance_to_hull(pos, hull)
-    scale = 1e-12 * max(1.0, float(np.abs(pos).max()))
-    return np.flatnonzero(dist <= width + scale)
+    # slack for the round-off of the hull distances: relative to the coordinates (4096 ulps)
+    slack = roundoff(float(np.abs(pos).max()), ulps=4096)
+    return np.flatnonzero(dist <= width + slack)
 
 
 def _check_particles(packing: Packing, particles) -> np.ndarray:

@@ -63,6 +63,12 @@ def row_norms(v: np.ndarray) -> np.ndarray:
     return m * np.sqrt(((v / safe[:, None]) ** 2).sum(axis=1))
 
 
+def roundoff(coord, ulps: float = _COINCIDENT_ULPS):
+    """``ulps`` units in the last place of coordinates of magnitude ``coord`` (scalar or
+    array): the round-off of a difference of such coordinates, in any units."""
+    return ulps * np.finfo(np.float64).eps * np.asarray(coord, dtype=np.float64)
+
+
 def _normalised(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Positions mapped to ``[-1, 1]^d``: ``(xn (N, d), mid (d,), s)`` with
     ``positions ~= mid + s xn``; ``s`` is the largest half extent (1 for one point).
@@ -640,6 +646,19 @@ def _positive_volume(volume) -> float:
     return vol
 
 
+def coincident(xa: np.ndarray, xb: np.ndarray, size: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the rows of the centers ``xa``, ``xb`` (M, d) that coincide: closer than
+    the round-off of their coordinates (:func:`roundoff`) or than ``_COINCIDENT_SIZE`` of
+    ``size`` (M,), the sum of the two radii, when given. Relative: any units."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist = vector_norms(xb - xa)
+    coord = np.maximum(np.abs(xa).max(axis=1, initial=0.0), np.abs(xb).max(axis=1, initial=0.0))
+    tol = roundoff(coord)
+    if size is not None:
+        tol = np.maximum(tol, _COINCIDENT_SIZE * size)
+    return np.nonzero(dist <= tol)[0]
+
+
 def _check_coincident(pos: np.ndarray, con: np.ndarray, rad: np.ndarray | None = None) -> None:
     """Raise for contacts whose centers coincide: closer than the round-off of their
     coordinates (``_COINCIDENT_ULPS`` ulps: the normal is undefined) or than
@@ -647,13 +666,8 @@ def _check_coincident(pos: np.ndarray, con: np.ndarray, rad: np.ndarray | None =
     any units work."""
     if len(con) == 0:
         return
-    xa, xb = pos[con[:, 0]], pos[con[:, 1]]
-    dist = branch_lengths_np(pos, con)
-    coord = np.maximum(np.abs(xa).max(axis=1), np.abs(xb).max(axis=1))
-    tol = _COINCIDENT_ULPS * np.finfo(np.float64).eps * coord
-    if rad is not None:
-        tol = np.maximum(tol, _COINCIDENT_SIZE * (rad[con[:, 0]] + rad[con[:, 1]]))
-    bad = np.nonzero(dist <= tol)[0]
+    size = None if rad is None else rad[con[:, 0]] + rad[con[:, 1]]
+    bad = coincident(pos[con[:, 0]], pos[con[:, 1]], size)
     if len(bad):
         raise PackingError(
             f"contact(s) {fmt_ids(bad)} join particles at the same position "

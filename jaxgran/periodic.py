@@ -54,7 +54,13 @@ from scipy.spatial import cKDTree
 
 from .conventions import check_dim, float64, pytree_dataclass
 from .errors import ConvergenceError, PackingError
-from .packing import ContactPointRule, ContactStatistics, place_contact_points
+from .packing import (
+    ContactPointRule,
+    ContactStatistics,
+    coincident,
+    place_contact_points,
+    vector_norms,
+)
 
 __all__ = [
     "JamResult",
@@ -92,10 +98,22 @@ def _check_cell(cell, d: int | None = None) -> np.ndarray:
         )
     if not np.all(np.isfinite(c)):
         raise PackingError("cell has NaN or infinite entries")
-    det = float(np.linalg.det(c))
-    scale = float(np.prod(np.linalg.norm(c, axis=1)))
-    if scale == 0.0 or abs(det) <= 1e-12 * scale:
-        raise PackingError(f"cell is singular (det = {det:.3g}): its lattice vectors are dependent")
+    s = float(np.abs(c).max())
+    cn = c / s if s > 0 else c  # judged in units of the cell's size: any units work
+    det = float(np.linalg.det(cn))
+    scale = float(np.prod(np.linalg.norm(cn, axis=1)))
+    if scale == 0.0 or abs(det) <= 1e-12 * scale:  # relative to the product of the row norms
+        raise PackingError(
+            f"cell is singular (det = {det:.3g} x {s:.3g}^{len(c)}): its lattice vectors "
+            "are dependent"
+        )
+    with np.errstate(over="ignore", under="ignore"):
+        vol = abs(det) * np.float64(s) ** len(c)
+    if not np.isfinite(vol) or vol < np.finfo(np.float64).tiny:
+        raise PackingError(
+            f"the cell's volume ({abs(det):.3g} x {s:.3g}^{len(c)}) is not a normal float64 "
+            "number; express the packing in other units"
+        )
     return c
 
 
@@ -143,6 +161,8 @@ def minimum_images(positions, cell, contacts) -> np.ndarray:
     fractional separation."""
     pos = np.asarray(positions, dtype=np.float64)
     cell = _check_cell(cell, pos.shape[1])
+    s = float(np.abs(cell).max())
+    pos, cell = pos / s, cell / s  # in units of the cell's size (the tie test below)
     con = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
     d = pos.shape[1]
     dx = pos[con[:, 1]] - pos[con[:, 0]]
@@ -154,7 +174,7 @@ def minimum_images(positions, cell, contacts) -> np.ndarray:
     for off in offsets:  # 3^d candidate shifts, vectorized over contacts
         k = base + off
         dist = np.linalg.norm(dx + k @ cell, axis=1)
-        better = dist < best - 1e-12
+        better = dist < best - 1e-12  # relative to the cell (of size 1 here): ties keep the first
         best = np.where(better, dist, best)
         img[better] = k[better].astype(np.int64)
     return img
@@ -178,8 +198,12 @@ def detect_periodic_contacts(
     empty = (np.zeros((0, 2), np.int64), np.zeros((0, d), np.int64))
     if n == 0:
         return empty
-    wpos, shift = _wrap(pos, cell)
-    reach = 2.0 * float(rad.max()) + max(float(gap_tolerance), 0.0)
+    # the search runs in units of the cell's size (any finite coordinates, any units); the
+    # gaps are then tested in the given coordinates
+    s = float(np.abs(cell).max())
+    wpos, shift = _wrap(pos / s, cell / s)
+    reach = 2.0 * float(rad.max()) / s + max(float(gap_tolerance) / s, 0.0)
+    given_cell, cell = cell, cell / s
     widths = _widths(cell)
     pad = reach / widths  # fractional padding per lattice direction
     layers = np.ceil(pad).astype(int)
@@ -215,8 +239,8 @@ def detect_periodic_contacts(
     key = np.concatenate([con, img], axis=1)
     key = np.unique(key, axis=0)
     con, img = key[:, :2], key[:, 2:]
-    l = pos[con[:, 1]] + img @ cell - pos[con[:, 0]]
-    gap = np.linalg.norm(l, axis=1) - rad[con[:, 0]] - rad[con[:, 1]]
+    l = pos[con[:, 1]] + img @ given_cell - pos[con[:, 0]]
+    gap = vector_norms(l) - rad[con[:, 0]] - rad[con[:, 1]]
     keep = gap <= gap_tolerance
     return _sort_contacts(con[keep], img[keep])
 
@@ -334,7 +358,7 @@ class PeriodicPacking(ContactStatistics):
                             f"image has {len(img)} rows but there are {len(con)} contacts"
                         )
             if contact_points is None:
-                _check_structure(pos, c, con, img)
+                _check_structure(pos, c, con, img, rad)
                 cp = _place_points(pos, rad, c, con, img, contact_point_rule)
                 rule = contact_point_rule
             else:
@@ -628,7 +652,13 @@ def _int_array(name: str, x, width: int) -> np.ndarray:
     return arr.astype(np.int64)
 
 
-def _check_structure(pos: np.ndarray, cell: np.ndarray, con: np.ndarray, img: np.ndarray) -> None:
+def _check_structure(
+    pos: np.ndarray,
+    cell: np.ndarray,
+    con: np.ndarray,
+    img: np.ndarray,
+    rad: np.ndarray | None = None,
+) -> None:
     n, d = pos.shape
     if len(con) == 0:
         return
@@ -671,10 +701,8 @@ def _check_structure(pos: np.ndarray, cell: np.ndarray, con: np.ndarray, img: np
             f"duplicate contacts (same pair and image): contacts {dup[:20].tolist()}",
             contacts=dup,
         )
-    l = pos[con[:, 1]] + img @ cell - pos[con[:, 0]]
-    dist = np.linalg.norm(l, axis=1)
-    scale = max(1.0, float(np.abs(cell).max()))
-    bad = np.nonzero(dist <= 1e-12 * scale)[0]
+    size = None if rad is None else rad[con[:, 0]] + rad[con[:, 1]]
+    bad = coincident(pos[con[:, 0]], pos[con[:, 1]] + img @ cell, size)
     if len(bad):
         raise PackingError(
             f"contact(s) {bad[:20].tolist()} join coincident centers (zero branch vector): "
@@ -706,7 +734,7 @@ def validate_periodic(p: PeriodicPacking) -> None:
     img = _int_array("image", np.asarray(p.image), d)
     if len(img) != len(con):
         raise PackingError(f"image has {len(img)} rows but there are {len(con)} contacts")
-    _check_structure(pos, cell, con, img)
+    _check_structure(pos, cell, con, img, rad)
     cp = np.asarray(p.contact_points, dtype=np.float64)
     if cp.shape != (len(con), d):
         raise PackingError(f"contact_points must have shape ({len(con)}, {d}), got {cp.shape}")

@@ -125,3 +125,69 @@ def test_singularity_checks_are_unit_free(lam):
     for solver in ("direct", "cg"):
         sol = jaxgran.solve_discrete(p, law, forces=_loads(36), solver=solver, warn_imbalance=False)
         assert sol.stats.residual < 1e-9
+
+
+# lengths of 1e-13 put every absolute 1e-12 threshold above the particle size
+TINY_AND_HUGE = [1e-13, 1e-100, 1e100]
+
+
+@pytest.mark.parametrize("lam", TINY_AND_HUGE)
+def test_boundary_particles_are_unit_free(lam):
+    from jaxgran.loads import boundary_particles
+    from jaxgran.packings import hexagonal_disks
+
+    ref = boundary_particles(hexagonal_disks(8, 8))
+    p = hexagonal_disks(8, 8, radius=lam)
+    np.testing.assert_array_equal(boundary_particles(p), ref)
+    np.testing.assert_array_equal(
+        boundary_particles(p, width=0.0), boundary_particles(hexagonal_disks(8, 8), width=0.0)
+    )
+
+
+def _periodic3d():
+    pos = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, 0.2]])
+    return pos, np.array([0.5, 0.5, 0.6]), np.diag([2.0, 2.2, 2.4])
+
+
+@pytest.mark.parametrize("lam", TINY_AND_HUGE)
+def test_periodic_contacts_and_images_are_unit_free(lam):
+    from jaxgran.periodic import PeriodicPacking, detect_periodic_contacts, minimum_images
+
+    hexp = jittered_hexagonal(4, 4, R, jitter=0.05, seed=1)
+    pos, rad, cell = (np.asarray(a) for a in (hexp.positions, hexp.radii, hexp.cell))
+    con, img = detect_periodic_contacts(pos, rad, cell, 0.05 * R)
+    c2, i2 = detect_periodic_contacts(pos * lam, rad * lam, cell * lam, 0.05 * R * lam)
+    np.testing.assert_array_equal(c2, con)
+    np.testing.assert_array_equal(i2, img)
+    # the nearest-image tie test is relative to the cell
+    np.testing.assert_array_equal(minimum_images(pos * lam, cell * lam, con), img)
+    # 3D: the cell's determinant (lam^3) is judged in the cell's own units
+    pos, rad, cell = _periodic3d()
+    ref = PeriodicPacking.from_arrays(pos, rad, cell, gap_tolerance=0.05)
+    p = PeriodicPacking.from_arrays(pos * lam, rad * lam, cell * lam, gap_tolerance=0.05 * lam)
+    np.testing.assert_array_equal(p.contacts, ref.contacts)
+    np.testing.assert_array_equal(p.image, ref.image)
+    assert float(p.volume) / lam**3 == pytest.approx(float(ref.volume), rel=1e-12)
+
+
+@pytest.mark.parametrize("lam", [1e-150, 1e150])
+def test_periodic_cell_volume_outside_float64_is_a_packing_error(lam):
+    from jaxgran.errors import PackingError
+    from jaxgran.periodic import PeriodicPacking
+
+    pos, rad, cell = _periodic3d()
+    with pytest.raises(PackingError, match="other units"):
+        PeriodicPacking.from_arrays(pos * lam, rad * lam, cell * lam)
+
+
+@pytest.mark.parametrize("name", ["simple_cubic", "fcc", "hcp"])
+def test_3d_lattices_at_huge_radii(name):
+    from jaxgran import packings
+    from jaxgran.errors import PackingError
+
+    make = getattr(packings, name)
+    ref, big = make(2, 2, 2), make(2, 2, 2, radius=1e100)
+    np.testing.assert_array_equal(big.contacts, ref.contacts)
+    assert float(big.volume) / 1e300 == pytest.approx(float(ref.volume), rel=1e-12)
+    with pytest.raises(PackingError, match="radius 1e\\+140.*other units"):
+        make(2, 2, 2, radius=1e140)

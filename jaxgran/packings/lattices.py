@@ -48,13 +48,22 @@ def _radius(radius) -> float:
 
 
 def _build(pos: np.ndarray, r: float, cell: float) -> Packing:
+    """``cell``: the cell volume per particle in units of ``r^d``."""
     if len(pos) < 2:
         raise PackingError("a lattice packing needs at least 2 particles")
+    d = pos.shape[1]
+    with np.errstate(over="ignore"):
+        volume = cell * np.float64(r) ** d * len(pos)
+    if not np.isfinite(volume):
+        raise PackingError(
+            f"radius {r:g}: the packing's volume (~{cell * len(pos):g} r^{d}) overflows "
+            "float64; express the packing in other units (smaller lengths)"
+        )
     return Packing.from_arrays(
         pos,
         r,
         gap_tolerance=_TOUCH * r,
-        volume=cell * len(pos),
+        volume=volume,
         origin=pos.mean(axis=0),
     )
 
@@ -81,7 +90,7 @@ def square_disks(nx: int, ny: int, radius: float = 1.0) -> Packing:
     _counts(nx=nx, ny=ny)
     r = _radius(radius)
     pos = 2.0 * r * _grid(nx, ny).astype(np.float64)
-    return _build(pos, r, 4.0 * r * r)
+    return _build(pos, r, 4.0)
 
 
 def hexagonal_disks(nx: int, ny: int, radius: float = 1.0) -> Packing:
@@ -91,7 +100,7 @@ def hexagonal_disks(nx: int, ny: int, radius: float = 1.0) -> Packing:
     ``ny (nx - 1) + (ny - 1) (2 nx - 1)``; packing fraction ``pi / (2 sqrt 3) = 0.9069``."""
     _counts(nx=nx, ny=ny)
     r = _radius(radius)
-    return _build(_hex_layer(nx, ny, r), r, 2.0 * math.sqrt(3.0) * r * r)
+    return _build(_hex_layer(nx, ny, r), r, 2.0 * math.sqrt(3.0))
 
 
 def simple_cubic(nx: int, ny: int, nz: int, radius: float = 1.0) -> Packing:
@@ -101,7 +110,7 @@ def simple_cubic(nx: int, ny: int, nz: int, radius: float = 1.0) -> Packing:
     _counts(nx=nx, ny=ny, nz=nz)
     r = _radius(radius)
     pos = 2.0 * r * _grid(nx, ny, nz).astype(np.float64)
-    return _build(pos, r, 8.0 * r**3)
+    return _build(pos, r, 8.0)
 
 
 def fcc(nx: int, ny: int, nz: int, radius: float = 1.0) -> Packing:
@@ -117,7 +126,7 @@ def fcc(nx: int, ny: int, nz: int, radius: float = 1.0) -> Packing:
     ijk = _grid(2 * nx, 2 * ny, 2 * nz)
     ijk = ijk[ijk.sum(axis=1) % 2 == 0]
     pos = math.sqrt(2.0) * r * ijk.astype(np.float64)  # a / 2 = sqrt(2) r
-    return _build(pos, r, 4.0 * math.sqrt(2.0) * r**3)
+    return _build(pos, r, 4.0 * math.sqrt(2.0))
 
 
 def hcp(nx: int, ny: int, nz: int, radius: float = 1.0) -> Packing:
@@ -133,4 +142,4 @@ def hcp(nx: int, ny: int, nz: int, radius: float = 1.0) -> Packing:
         np.column_stack([layer + (shift if k % 2 else 0.0), np.full(len(layer), k * dz)])
         for k in range(nz)
     ]
-    return _build(np.concatenate(layers), r, 4.0 * math.sqrt(2.0) * r**3)
+    return _build(np.concatenate(layers), r, 4.0 * math.sqrt(2.0))
