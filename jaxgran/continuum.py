@@ -457,14 +457,16 @@ def constitutive_tensors(
 
 def _echelon(vecs: list[np.ndarray]) -> list[np.ndarray]:
     """A reduced row-echelon basis of span(vecs): each vector leads with +1 at its own label
-    (the first labels it can), which reads as "these strains are free"."""
+    (the first labels it can), which reads as "these strains are free". The vectors must be
+    dimensionless (every component in the same units): each is scaled to a largest entry of 1
+    and the pivot and zeroing thresholds are relative to that."""
     if not vecs:
         return []
     A = np.array(vecs, dtype=np.float64)
     A = A / np.abs(A).max(axis=1, keepdims=True)
     out_rows, col = 0, 0
     k, n = A.shape
-    while out_rows < k and col < n:
+    while out_rows < k and col < n:  # thresholds relative to the rows' largest entry (1)
         piv = out_rows + int(np.argmax(np.abs(A[out_rows:, col])))
         if abs(A[piv, col]) < 1e-8:
             col += 1
@@ -484,6 +486,8 @@ def _null_space_report(C: np.ndarray, d: int, rtol: float) -> tuple[list[str], i
     """Undetermined strain combinations of a (near) singular [C], in words."""
     labels = strain_labels(d)
     diag = np.abs(np.diag(C))
+    # diagonal entries below 1e-300 of the largest are exact zeros (no stiffness at all);
+    # any other small direction is judged below, relative to the largest eigenvalue of Cs
     scale = np.where(
         diag > 1e-300 * max(diag.max(), 1e-300), 1.0 / np.sqrt(np.maximum(diag, 1e-300)), 0.0
     )
@@ -492,17 +496,21 @@ def _null_space_report(C: np.ndarray, d: int, rtol: float) -> tuple[list[str], i
     zero_diag = np.flatnonzero(scale == 0.0)
     big = max(np.abs(w).max(), 1e-300)
     null = [k for k in range(len(w)) if abs(w[k]) <= rtol * big]
-    vecs = [v[:, k] * scale for k in null]  # back to strain units
-    # rows that are identically zero are their own null vectors
+    # the echelon form and the choice of terms are made in the dimensionless strains of Cs
+    # (any units); a zero row of [C] is its own null vector, e_i in either
+    back = np.where(scale == 0.0, 1.0, scale)  # dimensionless -> strain units
+    vecs = [np.where(scale == 0.0, 0.0, v[:, k]) for k in null]
     for i in zero_diag:
         e = np.zeros(len(labels))
         e[i] = 1.0
         vecs.append(e)
-    vecs = _echelon([x for x in vecs if np.any(x)])
     words = []
     seen = set()
-    for vec in vecs:
-        terms = [f"{vec[i]:+.3g} {labels[i]}" for i in range(len(vec)) if abs(vec[i]) > 1e-3]
+    for row in _echelon([x for x in vecs if np.any(x)]):
+        lead = int(np.flatnonzero(row)[0])
+        vec = row * back / back[lead]  # strain units, still +1 at the leading label
+        big = np.abs(row) > 1e-3 * np.abs(row).max()  # relative to the row (dimensionless)
+        terms = [f"{vec[i]:+.3g} {labels[i]}" for i in range(len(vec)) if big[i]]
         text = " ".join(terms)
         if text not in seen:
             seen.add(text)

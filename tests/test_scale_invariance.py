@@ -191,3 +191,20 @@ def test_3d_lattices_at_huge_radii(name):
     assert float(big.volume) / 1e300 == pytest.approx(float(ref.volume), rel=1e-12)
     with pytest.raises(PackingError, match="radius 1e\\+140.*other units"):
         make(2, 2, 2, radius=1e140)
+
+
+@pytest.mark.parametrize("lam", SCALES)
+def test_continuum_null_space_report_is_unit_free(lam):
+    # ks = 0, G = 0: [C] has rank 9, its null space mixes first- and second-order strains
+    # (whose units differ by a length): the report must name the same combinations in any units
+    from jaxgran.continuum import _null_space_report
+
+    def labels(lam):
+        law = LinearContactLaw(KN / lam, 0.0, 0.0)
+        C = np.asarray(jaxgran.constitutive_matrix(_given(lam), law))
+        words, rank = _null_space_report(C, 2, 1e-10)
+        return rank, [" ".join(t.split()[1::2]) for t in words]
+
+    ref = labels(1.0)
+    assert ref[0] == 9 and len(ref[1]) == 3
+    assert labels(lam) == ref
