@@ -1663,7 +1663,10 @@ def _scaled_pinv(F: np.ndarray, rtol: float = 1e-10) -> tuple[np.ndarray, np.nda
     F = 0.5 * (F + F.T)
     p = F.shape[0]
     dg = np.diag(F).copy()
-    info = dg > np.finfo(float).tiny * 1e10 * max(float(dg.max(initial=0.0)), 1.0)
+    # no information at all: a diagonal entry below 1e10 tiny of the largest (exactly zero
+    # but for round-off), relative to the largest; any units of the residuals work
+    top = float(dg.max(initial=0.0))
+    info = dg > np.finfo(float).tiny * 1e10 * top if top > 0 else np.zeros(p, bool)
     inv = np.zeros_like(F)
     infinite = ~info
     if info.any():
@@ -1696,6 +1699,7 @@ def _uncertainty(problem, spec, r_all, J_all, theta, n_data, rse_thr, amp_thr, c
     if problem.absolute:
         s2 = 1.0
     else:
+        # residuals are divided by sigma (dimensionless): the floor is 1e-40 of the noise
         s2 = max(chi2 / dof, 1e-40) if dof > 0.5 else float("nan")
     F = Fd / s2 + Fp
     w, V = np.linalg.eigh(0.5 * (F + F.T))

@@ -208,3 +208,32 @@ def test_continuum_null_space_report_is_unit_free(lam):
     ref = labels(1.0)
     assert ref[0] == 9 and len(ref[1]) == 3
     assert labels(lam) == ref
+
+
+@pytest.mark.parametrize("lam", [1e-300, 1e-200, 1e200])
+def test_calibration_pseudo_inverse_is_relative(lam):
+    # the Fisher information of any magnitude (the residuals' units are the user's)
+    from jaxgran.calibrate import _scaled_pinv
+
+    rng = np.random.default_rng(0)
+    J = rng.standard_normal((20, 3)) * np.array([1.0, 1e-3, 1e3])
+    F = J.T @ J
+    inv, infinite = _scaled_pinv(F)
+    inv2, infinite2 = _scaled_pinv(F * lam)
+    np.testing.assert_array_equal(infinite2, infinite)
+    _close(inv2 * lam, inv, rtol=1e-12)
+
+
+@pytest.mark.parametrize("lam", [1e-13, 1.0, 1e13])
+def test_dem_reader_judges_a_flat_z_relative_to_the_coordinates(tmp_path, lam):
+    from jaxgran.errors import ParseError
+    from jaxgran.io import read_yade_text
+
+    f = tmp_path / "s.txt"
+    rows = [(0, 0, 0.5, 1), (2, 0, 0.5, 1), (1, 1.7, 0.5, 1)]
+    f.write_text("".join(" ".join(f"{v * lam!r}" for v in r) + "\n" for r in rows))
+    assert read_yade_text(f, dim=2).num_contacts == 3
+    rows[2] = (1, 1.7, 1.5, 1)  # z off by a radius
+    f.write_text("".join(" ".join(f"{v * lam!r}" for v in r) + "\n" for r in rows))
+    with pytest.raises(ParseError, match="z equal"):
+        read_yade_text(f, dim=2)

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import PackingError, ParseError
-from ..packing import Packing
+from ..packing import _COINCIDENT_SIZE, Packing, coincident, roundoff
 
 BOM = b"\xef\xbb\xbf"
 
@@ -299,8 +299,16 @@ def check_particles(
         )
     if len(pos) < 2:
         return
-    eps = 1e-12 * max(1.0, float(np.abs(pos).max()))
-    pairs = cKDTree(pos).query_pairs(eps, output_type="ndarray")
+    # the same position as Packing judges it (packing.coincident: the round-off of the
+    # coordinates or 1e-12 of the radii, relative, any units): candidates within the
+    # largest such distance, then each pair by its own
+    reach = max(
+        float(roundoff(np.abs(pos).max(initial=0.0))),
+        _COINCIDENT_SIZE * 2.0 * float(rad.max()),
+    )
+    pairs = cKDTree(pos).query_pairs(reach, output_type="ndarray")
+    if len(pairs):
+        pairs = pairs[coincident(pos[pairs[:, 0]], pos[pairs[:, 1]], rad[pairs].sum(axis=1))]
     if len(pairs):
         la, lb = idx[pairs[:, 0]], idx[pairs[:, 1]]
         later = np.maximum(la, lb)

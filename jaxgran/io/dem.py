@@ -35,7 +35,7 @@ __all__ = ["read_lammps_dump", "read_yade_text"]
 def _flatten_2d(pos: np.ndarray, lines: np.ndarray, path, what: str) -> np.ndarray:
     """Drop z from (N, 3) positions whose z are all equal (a 2D packing); else ParseError."""
     z = pos[:, 2]
-    scale = max(1.0, float(np.abs(pos).max()))
+    scale = float(np.abs(pos).max(initial=0.0))  # relative to the coordinates: any units
     off = np.nonzero(np.abs(z - z[0]) > 1e-12 * scale)[0]
     if len(off):
         k = int(off[0])
