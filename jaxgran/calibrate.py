@@ -1242,6 +1242,8 @@ def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, hist
         lam = max(lam / 10, 1e-15)
         history.append(cost)
         printer("lm", it, max_iter, cost, theta)
+        # theta = log(constants): a step is a relative change of the constants (unit-free);
+        # |theta| (which the units shift) only where it bounds what theta itself resolves
         if np.linalg.norm(step) <= xtol * (1.0 + np.linalg.norm(theta)):
             converged, message = True, "LM: converged (step below xtol)"
             break
@@ -1678,7 +1680,7 @@ def _scaled_pinv(F: np.ndarray, rtol: float = 1e-10) -> tuple[np.ndarray, np.nda
         sub = (V * winv) @ V.T * sc[:, None] * sc[None, :]
         inv[np.ix_(info, info)] = sub
         if null.any():
-            loads_null = (np.abs(V[:, null]) > 1e-6).any(axis=1)
+            loads_null = (np.abs(V[:, null]) > 1e-6).any(axis=1)  # of unit eigenvectors
             idx = np.flatnonzero(info)
             infinite[idx[loads_null]] = True
     assert inv.shape == (p, p)

@@ -115,6 +115,7 @@ def _goodness(Y, Yfit, w):
     ybar = jnp.sum(w[:, None] * Y, axis=0) / sw
     ss_tot = jnp.sum(w[:, None] * (Y - ybar) ** 2, axis=0)
     ss_res = jnp.sum(w[:, None] * (Y - Yfit) ** 2, axis=0)
+    # round-off: (1e-13)^2 of the data's own weighted sum of squares (relative, any units)
     tiny = 1e-26 * jnp.sum(w[:, None] * Y**2, axis=0)
     const = ss_tot <= tiny
     safe_tot = jnp.where(const, 1.0, ss_tot)
@@ -127,7 +128,7 @@ def fit_fields(X: jax.Array, u: jax.Array, omega: jax.Array, w: jax.Array):
     """Pure-JAX core of :func:`fit_polynomial_fields` (no checks): X (N, d) from the
     origin, u (N, d), omega (N, r), weights w (N,). Returns ``(fields, R, R2, rms)``."""
     d = X.shape[1]
-    L = jnp.maximum(jnp.max(jnp.abs(X)), 1e-300)
+    L = jnp.maximum(jnp.max(jnp.abs(X)), 1e-300)  # the packing's size; 1e-300: only all X = 0
     Xs = X / L
     sw = jnp.sqrt(w)[:, None]
     cu = _lstsq(sw * _design(Xs, True), sw * u)  # (mu, d), coefficients in scaled X

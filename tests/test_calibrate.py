@@ -114,7 +114,9 @@ def test_forward_models_match_the_energy(packing):
     assert np.max(np.abs(C_op - C_hess)) <= 1e-12 * np.max(np.abs(C_hess))
     H = H[np.ix_(model.free, model.free)]
     assert np.max(np.abs(Kf - H)) <= 1e-12 * np.max(np.abs(H))
-    assert np.allclose(Kx, H @ np.asarray(x), rtol=1e-12, atol=1e-9)
+    assert np.allclose(
+        Kx, H @ np.asarray(x), rtol=0, atol=1e-12 * (np.abs(H) @ np.abs(np.asarray(x))).max()
+    )
     assert model.fixed_particles.tolist() == [reference_particle(packing)]
     from jaxgran import continuum
 

@@ -82,7 +82,8 @@ def test_info_text_json_and_plots(tmp_path, capsys, rattler_packing):
     assert summary["particles"] == 19 and summary["contacts"] == p.num_contacts
     assert summary["mean_coordination"] == pytest.approx(2 * p.num_contacts / 19, abs=1e-12)
     assert summary["rattlers"] == list(range(12, 19))
-    assert np.allclose(summary["fabric_tensor"], np.asarray(p.fabric_tensor()), atol=1e-12)
+    fab = np.asarray(p.fabric_tensor())
+    assert np.allclose(summary["fabric_tensor"], fab, rtol=0, atol=1e-12 * np.abs(fab).max())
     assert sorted(x.name for x in plots.iterdir()) == ["contact_normals.png", "packing.png"]
     for f in plots.iterdir():
         _png_pixels(f)
@@ -194,7 +195,7 @@ def test_homogenize_command(tmp_path, capsys, monkeypatch):
     ex = effective_stiffness(
         PeriodicPacking.load_npz(path), LinearContactLaw(1.0, 0.3, 0.2), rotations="held"
     )
-    assert np.allclose(rep["C"], np.asarray(ex.C), rtol=1e-12, atol=1e-14)
+    assert np.allclose(rep["C"], np.asarray(ex.C), rtol=1e-12, atol=1e-14 * np.abs(ex.C).max())
     assert rep["moduli"]["exact"]["bulk"] == pytest.approx(ex.moduli().bulk, rel=1e-12)
     # central springs on a hexagonal lattice: Poisson ratio 1/3, exact = uniform strain
     rc = main(
@@ -242,7 +243,7 @@ def test_homogenize_random(tmp_path, capsys):
     pk = random_jammed(16, dim=2, seed=1).packing
     ex = effective_stiffness(pk, LinearContactLaw(1.0, 0.5, 0.1))  # the command's defaults
     assert rep["packing"]["contacts"] == pk.num_contacts
-    assert np.allclose(rep["C"], np.asarray(ex.C), rtol=1e-10, atol=1e-14)
+    assert np.allclose(rep["C"], np.asarray(ex.C), rtol=1e-10, atol=1e-14 * np.abs(ex.C).max())
     assert f"{rep['moduli']['exact']['bulk']:18.6g}" in capsys.readouterr().out
 
 

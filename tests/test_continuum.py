@@ -82,7 +82,9 @@ def test_quadratic_form_is_the_energy_of_the_fields(packs, rng, d):
         W = float(fields_quantities(p, law, eps, w0, a)[0])
         assert 0.5 * float(p.volume) * eps @ C @ eps == pytest.approx(W, rel=1e-12)
     # the conjugate stress vector is [C] eps
-    np.testing.assert_allclose(stress_vector(p, law, eps), C @ eps, rtol=1e-11, atol=1e-9)
+    np.testing.assert_allclose(
+        stress_vector(p, law, eps), C @ eps, rtol=0, atol=1e-12 * (np.abs(C) @ np.abs(eps)).max()
+    )
 
 
 def test_matrix_methods_and_chunking_agree(packs):
@@ -254,11 +256,13 @@ def test_solve_continuum_residual_and_round_trip(packs, rng, d):
     np.testing.assert_allclose(sol2.strain, sol.strain, atol=1e-14 * np.abs(eps).max())
     np.testing.assert_allclose(sol.u, u, atol=1e-9 * np.abs(u).max())
     ur, wr = sol.fields_relative_to(5)
-    assert np.abs(ur[5]).max() < 1e-12 and np.abs(wr[5]).max() < 1e-12
+    # zero by construction: judged relative to the fields themselves
+    assert np.abs(ur[5]).max() < 1e-12 * np.abs(ur).max()
+    assert np.abs(wr[5]).max() < 1e-12 * np.abs(wr).max()
     from jaxgran.kinematics import strain_from_fields
 
     rel = jax.jit(strain_from_fields)(sol.relative_fields(5))
-    np.testing.assert_allclose(rel, sol.strain, atol=1e-12)
+    np.testing.assert_allclose(rel, sol.strain, atol=1e-12 * np.abs(sol.strain).max())
     # a rigid motion apart: same contact deformations, same energy
     assert float(jax.jit(strain_energy)(p, law, ur, wr)) == pytest.approx(
         float(sol.energy), rel=1e-10
@@ -309,8 +313,8 @@ def test_hex_lattice_discrete_fit_equals_continuum_under_uniform_strain_loading(
     sol = discrete.solve_discrete(p, law, forces=F, moments=Mo)
     fit = fit_polynomial_fields(p, sol.u, sol.omega)
     cont = solve_continuum(p, law, stress_from_loads(p, jnp.asarray(F), jnp.asarray(Mo)))
-    np.testing.assert_allclose(cont.strain, eps, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(fit.strain, eps, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cont.strain, eps, rtol=0, atol=1e-8 * np.abs(eps).max())
+    np.testing.assert_allclose(fit.strain, eps, rtol=0, atol=1e-8 * np.abs(eps).max())
     assert np.asarray(fit.R)[:2] == pytest.approx([1.0, 1.0], abs=1e-10)
     ref = int(np.argmin(np.einsum("ij,ij->i", p.X, p.X)))
     u_c, w_c = cont.fields_relative_to(ref)

@@ -283,8 +283,8 @@ def test_two_disks_pulled_apart():
     # n = x. Pull b with P along x: only the normal spring works, delta = u_b (x), the force
     # on b, -kn u_bx, balances P: u_bx = P / kn; the contact force on a is +P (tension).
     sol = solve_discrete(two_disks(), LinearContactLaw(KN, KS, G), forces={1: [P, 0.0]}, fixed=[0])
-    assert sol.u[1] == pytest.approx([P / KN, 0.0], abs=1e-15)
-    assert sol.omega[1, 0] == pytest.approx(0.0, abs=1e-15)
+    assert sol.u[1] == pytest.approx([P / KN, 0.0], abs=1e-12 * P / KN)  # zero: of P / kn
+    assert sol.omega[1, 0] == pytest.approx(0.0, abs=1e-12 * P / KN / 0.5)  # of u / r
     assert sol.contact_forces[0] == pytest.approx([P, 0.0], rel=1e-14)
     assert sol.reactions[0] == pytest.approx([-P, 0.0, 0.0], rel=1e-14)
     assert sol.energy_total == pytest.approx(P**2 / (2 * KN), rel=1e-14)
@@ -346,7 +346,7 @@ def test_prescribed_displacement_and_reaction():
         np.array([[np.nan] * 3, [e, np.nan, np.nan]]),
     ):
         sol = solve_discrete(two_disks(), law, prescribed=presc, fixed=[0])
-        assert sol.u[1] == pytest.approx([e, 0.0], abs=1e-15)
+        assert sol.u[1] == pytest.approx([e, 0.0], abs=1e-13 * e)
         assert sol.reactions[1] == pytest.approx([KN * e, 0.0, 0.0], rel=1e-14)
         assert sol.reactions[0, 0] == pytest.approx(-KN * e, rel=1e-14)
         assert sol.contact_forces[0, 0] == pytest.approx(KN * e, rel=1e-14)  # tension > 0

@@ -52,7 +52,7 @@ def test_force_on_particle_a_is_minus_gradient(rng):
             fd[a, i] = -(strain_energy(p, law, u + e, w) - strain_energy(p, law, u - e, w)) / (
                 2 * h
             )
-    np.testing.assert_allclose(internal, fd, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(internal, fd, rtol=1e-6, atol=1e-6 * np.abs(internal).max())
 
 
 def test_tension_positive():

@@ -64,7 +64,7 @@ def test_rotation_of_the_frame_turns_the_phases():
     a_p, a_q = fabric_anisotropy(p), fabric_anisotropy(q)
     assert a_q["a"] == pytest.approx(a_p["a"], rel=1e-9)
     assert a_q["direction_deg"] == pytest.approx(a_p["direction_deg"] + np.degrees(alpha))
-    assert np.allclose(np.abs(particle_bond_order(q, 6)), 1.0, atol=1e-12)
+    assert np.allclose(np.abs(particle_bond_order(q, 6)), 1.0, rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("M", [400, 1600, 6400])

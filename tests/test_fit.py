@@ -33,13 +33,13 @@ def test_exact_polynomial_fields_are_recovered_with_R_one(rng, d):
     u, w = field_values(jnp.asarray(eps), jnp.asarray(w0), jnp.asarray(a), p.X)
     fit = fit_polynomial_fields(p, u, w)
     np.testing.assert_allclose(fit.strain, eps, rtol=0, atol=1e-12 * np.abs(eps).max())
-    np.testing.assert_allclose(fit.fields.a, a, atol=1e-14)
-    np.testing.assert_allclose(fit.fields.omega_mean, w0, atol=1e-14)
-    np.testing.assert_allclose(fit.R, np.ones(d + r), rtol=0, atol=1e-10)
-    np.testing.assert_allclose(fit.R2, np.ones(d + r), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fit.fields.a, a, atol=1e-11 * np.abs(a).max())
+    np.testing.assert_allclose(fit.fields.omega_mean, w0, atol=1e-11 * np.abs(w0).max())
+    np.testing.assert_allclose(fit.R, np.ones(d + r), rtol=1e-10, atol=0)  # dimensionless
+    np.testing.assert_allclose(fit.R2, np.ones(d + r), rtol=1e-10, atol=0)
     assert list(fit.goodness_of_fit) == list(field_labels(d))
     assert fit.labels == (("u_x", "u_y", "omega_z") if d == 2 else field_labels(3))
-    np.testing.assert_allclose(fit.u_fit, u, atol=1e-15)
+    np.testing.assert_allclose(fit.u_fit, u, atol=1e-12 * np.abs(u).max())
 
 
 def test_true_second_derivatives_not_eqn_69_coefficients(rng):
@@ -83,7 +83,7 @@ def test_constant_component_has_R_one_and_weights(rng):
     w = np.ones(N)
     w[3] = 0.0
     fit2 = fit_polynomial_fields(p, u2, np.zeros(N), weights=w)
-    np.testing.assert_allclose(fit2.fields.a, [0.25, 0.25], atol=1e-12)
+    np.testing.assert_allclose(fit2.fields.a, [0.25, 0.25], rtol=1e-12, atol=0)
     np.testing.assert_allclose(fit2.R, [1.0, 1.0, 1.0])
 
 

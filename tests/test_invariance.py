@@ -94,9 +94,11 @@ def test_strain_transform_is_a_representation():
     for d in (2, 3):
         Q1, Q2 = rotation(d, 1), rotation(d, 2)
         n = len(strain_labels(d))
-        np.testing.assert_allclose(strain_transform(np.eye(d)), np.eye(n), atol=1e-15)
+        np.testing.assert_allclose(strain_transform(np.eye(d)), np.eye(n), atol=1e-15 * 1.0)  # of I
         np.testing.assert_allclose(
-            strain_transform(Q1 @ Q2), strain_transform(Q1) @ strain_transform(Q2), atol=1e-13
+            strain_transform(Q1 @ Q2),
+            strain_transform(Q1) @ strain_transform(Q2),
+            atol=1e-13 * np.abs(strain_transform(Q1 @ Q2)).max(),
         )
 
 

@@ -40,8 +40,8 @@ def test_two_disk_deformation_by_hand():
     delta, theta = contact_deformation(p, u, w)
     # delta = (u_b + w_b x r_bc) - (u_a + w_a x r_ac); w x r = w (-r_y, r_x)
     expect = np.array([0.4 - 0.1, (-0.3 + (-0.02) * (-1.0)) - (0.2 + 0.05 * 1.0)])
-    np.testing.assert_allclose(delta[0], expect, atol=1e-15)
-    np.testing.assert_allclose(theta[0], [-0.07], atol=1e-15)
+    np.testing.assert_allclose(delta[0], expect, atol=1e-14 * np.abs(expect).max())
+    np.testing.assert_allclose(theta[0], [-0.07], rtol=1e-13, atol=0)
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -56,8 +56,8 @@ def test_strain_map_equals_discrete_kinematics_of_fields(rng, d):
     u, w = evaluate_fields(fields, p.X)
     d1, t1 = contact_deformation(p, u, w)
     d2, t2 = contact_deformation_from_strain(p, eps)
-    np.testing.assert_allclose(d2, d1, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(t2, t1, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(d2, d1, rtol=1e-12, atol=1e-12 * np.abs(d1).max())
+    np.testing.assert_allclose(t2, t1, rtol=1e-12, atol=1e-12 * np.abs(t1).max())
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -76,14 +76,15 @@ def test_strain_map_has_one_half_on_J(rng, d):
     )
     u, w = evaluate_fields(f, p.X)
     delta, _ = contact_deformation(p, u, w)
-    np.testing.assert_allclose(delta, 0.5 * np.einsum("ijk,cjk->ci", c, p.fabric_J), atol=1e-12)
+    expect = 0.5 * np.einsum("ijk,cjk->ci", c, p.fabric_J)
+    np.testing.assert_allclose(delta, expect, atol=1e-12 * np.abs(expect).max())
 
 
 @pytest.mark.parametrize("d", [2, 3])
 def test_fields_strain_round_trip(rng, d):
     eps = jnp.asarray(rng.normal(size=strain_size(d)))
     f = fields_from_strain(eps, d, omega_mean=rng.normal(size=rotation_dim(d)))
-    np.testing.assert_allclose(strain_from_fields(f), eps, atol=1e-13)
+    np.testing.assert_allclose(strain_from_fields(f), eps, atol=1e-13 * np.abs(eps).max())
 
 
 def test_micro_strain_of_rigid_rotation_is_zero():
@@ -96,7 +97,7 @@ def test_micro_strain_of_rigid_rotation_is_zero():
         omega_mean=jnp.array([psi]),
         grad_omega=jnp.zeros((1, 2)),
     )
-    np.testing.assert_allclose(strain_from_fields(f), np.zeros(12), atol=1e-15)
+    np.testing.assert_allclose(strain_from_fields(f), np.zeros(12), atol=1e-15 * psi)  # of psi
 
 
 def test_jit_and_vmap_of_kinematics(rng):
@@ -105,4 +106,5 @@ def test_jit_and_vmap_of_kinematics(rng):
     fn = jax.jit(jax.vmap(lambda e: contact_deformation_from_strain(p, e)[0]))
     out = fn(eps)
     assert out.shape == (4, p.num_contacts, 2)
-    np.testing.assert_allclose(out[2], contact_deformation_from_strain(p, eps[2])[0], atol=1e-12)
+    expect = np.asarray(contact_deformation_from_strain(p, eps[2])[0])
+    np.testing.assert_allclose(out[2], expect, atol=1e-12 * np.abs(expect).max())

@@ -22,9 +22,11 @@ def test_3d_frame_is_orthonormal_and_tensors_spectral(rng):
     s, t = local_frame(jnp.asarray(n))
     frame = np.stack([n, np.asarray(s), np.asarray(t)], 1)
     np.testing.assert_allclose(
-        frame @ frame.transpose(0, 2, 1), np.broadcast_to(np.eye(3), (50, 3, 3)), atol=1e-12
+        frame @ frame.transpose(0, 2, 1),
+        np.broadcast_to(np.eye(3), (50, 3, 3)),
+        atol=1e-12 * 1.0,  # of I
     )
-    np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=1e-12)  # right-handed
+    np.testing.assert_allclose(np.linalg.det(frame), 1.0, rtol=1e-12, atol=0)  # right-handed
     law = LinearContactLaw(10.0, 3.0, 2.0, kt=1.0, Gn=0.5, Gs=0.25)
     K, G = stiffness_tensors(law, jnp.asarray(n))
     np.testing.assert_allclose(np.einsum("ci,cij,cj->c", n, K, n), 10.0)

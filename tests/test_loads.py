@@ -131,7 +131,9 @@ def test_3d_loads_for_stress(pack3, rng):
     vec = rng.normal(size=36)
     loads = loads_for_stress(pack3, vec, moments=True)
     assert loads.residual <= 1e-10 * np.abs(vec).max()
-    np.testing.assert_allclose(paper_to_conjugate(loads.achieved), vec, atol=1e-10)
+    np.testing.assert_allclose(
+        paper_to_conjugate(loads.achieved), vec, atol=1e-10 * np.abs(vec).max()
+    )
     _check_equilibrium(loads, pack3)
     with pytest.raises(LoadError, match="sigma_xy == sigma_yx"):
         loads_for_stress(pack3, vec)

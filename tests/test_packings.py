@@ -263,7 +263,7 @@ def test_lattices(make, args, z_inner, phi, contacts, margin):
     r = 0.37
     p = make(*args, radius=r)
     assert p.packing_fraction() == pytest.approx(phi, rel=1e-12)
-    np.testing.assert_allclose(_gaps(p), 0.0, atol=1e-12)
+    np.testing.assert_allclose(_gaps(p), 0.0, atol=1e-12 * r)  # zero: of the radius
     assert p.num_contacts == _brute_force_contacts(p)
     if contacts is not None:
         assert p.num_contacts == contacts
@@ -272,7 +272,10 @@ def test_lattices(make, args, z_inner, phi, contacts, margin):
     np.testing.assert_array_equal(p.contacts_per_particle()[inner], z_inner)
     assert p.contacts_per_particle().max() == z_inner
     np.testing.assert_allclose(
-        np.asarray(p.origin), np.asarray(p.positions).mean(0), rtol=1e-14, atol=1e-14
+        np.asarray(p.origin),
+        np.asarray(p.positions).mean(0),
+        rtol=1e-14,
+        atol=1e-14 * np.abs(np.asarray(p.positions)).max(),
     )
     assert p.gap_tolerance == pytest.approx(1e-9 * r)
 

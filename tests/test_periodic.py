@@ -81,7 +81,9 @@ def test_wrapping_keeps_the_branch_vectors():
     for p in (p1, p2):
         np.testing.assert_array_equal(np.asarray(p.contacts), np.asarray(p0.contacts))
         np.testing.assert_allclose(
-            np.asarray(p.branch_vector), np.asarray(p0.branch_vector), atol=1e-12
+            np.asarray(p.branch_vector),
+            np.asarray(p0.branch_vector),
+            atol=1e-12 * np.abs(shifted).max(),  # round-off of the shifted coordinates
         )
     assert np.all(np.asarray(p2.positions) >= 0) and np.all(np.asarray(p2.positions) < [4, 5])
 
@@ -92,8 +94,8 @@ def test_minimum_images_and_given_contacts():
     img = minimum_images(pos, cell, [[0, 1], [0, 2]])
     np.testing.assert_array_equal(img, [[-1, 0], [0, 0]])
     p = PeriodicPacking.from_arrays(pos, 0.5, cell, contacts=[[0, 1]])
-    np.testing.assert_allclose(np.asarray(p.branch_vector), [[-0.9, 0.0]], atol=1e-12)
-    np.testing.assert_allclose(np.asarray(p.gaps), [-0.1], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(p.branch_vector), [[-0.9, 0.0]], atol=1e-12 * 10.0)
+    np.testing.assert_allclose(np.asarray(p.gaps), [-0.1], atol=1e-12 * 10.0)  # of the cell
     assert p.gap_tolerance is None
 
 
@@ -106,9 +108,11 @@ def test_contact_points_and_r_vectors():
         )
         assert p.num_contacts == 1
         np.testing.assert_array_equal(np.asarray(p.image), [[-1, 0]])
-        np.testing.assert_allclose(np.asarray(p.contact_points), [[0.2 - s, 1.0]], atol=1e-12)
+        np.testing.assert_allclose(np.asarray(p.contact_points), [[0.2 - s, 1.0]], atol=1e-12 * 3.0)
         np.testing.assert_allclose(
-            np.asarray(p.r_ac - p.r_bc), np.asarray(p.branch_vector), atol=1e-12
+            np.asarray(p.r_ac - p.r_bc),
+            np.asarray(p.branch_vector),
+            atol=1e-12 * 3.0,  # of the cell
         )
 
 
@@ -125,7 +129,7 @@ def test_hexagonal_lattices():
     rect = hexagonal_lattice(3, 2, radius=0.5)
     assert rect.num_particles == 12 and rect.num_contacts == 36
     np.testing.assert_array_equal(rect.contacts_per_particle(), 6)
-    np.testing.assert_allclose(rect.fabric_tensor(), np.eye(2) / 2, atol=1e-12)
+    np.testing.assert_allclose(rect.fabric_tensor(), np.eye(2) / 2, atol=1e-12 * 1.0)  # trace 1
     np.testing.assert_allclose(rect.packing_fraction(), np.pi / (2 * np.sqrt(3)), rtol=1e-12)
     one = hexagonal_lattice(1, 1)  # 2 particles, self-image contacts along x
     assert one.num_contacts == 6 and one.coordination_number() == 6.0

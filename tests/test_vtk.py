@@ -53,7 +53,7 @@ def test_particle_stress_averages_to_the_assembly_stress(solved2d):
     rq = np.asarray(q.radii)
     sig3 = np.asarray(jaxgran.stress_measures(q, f, np.zeros((q.num_contacts, 3))).sigma)
     avg3 = np.einsum("p,pij->ij", 4 / 3 * np.pi * rq**3, S3) / float(q.volume)
-    np.testing.assert_allclose(avg3, sig3, atol=1e-12)
+    np.testing.assert_allclose(avg3, sig3, atol=1e-12 * np.abs(sig3).max())
 
 
 def test_write_vtk_state_round_trip(tmp_path, solved2d):
@@ -107,7 +107,10 @@ def test_write_vtk_series_pvd(tmp_path, solved2d):
     for d, s, sol in zip(ds, loads, states, strict=True):
         m = meshio.read(tmp_path / d.get("file"))
         np.testing.assert_allclose(m.point_data["u"][:, :2], sol.u)
-        np.testing.assert_allclose(m.point_data["u"][:, :2], states[1].u * s, rtol=1e-9, atol=1e-15)
+        expect = np.asarray(states[1].u) * s
+        np.testing.assert_allclose(
+            m.point_data["u"][:, :2], expect, rtol=1e-9, atol=1e-15 * np.abs(expect).max()
+        )
     assert [e.done for e in events] == [1, 2, 3, 3] and events[-1].finished
     # never overwritten silently; checked before anything is written
     with pytest.raises(OutputExistsError):
