@@ -486,8 +486,10 @@ def _null_space_report(C: np.ndarray, d: int, rtol: float) -> tuple[list[str], i
     """Undetermined strain combinations of a (near) singular [C], in words."""
     labels = strain_labels(d)
     diag = np.abs(np.diag(C))
-    # diagonal entries below 1e-300 of the largest are exact zeros (no stiffness at all);
-    # any other small direction is judged below, relative to the largest eigenvalue of Cs
+    # [C] is a sum of per-contact PSD terms, so a diagonal entry has no cancellation: it is
+    # 0 exactly (no spring works on that strain) or a true stiffness; 1e-300 of the largest
+    # only tells the exact zeros. Small directions are judged by the eigenvalues of Cs,
+    # relative to the largest (rtol); a zero row's round-off couplings are scaled by 0
     scale = np.where(
         diag > 1e-300 * max(diag.max(), 1e-300), 1.0 / np.sqrt(np.maximum(diag, 1e-300)), 0.0
     )
