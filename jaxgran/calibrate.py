@@ -1247,6 +1247,8 @@ def _levenberg_marquardt(ev: _Evaluator, theta, *, max_iter, xtol, printer, hist
         lam = max(lam / 10, 1e-15)
         history.append(cost)
         printer("lm", it, max_iter, cost, theta)
+        # theta = log(constants): a step is a relative change of the constants (unit-free);
+        # |theta| (which the units shift) only where it bounds what theta itself resolves
         if np.linalg.norm(step) <= xtol * (1.0 + np.linalg.norm(theta)):
             converged, message = True, "LM: converged (step below xtol)"
             break
@@ -1663,7 +1665,10 @@ def _scaled_pinv(F: np.ndarray, rtol: float = 1e-10) -> tuple[np.ndarray, np.nda
     F = 0.5 * (F + F.T)
     p = F.shape[0]
     dg = np.diag(F).copy()
-    info = dg > np.finfo(float).tiny * 1e10 * max(float(dg.max(initial=0.0)), 1.0)
+    # no information at all: a diagonal entry below 1e10 tiny of the largest (exactly zero
+    # but for round-off), relative to the largest; any units of the residuals work
+    top = float(dg.max(initial=0.0))
+    info = dg > np.finfo(float).tiny * 1e10 * top if top > 0 else np.zeros(p, bool)
     inv = np.zeros_like(F)
     infinite = ~info
     if info.any():
@@ -1675,7 +1680,7 @@ def _scaled_pinv(F: np.ndarray, rtol: float = 1e-10) -> tuple[np.ndarray, np.nda
         sub = (V * winv) @ V.T * sc[:, None] * sc[None, :]
         inv[np.ix_(info, info)] = sub
         if null.any():
-            loads_null = (np.abs(V[:, null]) > 1e-6).any(axis=1)
+            loads_null = (np.abs(V[:, null]) > 1e-6).any(axis=1)  # of unit eigenvectors
             idx = np.flatnonzero(info)
             infinite[idx[loads_null]] = True
     assert inv.shape == (p, p)
@@ -1696,6 +1701,7 @@ def _uncertainty(problem, spec, r_all, J_all, theta, n_data, rse_thr, amp_thr, c
     if problem.absolute:
         s2 = 1.0
     else:
+        # residuals are divided by sigma (dimensionless): the floor is 1e-40 of the noise
         s2 = max(chi2 / dof, 1e-40) if dof > 0.5 else float("nan")
     F = Fd / s2 + Fp
     w, V = np.linalg.eigh(0.5 * (F + F.T))
