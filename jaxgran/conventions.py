@@ -58,7 +58,8 @@ stress measures (eqns 45, 50, 58) entry by entry as::
     conj(eps_ijk) = T_jki        (j != k)      and   T_jji / 2   (j == k)
     conj(kappa_ij) = M_ji
 
-(see :func:`jaxgran.stress.paper_to_conjugate` and its inverse).
+(the index maps: :mod:`jaxgran.stress_vector`; for StressMeasures
+:func:`jaxgran.stress.paper_to_conjugate` and its inverse).
 
 Float64
 -------
@@ -232,7 +233,7 @@ def stress_labels(d: int) -> tuple[str, ...]:
 
     ``sigma_ji`` for ``eps_ij``, ``T_jki`` for ``eps_ijk`` and ``M_ji`` for ``kappa_ij``.
     (Table 1 of the paper lists the same 12 entries for 2D, but with ``M_xz, M_yz`` before
-    the six ``T``: see ``jaxgran.loads.PAPER_TABLE1_ROWS``.)"""
+    the six ``T``: see ``jaxgran.stress_vector.PAPER_TABLE1_ROWS``.)"""
     out = []
     for lab in strain_labels(d):
         idx = lab.split("_")[1]

@@ -47,6 +47,13 @@ from .conventions import AXES, float64, levi_civita, moment, rotation_dim, stres
 from .errors import LoadError
 from .packing import Packing
 from .stress import StressMeasures, stress_from_loads
+from .stress_vector import (
+    PAPER_TABLE1_ROWS,
+    conjugate_map,
+    from_conjugate,
+    parse_stress_label,
+    to_conjugate,
+)
 
 __all__ = [
     "PAPER_TABLE1_ROWS",
@@ -60,34 +67,10 @@ __all__ = [
     "uniform_stress_loads",
 ]
 
-PAPER_TABLE1_ROWS = (
-    "sigma_xx", "sigma_yx", "sigma_xy", "sigma_yy", "M_xz", "M_yz",
-    "T_xxx", "T_xyx", "T_yyx", "T_xxy", "T_xyy", "T_yyy",
-)  # fmt: skip
-"""The row order of the paper's Table 1 as printed (and of the transcribed JSON's ``rows``)."""
-
 _RTOL = 1e-9
 
 
 # --------------------------------------------------------------------------- tables
-
-
-def _parse_label(lab: str, d: int) -> tuple[str, tuple[int, ...]]:
-    try:
-        name, idx = lab.split("_")
-        ii = tuple(AXES.index(ch) for ch in idx)
-    except ValueError:
-        raise LoadError(
-            f"cannot read the stress label {lab!r} (e.g. 'sigma_xy', 'T_xyx', 'M_xz')"
-        ) from None
-    want = {"sigma": 2, "T": 3, "M": 2}.get(name)
-    if want is None or len(ii) != want or any(i >= d for i in ii[: want - (name == "M")]):
-        raise LoadError(f"{lab!r} is not a {d}D stress label (e.g. 'sigma_xy', 'T_xyx', 'M_xz')")
-    if name == "M":
-        if d == 2 and ii[1] != 2:
-            raise LoadError(f"{lab!r}: in 2D the polar stress is M_iz (e.g. 'M_xz')")
-        ii = (ii[0], 0 if d == 2 else ii[1])
-    return name, ii
 
 
 @float64
@@ -121,7 +104,7 @@ def stress_from_table(values, d: int = 2, labels: Sequence[str] | None = None) -
     T = np.full((d, d, d), np.nan)
     M = np.full((d, r), np.nan)
     for lab, v in items:
-        name, ii = _parse_label(str(lab), d)
+        name, ii = parse_stress_label(str(lab), d)
         if isinstance(v, str | bytes | bool) or not isinstance(v, int | float | np.number):
             raise LoadError(f"{lab} must be a number, got {v!r:.40}")
         v = float(v)
@@ -136,13 +119,8 @@ def stress_from_table(values, d: int = 2, labels: Sequence[str] | None = None) -
                     "(T_ijk is symmetric in i, j)"
                 )
             arr[t] = v
-    missing = [
-        lab
-        for lab in stress_labels(d)
-        if not np.isfinite(
-            {"sigma": sigma, "T": T, "M": M}[_parse_label(lab, d)[0]][_parse_label(lab, d)[1]]
-        )
-    ]
+    parts = {"sigma": sigma, "T": T, "M": M}
+    missing = [lab for lab, k, ii, _ in conjugate_map(d) if not np.isfinite(parts[k][ii])]
     if missing:
         raise LoadError(f"the table lacks {missing}")
     return StressMeasures(sigma=jnp.asarray(sigma), T=jnp.asarray(T), M=jnp.asarray(M))
@@ -353,32 +331,15 @@ def _forces_only_conditions(t: StressMeasures, d: int) -> list[str]:
     return out
 
 
-def _conj_map(d: int) -> list[tuple[str, tuple[int, ...], float]]:
-    """For each entry of the conjugate vector: (measure, paper indices, factor) with
-    ``conj = factor * paper`` (read off :func:`jaxgran.conventions.stress_labels`:
-    ``T_jji`` enters as ``T_jji / 2``; see :func:`jaxgran.stress.paper_to_conjugate`)."""
-    out = []
-    for lab in stress_labels(d):
-        name, ii = _parse_label(lab, d)
-        out.append((name, ii, 0.5 if name == "T" and ii[0] == ii[1] else 1.0))
-    return out
-
-
 def _conj_np(sm: StressMeasures) -> np.ndarray:
     """:func:`jaxgran.stress.paper_to_conjugate` in numpy (no JAX dispatch)."""
-    parts = {"sigma": np.asarray(sm.sigma), "T": np.asarray(sm.T), "M": np.asarray(sm.M)}
-    return np.array([f * parts[k][ii] for k, ii, f in _conj_map(sm.dim)])
+    return to_conjugate(*(np.asarray(x) for x in (sm.sigma, sm.T, sm.M)))
 
 
 def _paper_np(vec: np.ndarray, d: int) -> StressMeasures:
     """:func:`jaxgran.stress.conjugate_to_paper` in numpy (T symmetric in i, j)."""
-    r = rotation_dim(d)
-    parts = {"sigma": np.zeros((d, d)), "T": np.zeros((d, d, d)), "M": np.zeros((d, r))}
-    for v, (k, ii, f) in zip(vec, _conj_map(d), strict=True):
-        parts[k][ii] = v / f
-        if k == "T":
-            parts[k][ii[1], ii[0], ii[2]] = v / f
-    return StressMeasures(**{k: jnp.asarray(x) for k, x in parts.items()})
+    sigma, T, M = from_conjugate(np.asarray(vec, dtype=np.float64), d)
+    return StressMeasures(sigma=jnp.asarray(sigma), T=jnp.asarray(T), M=jnp.asarray(M))
 
 
 def _load_matrix(packing: Packing, parts: np.ndarray, L: float, moments: bool) -> np.ndarray:
@@ -400,7 +361,7 @@ def _load_matrix(packing: Packing, parts: np.ndarray, L: float, moments: bool) -
     dMf = np.einsum("pa,bkl,pk->abpl", X, e_rtt, X) / V  # d M_ab / d f_pl
     dMm = L * np.einsum("pa,bq->abpq", X, np.eye(r)) / V  # d M_ab / d (m_pq / L)
     rows = []
-    for k, ii, fac in _conj_map(d):
+    for _, k, ii, fac in conjugate_map(d):
         if k == "sigma":
             rf, rm = dsig[ii], np.zeros((nb, r))
         elif k == "T":

@@ -29,6 +29,11 @@ import numpy as np
 
 from .conventions import float64, rotation_dim, strain_labels, strain_size, stress_labels
 from .errors import LoadError, ParseError
+from .stress_vector import PAPER_TABLE1_ROWS, conjugate_factors, stress_label_index, to_conjugate
+
+TABLE1_ROWS = PAPER_TABLE1_ROWS
+"""The order in which the paper's Table 1 prints the 2D stress measures (an alias of
+:data:`jaxgran.stress_vector.PAPER_TABLE1_ROWS`)."""
 
 __all__ = [
     "DisplacementCase",
@@ -48,22 +53,13 @@ Route = Literal["strain", "displacement", "stress_strain"]
 # --------------------------------------------------------------------------- stress vectors
 
 
-def _table_factors(d: int) -> np.ndarray:
-    """conj = factor * paper value, entry by entry in stress_labels order (0.5 on T_jji)."""
-    out = []
-    for lab in stress_labels(d):
-        name, idx = lab.split("_")
-        out.append(0.5 if name == "T" and idx[0] == idx[1] else 1.0)
-    return np.asarray(out)
-
-
 def conjugate_from_paper_table(values, d: int) -> np.ndarray:
     """The conjugate stress vector (n,) from the paper's values in jaxgran's order
     (:func:`jaxgran.conventions.stress_labels`): ``T_jji`` entries are halved."""
     v = np.asarray(values, dtype=np.float64)
     if v.shape != (strain_size(d),):
         raise LoadError(f"a stress table in {d}D has {strain_size(d)} entries, got shape {v.shape}")
-    return v * _table_factors(d)
+    return v * conjugate_factors(d)
 
 
 @float64
@@ -71,9 +67,8 @@ def _stress_vector(stress, d: int, *, what: str = "stress") -> np.ndarray:
     """(n,) conjugate vector from StressMeasures, a conjugate array, or a dict (see module)."""
     n = strain_size(d)
     if hasattr(stress, "sigma") and hasattr(stress, "T") and hasattr(stress, "M"):
-        from .stress import paper_to_conjugate
-
-        return np.asarray(paper_to_conjugate(stress), dtype=np.float64)
+        parts = (stress.sigma, stress.T, stress.M)
+        return to_conjugate(*(np.asarray(x, dtype=np.float64) for x in parts))
     if isinstance(stress, Mapping):
         return _stress_from_mapping(stress, d, what=what)[0]
     v = np.asarray(stress, dtype=np.float64)
@@ -89,7 +84,7 @@ def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0)
     """(values (n,), std (n,) | None, weight (n,) | None) from a JSON stress mapping."""
     n = strain_size(d)
     labels = stress_labels(d)
-    factors = _table_factors(d)
+    factors = conjugate_factors(d)
     m = dict(m)
     scale = _number(m.pop("scale", 1.0), f"{what}.scale")
     std = m.pop("std", None)
@@ -108,22 +103,17 @@ def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0)
         vals = printed[order] * factors
         conj_factor = factors
     elif "sigma" in m:
-        from .stress import StressMeasures, paper_to_conjugate
-
         try:
-            sm = StressMeasures(
-                sigma=np.asarray(m.pop("sigma"), dtype=np.float64),
-                T=np.asarray(m.pop("T"), dtype=np.float64),
-                M=np.asarray(m.pop("M"), dtype=np.float64),
+            vals = to_conjugate(
+                *(np.asarray(m.pop(k), dtype=np.float64) for k in ("sigma", "T", "M"))
             )
-            vals = np.asarray(paper_to_conjugate(sm), dtype=np.float64)
         except (KeyError, ValueError, TypeError, IndexError) as exc:
             raise LoadError(f"{what}: sigma, T and M tensors expected: {exc}") from exc
         conj_factor = factors
     else:
         vals = np.full(n, missing)
         for k in list(m):
-            i = _stress_label_index(k, labels)
+            i = stress_label_index(k, d)
             if i is not None:
                 vals[i] = _number(m.pop(k), f"{what}.{k}") * factors[i]
         conj_factor = factors
@@ -147,25 +137,6 @@ def _stress_from_mapping(m: Mapping, d: int, *, what: str, missing: float = 0.0)
     if std_a is not None:
         std_a = std_a * conj_factor * scale
     return vals * scale, std_a, per_entry(weight, "weight")
-
-
-TABLE1_ROWS = (
-    "sigma_xx", "sigma_yx", "sigma_xy", "sigma_yy", "M_xz", "M_yz",
-    "T_xxx", "T_xyx", "T_yyx", "T_xxy", "T_xyy", "T_yyy",
-)  # fmt: skip
-"""The order in which the paper's Table 1 prints the 2D stress measures."""
-
-
-def _stress_label_index(label: str, labels: Sequence[str]) -> int | None:
-    """Position of a paper stress label in ``labels``; ``T_ijk`` also matches ``T_jik``."""
-    if label in labels:
-        return labels.index(label)
-    name, _, idx = label.partition("_")
-    if name == "T" and len(idx) == 3:
-        alt = f"T_{idx[1]}{idx[0]}{idx[2]}"
-        if alt in labels:
-            return labels.index(alt)
-    return None
 
 
 def _as_floats(x, what: str) -> np.ndarray:
@@ -880,8 +851,8 @@ def _csv_numbers(val: str, std: str, part: str, path, lineno: int):
 def _case_from_csv(name: str, g: dict, packing, d: int, path) -> Case:
     route, _, option = g["route"].partition(":")
     n = strain_size(d)
-    slabels, elabels = stress_labels(d), strain_labels(d)
-    factors = _table_factors(d)
+    elabels = strain_labels(d)
+    factors = conjugate_factors(d)
     r = rotation_dim(d)
     ax = "xyz"
     if route in ("strain", "stress_strain"):
@@ -891,7 +862,7 @@ def _case_from_csv(name: str, g: dict, packing, d: int, path) -> Case:
         strain_std = np.full(n, np.nan)
         for lineno, qty, _, comp, value, sd in g["rows"]:
             if qty == "stress":
-                i = _stress_label_index(comp, slabels)
+                i = stress_label_index(comp, d)
                 if i is None:
                     raise ParseError(f"unknown stress label {comp!r}", path=path, line=lineno)
                 stress[i] = value * factors[i]

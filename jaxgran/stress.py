@@ -22,14 +22,13 @@ The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` is related to t
 
 from __future__ import annotations
 
-from functools import cache
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conventions import moment, pytree_dataclass, strain_labels, stress_labels
+from .conventions import moment, pytree_dataclass
 from .packing import Packing
+from .stress_vector import conjugate_map, from_conjugate, to_conjugate
 
 __all__ = [
     "StressMeasures",
@@ -60,20 +59,9 @@ class StressMeasures:
     def table(self) -> dict[str, float]:
         """``{label: value}`` in the order of the strain vector (Table 1 for 2D): the paper's
         stress measure conjugate to each strain entry (``sigma_yx`` beside ``eps_xy``...)."""
-        d = self.dim
-        out = {}
-        sig, T, M = (np.asarray(x) for x in (self.sigma, self.T, self.M))
-        ax = "xyz"
-        for lab in stress_labels(d):
-            name, idx = lab.split("_")
-            ii = [ax.index(ch) for ch in idx]
-            if name == "sigma":
-                out[lab] = float(sig[ii[0], ii[1]])
-            elif name == "T":
-                out[lab] = float(T[ii[0], ii[1], ii[2]])
-            else:
-                out[lab] = float(M[ii[0], 0 if d == 2 else ii[1]])
-        return out
+        parts = {"sigma": self.sigma, "T": self.T, "M": self.M}
+        parts = {k: np.asarray(v) for k, v in parts.items()}
+        return {lab: float(parts[k][ii]) for lab, k, ii, _ in conjugate_map(self.dim)}
 
     def max_abs_difference(self, other: StressMeasures) -> float:
         return float(
@@ -108,62 +96,16 @@ def stress_from_loads(packing: Packing, forces: jax.Array, moments: jax.Array) -
     return StressMeasures(sigma=sigma, T=T, M=M)
 
 
-@cache
-def _index_maps(d: int):
-    """For each strain entry: (kind, paper indices, factor) with conj = factor * paper."""
-    ax = "xyz"
-    out = []
-    for lab in strain_labels(d):
-        idx = [ax.index(ch) for ch in lab.split("_")[1]]
-        if lab.startswith("kappa"):
-            i, j = idx  # conj(kappa_ij) = M_ji
-            out.append(("M", (j, 0 if d == 2 else i), 1.0))
-        elif len(idx) == 2:
-            i, j = idx  # conj(eps_ij) = sigma_ji
-            out.append(("sigma", (j, i), 1.0))
-        else:
-            i, j, k = idx  # conj(eps_ijk) = T_jki (j != k), T_jji / 2 (j == k)
-            out.append(("T", (j, k, i), 0.5 if j == k else 1.0))
-    return out
-
-
-@cache
-def _flat_maps(d: int):
-    """Flat positions in concat(sigma.ravel(), T.ravel(), M.ravel()) of each conjugate entry,
-    their factors, and for the inverse every position each entry fills (T both i, j orders)."""
-    r = 1 if d == 2 else 3
-    off = {"sigma": 0, "T": d * d, "M": d * d + d**3}
-    shape = {"sigma": (d, d), "T": (d, d, d), "M": (d, r)}
-    src, fac, dst_rows, dst_cols = [], [], [], []
-    for n_, (kind, idx, f) in enumerate(_index_maps(d)):
-        src.append(off[kind] + int(np.ravel_multi_index(idx, shape[kind])))
-        fac.append(f)
-        targets = [idx] if kind != "T" else [idx, (idx[1], idx[0], idx[2])]
-        for t in set(targets):
-            dst_rows.append(off[kind] + int(np.ravel_multi_index(t, shape[kind])))
-            dst_cols.append(n_)
-    size = d * d + d**3 + d * r
-    return np.array(src), np.array(fac), np.array(dst_rows), np.array(dst_cols), size
-
-
 def paper_to_conjugate(sm: StressMeasures) -> jax.Array:
     """The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` (n,) from the paper's
     sigma, T, M: ``conj(eps_ij) = sigma_ji``, ``conj(eps_ijk) = T_jki`` (j != k) or
-    ``T_jji / 2`` (j == k), ``conj(kappa_ij) = M_ji``."""
-    src, fac, _, _, _ = _flat_maps(sm.dim)
-    flat = jnp.concatenate([jnp.ravel(sm.sigma), jnp.ravel(sm.T), jnp.ravel(sm.M)])
-    return flat[src] * fac
+    ``T_jji / 2`` (j == k), ``conj(kappa_ij) = M_ji`` (:func:`jaxgran.stress_vector.to_conjugate`)."""
+    return to_conjugate(*(jnp.asarray(x) for x in (sm.sigma, sm.T, sm.M)))
 
 
 def conjugate_to_paper(vec: jax.Array, d: int) -> StressMeasures:
     """Inverse of :func:`paper_to_conjugate`; T is returned symmetric in its first two indices.
 
     The vector carries all 12 (2D) or 36 (3D) independent stress components."""
-    r = 1 if d == 2 else 3
-    _, fac, rows, cols, size = _flat_maps(d)
-    vals = jnp.asarray(vec) / fac
-    flat = jnp.zeros(size, dtype=vals.dtype).at[rows].set(vals[cols])
-    sigma = flat[: d * d].reshape(d, d)
-    T = flat[d * d : d * d + d**3].reshape(d, d, d)
-    M = flat[d * d + d**3 :].reshape(d, r)
+    sigma, T, M = from_conjugate(jnp.asarray(vec), d)
     return StressMeasures(sigma=sigma, T=T, M=M)
