@@ -303,3 +303,13 @@ def strain_blocks(d: int) -> dict[str, slice]:
     n2 = d * d * (d + 1) // 2
     n3 = strain_size(d) - n1 - n2
     return {"eps": slice(0, n1), "eps2": slice(n1, n1 + n2), "kappa": slice(n1 + n2, n1 + n2 + n3)}
+
+
+# --------------------------------------------------------------------------- array namespace
+
+
+def array_module(*arrays):
+    """``jax.numpy`` if any of ``arrays`` is a JAX array (or tracer), else ``numpy``: the
+    layout and tensor helpers written once for both (numpy in, numpy out; JAX in, JAX out;
+    the same operations, so the same numbers)."""
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np

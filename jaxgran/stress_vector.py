@@ -29,11 +29,10 @@ from __future__ import annotations
 
 import functools
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conventions import AXES, rotation_dim, stress_labels
+from .conventions import AXES, array_module, rotation_dim, stress_labels
 from .errors import LoadError
 
 __all__ = [
@@ -135,10 +134,6 @@ def _flat_maps(d: int):
     return np.array(src), np.array(fac), np.array(dst_rows), np.array(dst_cols), size
 
 
-def _is_jax(*xs) -> bool:
-    return any(isinstance(x, jax.Array) for x in xs)
-
-
 # --------------------------------------------------------------------------- conversion
 
 
@@ -153,7 +148,7 @@ def to_conjugate(sigma, T, M):
             f"sigma, T, M of shapes {shapes}; in {d}D they are {(d, d)}, {(d, d, d)}, {(d, r)}"
         )
     src, fac, _, _, _ = _flat_maps(d)
-    xp = jnp if _is_jax(sigma, T, M) else np
+    xp = array_module(sigma, T, M)
     flat = xp.concatenate([xp.ravel(sigma), xp.ravel(T), xp.ravel(M)])
     return flat[src] * fac
 
@@ -163,7 +158,7 @@ def from_conjugate(vec, d: int):
     ``T`` is symmetric in its first two indices. numpy in, numpy out; JAX in, JAX out."""
     r = rotation_dim(d)
     _, fac, rows, cols, size = _flat_maps(d)
-    if _is_jax(vec):
+    if array_module(vec) is jnp:
         vals = vec / fac
         flat = jnp.zeros(size, dtype=vals.dtype).at[rows].set(vals[cols])
     else:
