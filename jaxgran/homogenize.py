@@ -83,6 +83,7 @@ from .energy import contact_energy
 from .errors import OptionError, SingularSystemError
 from .kinematics import pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
+from .moduli import Moduli, isotropic_tensor, mandel, moduli, symmetrize
 from .periodic import PeriodicPacking
 from .progress import reporter
 
@@ -140,11 +141,11 @@ class EffectiveStiffness:
 
     def symmetric(self) -> np.ndarray:
         """C restricted to symmetric strains (minor-symmetrized), (d, d, d, d)."""
-        return symmetrize(self.C)
+        return np.asarray(symmetrize(self.C))
 
     def mandel(self) -> np.ndarray:
         """The Mandel matrix of the symmetric part (3x3 in 2D, 6x6 in 3D)."""
-        return mandel(self.C)
+        return np.asarray(mandel(self.C))
 
     def moduli(self) -> Moduli:
         """Bulk, shear, Poisson, ... of C (see :func:`moduli`)."""
@@ -169,105 +170,6 @@ class EffectiveStiffness:
         e = levi_civita_2d()[:, :, None] if d == 2 else levi_civita()
         P = np.concatenate([np.eye(d * d), e.reshape(d * d, r)], axis=1)  # eps = P [E, w]
         return P.T @ H @ P
-
-
-@dataclasses.dataclass(frozen=True)
-class Moduli:
-    """Isotropic (Voigt-average) moduli of a stiffness tensor, and anisotropy measures.
-
-    bulk K = C_iijj / d^2 and shear G = (d C_ijij - C_iijj) / (d (d - 1)(d + 2)) on the
-    symmetric part: the isotropic tensor closest to it in the Frobenius (= Mandel) norm.
-    poisson: 2D (K - G)/(K + G), 3D (3K - 2G)/(2(3K + G)); young: 2D 4KG/(K + G), 3D
-    9KG/(3K + G); longitudinal: K + 2 (d - 1) G / d. zener: ``2 <C_xyxy> / (<C_xxxx> -
-    <C_xxyy>)`` averaged over the axes (1 for isotropy; the usual meaning for square/cubic
-    symmetry). anisotropy: ``|Csym - Ciso| / |Csym|`` (Frobenius; 0 for isotropy)."""
-
-    dim: int
-    bulk: float
-    shear: float
-    poisson: float
-    young: float
-    longitudinal: float
-    zener: float
-    anisotropy: float
-
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-
-# --------------------------------------------------------------------------- tensor algebra
-
-
-def symmetrize(C) -> np.ndarray:
-    """``Csym_ijkl = (C_ijkl + C_jikl + C_ijlk + C_jilk) / 4`` (d, d, d, d): the tensor that acts
-    on symmetric strains (``w = 1/2 eps_ij Csym_ijkl eps_kl`` for symmetric eps)."""
-    C = np.asarray(C, dtype=np.float64)
-    return 0.25 * (C + C.transpose(1, 0, 2, 3) + C.transpose(0, 1, 3, 2) + C.transpose(1, 0, 3, 2))
-
-
-def _mandel_pairs(d: int):
-    if d == 2:
-        return [(0, 0), (1, 1), (0, 1)]
-    return [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]
-
-
-def mandel(C) -> np.ndarray:
-    """Mandel matrix of the symmetric part: basis ``xx, yy, sqrt2 xy`` (2D) or ``xx, yy, zz,
-    sqrt2 yz, sqrt2 xz, sqrt2 xy`` (3D); an orthonormal basis of symmetric tensors, so its
-    eigenvalues are those of C on symmetric strains."""
-    S = symmetrize(C)
-    d = S.shape[0]
-    pairs = _mandel_pairs(d)
-    w = np.array([1.0 if i == j else np.sqrt(2.0) for i, j in pairs])
-    M = np.array([[S[i, j, k, l] for (k, l) in pairs] for (i, j) in pairs])
-    return w[:, None] * M * w[None, :]
-
-
-def isotropic_tensor(bulk: float, shear: float, d: int) -> np.ndarray:
-    """``lambda d_ij d_kl + mu (d_ik d_jl + d_il d_jk)`` with ``lambda = K - 2 mu / d``."""
-    I = np.eye(d)
-    lam = bulk - 2.0 * shear / d
-    return lam * np.einsum("ij,kl->ijkl", I, I) + shear * (
-        np.einsum("ik,jl->ijkl", I, I) + np.einsum("il,jk->ijkl", I, I)
-    )
-
-
-def moduli(C) -> Moduli:
-    """Bulk, shear, Poisson, Young, longitudinal moduli and anisotropy of a (d, d, d, d)
-    stiffness (any of :class:`EffectiveStiffness` ``C``/``affine``, or eqn 62's A).
-
-    Uses the symmetric part (:func:`symmetrize`); see :class:`Moduli` for the definitions.
-    In 2D, ``K = (C_xxxx + C_yyyy + C_xxyy + C_yyxx) / 4`` and
-    ``G = (C_xxxx + C_yyyy - 2 C_xxyy + 4 C_xyxy) / 8`` (jax-md's angle averages)."""
-    S = symmetrize(C)
-    d = S.shape[0]
-    iijj = float(np.einsum("iijj->", S))
-    ijij = float(np.einsum("ijij->", S))
-    K = iijj / d**2
-    G = (d * ijij - iijj) / (d * (d - 1) * (d + 2))
-    if d == 2:
-        nu = (K - G) / (K + G)
-        young = 4 * K * G / (K + G)
-    else:
-        nu = (3 * K - 2 * G) / (2 * (3 * K + G))
-        young = 9 * K * G / (3 * K + G)
-    diag = np.mean([S[i, i, i, i] for i in range(d)])
-    off = np.mean([S[i, i, j, j] for i in range(d) for j in range(d) if i != j])
-    shr = np.mean([S[i, j, i, j] for i in range(d) for j in range(d) if i != j])
-    zener = 2 * shr / (diag - off) if diag != off else float("inf")
-    iso = isotropic_tensor(K, G, d)
-    nrm = np.linalg.norm(S)
-    aniso = float(np.linalg.norm(S - iso) / nrm) if nrm > 0 else 0.0
-    return Moduli(
-        dim=d,
-        bulk=float(K),
-        shear=float(G),
-        poisson=float(nu),
-        young=float(young),
-        longitudinal=float(K + 2.0 * (d - 1) * G / d),
-        zener=float(zener),
-        anisotropy=aniso,
-    )
 
 
 # --------------------------------------------------------------------------- geometry

@@ -4,9 +4,9 @@
   :class:`~jaxgran.LinearContactLaw` whose constants have a leading batch axis B) from a grid
   (Cartesian product) or from samples;
 * :func:`sweep_constitutive` — [C] (B, n, n) for every law (one jitted ``vmap``);
-* :func:`sweep_moduli` / :func:`moduli_from_C` — macroscopic moduli from the symmetric part
-  of the uniform-strain block A of [C] (and "relaxed" ones, with the higher-order stresses
-  zero: the Schur complement of A);
+* :func:`sweep_moduli` — macroscopic moduli (:func:`jaxgran.moduli.moduli_from_C`, also
+  importable from here) from the symmetric part of the uniform-strain block A of [C] (and
+  "relaxed" ones, with the higher-order stresses zero: the Schur complement of A);
 * :func:`sweep_discrete` — the discrete method for every law (dense Cholesky; small packings);
 * :func:`stack_packings` / :func:`sweep_packings` — the same over a batch of packings
   (equal sizes; for [C] and the moduli, unequal ones padded with massless dummy contacts);
@@ -17,13 +17,10 @@
   several hosts after ``jax.distributed.initialize()`` (global arrays are made with
   ``jax.make_array_from_callback`` and gathered with ``process_allgather``).
 
-Moduli (2D, plane): with the Voigt matrix ``D = P^T A P`` (P maps ``(e_xx, e_yy, gamma_xy)``
-to ``(eps_xx, eps_xy, eps_yx, eps_yy)`` with ``eps_xy = eps_yx = gamma/2``; for an isotropic
-medium ``D = [[l + 2m, l, 0], [l, l + 2m, 0], [0, 0, m]]``): bulk ``K = (D11 + D22 + 2 D12)/4``,
-shear ``mu_xy = D33``, ``mu_pure = (D11 + D22 - 2 D12)/4``, ``shear = (mu_xy + mu_pure)/2``,
-2D Young's modulus ``E = 4 K mu / (K + mu)`` and Poisson's ratio ``nu = (K - mu)/(K + mu)``.
-3D: ``D`` (6x6, Voigt ``xx, yy, zz, yz, xz, xy``), ``K = sum_{i,j<3} D_ij / 9``, Voigt-average
-shear ``(D11 + D22 + D33 - D12 - D13 - D23 + 3 (D44 + D55 + D66)) / 15``. A involves only
+Moduli: the Voigt averages of :mod:`jaxgran.moduli` (2D, plane: bulk ``K = (D11 + D22 +
+2 D12)/4``, ``shear_xy = D33``, ``shear_pure = (D11 + D22 - 2 D12)/4``, ``shear`` their mean,
+Young's modulus ``4 K mu / (K + mu)``, Poisson's ratio ``(K - mu)/(K + mu)``; 3D bulk and
+shear), D the Voigt matrix of A with engineering shears. A involves only
 the stretch springs (kn, ks), so the A-moduli do not depend on G; the relaxed moduli do.
 
 Shapes: B batch, N particles, M contacts, d, r, n = 12 (2D) or 36 (3D).
@@ -55,6 +52,7 @@ from .calibrate import (
 from .conventions import float64, rotation_dim
 from .errors import LoadError, OptionError, PackingError
 from .law import LinearContactLaw
+from .moduli import MODULI_NAMES_2D, MODULI_NAMES_3D, moduli_from_C
 from .packing import Packing
 from .progress import reporter, terminal_progress
 from .runtime import warn_if_unconfigured
@@ -76,8 +74,6 @@ __all__ = [
 ]
 
 _LAW_NAMES = ("kn", "ks", "kt", "Gn", "Gs", "Gt")
-MODULI_NAMES_2D = ("bulk", "shear", "shear_xy", "shear_pure", "young", "poisson")
-MODULI_NAMES_3D = ("bulk", "shear")
 
 
 # --------------------------------------------------------------------------- batches of laws
@@ -346,68 +342,6 @@ def batched_map(
         rep.advance(stop - start, f"{stop}/{B} points")
     rep.close()
     return jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
-
-
-# --------------------------------------------------------------------------- moduli
-
-
-def _voigt_projector(d: int) -> np.ndarray:
-    """P (d*d, nv): the micro-strain vector ``eps_ij`` (row-major) from Voigt strains with
-    engineering shears (2D: xx, yy, xy; 3D: xx, yy, zz, yz, xz, xy)."""
-    if d == 2:
-        pairs = [(0, 0), (1, 1), (0, 1)]
-    else:
-        pairs = [(0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]
-    P = np.zeros((d * d, len(pairs)))
-    for v, (i, j) in enumerate(pairs):
-        if i == j:
-            P[i * d + i, v] = 1.0
-        else:
-            P[i * d + j, v] = 0.5
-            P[j * d + i, v] = 0.5
-    return P
-
-
-def moduli_from_C(C: jax.Array, d: int) -> dict[str, jax.Array]:
-    """Moduli from [C] (n, n) (pure JAX, vmappable; see the module docstring).
-
-    Returns ``{name: value}`` for the A block (``bulk``, ``shear``, ... ) and the same names
-    prefixed ``relaxed_`` for ``A - X Y^-1 X^T`` (the higher-order stresses T and M zero;
-    Y the higher-order block), plus ``voigt`` (nv, nv) and ``relaxed_voigt``."""
-    dd = d * d
-    A = C[:dd, :dd]
-    X = C[:dd, dd:]
-    Y = C[dd:, dd:]
-    A_rel = A - X @ jnp.linalg.solve(Y, X.T)
-    P = jnp.asarray(_voigt_projector(d))
-    out = {}
-    for prefix, blk in (("", A), ("relaxed_", A_rel)):
-        D = P.T @ (0.5 * (blk + blk.T)) @ P
-        out[prefix + "voigt"] = D
-        if d == 2:
-            K = (D[0, 0] + D[1, 1] + 2 * D[0, 1]) / 4
-            mu_xy = D[2, 2]
-            mu_pure = (D[0, 0] + D[1, 1] - 2 * D[0, 1]) / 4
-            mu = 0.5 * (mu_xy + mu_pure)
-            out.update(
-                {
-                    prefix + "bulk": K,
-                    prefix + "shear": mu,
-                    prefix + "shear_xy": mu_xy,
-                    prefix + "shear_pure": mu_pure,
-                    prefix + "young": 4 * K * mu / (K + mu),
-                    prefix + "poisson": (K - mu) / (K + mu),
-                }
-            )
-        else:
-            K = jnp.sum(D[:3, :3]) / 9
-            mu = (
-                jnp.trace(D[:3, :3])
-                - (D[0, 1] + D[0, 2] + D[1, 2])
-                + 3 * (D[3, 3] + D[4, 4] + D[5, 5])
-            ) / 15
-            out.update({prefix + "bulk": K, prefix + "shear": mu})
-    return out
 
 
 # --------------------------------------------------------------------------- sweeps
