@@ -83,7 +83,15 @@ from .energy import contact_energy
 from .errors import OptionError, SingularSystemError
 from .kinematics import pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
-from .moduli import Moduli, isotropic_tensor, mandel, moduli, symmetrize
+from .moduli import (
+    Moduli,
+    block_tensor,
+    isotropic_tensor,
+    mandel,
+    moduli,
+    symmetrize,
+    tensor_block,
+)
 from .periodic import PeriodicPacking
 from .progress import reporter
 
@@ -165,10 +173,8 @@ class EffectiveStiffness:
         with respect to ``(E_ij row-major, w)``, from ``eps_ij = E_ij + e_ijm w_m``.
         Rows/columns in the energy order ``d2(W/V)/dx dx``."""
         d = self.dim
-        r = rotation_dim(d)
-        H = np.swapaxes(np.asarray(self.C), 0, 1).reshape(d * d, d * d)  # d2(W/V)/deps deps
-        e = levi_civita_2d()[:, :, None] if d == 2 else levi_civita()
-        P = np.concatenate([np.eye(d * d), e.reshape(d * d, r)], axis=1)  # eps = P [E, w]
+        H = tensor_block(np.asarray(self.C))  # d2(W/V)/deps deps
+        P = np.concatenate([np.eye(d * d), _skew_basis(d)], axis=1)  # eps = P [E, w]
         return P.T @ H @ P
 
 
@@ -484,7 +490,7 @@ def _factor_solve(
 
 def _to_C(H_E: np.ndarray, d: int, V: float) -> np.ndarray:
     """(d^2, d^2) energy Hessian in E -> C_ijkl = (1/V) d2W/dE_ji dE_kl."""
-    return np.swapaxes(np.asarray(H_E).reshape(d, d, d, d), 0, 1) / V
+    return block_tensor(np.asarray(H_E), d) / V
 
 
 def _check_options(rotations: str, mean_rotation: bool) -> bool:
@@ -659,7 +665,7 @@ def _effective_dense(packing, law, free: bool, mean_rotation: bool) -> Effective
     V = packing.volume
 
     def toC(h):
-        return jnp.swapaxes(h.reshape(d, d, d, d), 0, 1) / V
+        return block_tensor(h, d) / V
 
     affine, relaxed = toC(born), toC(relaxed_E)
     full = jnp.zeros((ndof, d * d), H.dtype).at[sel].set(-Z)
@@ -701,11 +707,11 @@ def relax_mean_rotation(C) -> np.ndarray:
     ``H - H P (P^T H P)^+ P^T H`` in the energy form, P the skew directions."""
     C = np.asarray(C, dtype=np.float64)
     d = C.shape[0]
-    H = np.swapaxes(C, 0, 1).reshape(d * d, d * d)
+    H = tensor_block(C)
     P = _skew_basis(d)
     S = P.T @ H @ P
     Hr = H - H @ P @ np.linalg.pinv(S) @ P.T @ H
-    return np.swapaxes(Hr.reshape(d, d, d, d), 0, 1)
+    return block_tensor(Hr, d)
 
 
 # --------------------------------------------------------------------------- polynomial method
@@ -837,7 +843,7 @@ def polynomial_estimate(
     Heo = Hfull[np.ix_(first, other)]
     Hoo = Hfull[np.ix_(other, other)]
     Hc = Hee - Heo @ np.linalg.pinv(Hoo, rcond=1e-12) @ Heo.T
-    C = np.swapaxes(Hc.reshape(d, d, d, d), 0, 1)
+    C = block_tensor(Hc, d)
     if free and not mean_rotation:
         C = relax_mean_rotation(C)
     return C

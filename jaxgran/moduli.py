@@ -50,6 +50,7 @@ __all__ = [
     "moduli",
     "moduli_from_C",
     "symmetrize",
+    "tensor_block",
     "voigt",
     "voigt_pairs",
 ]
@@ -113,9 +114,16 @@ def isotropic_tensor(bulk, shear, d: int):
 
 
 def block_tensor(A, d: int):
-    """The (d, d, d, d) tensor ``C_ijkl = A_(ji)(kl)`` of a (d^2, d^2) block of [C] on the
-    micro-strain (row-major ``eps_ij``; rows: ``conj(eps_ij) = sigma_ji``)."""
+    """The (d, d, d, d) tensor ``C_ijkl = A_(ji)(kl)`` of a (d^2, d^2) matrix on the
+    micro-strain or displacement gradient in the energy order (``d2(W/V)/dE_ij dE_kl``,
+    row-major; for [C]'s A block the rows are ``conj(eps_ij) = sigma_ji``)."""
     return A.reshape(d, d, d, d).swapaxes(0, 1)
+
+
+def tensor_block(C):
+    """Inverse of :func:`block_tensor`: the (d^2, d^2) energy-order matrix of ``C``."""
+    d = C.shape[0]
+    return C.swapaxes(0, 1).reshape(d * d, d * d)
 
 
 # --------------------------------------------------------------------------- moduli

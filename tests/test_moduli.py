@@ -14,6 +14,7 @@ from jaxgran.moduli import (
     mandel,
     moduli,
     moduli_from_C,
+    tensor_block,
     voigt,
 )
 
@@ -124,3 +125,14 @@ def test_numpy_and_jax_agree_and_differentiate(rng):
     # dK/dC_ijkl = delta_ij delta_kl / d^2
     I = np.eye(d)
     np.testing.assert_allclose(np.asarray(grad), np.einsum("ij,kl->ijkl", I, I) / d**2)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_block_layout(rng, d):
+    # C_ijkl = A_(ji)(kl), written entry by entry in _iso_block; tensor_block inverts it
+    C = rng.normal(size=(d, d, d, d))
+    A = np.zeros((d * d, d * d))
+    for i, j, k, l in np.ndindex(d, d, d, d):
+        A[j * d + i, k * d + l] = C[i, j, k, l]
+    np.testing.assert_array_equal(block_tensor(A, d), C)
+    np.testing.assert_array_equal(tensor_block(C), A)
