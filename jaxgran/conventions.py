@@ -235,14 +235,25 @@ def stress_labels(d: int) -> tuple[str, ...]:
     (Table 1 of the paper lists the same 12 entries for 2D, but with ``M_xz, M_yz`` before
     the six ``T``: see ``jaxgran.stress_vector.PAPER_TABLE1_ROWS``.)"""
     out = []
-    for lab in strain_labels(d):
-        idx = lab.split("_")[1]
-        if lab.startswith("kappa"):
-            out.append(f"M_{idx[1]}{idx[0]}")
+    for kind, idx in _strain_entries(d):
+        a = [AXES[i] for i in idx]
+        if kind == "kappa":
+            out.append(f"M_{a[1]}{a[0]}")
         elif len(idx) == 2:
-            out.append(f"sigma_{idx[1]}{idx[0]}")
+            out.append(f"sigma_{a[1]}{a[0]}")
         else:
-            out.append(f"T_{idx[1]}{idx[2]}{idx[0]}")
+            out.append(f"T_{a[1]}{a[2]}{a[0]}")
+    return tuple(out)
+
+
+@functools.cache
+def _strain_entries(d: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """``(kind, axis indices)`` of each entry of ``{eps}``, read off its label once:
+    ``("eps", (i, j))``, ``("eps", (i, j, k))`` or ``("kappa", (i, j))`` (2D: i = z = 2)."""
+    out = []
+    for lab in strain_labels(d):
+        kind, idx = lab.split("_")
+        out.append((kind, tuple(AXES.index(ch) for ch in idx)))
     return tuple(out)
 
 
@@ -257,10 +268,8 @@ def _strain_expansion(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     P2 = np.zeros((d * d, n))
     P3 = np.zeros((d * d * d, n))
     Pk = np.zeros((r * d, n))
-    ax = AXES
-    for col, lab in enumerate(labels):
-        idx = [ax.index(ch) for ch in lab.split("_")[1]]
-        if lab.startswith("kappa"):
+    for col, (kind, idx) in enumerate(_strain_entries(d)):
+        if kind == "kappa":
             i, j = idx
             row_i = 0 if d == 2 else i
             Pk[row_i * d + j, col] = 1.0
