@@ -206,6 +206,13 @@ def levi_civita_2d() -> np.ndarray:
     return np.array([[0.0, 1.0], [-1.0, 0.0]])
 
 
+def levi_civita_rotation(d: int) -> np.ndarray:
+    """``e_ijm`` with ``i, j`` over the d axes and ``m`` over the r rotation components:
+    (d, d, r); 2D ``e_ijz`` (2, 2, 1), 3D :func:`levi_civita`. So ``eps_ij = u_i,j + e_ijm
+    omega_m`` reads the same in 2D and 3D."""
+    return levi_civita_2d()[:, :, None] if d == 2 else levi_civita()
+
+
 # --------------------------------------------------------------------------- strain vector
 
 

@@ -78,7 +78,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from .conventions import float64, levi_civita, levi_civita_2d, rotation_dim
+from .conventions import float64, levi_civita_rotation, rotation_dim
 from .energy import contact_energy
 from .errors import OptionError, SingularSystemError
 from .kinematics import pair_deformation
@@ -697,8 +697,7 @@ def _effective_dense(packing, law, free: bool, mean_rotation: bool) -> Effective
 
 def _skew_basis(d: int) -> np.ndarray:
     """(d^2, r): eps_ij = E_ij + e_ijm w_m, so d eps / d w (row-major ij)."""
-    e = levi_civita_2d()[:, :, None] if d == 2 else levi_civita()
-    return e.reshape(d * d, rotation_dim(d))
+    return levi_civita_rotation(d).reshape(d * d, rotation_dim(d))
 
 
 def relax_mean_rotation(C) -> np.ndarray:

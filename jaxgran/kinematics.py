@@ -24,7 +24,7 @@ import numpy as np
 from .conventions import (
     cross,
     levi_civita,
-    levi_civita_2d,
+    levi_civita_rotation,
     pytree_dataclass,
     rotation_dim,
     strain_vector_to_tensors,
@@ -61,10 +61,6 @@ def contact_deformation(packing: Packing, u: jax.Array, omega: jax.Array):
     return pair_deformation(u[a], omega[a], u[b], omega[b], packing.r_ac, packing.r_bc)
 
 
-def _eps3d_2d(d: int):
-    return jnp.asarray(levi_civita_2d() if d == 2 else levi_civita())
-
-
 def contact_deformation_from_strain(packing: Packing, eps: jax.Array):
     """Contact deformations from the strain vector ``{eps}`` (eqns 21, 28 as resolved above).
 
@@ -81,7 +77,7 @@ def contact_deformation_from_strain(packing: Packing, eps: jax.Array):
         # e_ijn X^c_n l_k kappa_jk with j = z: (theta_z) * (-X^c_y, X^c_x) = theta x X^c
         delta = delta + cross(theta, Xc)
     else:
-        e = _eps3d_2d(3)
+        e = jnp.asarray(levi_civita())
         delta = delta + jnp.einsum("ijn,cn,ck,jk->ci", e, Xc, l, kappa)
     return delta, theta
 
@@ -113,19 +109,10 @@ def evaluate_fields(fields: PolynomialFields, X: jax.Array):
 def strain_from_fields(fields: PolynomialFields) -> jax.Array:
     """The strain vector ``{eps}`` of polynomial fields (eqns 26-27, symmetric form)."""
     d = fields.grad_u.shape[0]
-    if d == 2:
-        e2 = jnp.asarray(levi_civita_2d())  # e_ijz
-        wz = fields.omega_mean[0]
-        eps2 = fields.grad_u + e2 * wz
-        gz = fields.grad_omega[0]  # omega_z,k
-        eps3 = (
-            fields.hess_u + e2[:, :, None] * gz[None, None, :] + e2[:, None, :] * gz[None, :, None]
-        )
-    else:
-        e = jnp.asarray(levi_civita())
-        eps2 = fields.grad_u + jnp.einsum("ijm,m->ij", e, fields.omega_mean)
-        t = jnp.einsum("ijm,mk->ijk", e, fields.grad_omega)
-        eps3 = fields.hess_u + t + jnp.swapaxes(t, 1, 2)
+    e = jnp.asarray(levi_civita_rotation(d))  # e_ijm (2D: m = z only)
+    eps2 = fields.grad_u + jnp.einsum("ijm,m->ij", e, fields.omega_mean)
+    t = jnp.einsum("ijm,mk->ijk", e, fields.grad_omega)
+    eps3 = fields.hess_u + t + jnp.swapaxes(t, 1, 2)
     return tensors_to_strain_vector(eps2, eps3, fields.grad_omega, d)
 
 
@@ -138,16 +125,10 @@ def fields_from_strain(eps: jax.Array, d: int, omega_mean=None, a=None) -> Polyn
     eps2, eps3, kappa = strain_vector_to_tensors(eps, d)
     w = jnp.zeros(r, dtype=eps.dtype) if omega_mean is None else jnp.asarray(omega_mean)
     a = jnp.zeros(d, dtype=eps.dtype) if a is None else jnp.asarray(a)
-    if d == 2:
-        e2 = jnp.asarray(levi_civita_2d())
-        grad_u = eps2 - e2 * w[0]
-        gz = kappa[0]
-        hess_u = eps3 - e2[:, :, None] * gz[None, None, :] - e2[:, None, :] * gz[None, :, None]
-    else:
-        e = jnp.asarray(levi_civita())
-        grad_u = eps2 - jnp.einsum("ijm,m->ij", e, w)
-        t = jnp.einsum("ijm,mk->ijk", e, kappa)
-        hess_u = eps3 - t - jnp.swapaxes(t, 1, 2)
+    e = jnp.asarray(levi_civita_rotation(d))
+    grad_u = eps2 - jnp.einsum("ijm,m->ij", e, w)
+    t = jnp.einsum("ijm,mk->ijk", e, kappa)
+    hess_u = eps3 - t - jnp.swapaxes(t, 1, 2)
     return PolynomialFields(a=a, grad_u=grad_u, hess_u=hess_u, omega_mean=w, grad_omega=kappa)
 
 

@@ -43,7 +43,15 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from .conventions import AXES, float64, levi_civita, moment, rotation_dim, stress_labels
+from .conventions import (
+    AXES,
+    float64,
+    levi_civita,
+    levi_civita_rotation,
+    moment,
+    rotation_dim,
+    stress_labels,
+)
 from .errors import LoadError
 from .packing import Packing
 from .stress import StressMeasures, stress_from_loads
@@ -352,9 +360,7 @@ def _load_matrix(packing: Packing, parts: np.ndarray, L: float, moments: bool) -
     V = float(packing.volume)
     X = np.asarray(packing.X)[parts]  # (nb, d)
     nb = len(parts)
-    e = levi_civita()
-    rot = [2] if d == 2 else [0, 1, 2]
-    e_rtt = e[np.ix_(rot, range(d), range(d))]  # e_bkl, b a rotation axis
+    e_rtt = levi_civita_rotation(d).transpose(2, 0, 1)  # e_bkl, b a rotation axis
     I = np.eye(d)
     dsig = np.einsum("pa,bl->abpl", X, I) / V  # d sigma_ab / d f_pl
     dT = np.einsum("pa,pb,cl->abcpl", X, X, I) / V  # d T_abc / d f_pl
