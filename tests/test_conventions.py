@@ -59,3 +59,13 @@ def test_levi_civita():
 def test_bad_dimension():
     with pytest.raises(PackingError, match="dimension must be 2 or 3"):
         strain_labels(4)
+
+
+def test_levi_civita_rotation():
+    from jaxgran.conventions import levi_civita_2d, levi_civita_rotation
+
+    e = levi_civita()
+    np.testing.assert_array_equal(levi_civita_rotation(3), e)
+    np.testing.assert_array_equal(levi_civita_rotation(2), e[:2, :2, 2:])  # e_ijz
+    assert levi_civita_rotation(2).shape == (2, 2, 1)
+    np.testing.assert_array_equal(levi_civita_rotation(2)[..., 0], levi_civita_2d())
