@@ -4,7 +4,9 @@ isotropic projection, bulk/shear/Poisson/Young moduli, and the relaxed moduli of
 Every function is written once for numpy and JAX (:func:`jaxgran.conventions.array_module`:
 numpy in, numpy out; a JAX array or tracer in, JAX out -- pure, so ``jit``/``vmap``/``grad``
 compose): :mod:`jaxgran.homogenize` calls them on numpy tensors, :mod:`jaxgran.sweep` inside
-its vmapped sweeps.
+its vmapped sweeps. The public ones run in float64 (:func:`jaxgran.conventions.float64`), as
+the numpy functions of :mod:`jaxgran.homogenize` they replace did, also for a float64 JAX
+array given outside JAX's 64-bit mode.
 
 Index convention: ``C`` (d, d, d, d) maps the displacement gradient to jaxgran's stress,
 ``sigma_ij = C_ijkl E_kl`` (:mod:`jaxgran.homogenize`). The uniform-strain block ``A``
@@ -37,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conventions import array_module
+from .conventions import array_module, float64
 
 __all__ = [
     "MODULI_NAMES_2D",
@@ -64,6 +66,7 @@ MODULI_NAMES_3D = ("bulk", "shear")
 # --------------------------------------------------------------------------- tensor forms
 
 
+@float64
 def symmetrize(C):
     """``Csym_ijkl = (C_ijkl + C_jikl + C_ijlk + C_jilk) / 4`` (d, d, d, d): the tensor that acts
     on symmetric strains (``w = 1/2 eps_ij Csym_ijkl eps_kl`` for symmetric eps)."""
@@ -86,6 +89,7 @@ def _pair_matrix(S):
     return S[pairs[:, 0][:, None], pairs[:, 1][:, None], pairs[:, 0][None, :], pairs[:, 1][None]]
 
 
+@float64
 def mandel(C):
     """Mandel matrix of the symmetric part: basis ``xx, yy, sqrt2 xy`` (2D) or ``xx, yy, zz,
     sqrt2 yz, sqrt2 xz, sqrt2 xy`` (3D); an orthonormal basis of symmetric tensors, so its
@@ -95,6 +99,7 @@ def mandel(C):
     return w[:, None] * _pair_matrix(S) * w[None, :]
 
 
+@float64
 def voigt(C):
     """Voigt matrix ``D`` (engineering shears, ``w = 1/2 e.D.e``) of the symmetric part, made
     symmetric (``(D + D^T)/2``): for an isotropic medium ``D = [[l + 2m, l, 0], [l, l + 2m,
@@ -103,6 +108,7 @@ def voigt(C):
     return 0.5 * (V + V.T)
 
 
+@float64
 def isotropic_tensor(bulk, shear, d: int):
     """``lambda d_ij d_kl + mu (d_ik d_jl + d_il d_jk)`` with ``lambda = K - 2 mu / d``."""
     xp = array_module(bulk, shear)
@@ -135,6 +141,7 @@ def _ratio(xp, num, den, default):
     return xp.where(ok, num / xp.where(ok, den, 1.0), default)
 
 
+@float64
 def isotropic_moduli(C) -> dict:
     """Moduli of a (d, d, d, d) stiffness on its symmetric part (module docstring):
     ``{bulk, shear, poisson, young, longitudinal, zener, anisotropy}`` and in 2D also

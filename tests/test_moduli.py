@@ -136,3 +136,27 @@ def test_block_layout(rng, d):
         A[j * d + i, k * d + l] = C[i, j, k, l]
     np.testing.assert_array_equal(block_tensor(A, d), C)
     np.testing.assert_array_equal(tensor_block(C), A)
+
+
+def test_float64_without_global_x64():
+    # the numpy functions of homogenize these replace were float64 whatever JAX's mode
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import jax, jax.numpy as jnp, numpy as np
+        from jaxgran.moduli import isotropic_moduli, isotropic_tensor, mandel, symmetrize
+        assert not jax.config.jax_enable_x64
+        with jax.enable_x64(True):
+            C = jnp.asarray(isotropic_tensor(2.0, 0.7, 3)) * (1 + 1e-12)
+        for out in (mandel(C), symmetrize(C), isotropic_moduli(C)["bulk"], mandel(np.asarray(C))):
+            assert out.dtype == np.float64, out.dtype
+        assert abs(float(isotropic_moduli(C)["bulk"]) - 2.0 * (1 + 1e-12)) < 1e-15
+        print("ok")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
