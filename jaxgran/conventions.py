@@ -58,7 +58,8 @@ stress measures (eqns 45, 50, 58) entry by entry as::
     conj(eps_ijk) = T_jki        (j != k)      and   T_jji / 2   (j == k)
     conj(kappa_ij) = M_ji
 
-(see :func:`jaxgran.stress.paper_to_conjugate` and its inverse).
+(the index maps: :mod:`jaxgran.stress_vector`; for StressMeasures
+:func:`jaxgran.stress.paper_to_conjugate` and its inverse).
 
 Float64
 -------
@@ -205,6 +206,13 @@ def levi_civita_2d() -> np.ndarray:
     return np.array([[0.0, 1.0], [-1.0, 0.0]])
 
 
+def levi_civita_rotation(d: int) -> np.ndarray:
+    """``e_ijm`` with ``i, j`` over the d axes and ``m`` over the r rotation components:
+    (d, d, r); 2D ``e_ijz`` (2, 2, 1), 3D :func:`levi_civita`. So ``eps_ij = u_i,j + e_ijm
+    omega_m`` reads the same in 2D and 3D."""
+    return levi_civita_2d()[:, :, None] if d == 2 else levi_civita()
+
+
 # --------------------------------------------------------------------------- strain vector
 
 
@@ -232,16 +240,27 @@ def stress_labels(d: int) -> tuple[str, ...]:
 
     ``sigma_ji`` for ``eps_ij``, ``T_jki`` for ``eps_ijk`` and ``M_ji`` for ``kappa_ij``.
     (Table 1 of the paper lists the same 12 entries for 2D, but with ``M_xz, M_yz`` before
-    the six ``T``: see ``jaxgran.loads.PAPER_TABLE1_ROWS``.)"""
+    the six ``T``: see ``jaxgran.stress_vector.PAPER_TABLE1_ROWS``.)"""
+    out = []
+    for kind, idx in _strain_entries(d):
+        a = [AXES[i] for i in idx]
+        if kind == "kappa":
+            out.append(f"M_{a[1]}{a[0]}")
+        elif len(idx) == 2:
+            out.append(f"sigma_{a[1]}{a[0]}")
+        else:
+            out.append(f"T_{a[1]}{a[2]}{a[0]}")
+    return tuple(out)
+
+
+@functools.cache
+def _strain_entries(d: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """``(kind, axis indices)`` of each entry of ``{eps}``, read off its label once:
+    ``("eps", (i, j))``, ``("eps", (i, j, k))`` or ``("kappa", (i, j))`` (2D: i = z = 2)."""
     out = []
     for lab in strain_labels(d):
-        idx = lab.split("_")[1]
-        if lab.startswith("kappa"):
-            out.append(f"M_{idx[1]}{idx[0]}")
-        elif len(idx) == 2:
-            out.append(f"sigma_{idx[1]}{idx[0]}")
-        else:
-            out.append(f"T_{idx[1]}{idx[2]}{idx[0]}")
+        kind, idx = lab.split("_")
+        out.append((kind, tuple(AXES.index(ch) for ch in idx)))
     return tuple(out)
 
 
@@ -256,10 +275,8 @@ def _strain_expansion(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     P2 = np.zeros((d * d, n))
     P3 = np.zeros((d * d * d, n))
     Pk = np.zeros((r * d, n))
-    ax = AXES
-    for col, lab in enumerate(labels):
-        idx = [ax.index(ch) for ch in lab.split("_")[1]]
-        if lab.startswith("kappa"):
+    for col, (kind, idx) in enumerate(_strain_entries(d)):
+        if kind == "kappa":
             i, j = idx
             row_i = 0 if d == 2 else i
             Pk[row_i * d + j, col] = 1.0
@@ -302,3 +319,13 @@ def strain_blocks(d: int) -> dict[str, slice]:
     n2 = d * d * (d + 1) // 2
     n3 = strain_size(d) - n1 - n2
     return {"eps": slice(0, n1), "eps2": slice(n1, n1 + n2), "kappa": slice(n1 + n2, n1 + n2 + n3)}
+
+
+# --------------------------------------------------------------------------- array namespace
+
+
+def array_module(*arrays):
+    """``jax.numpy`` if any of ``arrays`` is a JAX array (or tracer), else ``numpy``: the
+    layout and tensor helpers written once for both (numpy in, numpy out; JAX in, JAX out;
+    the same operations, so the same numbers)."""
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
