@@ -1229,7 +1229,7 @@ def _as_cases(data) -> tuple[list, Packing | None]:
     return cases, None
 
 
-@float64
+@float64(transformable=False)
 def calibrate(
     packing: Packing | None,
     data,

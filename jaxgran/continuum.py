@@ -594,7 +594,7 @@ def _as_conjugate(stress, d: int) -> jax.Array:
     return vec
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.constitutive_matrix and jnp.linalg.solve")
 def solve_continuum(
     packing: Packing,
     law: LinearContactLaw,

@@ -60,13 +60,31 @@ stress measures (eqns 45, 50, 58) entry by entry as::
 
 (see :func:`jaxgran.stress.paper_to_conjugate` and its inverse).
 
-Float64
--------
-The mechanics runs in float64. jaxgran does not flip JAX's global configuration on import;
-every public entry point runs inside ``jax.enable_x64(True)`` (the :func:`float64`
-decorator below) and returns float64 arrays. To compose jaxgran's pure functions with your
-own ``jit``/``grad``/``vmap`` in float64, set ``jax.config.update("jax_enable_x64", True)``
-at the start of your program (or wrap your code in ``with jax.enable_x64(True):``).
+Float64, JAX transformations and return types
+---------------------------------------------
+The mechanics runs in float64 whatever the user's JAX configuration, and jaxgran never
+changes that configuration on import. Every public function carries the :func:`float64`
+decorator below, which follows one rule:
+
+* **Called on concrete arrays** (not under ``jit``/``grad``/``vmap``): the body runs inside
+  ``jax.enable_x64(True)``; floating inputs of lower precision are promoted to float64 (a
+  float32 value is exactly representable, so nothing is lost that the input held); and every
+  array in the result, inside records too, comes back as a **NumPy float64 array**
+  (``np.ndarray``), so that it stays float64 in the caller's own arithmetic even with x64 off
+  (a float64 ``jax.Array`` would be truncated to float32 by the next ``jnp`` operation).
+  Data containers marked :func:`device_resident` (``Packing``, ``PeriodicPacking``,
+  ``LinearContactLaw``) are returned as they are: their fields are JAX arrays that stay on the
+  device so that repeated jitted calls do not copy them.
+* **Called under a transformation** with x64 on (``jax.config.update("jax_enable_x64",
+  True)`` at the start of the program, or the transformation run inside ``with
+  jax.enable_x64(True):``): a *transformable* function is an ordinary JAX function; floating
+  tracers are promoted to float64 and the result is JAX arrays (tracers).
+* **Called under a transformation with x64 off**: float64 is impossible inside that trace (its
+  inputs are already float32), so jaxgran raises :class:`jaxgran.errors.TransformError` saying
+  how to enable x64, instead of computing in float32.
+* A function that is **not transformable** (it runs NumPy/SciPy code: validation, sparse
+  solves, fits, file output) raises :class:`~jaxgran.errors.TransformError` for any tracer
+  input, naming the transformable function to use instead.
 """
 
 from __future__ import annotations
@@ -89,15 +107,143 @@ AXES = "xyz"
 # --------------------------------------------------------------------------- float64
 
 
-def float64(fn: F) -> F:
-    """Run ``fn`` with JAX's 64-bit mode enabled locally (the global config is untouched)."""
+def float64(
+    fn: F | None = None, *, transformable: bool = True, use_instead: str | None = None
+) -> F | Callable[[F], F]:
+    """Make ``fn`` compute and return float64 whatever JAX's configuration (module doc).
 
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        with jax.enable_x64(True):
-            return fn(*args, **kwargs)
+    Use as ``@float64`` (a transformable function) or ``@float64(transformable=False,
+    use_instead="jaxgran.x.y")`` (a function that cannot run under ``jit``/``grad``/``vmap``;
+    ``use_instead`` names the transformable route, shown in the error). Methods work too
+    (``self`` is one of the inputs). The global config is never changed.
 
-    return wrapper  # type: ignore[return-value]
+    Raises:
+        TransformError: a tracer input to a function that is not transformable, or a tracer
+            input while x64 is off (float64 is impossible inside that trace).
+    """
+
+    def decorate(f: F) -> F:
+        name = _qualified_name(f)
+
+        @functools.wraps(f)
+        def wrapper(*args, **kwargs):
+            if _has_tracer((args, kwargs)):
+                _check_traceable(name, transformable, use_instead)
+                args, kwargs = _promote_floats((args, kwargs))
+                return f(*args, **kwargs)
+            if _staging():  # concrete inputs, but inside the user's jit: ops are staged
+                _check_traceable(name, True, None)
+                return f(*args, **kwargs)
+            with jax.enable_x64(True):
+                args, kwargs = _promote_floats((args, kwargs))
+                return _to_numpy(f(*args, **kwargs))
+
+        wrapper.__jaxgran_transformable__ = transformable  # type: ignore[attr-defined]
+        return wrapper  # type: ignore[return-value]
+
+    return decorate if fn is None else decorate(fn)
+
+
+def device_resident(cls: type) -> type:
+    """Mark a data container (a pytree class) whose JAX-array fields :func:`float64` returns
+    as they are instead of converting them to NumPy (they stay on the device)."""
+    cls.__jaxgran_device_resident__ = True
+    return cls
+
+
+def is_transformable(fn: Callable) -> bool:
+    """Whether ``fn`` (a jaxgran public function) may run under ``jit``/``grad``/``vmap``."""
+    return bool(getattr(fn, "__jaxgran_transformable__", False))
+
+
+def _qualified_name(f: Callable) -> str:
+    mod = getattr(f, "__module__", "") or ""
+    qual = getattr(f, "__qualname__", getattr(f, "__name__", "function"))
+    return f"{mod}.{qual}" if mod else qual
+
+
+def _leaves(tree) -> list:
+    """The pytree leaves of ``tree``, or ``[tree]`` when it cannot be flattened (e.g. a dict
+    whose keys do not sort)."""
+    try:
+        return jax.tree_util.tree_leaves(tree)
+    except (TypeError, ValueError):
+        return [tree]
+
+
+def _staging() -> bool:
+    """Whether JAX is staging operations into an outer ``jit`` trace (where operations on
+    concrete arrays give tracers). Cheap when no transformation is active."""
+    clean = getattr(getattr(getattr(jax, "_src", None), "core", None), "trace_state_clean", None)
+    if clean is not None and clean():
+        return False
+    return isinstance(jnp.zeros(()), jax.core.Tracer)
+
+
+def _has_tracer(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in _leaves(tree))
+
+
+def _check_traceable(name: str, transformable: bool, use_instead: str | None) -> None:
+    from .errors import TransformError
+
+    if not transformable:
+        hint = f"; under a transformation use {use_instead}" if use_instead else ""
+        raise TransformError(
+            f"{name} is not transformable: it runs NumPy/SciPy code and cannot be called "
+            f"under jax.jit, jax.grad or jax.vmap (it got a JAX tracer){hint} "
+            "(README, 'JAX transformations')"
+        )
+    if not jax.config.jax_enable_x64:
+        raise TransformError(
+            f"{name} was called under a JAX transformation (jit/grad/vmap) with "
+            "jax_enable_x64 off: inside that trace the inputs are float32 and float64 is "
+            "impossible. Enable x64 for the transformation: "
+            'jax.config.update("jax_enable_x64", True) at the start of the program, or run '
+            "it inside `with jax.enable_x64(True):` (called on concrete arrays, jaxgran "
+            "computes in float64 without it)"
+        )
+
+
+def _needs_promotion(x) -> bool:
+    dt = getattr(x, "dtype", None)
+    if dt is None or not isinstance(x, jax.Array | np.ndarray | np.generic):
+        return False
+    return bool(jnp.issubdtype(dt, jnp.floating)) and np.dtype(dt) != np.float64
+
+
+def _promote(x):
+    if not _needs_promotion(x):
+        return x
+    if isinstance(x, np.ndarray | np.generic):
+        return np.asarray(x, dtype=np.float64)
+    return jnp.asarray(x, dtype=jnp.float64)
+
+
+def _promote_floats(tree):
+    """``tree`` with floating leaves below float64 promoted; the same objects when none is
+    (so that identity-keyed caches of packings keep working)."""
+    if not any(_needs_promotion(x) for x in _leaves(tree)):
+        return tree
+    return jax.tree_util.tree_map(_promote, tree)
+
+
+def _keep(x) -> bool:
+    return bool(getattr(type(x), "__jaxgran_device_resident__", False))
+
+
+def _to_numpy(tree):
+    """Every ``jax.Array`` in ``tree`` as a NumPy array (device-resident containers kept)."""
+
+    def conv(x):
+        if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer) and not _keep(x):
+            return np.asarray(x)
+        return x
+
+    try:
+        return jax.tree_util.tree_map(conv, tree, is_leaf=_keep)
+    except (TypeError, ValueError):
+        return tree
 
 
 # --------------------------------------------------------------------------- pytrees

@@ -10,6 +10,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .conventions import float64
 from .kinematics import contact_deformation, contact_deformation_from_strain, pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
 from .packing import Packing
@@ -51,6 +52,7 @@ def pair_energy(q_pair, r_ac, r_bc, K, G):
     return contact_energy(delta, theta, K, G)
 
 
+@float64
 def strain_energy(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
     """Total strain energy W (scalar) of particle motions u (N, d), omega (N, r)."""
     K, G = stiffness_tensors(law, packing.normals)
@@ -58,6 +60,7 @@ def strain_energy(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: 
     return jnp.sum(contact_energy(delta, theta, K, G))
 
 
+@float64
 def energy_split(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
     """``(W_stretch, W_rotation)``: the energy in the stretch and in the rotation springs
     (Table 3 of the paper)."""
@@ -67,6 +70,7 @@ def energy_split(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: j
     return jnp.sum(ws), jnp.sum(wr)
 
 
+@float64
 def strain_energy_of_strain(packing: Packing, law: LinearContactLaw, eps: jax.Array):
     """W of the polynomial fields whose strain vector is ``eps`` (n,) (eqns 21, 28)."""
     K, G = stiffness_tensors(law, packing.normals)
@@ -74,6 +78,7 @@ def strain_energy_of_strain(packing: Packing, law: LinearContactLaw, eps: jax.Ar
     return jnp.sum(contact_energy(delta, theta, K, G))
 
 
+@float64
 def contact_forces(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
     """Contact forces f^c (M, d) and couples m^c (M, r) acting on particle a (eqns 3, 5).
 

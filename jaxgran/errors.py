@@ -95,3 +95,10 @@ class FitError(JaxgranError, ValueError):
 
 class OptionError(JaxgranError, ValueError):
     """An option of a function has a value it does not accept (the message lists those it does)."""
+
+
+class TransformError(JaxgranError, TypeError):
+    """A jaxgran function met a JAX transformation it cannot honour: a function that is not
+    transformable got a tracer (the message names the transformable one), or a transformable
+    one was traced with ``jax_enable_x64`` off, where float64 is impossible (the message says
+    how to enable it). See README, "JAX transformations"."""

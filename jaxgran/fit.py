@@ -169,7 +169,7 @@ def _as_array(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.fit.fit_fields")
 def fit_polynomial_fields(packing: Packing, u, omega, *, weights=None) -> FitResult:
     """Fit a quadratic displacement and a linear rotation field to particle motions.
 

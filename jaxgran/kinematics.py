@@ -23,6 +23,7 @@ import numpy as np
 
 from .conventions import (
     cross,
+    float64,
     levi_civita,
     levi_civita_2d,
     pytree_dataclass,
@@ -53,10 +54,12 @@ def pair_deformation(u_a, w_a, u_b, w_b, r_ac, r_bc):
     return delta, theta
 
 
+@float64
 def contact_deformation(packing: Packing, u: jax.Array, omega: jax.Array):
     """Contact deformations of every contact from particle motions (eqns 1-2).
 
     u: (N, d) displacements; omega: (N, r) rotations. Returns delta (M, d), theta (M, r)."""
+    u, omega = jnp.asarray(u), jnp.asarray(omega)  # NumPy inputs, indexed by traced contacts
     a, b = packing.contacts[:, 0], packing.contacts[:, 1]
     return pair_deformation(u[a], omega[a], u[b], omega[b], packing.r_ac, packing.r_bc)
 
@@ -65,6 +68,7 @@ def _eps3d_2d(d: int):
     return jnp.asarray(levi_civita_2d() if d == 2 else levi_civita())
 
 
+@float64
 def contact_deformation_from_strain(packing: Packing, eps: jax.Array):
     """Contact deformations from the strain vector ``{eps}`` (eqns 21, 28 as resolved above).
 
@@ -101,6 +105,7 @@ class PolynomialFields:
     grad_omega: jax.Array
 
 
+@float64
 def evaluate_fields(fields: PolynomialFields, X: jax.Array):
     """u and omega of the fields at points X (P, d) measured from the origin (eqns 19-20).
 
@@ -110,6 +115,7 @@ def evaluate_fields(fields: PolynomialFields, X: jax.Array):
     return u, omega
 
 
+@float64
 def strain_from_fields(fields: PolynomialFields) -> jax.Array:
     """The strain vector ``{eps}`` of polynomial fields (eqns 26-27, symmetric form)."""
     d = fields.grad_u.shape[0]
@@ -129,6 +135,7 @@ def strain_from_fields(fields: PolynomialFields) -> jax.Array:
     return tensors_to_strain_vector(eps2, eps3, fields.grad_omega, d)
 
 
+@float64
 def fields_from_strain(eps: jax.Array, d: int, omega_mean=None, a=None) -> PolynomialFields:
     """Polynomial fields whose strain measures are ``eps`` (inverse of eqns 26-27).
 

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .conventions import device_resident, float64
 from .errors import ContactLawError
 
 __all__ = ["LinearContactLaw", "local_frame", "stiffness_tensors"]
@@ -30,6 +31,7 @@ __all__ = ["LinearContactLaw", "local_frame", "stiffness_tensors"]
 _FIELDS = ("kn", "ks", "kt", "Gn", "Gs", "Gt")
 
 
+@device_resident
 class LinearContactLaw:
     """Linear stretch and rotation springs at every contact. A JAX pytree.
 
@@ -156,6 +158,7 @@ def _unflatten(aux, children):
 jax.tree_util.register_pytree_with_keys(LinearContactLaw, _flatten_with_keys, _unflatten, _flatten)
 
 
+@float64
 def local_frame(normals: jax.Array) -> tuple[jax.Array, jax.Array | None]:
     """Tangent vectors of each contact's local frame (see module docstring).
 
@@ -171,6 +174,7 @@ def local_frame(normals: jax.Array) -> tuple[jax.Array, jax.Array | None]:
     return s, t
 
 
+@float64
 def stiffness_tensors(law: LinearContactLaw, normals: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Per-contact stiffness tensors ``K^c`` (M, d, d) (eqn 6) and ``G^c`` (M, r, r) (eqn 4).
 

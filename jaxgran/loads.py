@@ -88,7 +88,7 @@ def _parse_label(lab: str, d: int) -> tuple[str, tuple[int, ...]]:
     return name, ii
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.conjugate_to_paper")
 def stress_from_table(values, d: int = 2, labels: Sequence[str] | None = None) -> StressMeasures:
     """The paper's stress measures from a table of values (paper values, not conjugate).
 
@@ -239,11 +239,11 @@ def _make_loads(packing, F, Mo, particles, target: StressMeasures) -> Loads:
     res = float(np.max(np.abs(_conj_np(ach) - _conj_np(target))))
     nf, nm = np.asarray(nf), np.asarray(nm)
     return Loads(
-        forces=jnp.asarray(F),
-        moments=jnp.asarray(Mo),
+        forces=F,
+        moments=Mo,
         particles=np.asarray(particles),
-        achieved=ach,
-        target=target,
+        achieved=jax.tree_util.tree_map(np.asarray, ach),
+        target=jax.tree_util.tree_map(np.asarray, target),
         residual=res,
         net_force=nf,
         net_moment=nm,
@@ -409,7 +409,7 @@ def _row_labels(d: int) -> list[str]:
     )
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.stress_from_loads")
 def loads_for_stress(
     packing: Packing,
     target,
@@ -698,7 +698,7 @@ def _traction_target(packing, info, sigma0, g) -> StressMeasures:
     return StressMeasures(sigma=jnp.asarray(sigma), T=jnp.asarray(T), M=jnp.asarray(M))
 
 
-@float64
+@float64(transformable=False)
 def linear_traction_loads(
     packing: Packing,
     gradient,
@@ -761,7 +761,7 @@ def linear_traction_loads(
     return _make_loads(packing, F, Mo, parts, _traction_target(packing, info, s0, g))
 
 
-@float64
+@float64(transformable=False)
 def uniform_stress_loads(
     packing: Packing, sigma, particles=None, *, spacing: float | None = None
 ) -> Loads:

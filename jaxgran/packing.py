@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from .conventions import check_dim, float64, pytree_dataclass
+from .conventions import check_dim, device_resident, float64, pytree_dataclass
 from .errors import PackingError
 
 ContactPointRule = Literal["center_line", "gap_middle"]
@@ -163,13 +163,13 @@ class ContactStatistics:
         """Indices of particles with no contact."""
         return np.nonzero(self.contacts_per_particle() == 0)[0]
 
-    @float64
+    @float64(transformable=False)
     def fabric_tensor(self) -> np.ndarray:
         """(d, d) fabric tensor ``phi_ij = (1/M) sum_c n_i n_j`` (trace 1; isotropic = I/d)."""
         n = np.asarray(self.normals)
         return n.T @ n / max(len(n), 1)
 
-    @float64
+    @float64(transformable=False)
     def packing_fraction(self) -> float:
         """Solid volume of the particles over V (overlaps not subtracted)."""
         r = np.asarray(self.radii)
@@ -177,6 +177,7 @@ class ContactStatistics:
         return float(solid.sum() / float(self.volume))
 
 
+@device_resident
 @pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
 class Packing(ContactStatistics):
     """A packing of rigid disks (2D) or spheres (3D) and its contacts. A JAX pytree.
@@ -316,28 +317,33 @@ class Packing(ContactStatistics):
     # ------------------------------------------------------------------ geometry (eqns 21-28)
 
     @property
+    @float64
     def X(self) -> jax.Array:
         """(N, d) particle centers measured from the origin (the paper's ``X^a``)."""
         return self.positions - self.origin
 
     @property
+    @float64
     def contact_X(self) -> jax.Array:
         """(M, d) contact points measured from the origin (``X^c``)."""
         return self.contact_points - self.origin
 
     @property
+    @float64
     def branch_vector(self) -> jax.Array:
         """(M, d) fabric (branch) vector ``l^c = X^b - X^a`` (eqn 21)."""
         X = self.X
         return X[self.contacts[:, 1]] - X[self.contacts[:, 0]]
 
     @property
+    @float64
     def normals(self) -> jax.Array:
         """(M, d) unit contact normals from a to b (``l / |l|``)."""
         l = self.branch_vector
         return l / jnp.linalg.norm(l, axis=1, keepdims=True)
 
     @property
+    @float64
     def fabric_J(self) -> jax.Array:
         """(M, d, d) second-order fabric ``J_jk = X^b_j X^b_k - X^a_j X^a_k`` (eqn 28)."""
         X = self.X
@@ -345,16 +351,19 @@ class Packing(ContactStatistics):
         return Xb[:, :, None] * Xb[:, None, :] - Xa[:, :, None] * Xa[:, None, :]
 
     @property
+    @float64
     def r_ac(self) -> jax.Array:
         """(M, d) ``r^ac = X^c - X^a`` (eqn 22)."""
         return self.contact_points - self.positions[self.contacts[:, 0]]
 
     @property
+    @float64
     def r_bc(self) -> jax.Array:
         """(M, d) ``r^bc = X^c - X^b`` (eqn 22)."""
         return self.contact_points - self.positions[self.contacts[:, 1]]
 
     @property
+    @float64
     def gaps(self) -> jax.Array:
         """(M,) surface gaps ``|l| - r_a - r_b`` (negative for overlaps)."""
         l = self.branch_vector
@@ -366,7 +375,7 @@ class Packing(ContactStatistics):
 
     # ------------------------------------------------------------------ statistics
 
-    @float64
+    @float64(transformable=False)
     def normal_angles(self) -> np.ndarray:
         """2D: (M,) contact-normal angles in [0, pi) (a direction and its opposite are one).
         3D: (M, 2) polar angle in [0, pi/2] and azimuth in (-pi, pi] of the normal pointing

@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .conventions import check_dim, float64, pytree_dataclass
+from .conventions import check_dim, device_resident, float64, pytree_dataclass
 from .errors import ConvergenceError, PackingError
 from .packing import ContactPointRule, ContactStatistics, place_contact_points
 
@@ -231,6 +231,7 @@ def _place_points(pos, rad, cell, con, img, rule: str) -> np.ndarray:
 # --------------------------------------------------------------------------- the packing
 
 
+@device_resident
 @pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
 class PeriodicPacking(ContactStatistics):
     """A periodic cell of rigid disks (2D) or spheres (3D) and its contacts. A JAX pytree.
@@ -375,6 +376,7 @@ class PeriodicPacking(ContactStatistics):
         )
 
     @property
+    @float64
     def volume(self) -> jax.Array:
         """V = |det cell| (an area in 2D)."""
         return jnp.abs(jnp.linalg.det(self.cell))
@@ -382,33 +384,39 @@ class PeriodicPacking(ContactStatistics):
     # ------------------------------------------------------------------ contact geometry
 
     @property
+    @float64
     def image_shift(self) -> jax.Array:
         """(M, d) the translation ``image @ cell`` of particle b for each contact."""
         return self.image.astype(self.cell.dtype) @ self.cell
 
     @property
+    @float64
     def branch_vector(self) -> jax.Array:
         """(M, d) ``l = X^b + image @ cell - X^a`` (through the image)."""
         a, b = self.contacts[:, 0], self.contacts[:, 1]
         return self.positions[b] + self.image_shift - self.positions[a]
 
     @property
+    @float64
     def normals(self) -> jax.Array:
         """(M, d) unit normals from a to the image of b."""
         l = self.branch_vector
         return l / jnp.linalg.norm(l, axis=1, keepdims=True)
 
     @property
+    @float64
     def r_ac(self) -> jax.Array:
         """(M, d) ``r^ac = X^c - X^a``."""
         return self.contact_points - self.positions[self.contacts[:, 0]]
 
     @property
+    @float64
     def r_bc(self) -> jax.Array:
         """(M, d) ``r^bc = X^c - (X^b + image @ cell)``."""
         return self.contact_points - self.positions[self.contacts[:, 1]] - self.image_shift
 
     @property
+    @float64
     def gaps(self) -> jax.Array:
         """(M,) surface gaps ``|l| - r_a - r_b`` (negative for overlaps)."""
         a, b = self.contacts[:, 0], self.contacts[:, 1]

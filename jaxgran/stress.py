@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conventions import moment, pytree_dataclass, strain_labels, stress_labels
+from .conventions import float64, moment, pytree_dataclass, strain_labels, stress_labels
 from .packing import Packing
 
 __all__ = [
@@ -76,15 +76,16 @@ class StressMeasures:
         return out
 
     def max_abs_difference(self, other: StressMeasures) -> float:
+        """Largest entry-wise difference of sigma, T and M (in float64 NumPy)."""
         return float(
             max(
-                jnp.max(jnp.abs(self.sigma - other.sigma)),
-                jnp.max(jnp.abs(self.T - other.T)),
-                jnp.max(jnp.abs(self.M - other.M)),
+                np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)))
+                for a, b in ((self.sigma, other.sigma), (self.T, other.T), (self.M, other.M))
             )
         )
 
 
+@float64
 def stress_measures(packing: Packing, forces: jax.Array, couples: jax.Array) -> StressMeasures:
     """sigma, T, M from contact forces (M, d) and couples (M, r) on particle a (eqns 45, 50, 58)."""
     V = packing.volume
@@ -97,6 +98,7 @@ def stress_measures(packing: Packing, forces: jax.Array, couples: jax.Array) -> 
     return StressMeasures(sigma=sigma, T=T, M=M)
 
 
+@float64
 def stress_from_loads(packing: Packing, forces: jax.Array, moments: jax.Array) -> StressMeasures:
     """sigma, T, M from external forces (N, d) and moments (N, r) on the particles
     (eqns 43, 48, 56). Include support reactions to compare with :func:`stress_measures`."""
@@ -146,6 +148,7 @@ def _flat_maps(d: int):
     return np.array(src), np.array(fac), np.array(dst_rows), np.array(dst_cols), size
 
 
+@float64
 def paper_to_conjugate(sm: StressMeasures) -> jax.Array:
     """The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` (n,) from the paper's
     sigma, T, M: ``conj(eps_ij) = sigma_ji``, ``conj(eps_ijk) = T_jki`` (j != k) or
@@ -155,6 +158,7 @@ def paper_to_conjugate(sm: StressMeasures) -> jax.Array:
     return flat[src] * fac
 
 
+@float64
 def conjugate_to_paper(vec: jax.Array, d: int) -> StressMeasures:
     """Inverse of :func:`paper_to_conjugate`; T is returned symmetric in its first two indices.
 

@@ -244,7 +244,7 @@ def _gather(x) -> np.ndarray:
     return np.asarray(x)
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def batched_map(
     fn: Callable,
     batched,
@@ -381,7 +381,7 @@ def moduli_from_C(C: jax.Array, d: int) -> dict[str, jax.Array]:
 # --------------------------------------------------------------------------- sweeps
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_constitutive(
     packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
 ) -> np.ndarray:
@@ -398,7 +398,7 @@ def _cmodel_type():
     return ConstitutiveModel
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_moduli(
     packing: Packing, laws, *, shard: bool | str = "auto", chunk_size: int | None = None
 ) -> dict[str, np.ndarray]:
@@ -417,7 +417,7 @@ def sweep_moduli(
     return batched_map(_stable(model, "moduli", make), law, shard=shard, chunk_size=chunk_size)
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_discrete(
     packing: Packing,
     laws,
@@ -504,7 +504,7 @@ def stack_packings(packings: Sequence[Packing], *, pad: bool = False) -> tuple[P
     return batched, mask
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_packings(
     packings: Sequence[Packing] | Packing,
     law: LinearContactLaw,

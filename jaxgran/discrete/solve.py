@@ -464,7 +464,7 @@ _post_jit = jax.jit(_post_impl)
 # --------------------------------------------------------------------------- solve
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.discrete.solve_displacements")
 def solve_discrete(
     packing: Packing,
     law: LinearContactLaw,
