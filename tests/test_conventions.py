@@ -59,3 +59,102 @@ def test_levi_civita():
 def test_bad_dimension():
     with pytest.raises(PackingError, match="dimension must be 2 or 3"):
         strain_labels(4)
+
+
+# ----------------------------------------------------------------------------- float64
+
+
+def _decorated():
+    import jax.numpy as jnp
+
+    from jaxgran.conventions import float64
+
+    @float64
+    def pure(x):
+        return jnp.sum(x * x), {"y": 2.0 * x}
+
+    @float64(transformable=False, use_instead="mod.pure_route")
+    def edge(x):
+        return np.asarray(x) + 1.0
+
+    return pure, edge
+
+
+def test_float64_concrete_call_is_float64_numpy_without_x64():
+    import jax
+
+    pure, _ = _decorated()
+    x = np.array([1.0 + 3e-9, 2.0])  # 1 + 3e-9 is 1.0 in float32
+    with jax.enable_x64(False):
+        s, d = pure(x)
+        assert not jax.config.jax_enable_x64  # the local x64 did not leak
+    assert isinstance(s, np.ndarray) and s.dtype == np.float64
+    assert isinstance(d["y"], np.ndarray) and d["y"].dtype == np.float64
+    exact = (1.0 + 3e-9) ** 2 + 4.0
+    assert abs(float(s) - exact) <= 1e-15 * exact * 4  # float32 misses by 6e-9 / 5
+    # a float32 input is promoted (exactly), and the sum is then taken in float64
+    s32, _ = pure(np.array([1.0, 2.0**-20], dtype=np.float32))
+    # 1 + 2^-40 is exact in float64; float32 would give 1.0
+    assert s32.dtype == np.float64 and float(s32) - 1.0 == 2.0**-40
+
+
+def test_float64_traced_with_x64_off_is_a_transform_error():
+    import jax
+
+    from jaxgran.errors import TransformError
+
+    pure, _ = _decorated()
+    with jax.enable_x64(False):
+        for transform in (jax.grad, jax.jit, jax.vmap):
+            with pytest.raises(TransformError, match="pure was called under.*jax_enable_x64 off"):
+                f = transform(lambda x: pure(x)[0])
+                f(np.ones(2) if transform is not jax.vmap else np.ones((3, 2)))
+
+
+def test_float64_traced_with_x64_on_is_plain_jax():
+    import jax
+    import jax.numpy as jnp
+
+    pure, _ = _decorated()
+    g = jax.jit(jax.grad(lambda x: pure(x)[0]))(jnp.array([1.0 + 3e-9, 2.0]))
+    assert isinstance(g, jax.Array) and g.dtype == jnp.float64
+    np.testing.assert_array_equal(np.asarray(g), [2.0 * (1.0 + 3e-9), 4.0])
+    # float32 tracers are promoted: the result is float64
+    s = jax.jit(lambda x: pure(x)[0])(jnp.ones(2, jnp.float32))
+    assert s.dtype == jnp.float64
+
+
+def test_float64_not_transformable_names_the_route():
+    import jax
+
+    from jaxgran.errors import TransformError
+
+    _, edge = _decorated()
+    np.testing.assert_array_equal(edge(np.zeros(2)), [1.0, 1.0])
+    for x64 in (True, False):
+        with (
+            jax.enable_x64(x64),
+            pytest.raises(TransformError, match="not transformable.*mod.pure_route"),
+        ):
+            jax.grad(lambda x: edge(x).sum())(1.0)
+
+
+def test_float64_keeps_inputs_and_device_resident_containers():
+    import jax
+
+    from jaxgran import LinearContactLaw, Packing
+    from jaxgran.conventions import float64, is_transformable
+
+    p = Packing.from_arrays([[0.0, 0.0], [2.0, 0.0]], 1.0)
+    law = LinearContactLaw(1.0, 0.5, 0.1)
+
+    @float64
+    def echo(packing, law):
+        return packing, law, packing.branch_vector
+
+    with jax.enable_x64(False):
+        q, lw, bv = echo(p, law)
+    # the same objects (identity-keyed caches of packings keep working), fields on device
+    assert q is p and lw is law and isinstance(q.positions, jax.Array)
+    assert isinstance(bv, np.ndarray) and bv.dtype == np.float64
+    assert is_transformable(echo) and not is_transformable(_decorated()[1])
