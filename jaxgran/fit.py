@@ -123,6 +123,7 @@ def _goodness(Y, Yfit, w):
     return jnp.sqrt(r2), r2, jnp.sqrt(ss_res / sw)
 
 
+@float64
 def fit_fields(X: jax.Array, u: jax.Array, omega: jax.Array, w: jax.Array):
     """Pure-JAX core of :func:`fit_polynomial_fields` (no checks): X (N, d) from the
     origin, u (N, d), omega (N, r), weights w (N,). Returns ``(fields, R, R2, rms)``."""

@@ -767,6 +767,7 @@ def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, to
 _solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(6, 7))
 
 
+@float64
 def solve_displacements(
     packing: Packing,
     law: LinearContactLaw,
