@@ -158,3 +158,79 @@ def test_float64_keeps_inputs_and_device_resident_containers():
     assert q is p and lw is law and isinstance(q.positions, jax.Array)
     assert isinstance(bv, np.ndarray) and bv.dtype == np.float64
     assert is_transformable(echo) and not is_transformable(_decorated()[1])
+
+
+# the README's table ("JAX transformations"): the public functions on each side
+TRANSFORMABLE = (
+    "strain_energy energy_split strain_energy_of_strain contact_forces stress_measures "
+    "stress_from_loads paper_to_conjugate conjugate_to_paper constitutive_matrix "
+    "constitutive_tensors stress_vector kinematics.contact_deformation "
+    "kinematics.contact_deformation_from_strain kinematics.evaluate_fields "
+    "kinematics.strain_from_fields kinematics.fields_from_strain law.stiffness_tensors "
+    "discrete.solve_displacements fit.fit_fields"
+).split()
+NOT_TRANSFORMABLE = (
+    "solve_discrete solve_continuum fit_polynomial_fields loads_for_stress stress_from_table "
+    "calibrate.calibrate sweep.sweep_constitutive sweep.sweep_moduli sweep.sweep_discrete "
+    "sweep.sweep_packings"
+).split()
+GEOMETRY = ("X", "branch_vector", "normals", "fabric_J", "r_ac", "r_bc", "gaps")
+
+
+def _public(name: str):
+    import importlib
+
+    import jaxgran
+
+    obj = jaxgran
+    for part in name.split("."):
+        obj = getattr(obj, part, None) or importlib.import_module(f"{obj.__name__}.{part}")
+    return obj
+
+
+def test_transformability_is_as_the_readme_says():
+    from jaxgran import Packing
+    from jaxgran.conventions import is_transformable
+
+    assert [n for n in TRANSFORMABLE if not is_transformable(_public(n))] == []
+    assert [n for n in NOT_TRANSFORMABLE if is_transformable(_public(n))] == []
+    assert all(is_transformable(getattr(Packing, g).fget) for g in GEOMETRY)
+
+
+def test_transformable_functions_under_jit_grad_vmap_match_the_concrete_call():
+    # (conftest turns x64 on.) A traced packing and law: the geometry, the energy and [C]
+    # under jit, vmap and grad equal the concrete float64 results.
+    import jax
+    import jax.numpy as jnp
+
+    import jaxgran
+    from jaxgran.packings import hexagonal_disks
+
+    p = hexagonal_disks(3, 3)
+    law = jaxgran.LinearContactLaw(1000.0, 100.0, 10.0)
+    u = 1e-3 * np.asarray(p.X)
+    w = 1e-4 * np.ones((p.num_particles, 1))
+    W = jaxgran.strain_energy(p, law, u, w)
+    C = jaxgran.constitutive_matrix(p, law)
+    bv = p.branch_vector
+
+    Wj, Cj, bvj = jax.jit(
+        lambda p, law: (
+            jaxgran.strain_energy(p, law, u, w),
+            jaxgran.constitutive_matrix(p, law),
+            p.branch_vector,
+        )
+    )(p, law)
+    assert isinstance(Wj, jax.Array) and Wj.dtype == jnp.float64
+    assert abs(float(Wj) - float(W)) <= 1e-12 * abs(float(W))
+    assert np.max(np.abs(np.asarray(Cj) - C)) <= 1e-12 * np.max(np.abs(C))
+    assert np.max(np.abs(np.asarray(bvj) - bv)) <= 1e-12 * np.max(np.abs(bv))
+    # vmap over a scale of the motions (W quadratic) and grad in the constants (W linear)
+    Wv = jax.vmap(lambda s: jaxgran.strain_energy(p, law, s * u, s * w))(jnp.array([1.0, 3.0]))
+    np.testing.assert_allclose(np.asarray(Wv), [float(W), 9 * float(W)], rtol=1e-12)
+    dW = jax.grad(
+        lambda s: jaxgran.strain_energy(
+            p, jaxgran.LinearContactLaw(1000.0 * s, 100.0 * s, 10.0 * s), u, w
+        )
+    )(1.0)
+    assert abs(float(dW) - float(W)) <= 1e-12 * abs(float(W))
