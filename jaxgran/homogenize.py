@@ -341,7 +341,7 @@ def _A_fn(d: int):
     return jax.jit(A_sum)
 
 
-@float64
+@float64(transformable=False)
 def uniform_strain_tensor(packing: PeriodicPacking, law: LinearContactLaw) -> np.ndarray:
     """Eqn 62 through the periodic images: ``A_ijkl = (1/V) sum_c l_i K_jk l_l`` (d, d, d, d),
     the uniform-strain (Voigt, upper-bound) stiffness, by the explicit sum."""
@@ -594,7 +594,7 @@ def _check_options(rotations: str, mean_rotation: bool) -> bool:
     return rotations == "free"
 
 
-@float64
+@float64(transformable=False)
 def effective_stiffness(
     packing: PeriodicPacking,
     law: LinearContactLaw,
@@ -833,7 +833,7 @@ def _cell_strain_geometry(packing: PeriodicPacking):
     return Xa, Xb, Xa + r_ac
 
 
-@float64
+@float64(transformable=False)
 def cell_constitutive_matrix(packing: PeriodicPacking, law: LinearContactLaw) -> np.ndarray:
     """The polynomial method's ``[C] = (1/V) d2W/d{eps}2`` (12x12 in 2D, 36x36 in 3D; order of
     :func:`jaxgran.conventions.strain_labels`) for the cell, each contact placed at its
@@ -880,7 +880,7 @@ def cell_as_packing(packing: PeriodicPacking):
         )
 
 
-@float64
+@float64(transformable=False)
 def polynomial_estimate(
     packing: PeriodicPacking,
     law: LinearContactLaw,
@@ -939,7 +939,7 @@ def _moduli_dict(C) -> dict:
     return m
 
 
-@float64
+@float64(transformable=False)
 def compare_with_continuum(
     packing: PeriodicPacking,
     law: LinearContactLaw,
@@ -995,7 +995,7 @@ def _unit_systems(packing: PeriodicPacking, free: bool, d: int):
     return {k: _assemble(packing, v, free) for k, v in units.items()}
 
 
-@float64
+@float64(transformable=False)
 def sweep(
     packing: PeriodicPacking,
     ks_over_kn=(0.0, 0.1, 0.5, 1.0),
@@ -1066,7 +1066,7 @@ def _law_summary(law: LinearContactLaw) -> dict:
     return out
 
 
-@float64
+@float64(transformable=False)
 def homogenize_report(
     packing: PeriodicPacking,
     law: LinearContactLaw,

@@ -424,7 +424,7 @@ class PeriodicPacking(ContactStatistics):
 
     # ------------------------------------------------------------------ statistics
 
-    @float64
+    @float64(transformable=False)
     def summary(self) -> dict:
         """Particles, contacts, coordination, packing fraction, cell, fabric and rattlers."""
         g = np.asarray(self.gaps) if self.num_contacts else np.zeros(0)
@@ -619,7 +619,7 @@ def validate_periodic(p: PeriodicPacking) -> None:
 # --------------------------------------------------------------------------- lattices
 
 
-@float64
+@float64(transformable=False)
 def hexagonal_lattice(
     nx: int = 1,
     ny: int = 1,
@@ -649,7 +649,7 @@ def hexagonal_lattice(
     return PeriodicPacking.from_arrays(pos, radius, cell, gap_tolerance=tol)
 
 
-@float64
+@float64(transformable=False)
 def square_lattice(nx: int = 1, ny: int = 1, radius: float = 0.5) -> PeriodicPacking:
     """Periodic 2D square lattice of touching equal disks, spacing ``a = 2 radius``, in an
     ``nx a x ny a`` box (nx ny particles; 4 contacts each, none diagonal)."""
@@ -662,7 +662,7 @@ def square_lattice(nx: int = 1, ny: int = 1, radius: float = 0.5) -> PeriodicPac
     )
 
 
-@float64
+@float64(transformable=False)
 def cubic_lattice(
     n: int = 1, radius: float = 0.5, *, kind: Literal["simple", "fcc"] = "simple"
 ) -> PeriodicPacking:
@@ -691,7 +691,7 @@ def _check_counts(*counts: int) -> None:
             raise PackingError(f"lattice repeat counts must be positive integers, got {c}")
 
 
-@float64
+@float64(transformable=False)
 def jittered_hexagonal(
     nx: int,
     ny: int,
@@ -836,7 +836,7 @@ def remove_rattlers(packing: PeriodicPacking, min_contacts: int | None = None) -
     return packing.with_contacts(keep)
 
 
-@float64
+@float64(transformable=False)
 def jam(
     positions,
     radii,
@@ -919,7 +919,7 @@ def jam(
     )
 
 
-@float64
+@float64(transformable=False)
 def random_jammed(
     n: int,
     packing_fraction: float | None = None,

@@ -172,7 +172,9 @@ TRANSFORMABLE = (
 NOT_TRANSFORMABLE = (
     "solve_discrete solve_continuum fit_polynomial_fields loads_for_stress stress_from_table "
     "calibrate.calibrate sweep.sweep_constitutive sweep.sweep_moduli sweep.sweep_discrete "
-    "sweep.sweep_packings"
+    "sweep.sweep_packings homogenize.effective_stiffness homogenize.uniform_strain_tensor "
+    "homogenize.cell_constitutive_matrix homogenize.homogenize_report "
+    "periodic.hexagonal_lattice periodic.random_jammed"
 ).split()
 GEOMETRY = ("X", "branch_vector", "normals", "fabric_J", "r_ac", "r_bc", "gaps")
 
