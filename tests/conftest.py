@@ -7,7 +7,9 @@
 - CI runs with no standard input; IPython (the notebook tests) needs ``sys.__stdin__``, so a
   closed fd 0 is given ``/dev/null``.
 - Tests run with JAX's 64-bit mode on (the library's entry points enable it locally anyway;
-  this makes the helper arithmetic inside tests float64 too).
+  this makes the helper arithmetic inside tests float64 too). Because that would hide a
+  float32 computation, ``test_float64.py`` checks the public face in a subprocess with x64
+  off (``float64_checks.py``).
 """
 
 import os

@@ -279,10 +279,13 @@ def check_homogenize():
 
 
 def check_calibrate():
+    # noise-free stress-strain data of kn = 1000 (1 + H), which float32 cannot hold: its
+    # nearest value, 1000, is off by H kn (err 1); float64 recovers kn to round-off
+    kn = 1000.0 * (1 + H)
     strains = [np.eye(12)[i] * 1e-3 for i in (0, 3, 1, 10)]
-    cases = jaxgran.calibrate.synthetic_cases(tri, law, strains=strains)
+    cases = jaxgran.calibrate.synthetic_cases(tri, law.replace(kn=kn), strains=strains)
     res = jaxgran.calibrate.calibrate(tri, cases, params=("kn",), fixed={"ks": 100.0, "G": 10.0})
-    return [res], abs(float(res.law.kn) - 1000.0) / (1e-9 * 1000.0)
+    return [res], abs(float(res.law.kn) - kn) / (H * kn)
 
 
 CHECKS = {
