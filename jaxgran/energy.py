@@ -3,6 +3,11 @@
 ``W = 1/2 sum_c (delta^c . K^c . delta^c + theta^c . G^c . theta^c)``. Contact forces and
 couples, the stiffness matrix, [C] and the tensors A-H are all derived from it by automatic
 differentiation. Shapes: N particles, M contacts, d, r.
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ __all__ = [
 ]
 
 
+@float64
 def contact_energy(delta, theta, K, G):
     """Energy stored at each contact: ``1/2 delta.K.delta + 1/2 theta.G.theta``.
 
@@ -40,6 +46,7 @@ def _stretch_and_rotation(delta, theta, K, G):
     return ws, wr
 
 
+@float64
 def pair_energy(q_pair, r_ac, r_bc, K, G):
     """Energy of one contact as a function of its two particles' dofs.
 

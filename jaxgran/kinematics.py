@@ -13,6 +13,11 @@ seed prints ``u_l,jk + 2 e_ijm omega_m,k``, which is the same when contracted wi
 symmetric ``J_jk``), and ``theta_i = kappa_ij l_j`` (eqn 21). The seed's eqn 28 drops the
 1/2 on ``J_jk``; :func:`tests.test_kinematics` checks this map against eqn 2 applied to the
 fields at the particle centers.
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ __all__ = [
 ]
 
 
+@float64
 def pair_deformation(u_a, w_a, u_b, w_b, r_ac, r_bc):
     """Eqns 1-2 for one contact (or broadcast over contacts).
 

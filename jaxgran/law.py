@@ -15,6 +15,11 @@ Constants
 ``kn``, ``ks`` and ``G`` (the rolling spring about z, stored as ``Gt``) act. Each constant is
 a scalar or an (M,) array (one value a contact) and is a pytree leaf, so it can be
 differentiated, vmapped and swept.
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations

@@ -18,6 +18,11 @@ as external forces) the two routes agree to round-off.
 Shapes: ``sigma`` (d, d), ``T`` (d, d, d), ``M`` (d, r) — in 2D ``M[:, 0]`` is ``M_iz``.
 The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` is related to these by
 :func:`paper_to_conjugate` (see :mod:`jaxgran.conventions` for the entry-by-entry rule).
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations
