@@ -594,7 +594,7 @@ def _check_options(rotations: str, mean_rotation: bool) -> bool:
     return rotations == "free"
 
 
-@float64(transformable=False)
+@float64
 def effective_stiffness(
     packing: PeriodicPacking,
     law: LinearContactLaw,
