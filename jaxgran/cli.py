@@ -70,33 +70,108 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def format_indices(indices, noun: str = "particles", head: int = 3, tail: int = 2) -> str:
+    """``"216 particles: 0, 1, 2, …, 214, 215"``: the count, then the first ``head`` and
+    last ``tail`` indices around an ellipsis (all of them when they are few)."""
+    idx = [int(i) for i in indices]
+    if not idx:
+        return f"no {noun}"
+    shown = [str(i) for i in idx]
+    if len(idx) > head + tail + 1:
+        shown = shown[:head] + ["…"] + shown[-tail:]
+    word = noun[:-1] if len(idx) == 1 and noun.endswith("s") else noun
+    return f"{len(idx)} {word}: " + ", ".join(shown)
+
+
+def _info_plots(fmt: str) -> dict:
+    """The figures of ``info --plots``: file name -> ``f(packing, units)``."""
+    from . import plot
+
+    return {
+        plot.figure_path(".", "packing", fmt).name: lambda p, u: plot.plot_packing(p, units=u),
+        plot.figure_path(".", "contact_normals", fmt).name: lambda p, u: plot.plot_normal_rose(p),
+    }
+
+
+def _read_for_info(args):
+    """The packing, and where it came from: a LAMMPS dump's frame and timestep, and which
+    axes of its box are periodic (a jaxgran packing has no periodic box)."""
+    from .errors import OptionError
+
+    path = Path(args.packing)
+    if path.suffix.lower() in (".dump", ".lammpstrj", ".lmp") or path.name.startswith("dump."):
+        from .io import read_lammps_dump
+
+        packing, meta = read_lammps_dump(
+            path, frame=args.frame, timestep=args.timestep, return_info=True
+        )
+        bounds = list(meta.get("boundary") or [])
+        periodic = [ax for ax, b in zip("xyz", bounds[: packing.dim], strict=False) if b == "pp"]
+        source = {
+            "format": "LAMMPS dump",
+            "frame": int(meta["frame"]),
+            "timestep": int(meta["timestep"]),
+            "boundary": bounds,
+            "periodic_axes": periodic,
+        }
+        return packing, source
+    if args.frame is not None or args.timestep is not None:
+        raise OptionError("--frame and --timestep choose a frame of a LAMMPS dump only")
+    return _load_packing(path), {"format": path.suffix.lower().lstrip("."), "periodic_axes": []}
+
+
+def _source_line(source: dict) -> str:
+    where = source["format"]
+    if "frame" in source:
+        where += f": frame {source['frame']} (timestep {source['timestep']})"
+    axes = source["periodic_axes"]
+    box = f"box periodic in {', '.join(axes)}" if axes else "box not periodic"
+    if source.get("boundary"):
+        box += f" (boundary {' '.join(source['boundary'])})"
+    return f"{where}; {box}"
+
+
 def cmd_info(args) -> int:
     import json
 
     from .conventions import float64
 
-    packing = _load_packing(args.packing)
+    packing, source = _read_for_info(args)
+    if args.plots:  # before the work: a usable folder, no plot replaced without --overwrite
+        from . import plot
+        from .io.atomic import check_output_folder
+
+        units = plot.Units.parse(args.units)
+        plots = _info_plots(args.format)
+        check_output_folder(args.plots, overwrite=args.overwrite, owned=plots)
     summary = float64(packing.summary)()
     from .fabric import fabric_measures  # anisotropy and six-fold order of the contacts
 
     summary["fabric"] = {k: round(v, 4) for k, v in fabric_measures(packing).items()}
+    summary["source"] = source
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
+        summary["source"] = _source_line(source)
         for k, v in summary.items():
             if k == "rattlers":
-                v = f"{len(v)} {v[:20]}"
+                v = format_indices(v)
             print(f"{k:20s} {v}")
     if args.plots:
-        from . import plot
+        import matplotlib.pyplot as plt
 
-        out = Path(args.plots)
-        out.mkdir(parents=True, exist_ok=True)
-        save = dict(overwrite=args.overwrite, dpi=args.dpi, format=args.format)
-        units = plot.Units.parse(args.units)
-        plot.save_figure(plot.plot_packing(packing, units=units), out / "packing", **save)
-        plot.save_figure(plot.plot_normal_rose(packing), out / "contact_normals", **save)
-        print(f"plots in {out.resolve()}")
+        from .io.atomic import staged_folder
+
+        # the user's folder: plots renamed in one by one (all or none), the folder kept
+        with staged_folder(args.plots, overwrite=args.overwrite, owned=plots, swap=False) as st:
+            for name, make in plots.items():
+                fig = make(packing, units)
+                try:
+                    save = dict(overwrite=True, dpi=args.dpi, format=args.format)
+                    plot.save_figure(fig, st / name, **save)
+                finally:
+                    plt.close(fig)
+        print(f"plots in {Path(args.plots).resolve()}")
     return 0
 
 
@@ -104,11 +179,13 @@ def cmd_homogenize(args) -> int:
     import json
 
     from .homogenize import format_report, homogenize_report
-    from .io.atomic import atomic_write
+    from .io.atomic import atomic_write, check_writable
     from .law import LinearContactLaw
     from .periodic import PeriodicPacking, random_jammed
     from .progress import reporter
 
+    if args.json:  # before the work
+        check_writable(args.json, args.overwrite)
     progress = _progress(args)
     if args.packing == "random":
         with reporter(progress, "packing") as rep:
@@ -132,10 +209,28 @@ def cmd_homogenize(args) -> int:
     return 0
 
 
+def seed_type(text: str) -> int:
+    """argparse type of a ``--seed``: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"a seed is an integer >= 0, got {text!r}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    """A bad option is one line too (and exit status 2), like every other jaxgran error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .paper import EXAMPLE
 
-    p = argparse.ArgumentParser(prog="jaxgran", description=__doc__.splitlines()[0])
+    p = _Parser(prog="jaxgran", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("reproduce", help="the paper's example end to end (Tables 1-3, Figures 2-7)")
@@ -145,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--kn", type=float, default=EXAMPLE["kn"], help="normal spring (lb/in)")
     r.add_argument("--ks", type=float, default=EXAMPLE["ks"], help="shear spring (lb/in)")
     r.add_argument("--G", type=float, default=EXAMPLE["G"], help="rotation spring (lb-in/rad)")
-    r.add_argument("--seed", type=int, default=0, help="seed of the generated packing")
+    r.add_argument("--seed", type=seed_type, default=0, help="seed of the generated packing")
     r.add_argument("--size-ratio", type=float, help="generated: bidisperse radius ratio (or 0)")
     r.add_argument("--polydispersity", type=float, help="generated: radii spread +- this")
     r.add_argument("--gap-tolerance", type=float, help="contacts: gap <= this x r, not z=5.03")
@@ -164,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FOLDER",
         help="save Figure 2/3 style plots there (3D: slices and an equal-area normal rose)",
     )
+    i.add_argument("--frame", type=int, help="LAMMPS dump: the frame to read (default: last)")
+    i.add_argument("--timestep", type=int, help="LAMMPS dump: the frame of this timestep")
     i.add_argument("--overwrite", action="store_true")
     add_figure_options(i)
     i.set_defaults(func=cmd_info)
@@ -177,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     h.add_argument("--particles", type=int, default=400, help="with 'random': particles")
     h.add_argument("--dim", type=int, default=2, choices=(2, 3), help="with 'random'")
-    h.add_argument("--seed", type=int, default=0, help="with 'random'")
+    h.add_argument("--seed", type=seed_type, default=0, help="with 'random' (>= 0)")
     h.add_argument("--kn", type=float, default=1.0)
     h.add_argument("--ks", type=float, default=0.5)
     h.add_argument("--G", type=float, default=0.1)
@@ -205,11 +302,19 @@ def main(argv: list[str] | None = None) -> int:
     configure_xla_cpu(late="skip")
 
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad option (2, one line printed)
+        return 0 if exc.code is None else int(exc.code)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # e.g. `jaxgran info F | head`: stop quietly (Python's recipe)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except JaxgranError as exc:
-        print(f"jaxgran {args.command}: error: {exc}", file=sys.stderr)
+        # the library's advice names its argument; on the command line it is the flag
+        msg = str(exc).replace("pass overwrite=True", "pass --overwrite")
+        print(f"jaxgran {args.command}: error: {msg}", file=sys.stderr)
         return 2
 
 

@@ -23,10 +23,10 @@ import numpy as np
 from .continuum import solve_continuum
 from .conventions import float64, strain_labels, stress_labels
 from .discrete import solve_discrete
-from .errors import OptionError, OutputExistsError
+from .errors import OptionError, PackingError
 from .fabric import fabric_measures
 from .fit import fit_polynomial_fields
-from .io.atomic import atomic_write
+from .io.atomic import atomic_write, check_output_folder, staged_folder
 from .law import LinearContactLaw
 from .loads import loads_for_stress, stress_from_table, tributary_loads_for_stress
 from .packing import Packing
@@ -275,16 +275,28 @@ class _Progress:
             print(f"[{self.step}/{self.total}] {dt:6.1f} s  {msg}", file=self.stream, flush=True)
 
 
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    if out.exists():
-        if not out.is_dir():
-            raise OutputExistsError(f"{out} exists and is not a folder")
-        if any(out.iterdir()) and not overwrite:
-            raise OutputExistsError(
-                f"output folder {out} exists and is not empty; choose another with --out "
-                "or pass --overwrite to replace the files jaxgran writes there"
-            )
-    out.mkdir(parents=True, exist_ok=True)
+_FIGURE_STEMS = frozenset(
+    ("figure2_packing", "figure3_contact_normals", "figure5_displacements_case_I",
+     "figure6_displacements_case_II", "figure7_rotations_case_II")
+)  # fmt: skip
+
+
+def _is_output(name: str) -> bool:
+    """A file that ``reproduce`` writes (a figure in any of the formats offered)."""
+    p = Path(name)
+    return name in ("results.json", "tables.txt") or (
+        p.stem in _FIGURE_STEMS and p.suffix in (".png", ".pdf", ".svg")
+    )
+
+
+def _check_inputs(packing: Packing | None, seed) -> None:
+    if packing is not None and packing.dim != 2:
+        raise PackingError(
+            f"the paper's example is 2D (disks, Table 1's 2D stress measures); this packing "
+            f"is {packing.dim}D: give a 2D packing file, or none to generate one"
+        )
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise OptionError(f"seed must be an integer >= 0, got {seed!r}")
 
 
 @float64
@@ -320,15 +332,22 @@ def reproduce(
     ``radius`` (``polydispersity``, ``size_ratio`` as :func:`jaxgran.packings.random_disks`),
     contacts the closest pairs at the paper's z = 5.03, or (``gap_tolerance``, in radii) the
     pairs with a gap up to that. ``loads``: ``"least_norm"`` or ``"tributary"``
-    (:data:`LOAD_METHODS`)."""
+    (:data:`LOAD_METHODS`).
+
+    The folder is checked before the work (:func:`jaxgran.io.atomic.check_output_folder`);
+    the files are staged beside it and swapped in at the end
+    (:func:`jaxgran.io.atomic.staged_folder`), so a failure or a kill leaves the folder as it
+    was, and files in it that ``reproduce`` does not write are kept."""
     from . import plot
 
     if loads not in LOAD_METHODS:
         raise OptionError(f"loads must be one of {sorted(LOAD_METHODS)}, got {loads!r}")
     out = Path(out)
+    _check_inputs(packing, seed)
     if figures:
         figure_format = plot.figure_path(out, "figure", figure_format).suffix[1:]
-    _prepare_out(out, overwrite)
+    # before the work: a usable folder, and no earlier results replaced without `overwrite`
+    check_output_folder(out, overwrite=overwrite)
     tick = (
         progress if callable(progress) else _Progress(7 if figures else 6, enabled=bool(progress))
     )
@@ -464,6 +483,7 @@ def reproduce(
 
     results["agreement"] = agreement(results)
     results["timings_s"] = timings
+    figs = {}
     if figures:
         t = time.perf_counter()
         ext, u = figure_format, units
@@ -484,14 +504,25 @@ def reproduce(
                 units=u,
             ),
         }
-        for name, fig in figs.items():
-            plot.save_figure(fig, out / name, overwrite=True, dpi=dpi, format=ext)
         results["figures"] = sorted(figs)
-        timings["figures"] = time.perf_counter() - t
-        tick(f"figures: {', '.join(sorted(figs))}")
-    text = format_tables(results)
-    atomic_write(out / "tables.txt", text, overwrite=True)
-    atomic_write(out / "results.json", json.dumps(results, indent=2), overwrite=True)
+    # every file is staged next to `out` and the folder swapped in at the end: complete or
+    # absent, never new figures beside old results (jaxgran.io.atomic.staged_folder)
+    last = ("tables.txt", "results.json")
+    try:
+        with staged_folder(out, overwrite=overwrite, owned=_is_output, last=last) as stage:
+            for name, fig in figs.items():
+                plot.save_figure(fig, stage / name, overwrite=True, dpi=dpi, format=figure_format)
+            if figures:
+                timings["figures"] = time.perf_counter() - t
+                tick(f"figures: {', '.join(sorted(figs))}")
+            text = format_tables(results)
+            atomic_write(stage / "tables.txt", text, overwrite=True)
+            atomic_write(stage / "results.json", json.dumps(results, indent=2), overwrite=True)
+    finally:  # also those a failed write left unsaved
+        import matplotlib.pyplot as plt
+
+        for fig in figs.values():
+            plt.close(fig)
     tick(f"wrote {out / 'results.json'} and {out / 'tables.txt'}")
     return results
 

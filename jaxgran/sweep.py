@@ -53,7 +53,7 @@ from .calibrate import (
     strain_operator,
 )
 from .conventions import float64, rotation_dim
-from .errors import LoadError, OutputExistsError, PackingError
+from .errors import LoadError, OptionError, PackingError
 from .law import LinearContactLaw
 from .packing import Packing
 from .progress import reporter, terminal_progress
@@ -584,14 +584,16 @@ def parse_range(text: str) -> np.ndarray:
 
 
 def _write_text(path: Path, text: str) -> None:
-    try:
-        from .io.atomic import atomic_write
+    from .io.atomic import atomic_write
 
-        atomic_write(path, text, overwrite=True)
-    except ImportError:
-        from .measurements import _atomic_write_text
+    atomic_write(path, text, overwrite=True)
 
-        _atomic_write_text(path, text)
+
+def _json_numbers(a: np.ndarray) -> list:
+    """Nested lists of floats with ``None`` (JSON null) for NaN and infinity, which JSON
+    has no token for."""
+    a = np.asarray(a, dtype=float)
+    return np.where(np.isfinite(a), a, None).tolist()
 
 
 def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
@@ -603,15 +605,17 @@ def _table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``jaxgran sweep``: moduli over a grid of spring constants; CSV, JSON and PNG."""
+    from .io.atomic import check_output_folder, staged_folder
+
     out = Path(args.out)
     fmt = getattr(args, "format", "png")
-    files = [out / "sweep.csv", out / "sweep.json"]
-    files += [] if args.no_plot else [out / f"sweep.{fmt}"]
-    if out.exists() and not out.is_dir():
-        raise OutputExistsError(f"{out} exists and is not a folder")
-    existing = [str(f) for f in files if f.exists()]
-    if existing and not args.overwrite:
-        raise OutputExistsError(f"{', '.join(existing)} exist; pass --overwrite to replace them")
+    names = ["sweep.csv", "sweep.json"] + ([] if args.no_plot else [f"sweep.{fmt}"])
+    files = [out / n for n in names]
+    owned = {"sweep.csv", "sweep.json", "sweep.png", "sweep.pdf", "sweep.svg"}
+    if args.seed < 0:
+        raise OptionError(f"--seed must be an integer >= 0, got {args.seed}")
+    # before the work: a usable folder, and none of its files replaced without --overwrite
+    check_output_folder(out, overwrite=args.overwrite, owned=owned)
     t0 = time.perf_counter()
     if args.packing:
         from .measurements import load_packing_file
@@ -643,19 +647,25 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     mod = sweep_moduli(packing, grid, chunk_size=args.chunk, progress=terminal_progress(args.quiet))
     d = packing.dim
     cols, table = _table(grid, mod, d)
-    out.mkdir(parents=True, exist_ok=True)
     lines = [",".join(cols)] + [",".join(f"{v:.10g}" for v in row) for row in table]
-    _write_text(out / "sweep.csv", "\n".join(lines) + "\n")
     doc = {
         "packing": {**source, **packing.summary()},
         "grid": {"shape": list(grid.shape), "axes": {k: v.tolist() for k, v in grid.axes.items()}},
         "columns": cols,
-        "rows": table.tolist(),
-        "constitutive_matrices": np.asarray(mod["C"]).tolist() if args.with_C else None,
+        "rows": _json_numbers(table),
+        "constitutive_matrices": _json_numbers(np.asarray(mod["C"])) if args.with_C else None,
         "devices": jax.device_count(),
         "seconds": time.perf_counter() - t0,
     }
-    _write_text(out / "sweep.json", json.dumps(doc, indent=1))
+    undefined = int(np.count_nonzero(~np.isfinite(table[:, 4:]).all(axis=1)))
+    if undefined:  # said even with --quiet: NaN moduli are no result
+        print(
+            f"sweep: warning: {undefined} of {len(table)} points have undefined moduli (a "
+            "spring constant of 0 leaves a mode without stiffness there); they are nan in "
+            "sweep.csv and null in sweep.json",
+            file=sys.stderr,
+        )
+    fig = None
     if not args.no_plot:
         from . import plot
 
@@ -666,9 +676,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             title=f"{packing.num_particles} particles, z = {packing.coordination_number():.2f}",
             units=getattr(args, "units", None),
         )
-        plot.save_figure(
-            fig, out / f"sweep.{fmt}", overwrite=True, dpi=getattr(args, "dpi", 150), format=fmt
-        )
+    # CSV, JSON and figure together or not at all: staged, then the folder swapped in
+    try:
+        with staged_folder(out, overwrite=args.overwrite, owned=owned) as stage:
+            _write_text(stage / "sweep.csv", "\n".join(lines) + "\n")
+            _write_text(stage / "sweep.json", json.dumps(doc, indent=1, allow_nan=False))
+            if fig is not None:
+                dpi = getattr(args, "dpi", 150)
+                plot.save_figure(fig, stage / f"sweep.{fmt}", overwrite=True, dpi=dpi, format=fmt)
+    finally:
+        if fig is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
     if not args.quiet:
         shown = [
             c for c in ("kn", "ks_over_kn", "G", "bulk", "shear", "relaxed_bulk", "relaxed_shear")
