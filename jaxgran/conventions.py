@@ -225,25 +225,44 @@ def _promote_floats(tree):
     (so that identity-keyed caches of packings keep working)."""
     if not any(_needs_promotion(x) for x in _leaves(tree)):
         return tree
-    return jax.tree_util.tree_map(_promote, tree)
+    return _map_arrays(_promote, tree)
 
 
 def _keep(x) -> bool:
     return bool(getattr(type(x), "__jaxgran_device_resident__", False))
 
 
+def _map_arrays(fn: Callable, x):
+    """``fn`` applied to every array in ``x``, each container rebuilt as it was (a dict keeps
+    its key order, which ``jax.tree_util.tree_map`` would sort); device-resident containers
+    and objects that are not pytrees are returned as they are."""
+    if x is None or _keep(x):
+        return x
+    if isinstance(x, jax.Array | np.ndarray | np.generic):
+        return fn(x)
+    if type(x) is dict:
+        return {k: _map_arrays(fn, v) for k, v in x.items()}
+    if type(x) in (list, tuple):
+        return type(x)(_map_arrays(fn, v) for v in x)
+    try:  # a registered pytree node: one level of children, then recurse
+        children, treedef = jax.tree_util.tree_flatten(x, is_leaf=lambda y: y is not x)
+    except (TypeError, ValueError):
+        return x
+    if jax.tree_util.treedef_is_leaf(treedef):
+        return x
+    return jax.tree_util.tree_unflatten(treedef, [_map_arrays(fn, c) for c in children])
+
+
 def _to_numpy(tree):
-    """Every ``jax.Array`` in ``tree`` as a NumPy array (device-resident containers kept)."""
+    """Every concrete ``jax.Array`` in ``tree`` as a NumPy array (device-resident containers
+    kept, container layout and dict order unchanged)."""
 
     def conv(x):
-        if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer) and not _keep(x):
+        if isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer):
             return np.asarray(x)
         return x
 
-    try:
-        return jax.tree_util.tree_map(conv, tree, is_leaf=_keep)
-    except (TypeError, ValueError):
-        return tree
+    return _map_arrays(conv, tree)
 
 
 # --------------------------------------------------------------------------- pytrees

@@ -236,3 +236,20 @@ def test_transformable_functions_under_jit_grad_vmap_match_the_concrete_call():
         )
     )(1.0)
     assert abs(float(dW) - float(W)) <= 1e-12 * abs(float(W))
+
+
+def test_float64_keeps_the_layout_of_what_it_returns():
+    # dicts keep their key order (a pytree map would sort them), containers their types
+    import jax.numpy as jnp
+
+    from jaxgran.conventions import float64
+
+    @float64
+    def report(x):
+        return {"kn": x[0], "ks": [x[1], (x[2],)], "G": {"z": x, "a": None}}
+
+    out = report(jnp.array([1.0, 2.0, 3.0]))
+    assert list(out) == ["kn", "ks", "G"] and list(out["G"]) == ["z", "a"]
+    assert isinstance(out["ks"], list) and isinstance(out["ks"][1], tuple)
+    assert out["G"]["a"] is None and isinstance(out["G"]["z"], np.ndarray)
+    assert float(out["ks"][1][0]) == 3.0
