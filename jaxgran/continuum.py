@@ -670,7 +670,7 @@ def _check_rtol(rtol) -> float:
     return r
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.constitutive_matrix and jnp.linalg.solve")
 def solve_continuum(
     packing: Packing,
     law: LinearContactLaw,

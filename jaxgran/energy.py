@@ -3,6 +3,11 @@
 ``W = 1/2 sum_c (delta^c . K^c . delta^c + theta^c . G^c . theta^c)``. Contact forces and
 couples, the stiffness matrix, [C] and the tensors A-H are all derived from it by automatic
 differentiation. Shapes: N particles, M contacts, d, r.
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .conventions import float64
 from .kinematics import contact_deformation, contact_deformation_from_strain, pair_deformation
 from .law import LinearContactLaw, stiffness_tensors
 from .packing import Packing
@@ -24,6 +30,7 @@ __all__ = [
 ]
 
 
+@float64
 def contact_energy(delta, theta, K, G):
     """Energy stored at each contact: ``1/2 delta.K.delta + 1/2 theta.G.theta``.
 
@@ -39,6 +46,7 @@ def _stretch_and_rotation(delta, theta, K, G):
     return ws, wr
 
 
+@float64
 def pair_energy(q_pair, r_ac, r_bc, K, G):
     """Energy of one contact as a function of its two particles' dofs.
 
@@ -51,6 +59,7 @@ def pair_energy(q_pair, r_ac, r_bc, K, G):
     return contact_energy(delta, theta, K, G)
 
 
+@float64
 def strain_energy(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
     """Total strain energy W (scalar) of particle motions u (N, d), omega (N, r)."""
     K, G = stiffness_tensors(law, packing.normals)
@@ -58,6 +67,7 @@ def strain_energy(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: 
     return jnp.sum(contact_energy(delta, theta, K, G))
 
 
+@float64
 def energy_split(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
     """``(W_stretch, W_rotation)``: the energy in the stretch and in the rotation springs
     (Table 3 of the paper)."""
@@ -67,6 +77,7 @@ def energy_split(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: j
     return jnp.sum(ws), jnp.sum(wr)
 
 
+@float64
 def strain_energy_of_strain(packing: Packing, law: LinearContactLaw, eps: jax.Array):
     """W of the polynomial fields whose strain vector is ``eps`` (n,) (eqns 21, 28)."""
     K, G = stiffness_tensors(law, packing.normals)
@@ -74,6 +85,7 @@ def strain_energy_of_strain(packing: Packing, law: LinearContactLaw, eps: jax.Ar
     return jnp.sum(contact_energy(delta, theta, K, G))
 
 
+@float64
 def contact_forces(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
     """Contact forces f^c (M, d) and couples m^c (M, r) acting on particle a (eqns 3, 5).
 

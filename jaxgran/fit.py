@@ -124,6 +124,7 @@ def _goodness(Y, Yfit, w):
     return jnp.sqrt(r2), r2, jnp.sqrt(ss_res / sw)
 
 
+@float64
 def fit_fields(X: jax.Array, u: jax.Array, omega: jax.Array, w: jax.Array):
     """Pure-JAX core of :func:`fit_polynomial_fields` (no checks): X (N, d) from the
     origin, u (N, d), omega (N, r), weights w (N,). Returns ``(fields, R, R2, rms)``."""
@@ -170,7 +171,7 @@ def _as_array(name: str, x, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.fit.fit_fields")
 def fit_polynomial_fields(packing: Packing, u, omega, *, weights=None) -> FitResult:
     """Fit a quadratic displacement and a linear rotation field to particle motions.
 

@@ -13,6 +13,11 @@ seed prints ``u_l,jk + 2 e_ijm omega_m,k``, which is the same when contracted wi
 symmetric ``J_jk``), and ``theta_i = kappa_ij l_j`` (eqn 21). The seed's eqn 28 drops the
 1/2 on ``J_jk``; :func:`tests.test_kinematics` checks this map against eqn 2 applied to the
 fields at the particle centers.
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import numpy as np
 
 from .conventions import (
     cross,
+    float64,
     levi_civita,
     levi_civita_rotation,
     pytree_dataclass,
@@ -43,6 +49,7 @@ __all__ = [
 ]
 
 
+@float64
 def pair_deformation(u_a, w_a, u_b, w_b, r_ac, r_bc):
     """Eqns 1-2 for one contact (or broadcast over contacts).
 
@@ -53,14 +60,17 @@ def pair_deformation(u_a, w_a, u_b, w_b, r_ac, r_bc):
     return delta, theta
 
 
+@float64
 def contact_deformation(packing: Packing, u: jax.Array, omega: jax.Array):
     """Contact deformations of every contact from particle motions (eqns 1-2).
 
     u: (N, d) displacements; omega: (N, r) rotations. Returns delta (M, d), theta (M, r)."""
+    u, omega = jnp.asarray(u), jnp.asarray(omega)  # NumPy inputs, indexed by traced contacts
     a, b = packing.contacts[:, 0], packing.contacts[:, 1]
     return pair_deformation(u[a], omega[a], u[b], omega[b], packing.r_ac, packing.r_bc)
 
 
+@float64
 def contact_deformation_from_strain(packing: Packing, eps: jax.Array):
     """Contact deformations from the strain vector ``{eps}`` (eqns 21, 28 as resolved above).
 
@@ -97,6 +107,7 @@ class PolynomialFields:
     grad_omega: jax.Array
 
 
+@float64
 def evaluate_fields(fields: PolynomialFields, X: jax.Array):
     """u and omega of the fields at points X (P, d) measured from the origin (eqns 19-20).
 
@@ -106,6 +117,7 @@ def evaluate_fields(fields: PolynomialFields, X: jax.Array):
     return u, omega
 
 
+@float64
 def strain_from_fields(fields: PolynomialFields) -> jax.Array:
     """The strain vector ``{eps}`` of polynomial fields (eqns 26-27, symmetric form)."""
     d = fields.grad_u.shape[0]
@@ -116,6 +128,7 @@ def strain_from_fields(fields: PolynomialFields) -> jax.Array:
     return tensors_to_strain_vector(eps2, eps3, fields.grad_omega, d)
 
 
+@float64
 def fields_from_strain(eps: jax.Array, d: int, omega_mean=None, a=None) -> PolynomialFields:
     """Polynomial fields whose strain measures are ``eps`` (inverse of eqns 26-27).
 

@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .conventions import check_dim, float64, pytree_dataclass
+from .conventions import check_dim, device_resident, float64, pytree_dataclass
 from .errors import ConvergenceError, PackingError
 from .packing import (
     ContactPointRule,
@@ -255,6 +255,7 @@ def _place_points(pos, rad, cell, con, img, rule: str) -> np.ndarray:
 # --------------------------------------------------------------------------- the packing
 
 
+@device_resident
 @pytree_dataclass(static=("contact_point_rule", "gap_tolerance"))
 class PeriodicPacking(ContactStatistics):
     """A periodic cell of rigid disks (2D) or spheres (3D) and its contacts. A JAX pytree.
@@ -399,6 +400,7 @@ class PeriodicPacking(ContactStatistics):
         )
 
     @property
+    @float64
     def volume(self) -> jax.Array:
         """V = |det cell| (an area in 2D)."""
         return jnp.abs(jnp.linalg.det(self.cell))
@@ -406,33 +408,39 @@ class PeriodicPacking(ContactStatistics):
     # ------------------------------------------------------------------ contact geometry
 
     @property
+    @float64
     def image_shift(self) -> jax.Array:
         """(M, d) the translation ``image @ cell`` of particle b for each contact."""
         return self.image.astype(self.cell.dtype) @ self.cell
 
     @property
+    @float64
     def branch_vector(self) -> jax.Array:
         """(M, d) ``l = X^b + image @ cell - X^a`` (through the image)."""
         a, b = self.contacts[:, 0], self.contacts[:, 1]
         return self.positions[b] + self.image_shift - self.positions[a]
 
     @property
+    @float64
     def normals(self) -> jax.Array:
         """(M, d) unit normals from a to the image of b."""
         l = self.branch_vector
         return l / jnp.linalg.norm(l, axis=1, keepdims=True)
 
     @property
+    @float64
     def r_ac(self) -> jax.Array:
         """(M, d) ``r^ac = X^c - X^a``."""
         return self.contact_points - self.positions[self.contacts[:, 0]]
 
     @property
+    @float64
     def r_bc(self) -> jax.Array:
         """(M, d) ``r^bc = X^c - (X^b + image @ cell)``."""
         return self.contact_points - self.positions[self.contacts[:, 1]] - self.image_shift
 
     @property
+    @float64
     def gaps(self) -> jax.Array:
         """(M,) surface gaps ``|l| - r_a - r_b`` (negative for overlaps)."""
         a, b = self.contacts[:, 0], self.contacts[:, 1]
@@ -440,7 +448,7 @@ class PeriodicPacking(ContactStatistics):
 
     # ------------------------------------------------------------------ statistics
 
-    @float64
+    @float64(transformable=False)
     def summary(self) -> dict:
         """Particles, contacts, coordination, packing fraction, cell, fabric and rattlers."""
         g = np.asarray(self.gaps) if self.num_contacts else np.zeros(0)
@@ -749,7 +757,7 @@ def validate_periodic(p: PeriodicPacking) -> None:
 # --------------------------------------------------------------------------- lattices
 
 
-@float64
+@float64(transformable=False)
 def hexagonal_lattice(
     nx: int = 1,
     ny: int = 1,
@@ -779,7 +787,7 @@ def hexagonal_lattice(
     return PeriodicPacking.from_arrays(pos, radius, cell, gap_tolerance=tol)
 
 
-@float64
+@float64(transformable=False)
 def square_lattice(nx: int = 1, ny: int = 1, radius: float = 0.5) -> PeriodicPacking:
     """Periodic 2D square lattice of touching equal disks, spacing ``a = 2 radius``, in an
     ``nx a x ny a`` box (nx ny particles; 4 contacts each, none diagonal)."""
@@ -792,7 +800,7 @@ def square_lattice(nx: int = 1, ny: int = 1, radius: float = 0.5) -> PeriodicPac
     )
 
 
-@float64
+@float64(transformable=False)
 def cubic_lattice(
     n: int = 1, radius: float = 0.5, *, kind: Literal["simple", "fcc"] = "simple"
 ) -> PeriodicPacking:
@@ -821,7 +829,7 @@ def _check_counts(*counts: int) -> None:
             raise PackingError(f"lattice repeat counts must be positive integers, got {c}")
 
 
-@float64
+@float64(transformable=False)
 def jittered_hexagonal(
     nx: int,
     ny: int,
@@ -966,7 +974,7 @@ def remove_rattlers(packing: PeriodicPacking, min_contacts: int | None = None) -
     return packing.with_contacts(keep)
 
 
-@float64
+@float64(transformable=False)
 def jam(
     positions,
     radii,
@@ -1049,7 +1057,7 @@ def jam(
     )
 
 
-@float64
+@float64(transformable=False)
 def random_jammed(
     n: int,
     packing_fraction: float | None = None,

@@ -18,6 +18,11 @@ as external forces) the two routes agree to round-off.
 Shapes: ``sigma`` (d, d), ``T`` (d, d, d), ``M`` (d, r) — in 2D ``M[:, 0]`` is ``M_iz``.
 The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` is related to these by
 :func:`paper_to_conjugate` (see :mod:`jaxgran.conventions` for the entry-by-entry rule).
+
+Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
+on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
+JAX arrays under a transformation (the rule of :mod:`jaxgran.conventions`, "Float64, JAX
+transformations and return types").
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .conventions import moment, pytree_dataclass
+from .conventions import float64, moment, pytree_dataclass
 from .packing import Packing
 from .stress_vector import conjugate_map, from_conjugate, to_conjugate
 
@@ -64,15 +69,16 @@ class StressMeasures:
         return {lab: float(parts[k][ii]) for lab, k, ii, _ in conjugate_map(self.dim)}
 
     def max_abs_difference(self, other: StressMeasures) -> float:
+        """Largest entry-wise difference of sigma, T and M (in float64 NumPy)."""
         return float(
             max(
-                jnp.max(jnp.abs(self.sigma - other.sigma)),
-                jnp.max(jnp.abs(self.T - other.T)),
-                jnp.max(jnp.abs(self.M - other.M)),
+                np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64)))
+                for a, b in ((self.sigma, other.sigma), (self.T, other.T), (self.M, other.M))
             )
         )
 
 
+@float64
 def stress_measures(packing: Packing, forces: jax.Array, couples: jax.Array) -> StressMeasures:
     """sigma, T, M from contact forces (M, d) and couples (M, r) on particle a (eqns 45, 50, 58)."""
     V = packing.volume
@@ -85,6 +91,7 @@ def stress_measures(packing: Packing, forces: jax.Array, couples: jax.Array) -> 
     return StressMeasures(sigma=sigma, T=T, M=M)
 
 
+@float64
 def stress_from_loads(packing: Packing, forces: jax.Array, moments: jax.Array) -> StressMeasures:
     """sigma, T, M from external forces (N, d) and moments (N, r) on the particles
     (eqns 43, 48, 56). Include support reactions to compare with :func:`stress_measures`."""
@@ -96,6 +103,7 @@ def stress_from_loads(packing: Packing, forces: jax.Array, moments: jax.Array) -
     return StressMeasures(sigma=sigma, T=T, M=M)
 
 
+@float64
 def paper_to_conjugate(sm: StressMeasures) -> jax.Array:
     """The energy-conjugate stress vector ``{sigma} = (1/V) dW/d{eps}`` (n,) from the paper's
     sigma, T, M: ``conj(eps_ij) = sigma_ji``, ``conj(eps_ijk) = T_jki`` (j != k) or
@@ -103,6 +111,7 @@ def paper_to_conjugate(sm: StressMeasures) -> jax.Array:
     return to_conjugate(*(jnp.asarray(x) for x in (sm.sigma, sm.T, sm.M)))
 
 
+@float64
 def conjugate_to_paper(vec: jax.Array, d: int) -> StressMeasures:
     """Inverse of :func:`paper_to_conjugate`; T is returned symmetric in its first two indices.
 

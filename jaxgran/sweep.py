@@ -278,7 +278,7 @@ def _gather(x) -> np.ndarray:
     return np.asarray(x)
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def batched_map(
     fn: Callable,
     batched,
@@ -351,7 +351,7 @@ def batched_map(
 # --------------------------------------------------------------------------- sweeps
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_constitutive(
     packing: Packing,
     laws,
@@ -368,7 +368,7 @@ def sweep_constitutive(
     return batched_map(fn, law, shard=shard, chunk_size=chunk_size, with_stats=with_stats)
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_moduli(
     packing: Packing,
     laws,
@@ -402,7 +402,7 @@ def sweep_moduli(
     return (out, stats) if with_stats else out
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_discrete(
     packing: Packing,
     laws,
@@ -495,7 +495,7 @@ def stack_packings(packings: Sequence[Packing], *, pad: bool = False) -> tuple[P
     return batched, mask
 
 
-@float64
+@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_packings(
     packings: Sequence[Packing] | Packing,
     law: LinearContactLaw,

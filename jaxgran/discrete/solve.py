@@ -720,7 +720,7 @@ class _PhaseDict(dict):
             self.rep.phase(_NEXT_PHASE[key])
 
 
-@float64
+@float64(transformable=False, use_instead="jaxgran.discrete.solve_displacements")
 def solve_discrete(
     packing: Packing,
     law: LinearContactLaw,
@@ -1053,6 +1053,7 @@ def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, to
 _solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(7,))
 
 
+@float64
 def solve_displacements(
     packing: Packing,
     law: LinearContactLaw,
