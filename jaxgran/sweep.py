@@ -381,8 +381,11 @@ def sweep_moduli(
     """Moduli (B,) of every law (:func:`moduli_from_C`); also ``"C"`` (B, n, n) and
     ``"defined"`` (B,): whether every modulus of that law is finite (a modulus is NaN where
     the packing does not define it, e.g. the relaxed moduli of a packing whose higher-order
-    block is singular, such as particles all on a line). ``progress``: as for
-    :func:`batched_map` (one step a chunk of points), and ``with_stats``."""
+    block is singular, such as particles all on a line), and ``"parameters"``: the swept
+    constants beside them, ``{name: (B,) or (B, M)}`` (a :class:`LawGrid`'s ``points``, with
+    its derived ``ks_over_kn``; else the law's constants, kn, ks, G in 2D and kn, ks, kt, Gn,
+    Gs, Gt in 3D). ``progress``: as for :func:`batched_map` (one step a chunk of points), and
+    ``with_stats``."""
     law, _ = _as_batch(laws)
     model = cached_model(ConstitutiveModel, packing)
     d = packing.dim
@@ -399,7 +402,16 @@ def sweep_moduli(
     out, stats = batched_map(fn, law, **opts, with_stats=True)
     scalars = [np.asarray(v) for k, v in out.items() if np.ndim(v) == 1]
     out["defined"] = np.logical_and.reduce([np.isfinite(v) for v in scalars])
+    out["parameters"] = _swept_parameters(laws, law, d)
     return (out, stats) if with_stats else out
+
+
+def _swept_parameters(laws, law: LinearContactLaw, d: int) -> dict[str, np.ndarray]:
+    """The constants of each point of a sweep, ``{name: (B,) or (B, M)}`` float64."""
+    if isinstance(laws, LawGrid):
+        return {k: np.asarray(v, np.float64) for k, v in laws.points.items()}
+    names = ("kn", "ks", "G") if d == 2 else _LAW_NAMES
+    return {k: np.asarray(getattr(law, k), np.float64) for k in names}
 
 
 @float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")

@@ -222,3 +222,26 @@ def test_sweep_command(tmp_path, capsys):
     # the old plot is not left beside the new table
     assert sorted(p.name for p in out.iterdir()) == ["sweep.csv", "sweep.json"]
     capsys.readouterr()
+
+
+def test_sweep_moduli_returns_the_swept_parameters(packing):
+    from jaxgran.continuum import constitutive_matrix
+
+    g = law_grid(kn=[500.0, 900.0], ks_over_kn=0.3, G=[0.0, 20.0])
+    mod = sweep_moduli(packing, g)
+    par = mod["parameters"]
+    assert set(par) >= {"kn", "ks", "G", "ks_over_kn"}
+    np.testing.assert_array_equal(par["kn"], [500.0, 500.0, 900.0, 900.0])
+    np.testing.assert_array_equal(par["G"], [0.0, 20.0, 0.0, 20.0])
+    np.testing.assert_allclose(par["ks"], 0.3 * par["kn"], rtol=1e-15)
+    # each row's moduli are those of the law its parameters name (not a shuffled order)
+    i = 3
+    C = constitutive_matrix(packing, LinearContactLaw(par["kn"][i], par["ks"][i], par["G"][i]))
+    one = moduli_from_C(C, 2)
+    for k in ("bulk", "shear", "relaxed_bulk"):
+        assert float(mod[k][i]) == pytest.approx(float(one[k]), rel=1e-10), k
+    # a batched law (not a grid): its own constants, as float64 arrays
+    law = LinearContactLaw(np.array([1e3, 2e3]), np.array([1e2, 3e2]), np.array([5.0, 7.0]))
+    par = sweep_moduli(packing, law)["parameters"]
+    assert sorted(par) == ["G", "kn", "ks"] and all(v.dtype == np.float64 for v in par.values())
+    np.testing.assert_array_equal(par["ks"], [1e2, 3e2])
