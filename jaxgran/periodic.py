@@ -44,7 +44,6 @@ box and relaxed by FIRE, deterministic by seed).
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Literal
 
 import jax
@@ -55,6 +54,7 @@ from scipy.spatial import cKDTree
 from .conventions import check_dim, float64, pytree_dataclass
 from .errors import ConvergenceError, PackingError
 from .packing import ContactPointRule, ContactStatistics, place_contact_points
+from .packings.jam import SoftSpheres, fire
 
 __all__ = [
     "JamResult",
@@ -826,6 +826,9 @@ def jittered_hexagonal(
 
 # --------------------------------------------------------------------------- jamming
 
+# the neighbour list's skin, in mean radii (as the free generators' 0.8 for mean radius 1)
+_JAM_SKIN = 0.8
+
 
 @dataclasses.dataclass(frozen=True)
 class JamResult:
@@ -853,73 +856,6 @@ class JamResult:
             f"{len(self.rattlers)} rattlers, pressure {self.pressure:.3g}, energy "
             f"{self.energy:.3g}, max force {self.max_force:.2g} after {self.steps} FIRE steps"
         )
-
-
-def _harmonic_energy_fn(radii: jax.Array, box: jax.Array, eps: float):
-    """Total harmonic soft-sphere energy of positions (N, d) in an orthogonal periodic box
-    (all pairs, minimum image)."""
-    sig = radii[:, None] + radii[None, :]
-    n = radii.shape[0]
-    offdiag = ~jnp.eye(n, dtype=bool)
-
-    def energy(x):
-        dx = x[None, :, :] - x[:, None, :]
-        dx = dx - box * jnp.round(dx / box)
-        r2 = jnp.sum(dx**2, axis=-1)
-        r = jnp.sqrt(jnp.where(offdiag, r2, 1.0))
-        ov = jnp.where(offdiag & (r < sig), 1.0 - r / sig, 0.0)
-        return 0.25 * eps * jnp.sum(ov**2)  # each pair twice: eps/2 * 1/2
-
-    return energy
-
-
-def _fire(energy, x0, *, dt0=0.05, dt_max=0.2, max_steps=50000, ftol=1e-12):
-    """FIRE minimization (Bitzek et al. 2006) with unit masses, in a lax.while_loop."""
-    force = jax.grad(lambda x: -energy(x))
-    n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
-
-    def cond(s):
-        x, v, f, dt, a, npos, it = s
-        return (it < max_steps) & (jnp.max(jnp.abs(f)) > ftol)
-
-    def body(s):
-        x, v, f, dt, a, npos, it = s
-        v = v + 0.5 * dt * f
-        x = x + dt * v
-        f_new = force(x)
-        v = v + 0.5 * dt * f_new
-        p = jnp.sum(v * f_new)
-        vn = jnp.linalg.norm(v)
-        fn = jnp.linalg.norm(f_new)
-        v_mix = (1.0 - a) * v + a * vn * f_new / jnp.where(fn > 0, fn, 1.0)
-        up = p > 0
-        grow = up & (npos > n_min)
-        v = jnp.where(up, v_mix, jnp.zeros_like(v))
-        dt = jnp.where(grow, jnp.minimum(dt * f_inc, dt_max), jnp.where(up, dt, dt * f_dec))
-        a = jnp.where(grow, a * f_a, jnp.where(up, a, a0))
-        npos = jnp.where(up, npos + 1, 0)
-        return x, v, f_new, dt, a, npos, it + 1
-
-    f0 = force(x0)
-    s = (
-        x0,
-        jnp.zeros_like(x0),
-        f0,
-        jnp.asarray(dt0),
-        jnp.asarray(a0),
-        jnp.asarray(0),
-        jnp.asarray(0),
-    )
-    x, v, f, dt, a, npos, it = jax.lax.while_loop(cond, body, s)
-    return x, f, it
-
-
-@functools.partial(jax.jit, static_argnames=("max_steps",))
-def _fire_harmonic(x0, radii, box, eps, ftol, *, max_steps: int):
-    """FIRE on the harmonic soft-sphere energy; compiled once per (N, d, max_steps)."""
-    energy = _harmonic_energy_fn(radii, box, eps)
-    x, f, it = _fire(energy, x0, max_steps=max_steps, ftol=ftol)
-    return x, f, it, energy(x)
 
 
 def remove_rattlers(packing: PeriodicPacking, min_contacts: int | None = None) -> PeriodicPacking:
@@ -955,9 +891,12 @@ def jam(
 
     positions (N, d), radii (N,), box (d,) lengths or a diagonal (d, d) cell. The contacts
     of the result are the overlapping pairs; with ``drop_rattlers`` the contacts of
-    particles with fewer than d + 1 of them are dropped, repeatedly. Dense all-pairs forces:
-    for up to a few thousand particles. Raises :class:`ConvergenceError` if the largest
-    force component stays above ``force_tolerance`` after ``max_steps`` (times eps/sigma).
+    particles with fewer than d + 1 of them are dropped, repeatedly. The jammer is
+    :mod:`jaxgran.packings.jam`'s (FIRE over a KD-tree neighbour list, O(N) a step; 1e5
+    disks in about a minute on 2 cores). The nearest image is the only one: every edge must
+    exceed twice the largest diameter. Raises :class:`ConvergenceError` if some particle's
+    force (its Euclidean norm) stays above ``force_tolerance`` after ``max_steps`` (times
+    eps/sigma).
     The contact points default to the middle of each overlap (``"gap_middle"``), which keeps
     the moment arms of the two particles equal (``"center_line"`` puts the point at
     ``r_a`` from a, off-centre when particles overlap)."""
@@ -975,17 +914,19 @@ def jam(
     if np.count_nonzero(cell - np.diag(np.diag(cell))):
         raise PackingError("jam() needs an orthogonal box (a diagonal cell)")
     L = np.diag(cell)
-    x, f, steps, e_final = _fire_harmonic(
-        jnp.asarray(pos),
-        jnp.asarray(rad),
-        jnp.asarray(L),
-        jnp.asarray(float(energy_scale)),
-        jnp.asarray(float(force_tolerance)),
-        max_steps=int(max_steps),
-    )
-    x = np.mod(np.asarray(x), L)
-    fmax = float(jnp.max(jnp.abs(f)))
-    if not fmax <= force_tolerance:
+    skin = min(_JAM_SKIN * float(rad.mean()), 0.49 * float(L.min()) - 2.0 * float(rad.max()))
+    if not skin > 0:
+        raise PackingError(
+            f"the box {L.tolist()} is too small for jam(): every edge must exceed twice the "
+            f"largest diameter ({4.0 * float(rad.max()):.4g})"
+        )
+    system = SoftSpheres(rad, L, skin, periodic=True, energy_scale=float(energy_scale))
+    x, f, steps = fire(system, pos, ftol=float(force_tolerance), max_steps=int(max_steps))
+    e_final, _ = system.overlaps(x)
+    x = np.mod(x, L)
+    x[x >= L] = 0.0
+    fmax = float(np.abs(f).max())
+    if not np.linalg.norm(f, axis=1).max() < force_tolerance:
         raise ConvergenceError(
             f"FIRE did not relax the packing: max force {fmax:.3g} > {force_tolerance:.3g} "
             f"after {int(steps)} steps",

@@ -9,7 +9,8 @@ The generator (numpy/scipy; not part of the differentiable JAX core):
    (overlapping pairs only; the walls are 4 times stiffer, so that step 4 is set by a pair
    rather than a wall), by FIRE (Bitzek et al. 2006, with the FIRE 2.0 back-step of
    Guenole et al. 2020), vectorized over a KD-tree neighbour list refreshed when some
-   particle has moved more than half the list's skin;
+   particle has moved more than half the list's skin (:mod:`jaxgran.packings.jam`, the
+   jammer shared with :func:`jaxgran.periodic.jam`);
 3. deflates (or inflates) the radii a few times, by the mean relative overlap and then by
    secant steps, re-minimizing each time, until the mean overlap of the jammed
    configuration is 2.5e-4 to 1e-3 of the contact distance (just above jamming, so the
@@ -39,11 +40,11 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..errors import PackingError
 from ..packing import ContactPointRule, Packing
+from .jam import SoftSpheres, fire
 
 __all__ = ["GeneratedPacking", "random_disks", "random_spheres"]
 
@@ -123,141 +124,6 @@ class GeneratedPacking:
         )
 
 
-# --------------------------------------------------------------------------- soft energy
-
-
-class _SoftSystem:
-    """Harmonic soft spheres in a walled box [0, L]; unit stiffness, unit mass.
-
-    x (N, d) centres, rad (N,) radii (already inflated), L (d,) box edges. The neighbour
-    list holds the pairs whose surface gap is below ``skin``; forces are gathered with
-    ``np.take`` and scattered with a sparse (N, M) incidence matrix (no BLAS calls, which
-    are slow for these sizes when threads compete)."""
-
-    def __init__(self, rad: np.ndarray, L: np.ndarray, skin: float):
-        self.rad = rad
-        self.L = L
-        self.skin = skin
-        self.x_ref: np.ndarray | None = None
-        self.rebuilds = 0
-
-    def set_radii(self, rad: np.ndarray) -> None:
-        self.rad = rad
-        self.x_ref = None  # the cutoff changed: rebuild the list
-
-    def _rebuild(self, x: np.ndarray) -> None:
-        n = len(x)
-        cutoff = 2.0 * float(self.rad.max()) + self.skin
-        pairs = cKDTree(x).query_pairs(cutoff, output_type="ndarray").astype(np.intp)
-        if self.rad.max() > self.rad.min():  # polydisperse: keep pairs within their own reach
-            gap = np.linalg.norm(x[pairs[:, 1]] - x[pairs[:, 0]], axis=1)
-            gap -= self.rad[pairs[:, 0]] + self.rad[pairs[:, 1]]
-            pairs = pairs[gap < self.skin]
-        pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
-        self.i, self.j = pairs[:, 0].copy(), pairs[:, 1].copy()
-        self.sig = self.rad[self.i] + self.rad[self.j]
-        m = len(pairs)
-        cols = np.arange(m)
-        self.scatter = sp.csr_matrix(
-            (np.r_[np.ones(m), -np.ones(m)], (np.r_[self.j, self.i], np.r_[cols, cols])),
-            shape=(n, m),
-        )
-        self.x_ref = x.copy()
-        self.rebuilds += 1
-
-    def _pair_geometry(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """dx (M, d), distances (M,) and overlaps h >= 0 (M,) of the listed pairs."""
-        if self.x_ref is None:
-            self._rebuild(x)
-        else:
-            moved = x - self.x_ref
-            if np.einsum("ij,ij->i", moved, moved).max() > (0.5 * self.skin) ** 2:
-                self._rebuild(x)
-        dx = np.take(x, self.j, axis=0)
-        dx -= np.take(x, self.i, axis=0)
-        dist = np.sqrt(np.einsum("ij,ij->i", dx, dx))
-        h = self.sig - dist
-        np.maximum(h, 0.0, out=h)
-        return dx, dist, h
-
-    def forces(self, x: np.ndarray) -> np.ndarray:
-        """Forces (N, d) on the particles (minus the gradient of the soft energy)."""
-        dx, dist, h = self._pair_geometry(x)
-        # force on j is +h n (pushed away from i), on i it is -h n
-        h /= np.maximum(dist, 1e-300)
-        dx *= h[:, None]
-        F = self.scatter @ dx
-        r = self.rad[:, None]
-        wall = np.maximum(r - x, 0.0)
-        wall -= np.maximum(x + r - self.L, 0.0)  # the two walls never both overlap
-        wall *= _WALL_STIFFNESS
-        F += wall
-        return F
-
-    def overlaps(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        """The soft energy and the relative overlaps ``h / sigma`` of the overlapping pairs."""
-        _, _, h = self._pair_geometry(x)
-        on = h > 0
-        r = self.rad[:, None]
-        lo = np.maximum(r - x, 0.0)
-        hi = np.maximum(x + r - self.L, 0.0)
-        energy = 0.5 * float(np.einsum("i,i->", h, h))
-        energy += (
-            0.5
-            * _WALL_STIFFNESS
-            * float(np.einsum("ij,ij->", lo, lo) + np.einsum("ij,ij->", hi, hi))
-        )
-        return energy, h[on] / self.sig[on]
-
-
-def _fire(
-    system: _SoftSystem,
-    x: np.ndarray,
-    *,
-    ftol: float,
-    max_steps: int,
-    dt_start: float = 0.05,
-    dt_max: float = 0.6,
-) -> tuple[np.ndarray, float, np.ndarray, int]:
-    """FIRE minimization of the soft energy; returns (x, energy, rel. overlaps, steps)."""
-    n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
-    x = x.copy()
-    v = np.zeros_like(x)
-    tmp = np.empty_like(x)
-    dt, alpha, n_pos = dt_start, a0, 0
-    F = system.forces(x)
-    step = 0
-    for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
-        if np.einsum("ij,ij->i", F, F).max() < ftol * ftol:
-            break
-        power = float(np.einsum("ij,ij->", F, v))
-        if power > 0:
-            n_pos += 1
-            if n_pos > n_min:
-                dt = min(dt * f_inc, dt_max)
-                alpha *= f_a
-        else:
-            n_pos = 0
-            np.multiply(v, 0.5 * dt, out=tmp)
-            x -= tmp
-            v[:] = 0.0
-            dt *= f_dec
-            alpha = a0
-        np.multiply(F, dt, out=tmp)
-        v += tmp
-        vn = math.sqrt(float(np.einsum("ij,ij->", v, v)))
-        fn = math.sqrt(float(np.einsum("ij,ij->", F, F)))
-        if fn > 0:
-            v *= 1.0 - alpha
-            np.multiply(F, alpha * vn / fn, out=tmp)
-            v += tmp
-        np.multiply(v, dt, out=tmp)
-        x += tmp
-        F = system.forces(x)
-    energy, rel = system.overlaps(x)
-    return x, energy, rel, step
-
-
 def _jam(
     rel_radii: np.ndarray, shape: np.ndarray, rng: np.random.Generator, *, max_steps: int
 ) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -272,7 +138,7 @@ def _jam(
     s = 1.0
     rad = s * rel_radii
     x = rng.uniform(rad[:, None], L - rad[:, None], size=(len(rad), d))
-    system = _SoftSystem(rad, L, skin=0.8)
+    system = SoftSpheres(rad, L, skin=0.8, wall_stiffness=_WALL_STIFFNESS)
     steps_total, m = 0, 0.0
     target = _TARGET_OVERLAP
     s_lo, s_hi = 0.0, math.inf  # largest inflation found unjammed, smallest found jammed
@@ -281,7 +147,8 @@ def _jam(
     while True:
         rounds += 1
         ftol = 5e-2 * target * float(np.mean(rad))
-        x, _, rel, steps = _fire(system, x, ftol=ftol, max_steps=max_steps)
+        x, _, steps = fire(system, x, ftol=ftol, max_steps=max_steps)
+        _, rel = system.overlaps(x)
         steps_total += steps
         m = float(rel.mean()) if rel.size else 0.0
         if 0.5 * target <= m <= 2.0 * target or rounds == _MAX_ROUNDS:

@@ -1,0 +1,196 @@
+"""Jamming random periodic disks: the old dense FIRE against the neighbour-list jammer.
+
+Start (both jammers): :func:`jaxgran.periodic.random_jammed`'s, a 50:50 mixture of radii 0.5
+and 0.7 placed uniformly at random (by seed) in a square periodic box at packing fraction
+0.88; relaxed until every force is below 1e-12 (times eps / sigma).
+
+* ``old``: the jammer ``jaxgran.periodic.jam`` used up to commit ba8ab7c, kept here as
+  ``_old_jam``: FIRE (velocity Verlet, dt_max 0.2) in a ``lax.while_loop`` on the dense
+  all-pairs JAX energy (O(N^2) a step); run only up to ``--old-max`` particles.
+* ``new``: :func:`jaxgran.periodic.random_jammed` (:mod:`jaxgran.packings.jam`: FIRE over a
+  KD-tree neighbour list with ``boxsize``, numpy, O(N) a step).
+
+Every case runs in its own subprocess with a wall-clock limit (``--timeout``, default
+120 s); a case over it is reported as such. Usage::
+
+    python benchmarks/jamming.py                        # 512, 2048 (old and new), 1e4, 1e5
+    python benchmarks/jamming.py --sizes 512 --old-max 512
+
+Writes ``benchmarks/results/jamming.json`` and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "jamming.json"
+
+
+def _start(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """random_jammed's start: positions (n, 2), radii (n,), box edge."""
+    rng = np.random.default_rng(seed)
+    rad = np.where(np.arange(n) < n // 2, 0.5, 0.7)
+    L = float(np.sqrt(np.sum(np.pi * rad**2) / 0.88))
+    return rng.uniform(0.0, L, (n, 2)), rad, L
+
+
+@functools.partial(jax.jit, static_argnames=("max_steps",))
+def _old_fire(x0, radii, box, ftol, *, max_steps: int):
+    """The former ``periodic._fire_harmonic`` (eps = 1): dense all-pairs energy and FIRE."""
+    sig = radii[:, None] + radii[None, :]
+    offdiag = ~jnp.eye(radii.shape[0], dtype=bool)
+
+    def energy(x):
+        dx = x[None, :, :] - x[:, None, :]
+        dx = dx - box * jnp.round(dx / box)
+        r = jnp.sqrt(jnp.where(offdiag, jnp.sum(dx**2, axis=-1), 1.0))
+        ov = jnp.where(offdiag & (r < sig), 1.0 - r / sig, 0.0)
+        return 0.25 * jnp.sum(ov**2)
+
+    force = jax.grad(lambda x: -energy(x))
+
+    def cond(s):
+        return (s[6] < max_steps) & (jnp.max(jnp.abs(s[2])) > ftol)
+
+    def body(s):
+        x, v, f, dt, a, npos, it = s
+        v = v + 0.5 * dt * f
+        x = x + dt * v
+        f = force(x)
+        v = v + 0.5 * dt * f
+        vn, fn = jnp.linalg.norm(v), jnp.linalg.norm(f)
+        v_mix = (1.0 - a) * v + a * vn * f / jnp.where(fn > 0, fn, 1.0)
+        up = jnp.sum(v * f) > 0
+        grow = up & (npos > 5)
+        v = jnp.where(up, v_mix, jnp.zeros_like(v))
+        dt = jnp.where(grow, jnp.minimum(dt * 1.1, 0.2), jnp.where(up, dt, dt * 0.5))
+        a = jnp.where(grow, a * 0.99, jnp.where(up, a, 0.1))
+        return x, v, f, dt, a, jnp.where(up, npos + 1, 0), it + 1
+
+    s = (x0, jnp.zeros_like(x0), force(x0), 0.05, 0.1, 0, 0)
+    s = jax.lax.while_loop(cond, body, jax.tree.map(jnp.asarray, s))
+    return s[0], s[2], s[6]
+
+
+def _old_jam(n: int, seed: int) -> dict:
+    pos, rad, L = _start(n, seed)
+    with jax.enable_x64(True):
+        x, f, steps = _old_fire(
+            jnp.asarray(pos), jnp.asarray(rad), jnp.asarray([L, L]), 1e-12, max_steps=50000
+        )
+        x, f = np.mod(np.asarray(x), L), np.asarray(f)
+    return {"steps": int(steps), "max_force": float(np.abs(f).max()), "x": x}
+
+
+def _new_jam(n: int, seed: int) -> dict:
+    from jaxgran.periodic import random_jammed
+
+    res = random_jammed(n, seed=seed)
+    p = res.packing
+    return {
+        "steps": res.steps,
+        "max_force": res.max_force,
+        "x": np.asarray(p.positions),
+        "z": float(p.coordination_number()),
+        "phi": float(p.packing_fraction()),
+        "rattlers": len(res.rattlers),
+    }
+
+
+def _case(kind: str, n: int, seed: int, out: str) -> None:
+    """One timed case (in a subprocess); writes its JSON (and positions) to ``out``."""
+    t0 = time.perf_counter()
+    r = (_old_jam if kind == "old" else _new_jam)(n, seed)
+    r["seconds"] = time.perf_counter() - t0
+    np.save(out + ".npy", r.pop("x"))
+    Path(out).write_text(json.dumps(r))
+
+
+def _run(kind: str, n: int, seed: int, timeout: float, tmp: Path) -> dict:
+    out = str(tmp / f"{kind}_{n}.json")
+    cmd = [sys.executable, __file__, "--case", kind, str(n), str(seed), out]
+    try:
+        subprocess.run(cmd, check=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"kind": kind, "n": n, "seconds": None, "timed_out_after_s": timeout}
+    r = json.loads(Path(out).read_text())
+    return {"kind": kind, "n": n, **r}
+
+
+def _agreement(tmp: Path, n: int, rad_max: float = 0.7) -> float | None:
+    """Largest distance (in diameters of the large disks) between the old and new jammed
+    positions, the common translation removed (the minima may differ: FIRE variants)."""
+    try:
+        a, b = (np.load(tmp / f"{k}_{n}.json.npy") for k in ("old", "new"))
+    except FileNotFoundError:
+        return None
+    _, _, L = _start(n, 0)
+    d = b - a
+    d -= L * np.round(d / L)
+    d -= d.mean(axis=0)
+    d -= L * np.round(d / L)
+    return float(np.abs(d).max() / (2 * rad_max))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="512,2048,10000,100000")
+    ap.add_argument("--old-max", type=int, default=2048)
+    ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--case", nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.case:
+        kind, n, seed, out = args.case
+        return _case(kind, int(n), int(seed), out)
+    tmp = RESULTS.parent / "_jamming_tmp"
+    tmp.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in (int(float(s)) for s in args.sizes.split(",")):
+        for kind in ("old", "new") if n <= args.old_max else ("new",):
+            rows.append(_run(kind, n, args.seed, args.timeout, tmp))
+            print(rows[-1], flush=True)
+        if n <= args.old_max:
+            rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
+    for f in tmp.iterdir():
+        f.unlink()
+    tmp.rmdir()
+    result = {
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "loadavg_after": os.getloadavg(),
+            "jax": jax.__version__,
+            "numpy": np.__version__,
+        },
+        "seed": args.seed,
+        "timeout_s": args.timeout,
+        "rows": rows,
+    }
+    RESULTS.write_text(json.dumps(result, indent=2))
+    print("\n| N | jammer | seconds | FIRE steps | max force | z | phi | rattlers |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        if r["kind"] == "agreement":
+            continue
+        s = f"{r['seconds']:.1f}" if r["seconds"] is not None else f"> {r['timed_out_after_s']:g}"
+        cells = [r.get(k) for k in ("steps", "max_force", "z", "phi", "rattlers")]
+        cells = ["–" if c is None else (f"{c:.3g}" if isinstance(c, float) else c) for c in cells]
+        print(f"| {r['n']} | {r['kind']} | {s} | " + " | ".join(map(str, cells)) + " |")
+    print(f"\n(load average after: {os.getloadavg()})")
+
+
+if __name__ == "__main__":
+    main()

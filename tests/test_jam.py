@@ -1,0 +1,155 @@
+"""The FIRE jammer of jaxgran.packings.jam: its neighbour list, its forces, its minima."""
+
+import importlib.util
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgran.errors import PackingError
+from jaxgran.packings.jam import SoftSpheres, fire, neighbour_pairs
+from jaxgran.periodic import jam, jittered_hexagonal, random_jammed
+
+
+def brute_force_pairs(x, rad, skin, box=None):
+    """Pairs (i < j) with gap below skin, over every pair (nearest image in a box)."""
+    dx = x[None, :, :] - x[:, None, :]
+    if box is not None:
+        dx -= box * np.round(dx / box)
+    gap = np.linalg.norm(dx, axis=-1) - rad[:, None] - rad[None, :]
+    i, j = np.nonzero(np.triu(gap < skin, k=1))
+    return set(zip(i.tolist(), j.tolist(), strict=True))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("poly", [0.0, 0.3])
+def test_neighbour_list_equals_brute_force(d, periodic, poly):
+    rng = np.random.default_rng(10 * d + int(periodic))
+    n = 150 if d == 2 else 200
+    box = np.array([9.0, 7.0, 8.0][:d])
+    x = rng.uniform(0.0, 1.0, (n, d)) * box
+    if periodic:  # positions outside the box too: the list wraps them
+        x += rng.integers(-2, 3, (n, d)) * box
+    rad = 0.5 * (1.0 + poly * rng.uniform(-1.0, 1.0, n))
+    pairs = neighbour_pairs(x, rad, 0.4, box if periodic else None)
+    ref = brute_force_pairs(x, rad, 0.4, box if periodic else None)
+    assert len(ref) > n  # a test with something in it
+    got = set(map(tuple, pairs.tolist()))
+    assert got == ref
+    assert len(pairs) == len(got)  # no pair twice
+    assert np.all(np.diff(pairs[:, 0]) >= 0)  # sorted by i
+
+
+def test_neighbour_list_refuses_a_box_too_small():
+    with pytest.raises(PackingError, match="too small"):
+        neighbour_pairs(np.zeros((2, 2)), np.full(2, 0.5), 0.2, np.array([2.0, 10.0]))
+    with pytest.raises(PackingError, match="too small"):
+        jam(np.zeros((2, 2)), 0.5, [1.9, 10.0])
+
+
+def _numeric_forces(system, x, h=1e-6):
+    """Minus the central-difference gradient of the system's energy."""
+    F = np.zeros_like(x)
+    for p in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            e = []
+            for s in (h, -h):
+                y = x.copy()
+                y[p, k] += s
+                e.append(system.overlaps(y)[0])
+            F[p, k] = -(e[0] - e[1]) / (2 * h)
+    return F
+
+
+@pytest.mark.parametrize("periodic", [False, True])
+def test_forces_are_minus_the_energy_gradient(periodic):
+    rng = np.random.default_rng(3)
+    L = np.array([4.0, 3.5])
+    x = rng.uniform(0.0, 1.0, (14, 2)) * L
+    rad = rng.uniform(0.4, 0.6, 14)
+    kw = {"periodic": True, "energy_scale": 2.5} if periodic else {"wall_stiffness": 4.0}
+    system = SoftSpheres(rad, L, 0.2, **kw)
+    F = system.forces(x)
+    ref = _numeric_forces(system, x)
+    assert np.abs(ref).max() > 0.1
+    np.testing.assert_allclose(F, ref, atol=1e-7 * np.abs(ref).max())
+    if periodic:  # pair forces only: they sum to zero
+        assert np.abs(F.sum(0)).max() <= 1e-12 * np.abs(F).max()
+
+
+def _pair_forces(x, rad, L, eps=1.0):
+    """Net forces (N, d) of the harmonic pairs, every pair and nearest image (dense)."""
+    dx = x[None, :, :] - x[:, None, :]
+    dx -= L * np.round(dx / L)
+    r = np.linalg.norm(dx, axis=-1)
+    np.fill_diagonal(r, np.inf)
+    sig = rad[:, None] + rad[None, :]
+    fm = np.where(r < sig, eps / sig * (1.0 - r / sig), 0.0)  # -U'(r), repulsive
+    return -np.einsum("ij,ijk->ik", fm / r, dx), fm
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_jammed_packing_is_in_force_balance(dim):
+    res = random_jammed(400 if dim == 2 else 250, dim=dim, seed=7)
+    p = res.packing
+    x, rad = np.asarray(p.positions), np.asarray(p.radii)
+    L = np.diag(np.asarray(p.cell))
+    F, fm = _pair_forces(x, rad, L)
+    typical = fm[fm > 0].mean()
+    # every particle (rattlers: no force at all) to the jammer's tolerance, 1e-12 eps/sigma,
+    # plus round-off of the sums; a typical contact force is about 1e-2
+    assert typical > 1e-3
+    assert np.abs(F).max() <= 1e-12 + 1e-13 * typical
+    assert res.max_force <= 1e-12
+    # the energy reported is that of the final state, summed over the pairs
+    dx = x[None] - x[:, None]
+    dx -= L * np.round(dx / L)
+    sig = rad[:, None] + rad[None, :]
+    ov = np.maximum(1.0 - np.linalg.norm(dx, axis=-1) / sig, 0.0)
+    np.fill_diagonal(ov, 0.0)
+    assert res.energy == pytest.approx(0.25 * np.sum(ov**2), rel=1e-10)
+
+
+def _old_jammer():
+    """benchmarks/jamming.py's copy of the dense all-pairs FIRE that jam() used to be."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "jamming.py"
+    spec = importlib.util.spec_from_file_location("jamming_benchmark", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod._old_fire
+
+
+def test_old_and_new_jammers_reach_the_same_minimum():
+    """From a compressed jittered lattice (one minimum, up to a translation, which neither
+    jammer changes: the pair forces sum to zero)."""
+    lat = jittered_hexagonal(4, 3, jitter=0.05, seed=4)
+    x0 = np.asarray(lat.positions)
+    L = np.diag(np.asarray(lat.cell))
+    rad = np.full(len(x0), 0.53)
+    new = jam(x0, rad, L)
+    with jax.enable_x64(True):
+        x, f, steps = _old_jammer()(
+            jnp.asarray(x0), jnp.asarray(rad), jnp.asarray(L), 1e-12, max_steps=50000
+        )
+        x_old = np.asarray(x)
+    assert 0 < int(steps) < 50000
+    d = np.asarray(new.packing.positions) - x_old
+    d -= L * np.round(d / L)
+    np.testing.assert_allclose(d, 0.0, atol=1e-9)  # positions in radii of 0.53
+    assert new.packing.num_contacts == 3 * len(x0)
+
+
+def test_fire_stops_at_the_tolerance_and_counts_steps():
+    rng = np.random.default_rng(0)
+    L = np.array([6.0, 6.0])
+    x = rng.uniform(0.0, 6.0, (30, 2))
+    system = SoftSpheres(np.full(30, 0.55), L, 0.3, periodic=True, energy_scale=1.0)
+    x1, F, steps = fire(system, x, ftol=1e-9, max_steps=20000)
+    assert np.linalg.norm(F, axis=1).max() < 1e-9
+    np.testing.assert_array_equal(F, system.forces(x1))
+    _, F5, five = fire(system, x, ftol=1e-9, max_steps=5)
+    assert five == 5 and np.linalg.norm(F5, axis=1).max() > 1e-9
+    assert steps > 5
