@@ -2,7 +2,8 @@
 
 Start (both jammers): :func:`jaxgran.periodic.random_jammed`'s, a 50:50 mixture of radii 0.5
 and 0.7 placed uniformly at random (by seed) in a square periodic box at packing fraction
-0.88; relaxed until every force is below 1e-12 (times eps / sigma).
+0.88; relaxed until every force is below 1e-12 (times eps / sigma). Wall and CPU seconds (all
+threads) are both reported: the machine is shared.
 
 * ``old``: the jammer ``jaxgran.periodic.jam`` used up to commit ba8ab7c, kept here as
   ``_old_jam``: FIRE (velocity Verlet, dt_max 0.2) in a ``lax.while_loop`` on the dense
@@ -11,7 +12,8 @@ and 0.7 placed uniformly at random (by seed) in a square periodic box at packing
   KD-tree neighbour list with ``boxsize``, numpy, O(N) a step).
 
 Every case runs in its own subprocess with a wall-clock limit (``--timeout``, default
-120 s); a case over it is reported as such. Usage::
+120 s, for the old jammer; ``--new-timeout``, default 1200 s, for the new); a case over it
+is reported as such. Usage::
 
     python benchmarks/jamming.py                        # 512, 2048 (old and new), 1e4, 1e5
     python benchmarks/jamming.py --sizes 512 --old-max 512
@@ -111,9 +113,10 @@ def _new_jam(n: int, seed: int) -> dict:
 
 def _case(kind: str, n: int, seed: int, out: str) -> None:
     """One timed case (in a subprocess); writes its JSON (and positions) to ``out``."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = (_old_jam if kind == "old" else _new_jam)(n, seed)
     r["seconds"] = time.perf_counter() - t0
+    r["cpu_seconds"] = time.process_time() - c0  # all threads: the machine is shared
     np.save(out + ".npy", r.pop("x"))
     Path(out).write_text(json.dumps(r))
 
@@ -148,7 +151,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="512,2048,10000,100000")
     ap.add_argument("--old-max", type=int, default=2048)
-    ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--timeout", type=float, default=120.0, help="old jammer's limit, s")
+    ap.add_argument("--new-timeout", type=float, default=1200.0, help="new jammer's limit, s")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--case", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -160,7 +164,8 @@ def main() -> None:
     rows = []
     for n in (int(float(s)) for s in args.sizes.split(",")):
         for kind in ("old", "new") if n <= args.old_max else ("new",):
-            rows.append(_run(kind, n, args.seed, args.timeout, tmp))
+            limit = args.timeout if kind == "old" else args.new_timeout
+            rows.append(_run(kind, n, args.seed, limit, tmp))
             print(rows[-1], flush=True)
         if n <= args.old_max:
             rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
@@ -176,17 +181,18 @@ def main() -> None:
             "numpy": np.__version__,
         },
         "seed": args.seed,
-        "timeout_s": args.timeout,
+        "timeout_s": {"old": args.timeout, "new": args.new_timeout},
         "rows": rows,
     }
     RESULTS.write_text(json.dumps(result, indent=2))
-    print("\n| N | jammer | seconds | FIRE steps | max force | z | phi | rattlers |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| N | jammer | wall s | CPU s | FIRE steps | max force | z | phi | rattlers |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if r["kind"] == "agreement":
             continue
         s = f"{r['seconds']:.1f}" if r["seconds"] is not None else f"> {r['timed_out_after_s']:g}"
-        cells = [r.get(k) for k in ("steps", "max_force", "z", "phi", "rattlers")]
+        keys = ("cpu_seconds", "steps", "max_force", "z", "phi", "rattlers")
+        cells = [r.get(k) for k in keys]
         cells = ["–" if c is None else (f"{c:.3g}" if isinstance(c, float) else c) for c in cells]
         print(f"| {r['n']} | {r['kind']} | {s} | " + " | ".join(map(str, cells)) + " |")
     print(f"\n(load average after: {os.getloadavg()})")

@@ -38,7 +38,8 @@ Generators
 cell), :func:`square_lattice`, :func:`cubic_lattice` (simple cubic or fcc, 3D),
 :func:`jittered_hexagonal` (a perturbed lattice with gap-tolerance contacts) and
 :func:`random_jammed` / :func:`jam` (soft harmonic disks or spheres compressed in a periodic
-box and relaxed by FIRE, deterministic by seed).
+box and relaxed by FIRE over a neighbour list, :mod:`jaxgran.packings.jam`, deterministic by
+seed).
 """
 
 from __future__ import annotations
@@ -892,8 +893,8 @@ def jam(
     positions (N, d), radii (N,), box (d,) lengths or a diagonal (d, d) cell. The contacts
     of the result are the overlapping pairs; with ``drop_rattlers`` the contacts of
     particles with fewer than d + 1 of them are dropped, repeatedly. The jammer is
-    :mod:`jaxgran.packings.jam`'s (FIRE over a KD-tree neighbour list, O(N) a step; 1e5
-    disks in about a minute on 2 cores). The nearest image is the only one: every edge must
+    :mod:`jaxgran.packings.jam`'s (FIRE over a KD-tree neighbour list, O(N) a step; timings
+    in ``benchmarks/README.md``). The nearest image is the only one: every edge must
     exceed twice the largest diameter. Raises :class:`ConvergenceError` if some particle's
     force (its Euclidean norm) stays above ``force_tolerance`` after ``max_steps`` (times
     eps/sigma).
