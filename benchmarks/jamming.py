@@ -37,6 +37,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.packings.jam import SoftSpheres
+from jaxgran.periodic import random_jammed
+
 RESULTS = Path(__file__).resolve().parent / "results" / "jamming.json"
 
 
@@ -97,8 +100,6 @@ def _old_jam(n: int, seed: int) -> dict:
 
 
 def _new_jam(n: int, seed: int) -> dict:
-    from jaxgran.periodic import random_jammed
-
     res = random_jammed(n, seed=seed)
     p = res.packing
     return {
@@ -147,6 +148,46 @@ def _agreement(tmp: Path, n: int, rad_max: float = 0.7) -> float | None:
     return float(np.abs(d).max() / (2 * rad_max))
 
 
+def _force_step(n: int, repeats: int = 15) -> dict:
+    """One force evaluation over the same neighbour list: numpy (the jammer's) against a
+    jitted JAX version (gather, ``segment_sum``); medians, and their largest difference."""
+    pos, rad, L = _start(n, 0)
+    system = SoftSpheres(rad, np.array([L, L]), 0.48, periodic=True, energy_scale=1.0)
+    F_np = system.forces(pos)
+
+    @jax.jit
+    def forces(x, i, j, shift, sig, k):
+        dx = x[j] - x[i] - shift
+        dist = jnp.sqrt(jnp.sum(dx * dx, axis=1))
+        f = (k * jnp.maximum(sig - dist, 0.0) / dist)[:, None] * dx
+        return jax.ops.segment_sum(f, j, n) - jax.ops.segment_sum(f, i, n)
+
+    with jax.enable_x64(True):
+        args = [jnp.asarray(a) for a in (pos, system.i, system.j, system.shift, system.sig)]
+        args.append(jnp.asarray(system.k))
+        F_jax = np.asarray(forces(*args))
+        t_jax = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            forces(*args).block_until_ready()
+            t_jax.append(time.perf_counter() - t0)
+    t_np = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        system.forces(pos)
+        t_np.append(time.perf_counter() - t0)
+    med_np, med_jax = float(np.median(t_np)), float(np.median(t_jax))
+    return {
+        "kind": "force_step",
+        "n": n,
+        "pairs": len(system.i),
+        "numpy_ms": 1e3 * med_np,
+        "jax_ms": 1e3 * med_jax,
+        "numpy_over_jax": med_np / med_jax,
+        "max_rel_diff": float(np.abs(F_jax - F_np).max() / np.abs(F_np).max()),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="512,2048,10000,100000")
@@ -154,6 +195,7 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=120.0, help="old jammer's limit, s")
     ap.add_argument("--new-timeout", type=float, default=1200.0, help="new jammer's limit, s")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--steps-only", action="store_true", help="only the force-step timings")
     ap.add_argument("--case", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
@@ -162,13 +204,17 @@ def main() -> None:
     tmp = RESULTS.parent / "_jamming_tmp"
     tmp.mkdir(parents=True, exist_ok=True)
     rows = []
-    for n in (int(float(s)) for s in args.sizes.split(",")):
+    for n in (int(float(s)) for s in args.sizes.split(",")) if not args.steps_only else ():
         for kind in ("old", "new") if n <= args.old_max else ("new",):
             limit = args.timeout if kind == "old" else args.new_timeout
             rows.append(_run(kind, n, args.seed, limit, tmp))
             print(rows[-1], flush=True)
         if n <= args.old_max:
             rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
+    if args.steps_only and RESULTS.exists():  # keep the jamming rows of the last full run
+        rows = [r for r in json.loads(RESULTS.read_text())["rows"] if r["kind"] != "force_step"]
+    rows += [_force_step(n) for n in (10_000, 100_000)]
+    print(rows[-2:], flush=True)
     for f in tmp.iterdir():
         f.unlink()
     tmp.rmdir()
@@ -188,13 +234,21 @@ def main() -> None:
     print("\n| N | jammer | wall s | CPU s | FIRE steps | max force | z | phi | rattlers |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        if r["kind"] == "agreement":
+        if r["kind"] in ("agreement", "force_step"):
             continue
         s = f"{r['seconds']:.1f}" if r["seconds"] is not None else f"> {r['timed_out_after_s']:g}"
         keys = ("cpu_seconds", "steps", "max_force", "z", "phi", "rattlers")
         cells = [r.get(k) for k in keys]
         cells = ["–" if c is None else (f"{c:.3g}" if isinstance(c, float) else c) for c in cells]
         print(f"| {r['n']} | {r['kind']} | {s} | " + " | ".join(map(str, cells)) + " |")
+    for r in rows:
+        if r["kind"] == "force_step":
+            print(
+                f"force step, {r['n']} disks ({r['pairs']} pairs): numpy {r['numpy_ms']:.1f} ms, "
+                f"jitted JAX {r['jax_ms']:.1f} ms (numpy / JAX {r['numpy_over_jax']:.2f})"
+            )
+        elif r["kind"] == "agreement":
+            print(f"old vs new, {r['n']} disks: largest shift {r['max_shift_diameters']} diameters")
     print(f"\n(load average after: {os.getloadavg()})")
 
 
