@@ -17,10 +17,10 @@ The neighbour list (:func:`neighbour_pairs`, one KD-tree, ``boxsize=L`` in a per
 holds the pairs whose surface gap is below ``skin``; it is rebuilt when some particle has
 moved more than half the skin since the last build, so no pair that overlaps is ever
 missing. Forces are gathered with ``np.take`` and scattered with a sparse (N, M) incidence
-matrix: O(N) time and memory a step. (A jitted JAX step over the same list, the scatter as
-``segment_sum`` and FIRE fused, measured about twice as fast a step at 1e5 disks on 2 busy
-cores; it is not used yet, since it would change the free generators' trajectories at
-round-off and add compilations: see ``benchmarks/README.md``.)
+matrix: O(N) time and memory a step. (A jitted JAX force evaluation over the same list, the
+scatter as ``segment_sum``, measured 1.2x (1e4 disks) to 1.5x (1e5) faster on 2 busy cores;
+it is not used, since it would change the free generators' trajectories at round-off and add
+compilations for a small gain: see ``benchmarks/README.md``.)
 
 :func:`fire` is FIRE (Bitzek et al. 2006) with the FIRE 2.0 back-step of Guenole et al.
 (2020) and a semi-implicit Euler step.
