@@ -927,12 +927,13 @@ def jam(
     x = np.mod(x, L)
     x[x >= L] = 0.0
     fmax = float(np.abs(f).max())
-    if not np.linalg.norm(f, axis=1).max() < force_tolerance:
+    fnorm = float(np.linalg.norm(f, axis=1).max())
+    if not fnorm < force_tolerance:
         raise ConvergenceError(
-            f"FIRE did not relax the packing: max force {fmax:.3g} > {force_tolerance:.3g} "
-            f"after {int(steps)} steps",
+            f"FIRE did not relax the packing: largest force {fnorm:.3g} >= "
+            f"{force_tolerance:.3g} after {int(steps)} steps",
             iterations=int(steps),
-            residual=fmax,
+            residual=fnorm,
         )
     con, img = detect_periodic_contacts(x, rad, cell, 0.0)
     l = x[con[:, 1]] + img @ cell - x[con[:, 0]]

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgran.errors import PackingError
+from jaxgran.errors import ConvergenceError, PackingError
 from jaxgran.packings.jam import SoftSpheres, fire, neighbour_pairs
 from jaxgran.periodic import jam, jittered_hexagonal, random_jammed
 
@@ -153,3 +153,10 @@ def test_fire_stops_at_the_tolerance_and_counts_steps():
     _, F5, five = fire(system, x, ftol=1e-9, max_steps=5)
     assert five == 5 and np.linalg.norm(F5, axis=1).max() > 1e-9
     assert steps > 5
+
+
+def test_jam_raises_when_fire_runs_out_of_steps():
+    rng = np.random.default_rng(1)
+    with pytest.raises(ConvergenceError, match="after 10 steps") as e:
+        jam(rng.uniform(0.0, 5.0, (40, 2)), 0.5, [5.0, 5.0], max_steps=10)
+    assert e.value.iterations == 10 and e.value.residual > 1e-12
