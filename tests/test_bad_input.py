@@ -6,17 +6,16 @@ property-based campaign of the project's own (item 5) is tests/test_bad_input_ca
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import os
-import signal
 import tracemalloc
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from deadline import deadline
 
 import jaxgran
 from jaxgran.calibrate import calibrate
@@ -56,22 +55,6 @@ def _doc(**changes) -> str:
 def _case(**changes) -> str:
     case = dict(GOOD["cases"][0], **changes)
     return _doc(cases=[case])
-
-
-@contextlib.contextmanager
-def _deadline(seconds: int = 20):
-    """Fail (instead of hanging CI) if the block does not finish in time."""
-
-    def boom(*_):
-        raise AssertionError(f"did not finish within {seconds} s (a hang)")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def _raises_located(fn, path, cls=ParseError, match=None, line=None):
@@ -126,7 +109,7 @@ JSON_CASES = [
 def test_measurement_json_errors_name_the_file(tmp_path, content, message):
     f = tmp_path / "m.json"
     f.write_bytes(content)
-    with _deadline():
+    with deadline():
         _raises_located(lambda: read_measurements(f), f, match=message)
 
 
@@ -236,7 +219,7 @@ def test_non_regular_files_are_refused_by_every_reader(tmp_path, target):
         src = tmp_path / "dev"
         src.symlink_to(target)
     for link, call in _every_reader(src):
-        with _deadline(), pytest.raises(ParseError, match="regular file|folder") as err:
+        with deadline(), pytest.raises(ParseError, match="regular file|folder") as err:
             call()
         assert err.value.path == str(link)
 

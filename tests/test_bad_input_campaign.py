@@ -17,15 +17,14 @@ per-example alarm below bounds a hang instead). CAMPAIGN_CASES is the total it r
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
-import signal
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from deadline import deadline
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -70,20 +69,6 @@ def _settings(n: int):
             HealthCheck.function_scoped_fixture,
         ],
     )
-
-
-@contextlib.contextmanager
-def _deadline(seconds: int = 20):
-    def boom(*_):
-        raise AssertionError(f"no answer within {seconds} s: a hang")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
 
 
 BAD_TOKENS = [
@@ -173,7 +158,7 @@ def _valid_packing(p) -> None:
 
 def _outcome(call, path: Path):
     """The reader's result, or None after a located JaxgranError; anything else fails."""
-    with _deadline():
+    with deadline():
         try:
             return call()
         except JaxgranError as exc:
@@ -399,7 +384,7 @@ def test_stress_inputs_answer_correctly_or_refuse(hexa, values):
         lambda: jaxgran.solve_continuum(p, law, s, C=C),
         lambda: jaxgran.loads_for_stress(p, s, moments=True),
     ):
-        with _deadline():
+        with deadline():
             try:
                 out = call()
             except LoadError as exc:
@@ -434,7 +419,7 @@ def test_discrete_load_mappings_answer_or_refuse(hexa, key, vec):
         and len(vec) == 2
         and np.isfinite(vec).all()
     )
-    with _deadline():
+    with deadline():
         try:
             sol = jaxgran.solve_discrete(p, law, forces={key: vec}, fixed=[0, 1])
         except LoadError as exc:
@@ -476,7 +461,7 @@ def test_bad_options_are_option_errors(hexa, which, bad):
     }
     if which in ("fixed", "smoothness") and isinstance(bad, float) and bad == 0.0:
         return  # a fixed constant (no such springs) and the smoothness weight may be zero
-    with _deadline(), pytest.raises(OptionError) as err:
+    with deadline(), pytest.raises(OptionError) as err:
         if which == "law_grid":
             law_grid(kn=bad)
         else:
@@ -509,7 +494,7 @@ def test_cli_answers_or_prints_one_located_line(capsys, command, corruption):
             argv = ["info", str(f), "--json"]
         if corruption is not None:
             f.write_bytes(_corrupt(f.read_bytes(), corruption))
-        with _deadline(60):
+        with deadline(60):
             rc = main(argv)
     out, err = capsys.readouterr()
     assert "Traceback" not in err
