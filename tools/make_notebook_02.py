@@ -152,10 +152,11 @@ cells = [
         "ax.set_ylim(0, 30)\n"
         "ax.legend()\n"
         "plt.show()\n"
+        "rse = {}\n"
         "for lab, data in (('case I', noisy_own[:1]), ('cases I + II', noisy_own)):\n"
         "    res = calibrate(packing, data, steps=0)\n"
-        "    se = {k: f'{res.relative_standard_error(k):.1%}' for k in ('kn', 'ks', 'G')}\n"
-        "    print(f'{lab}: relative standard errors {se}')"
+        "    rse[lab] = {k: res.relative_standard_error(k) for k in ('kn', 'ks', 'G')}\n"
+        "    print(f'{lab}: relative standard errors', {k: f'{v:.1%}' for k, v in rse[lab].items()})"
     ),
     md(
         "With the *discrete* strains of case I alone the best-fitting G even runs off to zero: the "
@@ -164,9 +165,11 @@ cells = [
         "the report then says that only the prior determines it."
     ),
     code(
-        "print(calibrate(packing, strain_cases[:1], steps=0).summary())\n"
+        "res_d = calibrate(packing, strain_cases[:1], steps=0)\n"
+        "print(res_d.summary())\n"
         "print()\n"
-        "print(calibrate(packing, strain_cases[:1], steps=0, prior={'G': (100.0, 1.0)}).summary())"
+        "res_p = calibrate(packing, strain_cases[:1], steps=0, prior={'G': (100.0, 1.0)})\n"
+        "print(res_p.summary())"
     ),
     md(
         "**Summary.** Case I determines kn well, ks weakly and G not at all; case II's polar stress "
@@ -174,6 +177,47 @@ cells = [
         "loads, even noisy and partial, determine all three constants to about 1-2%. Calibrating the "
         "continuum method against the discrete packing returns effective constants: the gap between "
         "them and the springs is the continuum method's model error."
+    ),
+    md(
+        "## Checks\n\n"
+        "The numbers above against the constants that generated the data (kn = 1000, ks = 100, "
+        "G = 100): the continuum method's own strains give them back to 1e-8 relative (noise "
+        "free, also case I alone); from the noisy markers every estimate lies within 4 of its "
+        "standard errors of the truth, within 2 % of it, with relative standard errors below 2 "
+        "%, kn and ks not flagged. The identifiability verdicts as the text states them: under "
+        "case I the rotation springs store under 1 % of the energy, less in the continuum method "
+        "than in the discrete one; G is flagged, and the Fisher matrix's smallest eigenvector is "
+        "almost pure G (squared component above 0.9); adding case II shrinks G's relative "
+        "standard error at least five-fold and narrows its chi2 profile (the truth inside the "
+        "rise of 4); the effective constants of route (a) flag ks and G but not kn; with the "
+        "discrete strains of case I alone G diverges, and with the prior its relative standard "
+        "error is the prior's width (log-std 1, within 20 %)."
+    ),
+    code(
+        "true = {'kn': 1000.0, 'ks': 100.0, 'G': 100.0}\n"
+        "for name, r_ in (('continuum strains, I + II', res_own), ('continuum strains, case I', res_I)):\n"
+        "    for k, v in true.items():\n"
+        "        assert abs(r_.estimates[k] / v - 1) < 1e-8, f'{name}: {k} {r_.estimates[k]!r} vs truth {v}'\n"
+        "for k, v in true.items():\n"
+        "    est, se = res_b.estimates[k], res_b.standard_error(k)\n"
+        "    assert abs(est - v) < 4 * se, f'markers: {k} = {est:.6g} is {abs(est - v) / se:.2f} standard errors ({se:.3g}) from the truth {v}'\n"
+        "    assert abs(est / v - 1) < 0.02, f'markers: {k} = {est:.6g}, relative error {est / v - 1:.2%} vs truth {v}'\n"
+        "    assert res_b.relative_standard_error(k) < 0.02, f'markers: relative standard error of {k} {res_b.relative_standard_error(k):.2%}'\n"
+        "assert res_b.converged and {'kn', 'ks'}.isdisjoint(res_b.poorly_determined), f'markers: flagged {res_b.poorly_determined}'\n"
+        "ws, wr = float(sols['I'].energy_stretch), float(sols['I'].energy_rotation)\n"
+        "share_disc, share_cont = wr / (ws + wr), res_I.energy_fraction[0]['G']\n"
+        "assert share_cont < share_disc < 0.01, f'case I rotation-spring share: continuum {share_cont:.3%}, discrete {share_disc:.3%}'\n"
+        "v = np.asarray(res_I.smallest_eigenvector)\n"
+        "assert 'G' in res_I.poorly_determined and v[2] ** 2 > 0.9, f'case I: flagged {res_I.poorly_determined}, smallest eigenvector {v}'\n"
+        "assert rse['case I']['G'] > 5 * rse['cases I + II']['G'], f'relative standard error of G: {rse}'\n"
+        "within = {lab: G_values[np.asarray(c2) - min(c2) < 4.0] for lab, c2 in profiles.items()}\n"
+        "assert len(within['case I']) > len(within['cases I + II']), f'2-sigma profile sets: {within}'\n"
+        "assert within['cases I + II'].min() <= 100.0 <= within['cases I + II'].max(), f'truth outside the I + II profile: {within}'\n"
+        "assert res_a.converged and set(res_a.poorly_determined) == {'ks', 'G'}, f'route (a): flagged {res_a.poorly_determined}'\n"
+        "assert 'G' in res_d.diverged and 'G' not in res_p.diverged, f'case I discrete: diverged {res_d.diverged}, with prior {res_p.diverged}'\n"
+        "assert abs(res_p.relative_standard_error('G') - 1.0) < 0.2, f'with the prior: relative SE of G {res_p.relative_standard_error(\"G\"):.3f} vs the prior log-std 1'\n"
+        "print('truth recovered within', {k: f'{abs(res_b.estimates[k] - v) / res_b.standard_error(k):.2f} SE' for k, v in true.items()},\n"
+        "      '-- all checks passed')"
     ),
 ]
 nb = nbf.v4.new_notebook(cells=cells)
