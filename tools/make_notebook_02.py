@@ -121,8 +121,8 @@ cells = [
         "each other: the rotation springs store a tiny share of the energy (the paper's Table 3: "
         "0.45% in the discrete method; the continuum method stores even less). The strains then "
         "barely depend on G. The report says so in three ways: the energy share, the *error "
-        "amplification* (the worst relative error of a constant that a 1% data error can cause — "
-        "about 1 / its energy share) and the Fisher matrix, whose smallest eigenvector is almost "
+        "amplification* (the worst relative error of a constant that a 1% data error can cause; "
+        "it grows as the energy share falls, though not as fast as 1 / share) and the Fisher matrix, whose smallest eigenvector is almost "
         "pure G."
     ),
     code(
@@ -162,7 +162,7 @@ cells = [
         "With the *discrete* strains of case I alone the best-fitting G even runs off to zero: the "
         "data hold no information on it, and the report marks it so. A log-normal prior (here a "
         "median of 100 and a log-std of 1, i.e. 'within a factor e') keeps the estimate finite, and "
-        "the report then says that only the prior determines it."
+        "its standard error is then about the prior's own width: the prior, not the data, sets it."
     ),
     code(
         "res_d = calibrate(packing, strain_cases[:1], steps=0)\n"
@@ -174,7 +174,8 @@ cells = [
     md(
         "**Summary.** Case I determines kn well, ks weakly and G not at all; case II's polar stress "
         "makes the rotation springs work and determines G. Marker displacements under the same two "
-        "loads, even noisy and partial, determine all three constants to about 1-2%. Calibrating the "
+        "loads, even noisy and partial, determine all three constants to about 1-2% (G is still "
+        "flagged poorly determined: a 1% data error can move it by about 12%). Calibrating the "
         "continuum method against the discrete packing returns effective constants: the gap between "
         "them and the springs is the continuum method's model error."
     ),

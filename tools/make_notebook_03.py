@@ -123,8 +123,8 @@ cells = [
         "Under a pure shear stress (sigma_xy = sigma_yx = tau, loads on the boundary particles), "
         "the apparent shear modulus from the strain energy, `mu = tau^2 V / (2 W)`, of the "
         "discrete method against the continuum method (`W = V/2 sigma . [C]^-1 sigma`): the "
-        "discrete packing relaxes non-affinely and is softer, the more so the softer the tangential "
-        "springs. One vmapped dense solve a law (120 disks: 357 unknowns)."
+        "discrete packing relaxes non-affinely and is softer at every ks/kn, most so at the "
+        "softest tangential springs (the ratio is not monotone in between). One vmapped dense solve a law (120 disks: 357 unknowns)."
     ),
     code(
         "small = random_disks(120, 0.25, target_coordination=5.03, seed=0).packing\n"

@@ -144,7 +144,7 @@ cells = [
         "field is in equilibrium.\n"
         "* Disorder lowers the coordination and makes the affine field unbalanced; the "
         "particles relax, and the uniform-strain tensor A overestimates -- more for shear than "
-        "for bulk, and more as z decreases (A is an upper bound on symmetric strains: "
+        "for bulk once the disorder is appreciable (s >= 0.1), and more as z decreases (A is an upper bound on symmetric strains: "
         "`affine - exact` is positive semi-definite).\n"
         "* The condensed polynomial estimate hardly moves from A in a cell of this size: "
         "quadratic displacement and linear rotation fields cannot represent particle-scale "
@@ -154,8 +154,8 @@ cells = [
         "* The gap grows strongly as ks/kn falls below about 0.5: with weak tangential "
         "springs the energy sits in the normal springs, and a network with z well above the "
         "frictionless isostatic value 4 still has enough freedom to relax much of the affine "
-        "stretching by non-affine motions. For ks/kn near 1 the rotations and tangential "
-        "springs make the affine field closer to balanced again."
+        "stretching by non-affine motions. Above ks/kn of about 0.5 the overestimate "
+        "of shear levels off."
     ),
     nbf.v4.new_markdown_cell(
         "## Checks\n\n"
