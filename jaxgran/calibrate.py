@@ -20,7 +20,7 @@ The forward models are jaxgran's own differentiable mechanics, one a route
   :func:`jaxgran.energy.strain_energy` (tested against its ``jax.hessian``), and whose inner
   ``solve`` is a dense Cholesky factorisation (``solver="dense"``, the default up to 4000 free
   dofs: robust for the small and medium packings of calibration, one factor shared by every
-  load case, tangent and adjoint solve) or :func:`jaxgran.discrete.solve_linear`'s
+  load case, tangent and adjoint solve) or :func:`jaxgran.discrete.differentiable_cg`'s
   Jacobi-preconditioned CG (``solver="cg"``, its own ``custom_linear_solve``, matrix-free
   throughout, for large packings). Derivatives come from the implicit
   function theorem — ``dq = K^-1 (dF - dK q)``, one more solve with the same matrix, ``dK q``
@@ -262,7 +262,7 @@ class DiscreteModel:
         packing: the packing.
         fixed: ``"centroid"`` or particle index / indices whose dofs are all held.
         solver: ``"dense"`` (Cholesky of the assembled reduced stiffness), ``"cg"``
-            (:func:`jaxgran.discrete.solve_linear`: Jacobi-preconditioned conjugate gradients
+            (:func:`jaxgran.discrete.differentiable_cg`: Jacobi-preconditioned conjugate gradients
             on the matrix-free product) or ``"auto"`` (dense up to 4000 free dofs).
         tol, maxiter: CG tolerance (relative residual) and iteration cap.
     """
@@ -373,12 +373,12 @@ class DiscreteModel:
                 return jax.scipy.linalg.cho_solve(c, b)
 
             return jax.lax.custom_linear_solve(matvec, F_free, inner, symmetric=True)
-        # CG: jaxgran.discrete.solve_linear (Jacobi-preconditioned CG inside its own
+        # CG: jaxgran.discrete.differentiable_cg (Jacobi-preconditioned CG inside its own
         # custom_linear_solve: the same implicit differentiation, matrix-free throughout)
-        from .discrete import solve_linear
+        from .discrete import differentiable_cg
 
         dinv = 1.0 / jax.lax.stop_gradient(self.diagonal(law))
-        return solve_linear(
+        return differentiable_cg(
             matvec,
             F_free,
             tol=self.tol,

@@ -18,10 +18,10 @@ from jaxgran.discrete import (
     SparseOperator,
     assemble,
     dense_stiffness,
-    linear_solve,
+    differentiable_cg,
     solve_discrete,
     solve_displacements,
-    solve_linear,
+    solve_operator,
     stiffness_diagonal,
     stiffness_matvec,
     stiffness_pattern,
@@ -253,15 +253,15 @@ def test_cg_with_too_few_iterations_raises():
     assert sol.stats.status == "failed" and sol.stats.iterations == 3
 
 
-def test_linear_solve_operators_and_solvers():
+def test_solve_operator_with_operators_and_solvers():
     p = hex_patch()
     K = assemble(stiffness_pattern(p), p, law_for(p)).tocsr()
     K = K + 1e-3 * np.abs(K).max() * __import__("scipy").sparse.eye(K.shape[0])  # SPD
     b = np.random.default_rng(0).normal(size=K.shape[0])
     t0 = time.perf_counter()
-    x1, s1 = linear_solve(SparseOperator(K), b, solver=DirectSolver())
+    x1, s1 = solve_operator(SparseOperator(K), b, solver=DirectSolver())
     elapsed = time.perf_counter() - t0
-    x2, s2 = linear_solve(SparseOperator(K), b, solver="cg", tol=1e-12)
+    x2, s2 = solve_operator(SparseOperator(K), b, solver="cg", tol=1e-12)
     assert s1.solver == "direct" and s2.solver == "cg"
     assert s1.residual < 1e-13 and s2.residual < 1e-11
     assert rel(x2, x1) < 1e-9
@@ -578,15 +578,15 @@ def test_gradient_through_the_solve_matches_finite_differences():
             assert float(ad) == pytest.approx(float(fd), rel=1e-6, abs=1e-14)
 
 
-def test_solve_linear_reports_and_raises():
+def test_differentiable_cg_reports_and_raises():
     A = jnp.diag(jnp.arange(1.0, 31.0))
     b = jnp.ones(30)
     with jax.enable_x64(True):
-        x, (k, r) = solve_linear(lambda v: A @ v, b, tol=1e-12, return_info=True)
+        x, (k, r) = differentiable_cg(lambda v: A @ v, b, tol=1e-12, return_info=True)
         assert np.asarray(x) == pytest.approx(1.0 / np.arange(1.0, 31.0), rel=1e-10)
         assert int(k) <= 30 and float(r) < 1e-12
         with pytest.raises(ConvergenceError):
-            solve_linear(lambda v: A @ v, b, tol=1e-12, maxiter=2)
+            differentiable_cg(lambda v: A @ v, b, tol=1e-12, maxiter=2)
 
 
 def test_dof_labels_in_mechanism_message_are_the_conventions():

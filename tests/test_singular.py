@@ -208,19 +208,19 @@ def test_unknown_solver_is_an_option_error():
         jaxgran.constitutive_matrix(p, law, method="bogus")
 
 
-def test_solve_linear_breakdown_is_a_singular_system():
+def test_differentiable_cg_breakdown_is_a_singular_system():
     # A = [[1, 1], [1, 1]] is singular and b = (1, -1) lies in its null space: the first
     # search direction has no stiffness (p.Ap = 0), with or without a preconditioner
     import jax.numpy as jnp
 
-    from jaxgran.discrete import solve_linear
+    from jaxgran.discrete import differentiable_cg
 
     A = jnp.array([[1.0, 1.0], [1.0, 1.0]]) * 1e-30  # any scale
     with jax.enable_x64(True):
         b = jnp.array([1.0, -1.0])
         for pre in (None, jnp.full(2, 1e30)):
             with pytest.raises(SingularSystemError, match="broke down"):
-                solve_linear(lambda x: A @ x, b, preconditioner=pre)
+                differentiable_cg(lambda x: A @ x, b, preconditioner=pre)
 
 
 def test_unknown_ordering_is_an_option_error():
@@ -251,11 +251,11 @@ def test_load_keys_and_values_are_checked(kw, match):
     assert sol.external_forces[2, 0] == 1.0 and sol.external_forces[3, 0] == -1.0
 
 
-def test_linear_solve_of_a_singular_matrix_is_a_singular_system():
+def test_solve_operator_of_a_singular_matrix_is_a_singular_system():
     import scipy.sparse as sp
 
-    from jaxgran.discrete import SparseOperator, linear_solve
+    from jaxgran.discrete import SparseOperator, solve_operator
 
     A = SparseOperator(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])))
     with pytest.raises(SingularSystemError):
-        linear_solve(A, np.array([1.0, 0.0]), solver="direct")
+        solve_operator(A, np.array([1.0, 0.0]), solver="direct")

@@ -17,8 +17,8 @@ from jaxgran.discrete import (
     block_pattern,
     dense_stiffness,
     get_solver,
-    linear_solve,
     solve_discrete,
+    solve_operator,
     stiffness_pattern,
 )
 from jaxgran.discrete.amg import AMGSolver, rigid_body_modes, v_cycle
@@ -205,7 +205,7 @@ def test_cholmod_matches_superlu_on_a_matrix():
     p, law, loads = _case(3)
     A = assemble(stiffness_pattern(p), p, law) + 1e-3 * sp.eye(6 * p.num_particles)
     b = loads.reshape(-1)
-    x1, s1 = linear_solve(SparseOperator(A), b, "direct")
+    x1, s1 = solve_operator(SparseOperator(A), b, "direct")
     x2, s2 = CholmodSolver().solve(SparseOperator(A), b)
     assert s2.solver == "cholmod" and s2.residual < 1e-11
     assert np.linalg.norm(x1 - x2) / np.linalg.norm(x1) < 1e-10

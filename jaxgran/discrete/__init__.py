@@ -5,7 +5,8 @@
   :func:`assemble_bsr`), dense (:func:`dense_stiffness`) and
   matrix-free (:func:`stiffness_matvec`);
 * :mod:`.solvers` — operators and solvers (SuperLU direct, CG in JAX), :class:`SolveStats`,
-  and the differentiable :func:`solve_linear`;
+  :func:`solve_operator` (an operator and a chosen solver) and the differentiable
+  Jacobi-CG :func:`differentiable_cg`;
 * :mod:`.solve` — :func:`solve_discrete` (supports, prescribed motions, singularity
   diagnosis, reactions, energies, stresses) and the pure-JAX :func:`solve_displacements`.
 """
@@ -36,9 +37,9 @@ from .solvers import (
     MatrixFreeOperator,
     SolveStats,
     SparseOperator,
+    differentiable_cg,
     get_solver,
-    linear_solve,
-    solve_linear,
+    solve_operator,
 )
 
 __all__ = [
@@ -58,11 +59,11 @@ __all__ = [
     "contact_blocks",
     "dense_stiffness",
     "get_solver",
-    "linear_solve",
+    "solve_operator",
     "nested_dissection",
     "solve_discrete",
     "solve_displacements",
-    "solve_linear",
+    "differentiable_cg",
     "stiffness_diagonal",
     "stiffness_matvec",
     "stiffness_pattern",

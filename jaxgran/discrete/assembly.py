@@ -498,7 +498,7 @@ def stiffness_matvec(packing: Packing, law: LinearContactLaw):
     ``jax.jvp(jax.grad(W), (q0,), (q,))`` (W quadratic, so exact at any q0).
 
     Pure JAX: usable inside ``jit``, ``vmap``, ``grad``, and as the operator of
-    :func:`jaxgran.discrete.solve_linear` (gradients flow to the packing and law it closes
+    :func:`jaxgran.discrete.differentiable_cg` (gradients flow to the packing and law it closes
     over). Call it with float64 arrays (inside ``jax.enable_x64(True)`` or with
     ``jax_enable_x64`` set) to keep float64."""
     law.check_size(packing.num_contacts)

@@ -55,9 +55,9 @@ from .solvers import (
     MatrixFreeOperator,
     SolveStats,
     SparseOperator,
+    differentiable_cg,
     get_solver,
     largest_entries,
-    solve_linear,
 )
 
 __all__ = [
@@ -1037,7 +1037,7 @@ def _solve_displacements_impl(packing, law, forces, moments, constrained, qv, to
     # (a constant: no gradient through the scaling) -- the Jacobi-scaled system, unit-free
     diag = jax.lax.stop_gradient(_diag_jax(packing, law))
     sc = jnp.where(free & (diag > 0), 1.0 / jnp.sqrt(jnp.where(diag > 0, diag, 1.0)), 1.0)
-    y, (k, rel) = solve_linear(
+    y, (k, rel) = differentiable_cg(
         lambda v: _scaled_masked_hvp((args, sc), v),
         sc * b,
         tol=tol,
@@ -1068,7 +1068,7 @@ def solve_displacements(
 ):
     """The discrete solve (eqns 7-10) in pure JAX, differentiable with respect to the law,
     the loads, the prescribed values and the positions: CG inside
-    ``jax.lax.custom_linear_solve`` (:func:`jaxgran.discrete.solve_linear`), so gradients
+    ``jax.lax.custom_linear_solve`` (:func:`jaxgran.discrete.differentiable_cg`), so gradients
     come from one adjoint solve (implicit differentiation). Jitted (cached on shapes).
 
     Args:

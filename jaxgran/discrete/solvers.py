@@ -21,8 +21,10 @@ Solvers
     :class:`jaxgran.discrete.amg.AMGSolver` — pyamg smoothed-aggregation AMG preconditioned
     CG (optional ``jaxgran[amg]``), for large CPU solves.
 
-:func:`solve_linear` is the differentiable route: CG inside ``jax.lax.custom_linear_solve``
-so that gradients flow through the solve by implicit differentiation (the adjoint system is
+:func:`solve_operator` solves with an operator and a solver chosen by name or instance
+(NumPy out, with :class:`SolveStats`; not traced). :func:`differentiable_cg` is the
+differentiable route: Jacobi-preconditioned CG on a JAX ``matvec`` inside
+``jax.lax.custom_linear_solve`` so that gradients flow through the solve by implicit differentiation (the adjoint system is
 solved with the same CG) and not through the iterations.
 """
 
@@ -51,8 +53,8 @@ __all__ = [
     "SparseOperator",
     "available",
     "get_solver",
-    "linear_solve",
-    "solve_linear",
+    "solve_operator",
+    "differentiable_cg",
 ]
 
 
@@ -550,8 +552,10 @@ def get_solver(
     raise OptionError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")
 
 
-def linear_solve(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:
-    """Solve ``A x = b`` for an operator with a solver (name or instance)."""
+def solve_operator(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:
+    """Solve ``A x = b`` for an operator with a solver (name or instance), outside JAX
+    transformations: NumPy ``x`` and :class:`SolveStats`. For a differentiable solve use
+    :func:`differentiable_cg`."""
     s = get_solver(solver, **kwargs)
     needs = isinstance(s, DirectSolver) or getattr(s, "needs_matrix", False)
     if needs and not isinstance(op, SparseOperator):
@@ -562,7 +566,7 @@ def linear_solve(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats
 # --------------------------------------------------------------------------- differentiable
 
 
-def solve_linear(
+def differentiable_cg(
     matvec: Callable,
     b: jax.Array,
     *,
@@ -616,13 +620,13 @@ def solve_linear(
     if not isinstance(rel, jax.core.Tracer):
         if bool(bad):
             raise SingularSystemError(
-                f"CG in solve_linear broke down after {int(k)} iterations: a direction "
+                f"CG in differentiable_cg broke down after {int(k)} iterations: a direction "
                 f"without stiffness (p.Ap <= {BREAKDOWN:g} p.D.p), the matrix is singular",
                 kind="mechanism",
             )
         if not float(rel) <= tol:
             raise ConvergenceError(
-                f"CG in solve_linear did not reach tol={tol:g} in {int(k)} iterations "
+                f"CG in differentiable_cg did not reach tol={tol:g} in {int(k)} iterations "
                 f"(relative residual {float(rel):.3g})",
                 iterations=int(k),
                 residual=float(rel),
