@@ -4,13 +4,16 @@ functions) is keyed by content or by structure, not by the objects passed in.
 * :class:`ByKey` — an object hashed and compared by a key computed from it (e.g. a packing
   by the digest of its arrays); the cached function reads ``.value``;
 * :class:`Unkeyed` — a value passed into a cached function that is no part of its key (e.g.
-  the closure that builds what is cached on a miss).
+  the closure that builds what is cached on a miss);
+* :func:`digest` — a content key for arrays (shape, dtype and bytes).
 """
 
 from __future__ import annotations
 
 from collections.abc import Hashable
 from typing import Any
+
+import numpy as np
 
 
 class ByKey:
@@ -42,3 +45,15 @@ class Unkeyed:
 
     def __eq__(self, other) -> bool:
         return isinstance(other, Unkeyed)
+
+
+def digest(*arrays) -> str:
+    """A SHA-1 of the arrays' shapes, dtypes and bytes: a key by content."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str((a.shape, a.dtype.str)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()

@@ -97,6 +97,7 @@ import optax
 import scipy.sparse as sps
 
 from .caching import ByKey, Unkeyed
+from .caching import digest as _digest
 from .conventions import dofs_per_particle, float64, rotation_dim, strain_labels, strain_size
 from .energy import strain_energy_of_strain
 from .errors import ConvergenceError, LoadError, OptionError, SingularSystemError
@@ -782,17 +783,6 @@ class _Problem:
                 seg = e[g.start : g.stop]
                 e = e.at[g.start : g.stop].add(-Q @ (Q.T @ seg))
         return e
-
-
-def _digest(*arrays) -> str:
-    import hashlib
-
-    h = hashlib.sha1()
-    for a in arrays:
-        a = np.ascontiguousarray(np.asarray(a))
-        h.update(str((a.shape, a.dtype.str)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 def _fingerprint(packing: Packing) -> str:

@@ -124,6 +124,30 @@ def test_pattern_is_reused_when_constants_change():
         assert rel(assemble(pat, p, law).toarray(), dense_stiffness(p, law)) < 1e-13
 
 
+def test_solve_pattern_cache_follows_the_contacts():
+    """The cached nested-dissection pattern is reused for the same contacts (new constants),
+    recomputed when the contacts change: the answer changes and equals a fresh solve."""
+    from jaxgran.discrete import solve as solve_module
+
+    p = hex_patch()
+    f, m = balanced_loads(p)
+    s1 = solve_discrete(p, law_for(p), forces=f, moments=m, solver="direct")
+    pat = solve_module._cached_pattern(p)
+    assert solve_module._cached_pattern(p.replace(radii=p.radii)) is pat  # same content
+    # one contact fewer, same positions: a different stiffness and a new pattern
+    q = Packing.from_arrays(p.positions, 0.5, np.asarray(p.contacts)[1:])
+    law_q = law_for(q)
+    s2 = solve_discrete(q, law_q, forces=f, moments=m, solver="direct")
+    assert solve_module._cached_pattern(q) is not pat
+    assert rel(s2.u, s1.u) > 1e-6
+    solve_module._nd_pattern.cache_clear()  # a fresh solve, pattern recomputed from scratch
+    s3 = solve_discrete(q, law_q, forces=f, moments=m, solver="direct")
+    assert rel(s2.u, s3.u) < 1e-12 and rel(s2.omega, s3.omega) < 1e-12
+    # and back to the first packing: its answer again
+    s4 = solve_discrete(p, law_for(p), forces=f, moments=m, solver="direct")
+    assert rel(s4.u, s1.u) < 1e-12
+
+
 @pytest.mark.parametrize("p, zeros", [(hex_patch(), 3), (cubic_cluster(), 6)])
 def test_connected_packing_has_exactly_the_rigid_body_zero_modes(p, zeros):
     law = law_for(p)

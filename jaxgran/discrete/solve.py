@@ -11,9 +11,9 @@ Singular systems are detected and explained before any solve (:func:`solve_discr
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
-import weakref
 from collections.abc import Mapping
 
 import jax
@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from ..caching import ByKey, digest
 from ..conventions import (
     dof_labels,
     dofs_per_particle,
@@ -564,12 +565,6 @@ def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
 
 # --------------------------------------------------------------------------- pattern cache
 
-# the patterns (nested-dissection CSR for the direct solver, BSR for AMG) of the last packing
-# solved, keyed by its contacts array (a weak reference: a packing that is gone frees its
-# pattern at the next solve)
-_LAST_PATTERN: list = []
-_LAST_BLOCK_PATTERN: list = []
-
 
 def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, diag, free, d: int, phases: dict):
     """``A x = b`` by a matrix solver (CHOLMOD, AMG), with the probe of the spectral check
@@ -629,33 +624,35 @@ def _solve_assembled(slv, A: sp.spmatrix, b: np.ndarray, diag, free, d: int, pha
     return x, stats
 
 
-def _cached(packing: Packing, cache: list, make):
-    """``make(packing)``, reused while the same contacts array (the same packing, or one made
-    by ``replace`` of other fields) is solved again, e.g. in a sweep over spring constants or
-    loads (a one-entry cache)."""
-    con = packing.contacts
-    if cache:
-        ref, pos_ref, pat = cache[0]
-        if ref() is con and pos_ref() is packing.positions and pat.matches(packing):
-            return pat
-    pat = make(packing)
-    try:
-        cache[:] = [(weakref.ref(con), weakref.ref(packing.positions), pat)]
-    except TypeError:  # arrays that do not support weak references: no caching
-        cache.clear()
-    return pat
+def _pattern_key(packing: Packing) -> ByKey:
+    """``packing`` keyed by what its patterns depend on: the contacts and the positions (the
+    nested-dissection ordering is geometric), the number of particles and the dimension. A
+    packing made by ``replace`` of other fields (spring constants, loads) has the same key."""
+    key = (packing.num_particles, packing.dim, digest(packing.contacts, packing.positions))
+    return ByKey(packing, key)
+
+
+# the patterns (nested-dissection CSR for the direct solver, BSR for AMG) of the last two
+# packings solved, e.g. reused in a sweep over spring constants or loads; a cache entry holds
+# its packing until it is evicted
+@functools.lru_cache(maxsize=2)
+def _nd_pattern(packing: ByKey) -> StiffnessPattern:
+    return stiffness_pattern(packing.value, ordering="nested_dissection")
+
+
+@functools.lru_cache(maxsize=2)
+def _bsr_pattern(packing: ByKey) -> BlockPattern:
+    return block_pattern(packing.value)
 
 
 def _cached_pattern(packing: Packing) -> StiffnessPattern:
-    """The nested-dissection stiffness pattern of ``packing`` (cached)."""
-    return _cached(
-        packing, _LAST_PATTERN, lambda p: stiffness_pattern(p, ordering="nested_dissection")
-    )
+    """The nested-dissection stiffness pattern of ``packing`` (cached by content)."""
+    return _nd_pattern(_pattern_key(packing))
 
 
 def _cached_block_pattern(packing: Packing) -> BlockPattern:
-    """The BSR pattern of ``packing`` (cached)."""
-    return _cached(packing, _LAST_BLOCK_PATTERN, block_pattern)
+    """The BSR pattern of ``packing`` (cached by content)."""
+    return _bsr_pattern(_pattern_key(packing))
 
 
 # --------------------------------------------------------------------------- JAX pieces
