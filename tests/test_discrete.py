@@ -18,10 +18,10 @@ from jaxgran.discrete import (
     SparseOperator,
     assemble,
     dense_stiffness,
-    linear_solve,
+    differentiable_cg,
     solve_discrete,
     solve_displacements,
-    solve_linear,
+    solve_operator,
     stiffness_diagonal,
     stiffness_matvec,
     stiffness_pattern,
@@ -122,6 +122,30 @@ def test_pattern_is_reused_when_constants_change():
     for s in range(2):
         law = law_for(p, seed=s)
         assert rel(assemble(pat, p, law).toarray(), dense_stiffness(p, law)) < 1e-13
+
+
+def test_solve_pattern_cache_follows_the_contacts():
+    """The cached nested-dissection pattern is reused for the same contacts (new constants),
+    recomputed when the contacts change: the answer changes and equals a fresh solve."""
+    from jaxgran.discrete import solve as solve_module
+
+    p = hex_patch()
+    f, m = balanced_loads(p)
+    s1 = solve_discrete(p, law_for(p), forces=f, moments=m, solver="direct")
+    pat = solve_module._cached_pattern(p)
+    assert solve_module._cached_pattern(p.replace(radii=p.radii)) is pat  # same content
+    # one contact fewer, same positions: a different stiffness and a new pattern
+    q = Packing.from_arrays(p.positions, 0.5, np.asarray(p.contacts)[1:])
+    law_q = law_for(q)
+    s2 = solve_discrete(q, law_q, forces=f, moments=m, solver="direct")
+    assert solve_module._cached_pattern(q) is not pat
+    assert rel(s2.u, s1.u) > 1e-6
+    solve_module._nd_pattern.cache_clear()  # a fresh solve, pattern recomputed from scratch
+    s3 = solve_discrete(q, law_q, forces=f, moments=m, solver="direct")
+    assert rel(s2.u, s3.u) < 1e-12 and rel(s2.omega, s3.omega) < 1e-12
+    # and back to the first packing: its answer again
+    s4 = solve_discrete(p, law_for(p), forces=f, moments=m, solver="direct")
+    assert rel(s4.u, s1.u) < 1e-12
 
 
 @pytest.mark.parametrize("p, zeros", [(hex_patch(), 3), (cubic_cluster(), 6)])
@@ -253,15 +277,15 @@ def test_cg_with_too_few_iterations_raises():
     assert sol.stats.status == "failed" and sol.stats.iterations == 3
 
 
-def test_linear_solve_operators_and_solvers():
+def test_solve_operator_with_operators_and_solvers():
     p = hex_patch()
     K = assemble(stiffness_pattern(p), p, law_for(p)).tocsr()
     K = K + 1e-3 * np.abs(K).max() * __import__("scipy").sparse.eye(K.shape[0])  # SPD
     b = np.random.default_rng(0).normal(size=K.shape[0])
     t0 = time.perf_counter()
-    x1, s1 = linear_solve(SparseOperator(K), b, solver=DirectSolver())
+    x1, s1 = solve_operator(SparseOperator(K), b, solver=DirectSolver())
     elapsed = time.perf_counter() - t0
-    x2, s2 = linear_solve(SparseOperator(K), b, solver="cg", tol=1e-12)
+    x2, s2 = solve_operator(SparseOperator(K), b, solver="cg", tol=1e-12)
     assert s1.solver == "direct" and s2.solver == "cg"
     assert s1.residual < 1e-13 and s2.residual < 1e-11
     assert rel(x2, x1) < 1e-9
@@ -578,15 +602,15 @@ def test_gradient_through_the_solve_matches_finite_differences():
             assert float(ad) == pytest.approx(float(fd), rel=1e-6, abs=1e-14)
 
 
-def test_solve_linear_reports_and_raises():
+def test_differentiable_cg_reports_and_raises():
     A = jnp.diag(jnp.arange(1.0, 31.0))
     b = jnp.ones(30)
     with jax.enable_x64(True):
-        x, (k, r) = solve_linear(lambda v: A @ v, b, tol=1e-12, return_info=True)
+        x, (k, r) = differentiable_cg(lambda v: A @ v, b, tol=1e-12, return_info=True)
         assert np.asarray(x) == pytest.approx(1.0 / np.arange(1.0, 31.0), rel=1e-10)
         assert int(k) <= 30 and float(r) < 1e-12
         with pytest.raises(ConvergenceError):
-            solve_linear(lambda v: A @ v, b, tol=1e-12, maxiter=2)
+            differentiable_cg(lambda v: A @ v, b, tol=1e-12, maxiter=2)
 
 
 def test_dof_labels_in_mechanism_message_are_the_conventions():
