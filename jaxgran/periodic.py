@@ -62,6 +62,7 @@ from .packing import (
     vector_norms,
 )
 from .packings.jam import SoftSpheres, fire
+from .packings.rattlers import remove_rattlers as _remove_rattlers
 
 __all__ = [
     "JamResult",
@@ -897,18 +898,11 @@ class JamResult:
 
 def remove_rattlers(packing: PeriodicPacking, min_contacts: int | None = None) -> PeriodicPacking:
     """Drop, repeatedly, the contacts of particles with fewer than ``min_contacts``
-    (default d + 1, the frictionless stability minimum) contacts. The particles stay."""
-    k = packing.dim + 1 if min_contacts is None else min_contacts
-    con = np.asarray(packing.contacts)
-    keep = np.ones(len(con), dtype=bool)
-    while True:
-        cnt = np.bincount(con[keep].ravel(), minlength=packing.num_particles)
-        weak = cnt < k
-        drop = keep & (weak[con[:, 0]] | weak[con[:, 1]])
-        if not drop.any():
-            break
-        keep &= ~drop
-    return packing.with_contacts(keep)
+    (default d + 1, the frictionless stability minimum) contacts. The particles stay.
+
+    A thin wrapper of :func:`jaxgran.packings.rattlers.remove_rattlers` (which returns
+    ``(packing, info)`` for free and periodic packings alike) returning the packing alone."""
+    return _remove_rattlers(packing, min_contacts)[0]
 
 
 @float64(transformable=False)
