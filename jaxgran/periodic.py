@@ -62,6 +62,7 @@ from .packing import (
     vector_norms,
 )
 from .packings.jam import SoftSpheres, fire
+from .packings.lattices import simple_cubic, square_disks
 from .packings.rattlers import remove_rattlers as _remove_rattlers
 
 __all__ = [
@@ -792,13 +793,12 @@ def hexagonal_lattice(
 @float64(transformable=False)
 def square_lattice(nx: int = 1, ny: int = 1, radius: float = 0.5) -> PeriodicPacking:
     """Periodic 2D square lattice of touching equal disks, spacing ``a = 2 radius``, in an
-    ``nx a x ny a`` box (nx ny particles; 4 contacts each, none diagonal)."""
+    ``nx a x ny a`` box (nx ny particles; 4 contacts each, none diagonal).
+
+    A thin wrapper of :func:`jaxgran.packings.square_disks` with ``periodic=True``."""
     _check_counts(nx, ny)
-    a = 2.0 * radius
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    pos = np.stack([i.ravel() * a, j.ravel() * a], axis=1)
-    return PeriodicPacking.from_arrays(
-        pos, radius, np.diag([nx * a, ny * a]), gap_tolerance=1e-6 * a
+    return square_disks(
+        int(nx), int(ny), radius, periodic=True, gap_tolerance=1e-6 * (2.0 * radius)
     )
 
 
@@ -808,17 +808,19 @@ def cubic_lattice(
 ) -> PeriodicPacking:
     """Periodic 3D lattice of touching equal spheres in an ``n x n x n`` block of cubic cells.
 
-    ``kind="simple"``: spacing ``a = 2 radius``, one sphere a cube, 6 neighbours.
+    ``kind="simple"``: spacing ``a = 2 radius``, one sphere a cube, 6 neighbours (a thin
+    wrapper of :func:`jaxgran.packings.simple_cubic` with ``periodic=True``).
     ``kind="fcc"``: cube side ``a = 2 sqrt(2) radius``, four spheres a cube, 12 neighbours."""
     _check_counts(n, n)
     if kind == "simple":
-        a = 2.0 * radius
-        basis = np.zeros((1, 3))
-    elif kind == "fcc":
-        a = 2.0 * np.sqrt(2.0) * radius
-        basis = 0.5 * a * np.array([[0, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1]], dtype=float)
-    else:
+        n = int(n)
+        return simple_cubic(n, n, n, radius, periodic=True, gap_tolerance=1e-6 * radius)
+    if kind != "fcc":
         raise PackingError(f"unknown cubic lattice kind {kind!r}: use 'simple' or 'fcc'")
+    # fcc keeps its own (corner + basis) site order and arithmetic, which differ from
+    # jaxgran.packings.fcc(periodic=True) in the last bit of some coordinates
+    a = 2.0 * np.sqrt(2.0) * radius
+    basis = 0.5 * a * np.array([[0, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1]], dtype=float)
     g = np.arange(n) * a
     corners = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T
     pos = (corners[:, None, :] + basis[None]).reshape(-1, 3)
