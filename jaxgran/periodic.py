@@ -39,7 +39,10 @@ cell), :func:`square_lattice`, :func:`cubic_lattice` (simple cubic or fcc, 3D),
 :func:`jittered_hexagonal` (a perturbed lattice with gap-tolerance contacts) and
 :func:`random_jammed` / :func:`jam` (soft harmonic disks or spheres compressed in a periodic
 box and relaxed by FIRE over a neighbour list, :mod:`jaxgran.packings.jam`, deterministic by
-seed).
+seed). The lattices of :mod:`jaxgran.packings.lattices` take ``periodic=True``;
+:func:`square_lattice` and :func:`cubic_lattice` (``kind="simple"``) are thin wrappers of them,
+and :func:`remove_rattlers` of :func:`jaxgran.packings.remove_rattlers` (one implementation,
+``(packing, info)``, for free and periodic packings).
 """
 
 from __future__ import annotations
