@@ -39,7 +39,10 @@ cell), :func:`square_lattice`, :func:`cubic_lattice` (simple cubic or fcc, 3D),
 :func:`jittered_hexagonal` (a perturbed lattice with gap-tolerance contacts) and
 :func:`random_jammed` / :func:`jam` (soft harmonic disks or spheres compressed in a periodic
 box and relaxed by FIRE over a neighbour list, :mod:`jaxgran.packings.jam`, deterministic by
-seed).
+seed). The lattices of :mod:`jaxgran.packings.lattices` take ``periodic=True``;
+:func:`square_lattice` and :func:`cubic_lattice` (``kind="simple"``) are thin wrappers of them,
+and :func:`remove_rattlers` of :func:`jaxgran.packings.remove_rattlers` (one implementation,
+``(packing, info)``, for free and periodic packings).
 """
 
 from __future__ import annotations
@@ -62,6 +65,8 @@ from .packing import (
     vector_norms,
 )
 from .packings.jam import SoftSpheres, fire
+from .packings.lattices import simple_cubic, square_disks
+from .packings.rattlers import remove_rattlers as _remove_rattlers
 
 __all__ = [
     "JamResult",
@@ -791,13 +796,12 @@ def hexagonal_lattice(
 @float64(transformable=False)
 def square_lattice(nx: int = 1, ny: int = 1, radius: float = 0.5) -> PeriodicPacking:
     """Periodic 2D square lattice of touching equal disks, spacing ``a = 2 radius``, in an
-    ``nx a x ny a`` box (nx ny particles; 4 contacts each, none diagonal)."""
+    ``nx a x ny a`` box (nx ny particles; 4 contacts each, none diagonal).
+
+    A thin wrapper of :func:`jaxgran.packings.square_disks` with ``periodic=True``."""
     _check_counts(nx, ny)
-    a = 2.0 * radius
-    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    pos = np.stack([i.ravel() * a, j.ravel() * a], axis=1)
-    return PeriodicPacking.from_arrays(
-        pos, radius, np.diag([nx * a, ny * a]), gap_tolerance=1e-6 * a
+    return square_disks(
+        int(nx), int(ny), radius, periodic=True, gap_tolerance=1e-6 * (2.0 * radius)
     )
 
 
@@ -807,17 +811,19 @@ def cubic_lattice(
 ) -> PeriodicPacking:
     """Periodic 3D lattice of touching equal spheres in an ``n x n x n`` block of cubic cells.
 
-    ``kind="simple"``: spacing ``a = 2 radius``, one sphere a cube, 6 neighbours.
+    ``kind="simple"``: spacing ``a = 2 radius``, one sphere a cube, 6 neighbours (a thin
+    wrapper of :func:`jaxgran.packings.simple_cubic` with ``periodic=True``).
     ``kind="fcc"``: cube side ``a = 2 sqrt(2) radius``, four spheres a cube, 12 neighbours."""
     _check_counts(n, n)
     if kind == "simple":
-        a = 2.0 * radius
-        basis = np.zeros((1, 3))
-    elif kind == "fcc":
-        a = 2.0 * np.sqrt(2.0) * radius
-        basis = 0.5 * a * np.array([[0, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1]], dtype=float)
-    else:
+        n = int(n)
+        return simple_cubic(n, n, n, radius, periodic=True, gap_tolerance=1e-6 * radius)
+    if kind != "fcc":
         raise PackingError(f"unknown cubic lattice kind {kind!r}: use 'simple' or 'fcc'")
+    # fcc keeps its own (corner + basis) site order and arithmetic, which differ from
+    # jaxgran.packings.fcc(periodic=True) in the last bit of some coordinates
+    a = 2.0 * np.sqrt(2.0) * radius
+    basis = 0.5 * a * np.array([[0, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1]], dtype=float)
     g = np.arange(n) * a
     corners = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T
     pos = (corners[:, None, :] + basis[None]).reshape(-1, 3)
@@ -897,18 +903,11 @@ class JamResult:
 
 def remove_rattlers(packing: PeriodicPacking, min_contacts: int | None = None) -> PeriodicPacking:
     """Drop, repeatedly, the contacts of particles with fewer than ``min_contacts``
-    (default d + 1, the frictionless stability minimum) contacts. The particles stay."""
-    k = packing.dim + 1 if min_contacts is None else min_contacts
-    con = np.asarray(packing.contacts)
-    keep = np.ones(len(con), dtype=bool)
-    while True:
-        cnt = np.bincount(con[keep].ravel(), minlength=packing.num_particles)
-        weak = cnt < k
-        drop = keep & (weak[con[:, 0]] | weak[con[:, 1]])
-        if not drop.any():
-            break
-        keep &= ~drop
-    return packing.with_contacts(keep)
+    (default d + 1, the frictionless stability minimum) contacts. The particles stay.
+
+    A thin wrapper of :func:`jaxgran.packings.rattlers.remove_rattlers` (which returns
+    ``(packing, info)`` for free and periodic packings alike) returning the packing alone."""
+    return _remove_rattlers(packing, min_contacts)[0]
 
 
 @float64(transformable=False)
