@@ -1,8 +1,13 @@
 """The strain-energy functional: the single source of truth (Chang & Liao 1990, eqns 3-6).
 
-``W = 1/2 sum_c (delta^c . K^c . delta^c + theta^c . G^c . theta^c)``. Contact forces and
+``W = sum_c w_c(delta^c, theta^c) + sum_c w^g_c(dl^c)``: the contact law's energy
+(:meth:`jaxgran.law.ContactLaw.energy`; for the linear law
+``1/2 (delta.K.delta + theta.G.theta)``) plus, when the law's reference carries forces, the
+geometric (prestress) energy of the branch vectors turning
+(:meth:`jaxgran.law.ContactLaw.geometric_energy`, ``dl = u_b - u_a``). Contact forces and
 couples, the stiffness matrix, [C] and the tensors A-H are all derived from it by automatic
-differentiation. Shapes: N particles, M contacts, d, r.
+differentiation (their linear forms through :mod:`jaxgran.operators`). Shapes: N particles,
+M contacts, d, r.
 
 Every public function here is transformable (``jax.jit``, ``jax.grad``, ``jax.vmap``, with x64
 on for the transformation) and returns float64: NumPy arrays when called on concrete arrays,
@@ -16,8 +21,14 @@ import jax
 import jax.numpy as jnp
 
 from .conventions import float64
-from .kinematics import contact_deformation, contact_deformation_from_strain, pair_deformation
-from .law import LinearContactLaw, stiffness_tensors
+from .kinematics import (
+    contact_deformation,
+    contact_deformation_from_strain,
+    evaluate_fields,
+    fields_from_strain,
+    pair_deformation,
+)
+from .law import ContactLaw, contact_geometry, force_and_couple, per_contact
 from .packing import Packing
 
 __all__ = [
@@ -59,38 +70,58 @@ def pair_energy(q_pair, r_ac, r_bc, K, G):
     return contact_energy(delta, theta, K, G)
 
 
+def _law_energy(packing, law: ContactLaw, delta, theta, dl):
+    """Total energy of deformations delta (M, d), theta (M, r) and branch changes dl (M, d)."""
+    geometry = contact_geometry(packing)
+    reference = law.reference(packing)
+    W = jnp.sum(law.energies(delta, theta, geometry, reference))
+    if reference.force is None:
+        return W
+    m = delta.shape[0]
+    wg = jax.vmap(lambda lw, x, g, ref: lw.geometric_energy(x, g, ref))(
+        per_contact(law, m), dl, geometry, per_contact(reference, m)
+    )
+    return W + jnp.sum(wg)
+
+
+def _branch_change(packing, u):
+    u = jnp.asarray(u)
+    return u[packing.contacts[:, 1]] - u[packing.contacts[:, 0]]
+
+
 @float64
-def strain_energy(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
+def strain_energy(packing: Packing, law: ContactLaw, u: jax.Array, omega: jax.Array):
     """Total strain energy W (scalar) of particle motions u (N, d), omega (N, r)."""
-    K, G = stiffness_tensors(law, packing.normals)
     delta, theta = contact_deformation(packing, u, omega)
-    return jnp.sum(contact_energy(delta, theta, K, G))
+    return _law_energy(packing, law, delta, theta, _branch_change(packing, u))
 
 
 @float64
-def energy_split(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
+def energy_split(packing: Packing, law: ContactLaw, u: jax.Array, omega: jax.Array):
     """``(W_stretch, W_rotation)``: the energy in the stretch and in the rotation springs
-    (Table 3 of the paper)."""
-    K, G = stiffness_tensors(law, packing.normals)
+    (Table 3 of the paper): the law's energy with theta = 0 and with delta = 0 (for a law
+    that couples the two, the coupling energy is in neither)."""
     delta, theta = contact_deformation(packing, u, omega)
-    ws, wr = _stretch_and_rotation(delta, theta, K, G)
+    geometry = contact_geometry(packing)
+    reference = law.reference(packing)
+    ws = law.energies(delta, jnp.zeros_like(theta), geometry, reference)
+    wr = law.energies(jnp.zeros_like(delta), theta, geometry, reference)
     return jnp.sum(ws), jnp.sum(wr)
 
 
 @float64
-def strain_energy_of_strain(packing: Packing, law: LinearContactLaw, eps: jax.Array):
+def strain_energy_of_strain(packing: Packing, law: ContactLaw, eps: jax.Array):
     """W of the polynomial fields whose strain vector is ``eps`` (n,) (eqns 21, 28)."""
-    K, G = stiffness_tensors(law, packing.normals)
     delta, theta = contact_deformation_from_strain(packing, eps)
-    return jnp.sum(contact_energy(delta, theta, K, G))
+    u, _ = evaluate_fields(fields_from_strain(eps, packing.dim), packing.X)
+    return _law_energy(packing, law, delta, theta, _branch_change(packing, u))
 
 
 @float64
-def contact_forces(packing: Packing, law: LinearContactLaw, u: jax.Array, omega: jax.Array):
+def contact_forces(packing: Packing, law: ContactLaw, u: jax.Array, omega: jax.Array):
     """Contact forces f^c (M, d) and couples m^c (M, r) acting on particle a (eqns 3, 5).
 
-    Derived as the gradient of the contact energy with respect to (delta, theta)."""
-    K, G = stiffness_tensors(law, packing.normals)
+    Derived as the gradient of the law's contact energy with respect to (delta, theta)
+    (the force turning with a prestressed branch is a second-order term, not included)."""
     delta, theta = contact_deformation(packing, u, omega)
-    f, m = jax.vmap(jax.grad(contact_energy, argnums=(0, 1)))(delta, theta, K, G)
-    return f, m
+    return force_and_couple(law, delta, theta, contact_geometry(packing), law.reference(packing))
