@@ -92,7 +92,7 @@ def test_matrix_methods_and_chunking_agree(packs):
     p, law = packs[2], law_for(2)
     C = np.asarray(constitutive_matrix(p, law))
     scale = np.abs(C).max()
-    for kw in ({"method": "hessian"}, {"chunk": 7}):
+    for kw in ({"method": "hessian"}, {"method": "explicit"}, {"chunk": 7}):
         np.testing.assert_allclose(constitutive_matrix(p, law, **kw), C, rtol=0, atol=1e-13 * scale)
     # per-contact constants are chunked with their contacts: [C] is additive over contacts
     m = p.num_contacts
