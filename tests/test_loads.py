@@ -196,14 +196,3 @@ def test_linear_traction_bending_gives_polar_stress(pack2):
         g2 = np.zeros((2, 2, 2))
         g2[0, 0, 0] = 1.0  # sigma_xx = x: not in equilibrium
         linear_traction_loads(pack2, g2)
-
-
-@pytest.mark.parametrize("d", [2, 3])
-def test_numpy_conjugate_maps_match_stress_module(rng, d):
-    from jaxgran.loads import _conj_np, _paper_np
-    from jaxgran.stress import conjugate_to_paper
-
-    vec = rng.normal(size=12 if d == 2 else 36)
-    sm = conjugate_to_paper(vec, d)
-    assert _paper_np(vec, d).max_abs_difference(sm) == 0.0
-    np.testing.assert_array_equal(_conj_np(sm), np.asarray(paper_to_conjugate(sm)))

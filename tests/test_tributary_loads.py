@@ -8,15 +8,15 @@ from scipy.spatial import ConvexHull
 
 from jaxgran.errors import PackingError
 from jaxgran.loads import (
-    _conj_np,
-    _load_matrix,
     boundary_particles,
     stress_from_table,
     tributary_lengths,
     tributary_loads_for_stress,
 )
+from jaxgran.loads_stress import _load_matrix
 from jaxgran.packings import hexagonal_disks, random_disks
 from jaxgran.paper import paper_tables
+from jaxgran.stress import paper_to_conjugate
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_tributary_lengths_sum_to_the_hull_perimeter():
 def test_tributary_loads_are_exact_equilibrated_and_weighted_least_norm(packing, case):
     target = _table1(case)
     loads = tributary_loads_for_stress(packing, target, moments=True)
-    scale = float(np.abs(_conj_np(target)).max())
+    scale = float(np.abs(paper_to_conjugate(target)).max())
     assert loads.residual < 1e-9 * scale
     F, Mo = np.asarray(loads.forces), np.asarray(loads.moments)
     assert np.abs(loads.net_force).max() < 1e-9 * np.abs(F).sum()
@@ -66,7 +66,7 @@ def test_forces_only_reach_table1_with_the_net_moment_of_its_asymmetric_sigma(pa
     target = _table1(case)
     loads = tributary_loads_for_stress(packing, target, moment_equilibrium=False)
     assert np.abs(np.asarray(loads.moments)).max() == 0.0
-    assert loads.residual < 1e-9 * float(np.abs(_conj_np(target)).max())
+    assert loads.residual < 1e-9 * float(np.abs(paper_to_conjugate(target)).max())
     sig = np.asarray(target.sigma)
     net = float(packing.volume) * (sig[0, 1] - sig[1, 0])
     assert loads.net_moment[0] == pytest.approx(net, rel=1e-9)
