@@ -727,5 +727,6 @@ def test_load_any_dispatches_by_suffix(tmp_path):
     np.testing.assert_array_equal(np.asarray(q.contacts), np.asarray(p.contacts))
     (tmp_path / "p.yade").write_text("0 0 0 0.5\n1 0 0 0.5\n0.5 0.8660254037844386 0 0.5\n")
     assert load_any(tmp_path / "p.yade", dim=2).num_particles == 3
+    (tmp_path / "p.xyz").write_text("hello\n")  # neither the content nor the suffix says
     with pytest.raises(FormatError, match="unknown packing format"):
         load_any(tmp_path / "p.xyz")

@@ -3,8 +3,14 @@
 * :func:`read_csv` / :func:`write_csv`: particle (and contact) tables;
 * :func:`save_packing` / :func:`load_packing`: a whole :class:`~jaxgran.Packing`, exactly,
   as ``.npz`` or ``.json``;
-* :func:`read_lammps_dump`: LAMMPS/LIGGGHTS text dumps (streamed, one frame chosen);
-* :func:`read_yade_text`: YADE ``x y z r`` exports;
+* DEM codes' files, recognised by their content (:func:`detect_format`, :func:`load_any`):
+  :func:`read_lammps_dump` (LAMMPS/LIGGGHTS dumps, streamed, one frame chosen),
+  :func:`read_lammps_data` (``write_data``), :func:`read_lammps_contacts` (local dumps of
+  ``compute pair/gran/local``/``property/local``), :func:`read_yade_text` (``export.text``,
+  ``textExt``, ``SpherePack.save``), :func:`read_yade_vtk`, :func:`read_yade_contacts`,
+  :func:`read_mercury_data` and :func:`read_mercury_fstat`; :func:`read_dem` reads a
+  :class:`DEMState` (packing, free or periodic, with the file's contacts, forces and
+  stiffnesses; :meth:`DEMState.equilibrium_residuals`, :meth:`DEMState.law_from_file`);
 * :func:`write_vtk`: particles, contact network and a solved state (u, omega, contact
   forces and couples, particle stress) for ParaView (optional ``meshio``);
   :func:`write_vtk_series`: a load path as ``.vtu`` steps and a ``.pvd`` collection;
@@ -24,34 +30,24 @@ contact naming a missing particle, a truncated or crafted file.
 from ..errors import FormatError, MissingDependencyError
 from .atomic import atomic_open, atomic_path, atomic_write
 from .csvfiles import read_csv, write_csv
-from .dem import read_lammps_dump, read_yade_text
+from .dem import (
+    contact_table,
+    load_any,
+    particle_frame,
+    read_lammps_contacts,
+    read_lammps_data,
+    read_lammps_dump,
+    read_mercury_data,
+    read_mercury_fstat,
+    read_yade_contacts,
+    read_yade_text,
+    read_yade_vtk,
+)
+from .demstate import DEMState, EquilibriumResiduals, read_dem
+from .detect import detect_format
+from .lammps import liggghts_columns
 from .native import load_packing, save_packing
 from .vtk import particle_stress, write_vtk, write_vtk_series
-
-
-def load_any(path, **kwargs):
-    """Read a packing, choosing the reader by the file's suffix: ``.npz``/``.json``
-    (:func:`load_packing`), ``.csv`` (:func:`read_csv`), ``.dump``/``.lammpstrj``/``.lmp``
-    (:func:`read_lammps_dump`, last frame), ``.txt``/``.yade`` (:func:`read_yade_text`).
-    Keyword arguments go to that reader."""
-    from pathlib import Path
-
-    from ..errors import FormatError as _FormatError
-
-    suffix = Path(path).suffix.lower()
-    if suffix in (".npz", ".json"):
-        return load_packing(path, **kwargs)
-    if suffix == ".csv":
-        return read_csv(path, **kwargs)
-    if suffix in (".dump", ".lammpstrj", ".lmp") or Path(path).name.startswith("dump."):
-        return read_lammps_dump(path, **kwargs)
-    if suffix in (".txt", ".yade", ".dat"):
-        return read_yade_text(path, **kwargs)
-    raise _FormatError(
-        f"{path}: unknown packing format {suffix!r}; use .npz, .json, .csv, a LAMMPS dump "
-        "(.dump, .lammpstrj) or YADE text (.txt)"
-    )
-
 
 __all__ = [
     "load_any",
@@ -64,6 +60,19 @@ __all__ = [
     "read_csv",
     "read_lammps_dump",
     "read_yade_text",
+    "DEMState",
+    "EquilibriumResiduals",
+    "contact_table",
+    "detect_format",
+    "liggghts_columns",
+    "particle_frame",
+    "read_dem",
+    "read_lammps_contacts",
+    "read_lammps_data",
+    "read_mercury_data",
+    "read_mercury_fstat",
+    "read_yade_contacts",
+    "read_yade_vtk",
     "save_packing",
     "write_csv",
     "particle_stress",
