@@ -1,4 +1,4 @@
-"""Command line: ``jaxgran reproduce | info | homogenize | calibrate | sweep``.
+"""Command line: ``jaxgran reproduce | info | tensors | homogenize | calibrate | sweep``.
 
 One module a command (``add_command(subparsers)`` and ``run(args) -> exit status``);
 :mod:`.common` holds what they share. Errors that jaxgran raises on purpose
@@ -16,12 +16,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")  # before matplotlib: figures without
 # The library imports JAX but starts no backend, so XLA_FLAGS set in main() still count.
 from ..errors import JaxgranError  # noqa: E402
 from ..runtime import configure_xla_cpu  # noqa: E402
-from . import calibrate, homogenize, info, reproduce, sweep  # noqa: E402
+from . import calibrate, homogenize, info, reproduce, sweep, tensors  # noqa: E402
 from .common import Parser, error_line  # noqa: E402
 
 __all__ = ["build_parser", "main"]
 
-COMMANDS = (reproduce, info, homogenize, calibrate, sweep)
+COMMANDS = (reproduce, info, tensors, homogenize, calibrate, sweep)
 
 
 def build_parser() -> Parser:

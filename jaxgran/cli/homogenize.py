@@ -7,11 +7,21 @@ import json
 from pathlib import Path
 
 from .. import homogenize
+from ..errors import OptionError
 from ..io.atomic import atomic_write, check_writable
 from ..law import LinearContactLaw
 from ..periodic import PeriodicPacking, random_jammed
 from ..progress import reporter
-from .common import add_quiet_option, progress, seed_type
+from .common import (
+    add_dem_options,
+    add_law_options,
+    add_quiet_option,
+    as_linear,
+    build_law,
+    progress,
+    read_state,
+    seed_type,
+)
 
 
 def add_command(sub) -> argparse.ArgumentParser:
@@ -20,7 +30,8 @@ def add_command(sub) -> argparse.ArgumentParser:
     )
     h.add_argument(
         "packing",
-        help="a periodic packing .npz (PeriodicPacking.save_npz), or 'random' for a jammed one",
+        help="a periodic packing: .npz (PeriodicPacking.save_npz), a DEM file whose box is "
+        "periodic (LAMMPS pp dump, YADE PERIODIC::), or 'random' for a jammed one",
     )
     h.add_argument("--particles", type=int, default=400, help="with 'random': particles")
     h.add_argument("--dim", type=int, default=2, choices=(2, 3), help="with 'random'")
@@ -33,6 +44,8 @@ def add_command(sub) -> argparse.ArgumentParser:
     h.add_argument("--polynomial", action="store_true", help="also the polynomial-field estimate")
     h.add_argument("--json", metavar="FILE", help="write the report as JSON")
     h.add_argument("--overwrite", action="store_true")
+    add_dem_options(h)
+    add_law_options(h, springs=False)
     add_quiet_option(h)
     h.set_defaults(func=run)
     return h
@@ -86,6 +99,19 @@ def _solve_lines(s: dict) -> list[str]:
     ]
 
 
+def _dem_packing_and_law(args):
+    """A periodic packing file (any format, jaxgran.io.read_dem) and the --law on it."""
+    state = read_state(args)
+    if not isinstance(state.packing, PeriodicPacking):
+        axes = state.source.get("periodic_axes") or []
+        raise OptionError(
+            f"{args.packing}: homogenize needs a periodic packing, but the box is periodic in "
+            f"{', '.join(axes) if axes else 'no axis'} (a cell must repeat in every axis; "
+            "a data file takes --periodic yes)"
+        )
+    return state.packing, as_linear(build_law(args, state), state.packing)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.json:  # before the work
         check_writable(args.json, args.overwrite)
@@ -94,9 +120,9 @@ def run(args: argparse.Namespace) -> int:
         with reporter(prog, "packing") as rep:
             rep.phase(f"jamming {args.particles} particles (dim {args.dim}, seed {args.seed})")
             packing = random_jammed(args.particles, dim=args.dim, seed=args.seed).packing
+        law = LinearContactLaw(args.kn, args.ks, args.G)
     else:
-        packing = PeriodicPacking.load_npz(args.packing)
-    law = LinearContactLaw(args.kn, args.ks, args.G)
+        packing, law = _dem_packing_and_law(args)
     report = homogenize.homogenize_report(
         packing,
         law,

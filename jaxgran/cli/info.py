@@ -1,4 +1,9 @@
-"""``jaxgran info PACKING``: a packing file's summary (and its plots)."""
+"""``jaxgran info PACKING``: a packing file's summary (and its plots).
+
+Any format :func:`jaxgran.io.detect_format` recognises, by content; DEM files take the
+options of :func:`jaxgran.cli.common.add_dem_options` (frame, radius, gap tolerance,
+contact point, ``--contacts FILE``: then the file's contacts are used and their
+equilibrium residuals reported)."""
 
 from __future__ import annotations
 
@@ -6,12 +11,12 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from ..conventions import float64
-from ..errors import OptionError
 from ..fabric import fabric_measures
-from ..io import read_lammps_dump
 from ..io.atomic import check_output_folder, staged_folder
-from .common import add_figure_options, load_packing
+from .common import add_dem_options, add_figure_options, read_state, source_line
 
 
 def add_command(sub) -> argparse.ArgumentParser:
@@ -23,8 +28,7 @@ def add_command(sub) -> argparse.ArgumentParser:
         metavar="FOLDER",
         help="save Figure 2/3 style plots there (3D: slices and an equal-area normal rose)",
     )
-    i.add_argument("--frame", type=int, help="LAMMPS dump: the frame to read (default: last)")
-    i.add_argument("--timestep", type=int, help="LAMMPS dump: the frame of this timestep")
+    add_dem_options(i)
     i.add_argument("--overwrite", action="store_true")
     add_figure_options(i)
     i.set_defaults(func=run)
@@ -54,45 +58,60 @@ def _info_plots(fmt: str) -> dict:
     }
 
 
+_OLD_SOURCE_KEYS = ("format", "frame", "timestep", "boundary", "periodic_axes")
+
+
 def _read_for_info(args):
-    """The packing, and where it came from: a LAMMPS dump's frame and timestep, and which
-    axes of its box are periodic (a jaxgran packing has no periodic box)."""
-    path = Path(args.packing)
-    if path.suffix.lower() in (".dump", ".lammpstrj", ".lmp") or path.name.startswith("dump."):
-        packing, meta = read_lammps_dump(
-            path, frame=args.frame, timestep=args.timestep, return_info=True
-        )
-        bounds = list(meta.get("boundary") or [])
-        periodic = [ax for ax, b in zip("xyz", bounds[: packing.dim], strict=False) if b == "pp"]
-        source = {
-            "format": "LAMMPS dump",
-            "frame": int(meta["frame"]),
-            "timestep": int(meta["timestep"]),
-            "boundary": bounds,
-            "periodic_axes": periodic,
+    """The DEM state, and where it came from: the format, frame and timestep read, and
+    which axes of its box are periodic (``source``; the rest of the report under
+    ``dem``)."""
+    state = read_state(args)
+    src = dict(state.source)
+    if src["format"] != "LAMMPS dump":
+        src.pop("boundary", None)
+    source = {k: src[k] for k in _OLD_SOURCE_KEYS if k in src}
+    if source.get("frame") is None:
+        source.pop("frame", None)
+        source.pop("timestep", None)
+    return state, source, {k: v for k, v in src.items() if k not in _OLD_SOURCE_KEYS}
+
+
+def _source_line(source: dict, dem: dict | None = None) -> str:
+    return source_line({**source, **(dem or {})})
+
+
+def _contact_report(state) -> dict:
+    """Contacts from the file: counts, force range and the equilibrium residuals."""
+    if not state.contacts_from_file:
+        return {}
+    out = {"contacts_from_file": int(state.packing.num_contacts)}
+    if state.force is not None:
+        res = state.equilibrium_residuals()
+        fn = np.linalg.norm(state.normal_force, axis=1)
+        out["normal_force"] = {"min": float(fn.min(initial=0.0)), "max": float(fn.max(initial=0.0))}
+        out["equilibrium"] = {
+            "median_relative_residual": float(np.median(res.relative)),
+            "worst": [{"particle": i, "relative": round(r, 6)} for i, r in res.worst(3)],
         }
-        return packing, source
-    if args.frame is not None or args.timestep is not None:
-        raise OptionError("--frame and --timestep choose a frame of a LAMMPS dump only")
-    return load_packing(path), {"format": path.suffix.lower().lstrip("."), "periodic_axes": []}
+    have = [k for k in ("kn", "ks", "kr", "ktw") if getattr(state, k) is not None]
+    if have:
+        out["stiffnesses"] = have
+    return out
 
 
-def _source_line(source: dict) -> str:
-    where = source["format"]
-    if "frame" in source:
-        where += f": frame {source['frame']} (timestep {source['timestep']})"
-    axes = source["periodic_axes"]
-    box = f"box periodic in {', '.join(axes)}" if axes else "box not periodic"
-    if source.get("boundary"):
-        box += f" (boundary {' '.join(source['boundary'])})"
-    return f"{where}; {box}"
-
-
-def _print_summary(summary: dict, source: dict, as_json: bool) -> None:
+def _print_summary(summary: dict, source: dict, dem: dict, as_json: bool) -> None:
     if as_json:
-        print(json.dumps({**summary, "source": source}, indent=2))
+        print(json.dumps({**summary, "source": source, "dem": dem}, indent=2))
         return
-    for k, v in {**summary, "source": _source_line(source)}.items():
+    rows = {**summary, "source": _source_line(source, dem)}
+    rows.update({k: v for k, v in dem.items() if k in ("contacts_from_file", "stiffnesses")})
+    if "equilibrium" in dem:
+        eq = dem["equilibrium"]
+        worst = ", ".join(f"{w['particle']} ({w['relative']:.3g})" for w in eq["worst"])
+        rows["equilibrium"] = (
+            f"median |sum f| / sum |f| = {eq['median_relative_residual']:.3g}; worst {worst}"
+        )
+    for k, v in rows.items():
         print(f"{k:20s} {format_indices(v) if k == 'rattlers' else v}")
 
 
@@ -114,7 +133,9 @@ def _save_plots(args, packing, plots: dict, units) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    packing, source = _read_for_info(args)
+    state, source, dem = _read_for_info(args)
+    packing = state.packing
+    dem.update(_contact_report(state))
     if args.plots:  # before the work: a usable folder, no plot replaced without --overwrite
         from .. import plot
 
@@ -124,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     summary = float64(packing.summary)()
     # anisotropy and six-fold order of the contacts
     summary["fabric"] = {k: round(v, 4) for k, v in fabric_measures(packing).items()}
-    _print_summary(summary, source, args.json)
+    _print_summary(summary, source, dem, args.json)
     if args.plots:
         _save_plots(args, packing, plots, units)
     return 0

@@ -57,7 +57,7 @@ def particle_frame(
     if fmt == "lammps-dump":
         return lammps.read_dump_frame(path, frame=frame, timestep=timestep, radius=radius)
     if timestep is not None:
-        raise FormatError(f"timestep= chooses a frame of a LAMMPS dump, not of {fmt}")
+        raise FormatError(f"timestep= chooses a frame of a LAMMPS dump only, not of {fmt}")
     if fmt == "mercury-data":
         return mercury.read_data_frame(path, frame=frame)
     if frame not in (None, 0, -1):

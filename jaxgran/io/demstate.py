@@ -294,8 +294,13 @@ def read_dem(
 
     fmt = detect_format(path)
     if fmt in ("npz", "periodic-npz", "json", "csv"):  # jaxgran's own files: no DEM frame
-        if contacts is not None or frame is not None or timestep is not None:
-            raise FormatError(f"contacts=, frame= and timestep= are for DEM files, not {fmt}")
+        if timestep is not None or frame is not None:
+            raise FormatError(
+                f"frame= and timestep= choose a frame of a LAMMPS dump only (or of a DEM "
+                f"file), not of {fmt}"
+            )
+        if contacts is not None:
+            raise FormatError(f"contacts= is for DEM particle files, not {fmt}")
         packing = load_any(path)
         src = {"format": fmt, "file": os.fspath(path), "periodic": fmt == "periodic-npz"}
         src["periodic_axes"] = list("xyz"[: packing.dim]) if src["periodic"] else []
