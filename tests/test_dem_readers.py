@@ -208,7 +208,7 @@ def test_periodic_dump_yields_the_contact_across_the_boundary():
 def test_triclinic_periodic_contact_through_the_tilted_face(tmp_path):
     tilt = (2.0, 0.0, 0.0)
     pos = np.array(
-        [[0.6, 5.0, 5.0], [9.55, 5.0, 5.0], [4.0, 0.3, 5.0], [6.0, 9.85, 5.0]]
+        [[0.6, 5.0, 5.0], [9.65, 5.0, 5.0], [4.0, 0.3, 5.0], [6.0, 9.85, 5.0]]
     )
     rad = np.full(4, 0.5)
     f = tmp_path / "tri.dump"
@@ -218,7 +218,9 @@ def test_triclinic_periodic_contact_through_the_tilted_face(tmp_path):
     np.testing.assert_array_equal(cell, [[10, 0, 0], [2, 10, 0], [0, 0, 10]])
     con, img = detect_periodic_contacts(pos, rad, cell)
     np.testing.assert_array_equal(np.asarray(p.contacts), con)
-    assert con.tolist() == [[0, 1], [2, 3]]  # (4, 0.3), (6, 9.85): through the tilted y face
+    # (0.6, 5) meets (9.65, 5) through a = (10, 0, 0) from its wrapped place x = 10.6 (the
+    # tilt moves the cell), and (4, 0.3) meets (6, 9.85) through the tilted face
+    assert con.tolist() == [[0, 1], [2, 3]]
     g = tmp_path / "nor.dump"
     g.write_text(W.lammps_dump(pos, rad, lo=LO, hi=HI, tilt=tilt).replace(" radius", " q"))
     with pytest.raises(ParseError, match="radius="):
