@@ -471,3 +471,108 @@ def test_sweep_command_through_main(tmp_path, capsys, monkeypatch):
     assert not nan_out.exists()
     assert main(argv[:-1] + [str(out / "sweep.csv" / "x"), "--quiet"]) == 2
     _one_line_error(capsys, "is a file, not a folder")
+
+
+# --------------------------------------------------------------------------- DEM files
+
+DEM = __import__("pathlib").Path(__file__).parent / "fixtures" / "dem"
+PGL = "pos id force force_normal force_tangential delta contactPoint"
+
+
+def test_info_reads_dem_files_by_content(tmp_path, capsys):
+    """A .liggghts dump (refused before: 'unknown packing format'), its periodic box, the
+    file's contacts and their equilibrium residuals."""
+    f = tmp_path / "run.liggghts"
+    f.write_bytes((DEM / "liggghts_pp.dump").read_bytes())
+    assert main(["info", str(f), "--frame", "0"]) == 0
+    out = capsys.readouterr().out
+    row = next(ln for ln in out.splitlines() if ln.startswith("source"))
+    assert row.split(None, 1)[1] == (
+        "LAMMPS dump: frame 0 (timestep 0); box periodic in x, y, z (boundary pp pp pp); "
+        "a periodic packing"
+    )
+    argv = ["info", str(f), "--contacts", str(DEM / "liggghts_pp.contacts")]
+    assert main([*argv, "--contact-columns", PGL, "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["dem"]["contacts_from_file"] == 3 and rep["source"]["timestep"] == 1
+    assert [w["relative"] for w in rep["dem"]["equilibrium"]["worst"]] == [1.0, 1.0, 1.0]
+    assert main(argv) == 2  # c_pgl[k] columns, not named
+    _one_line_error(capsys, "no id1 column", "columns=")
+    assert main(["info", str(DEM / "yade_spheres.txt"), "--radius", "1"]) == 2
+    _one_line_error(capsys, "radius= is for LAMMPS dumps")
+
+
+def test_tensors_command(tmp_path, capsys):
+    """[C], A-H and moduli of a YADE state with the law built from its contact file."""
+    from jaxgran.continuum import constitutive_matrix, constitutive_tensors
+    from jaxgran.io import read_dem
+    from jaxgran.moduli import moduli_from_C
+
+    sp, cf = DEM / "yade_spheres.txt", DEM / "yade_contacts.txt"
+    out = tmp_path / "t.json"
+    assert main(["tensors", str(sp), "--contacts", str(cf), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "law LinearContactLaw" in text and "[C] (eqn 68)" in text
+    rep = json.loads(out.read_text())
+    s = read_dem(sp, contacts=cf)
+    law = s.law_from_file()
+    C = np.asarray(constitutive_matrix(s.packing, law))
+    np.testing.assert_allclose(rep["C"], C, rtol=0, atol=1e-13 * np.abs(C).max())
+    A = np.asarray(constitutive_tensors(s.packing, law).A)
+    np.testing.assert_allclose(rep["tensors"]["A"], A, rtol=0, atol=1e-13 * np.abs(A).max())
+    mods = moduli_from_C(C, 3)
+    assert rep["moduli"]["bulk"] == pytest.approx(float(mods["bulk"]), rel=1e-12)
+    # the linear law by flags differs (kn 1): the law really comes from the options
+    assert main(["tensors", str(sp), "--json", str(out), "--overwrite", "--law", "linear"]) == 0
+    rep2 = json.loads(out.read_text())
+    assert rep2["moduli"]["bulk"] != pytest.approx(rep["moduli"]["bulk"])
+    assert main(["tensors", str(sp), "--law", "file"]) == 2
+    _one_line_error(capsys, "--law file needs --contacts")
+
+
+def test_homogenize_accepts_a_periodic_dump(tmp_path, capsys):
+    """The same cell as a LAMMPS pp dump and as PeriodicPacking.save_npz: one report."""
+    from jaxgran.periodic import cubic_lattice
+
+    p = cubic_lattice(2, 0.5, kind="fcc")
+    npz = tmp_path / "c.npz"
+    p.save_npz(npz)
+    L = float(np.asarray(p.cell)[0, 0])
+    pos = np.asarray(p.positions)
+    rows = [f"{i + 1} 1 {x!r} {y!r} {z!r} 0.5" for i, (x, y, z) in enumerate(pos.tolist())]
+    dump = tmp_path / "fcc.dump"
+    dump.write_text(
+        "\n".join(
+            ["ITEM: TIMESTEP", "100", "ITEM: NUMBER OF ATOMS", str(len(pos))]
+            + ["ITEM: BOX BOUNDS pp pp pp"]
+            + [f"0.0 {L!r}"] * 3
+            + ["ITEM: ATOMS id type x y z radius", *rows]
+        )
+        + "\n"
+    )
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    assert main(["homogenize", str(npz), "--json", str(a), "--quiet"]) == 0
+    tol = ["--gap-tolerance", "1e-9"]  # touching spheres: gaps of round-off
+    assert main(["homogenize", str(dump), "--json", str(b), "--quiet", *tol]) == 0
+    ra, rb = json.loads(a.read_text()), json.loads(b.read_text())
+    assert rb["packing"]["contacts"] == ra["packing"]["contacts"] == 6 * len(pos)
+    Ca, Cb = np.asarray(ra["C"]), np.asarray(rb["C"])
+    np.testing.assert_allclose(Cb, Ca, rtol=0, atol=1e-10 * np.abs(Ca).max())
+    capsys.readouterr()
+    assert main(["homogenize", str(DEM / "yade_spheres.txt")]) == 2
+    _one_line_error(capsys, "needs a periodic packing", "no axis")
+
+
+def test_law_option_names_the_dem_laws(capsys):
+    """--law hertz-mindlin runs when jaxgran.laws is present; else one line naming it."""
+    import importlib.util
+
+    argv = ["tensors", str(DEM / "yade_spheres.txt"), "--law", "hertz-mindlin"]
+    assert main(argv) == 2
+    _one_line_error(capsys, "--law hertz-mindlin needs --E and --nu")
+    code = main([*argv, "--E", "7e10", "--nu", "0.25"])
+    if importlib.util.find_spec("jaxgran.laws") is None:
+        assert code == 2
+        _one_line_error(capsys, "needs jaxgran.laws")
+    else:
+        assert code == 0 and "modulus" in capsys.readouterr().out
