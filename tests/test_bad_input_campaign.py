@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from deadline import deadline
+from fixtures import dem_formats as W
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -33,8 +34,12 @@ from jaxgran.errors import JaxgranError, LoadError, OptionError
 from jaxgran.io import (
     load_packing,
     read_csv,
+    read_dem,
+    read_lammps_data,
     read_lammps_dump,
+    read_mercury_data,
     read_yade_text,
+    read_yade_vtk,
     save_packing,
     write_csv,
 )
@@ -51,10 +56,17 @@ EXAMPLES = {
     "options": 25,
     "cli": 20,
     "loads": 20,
+    "dem": 10,
+    "contacts": 8,
 }
 READER_KINDS = ("csv", "json", "npz", "lammps", "yade")
-CAMPAIGN_CASES = EXAMPLES["reader"] * len(READER_KINDS) + sum(
-    v for k, v in EXAMPLES.items() if k != "reader"
+DEM_KINDS = ("lammps-data", "yade-textext", "spherepack", "mercury", "vtk", "periodic-dump")
+CONTACT_KINDS = ("lammps-local", "yade-contacts", "mercury-fstat")
+CAMPAIGN_CASES = (
+    EXAMPLES["reader"] * len(READER_KINDS)
+    + EXAMPLES["dem"] * len(DEM_KINDS)
+    + EXAMPLES["contacts"] * len(CONTACT_KINDS)
+    + sum(v for k, v in EXAMPLES.items() if k not in ("reader", "dem", "contacts"))
 )
 
 
@@ -236,6 +248,133 @@ def test_readers_answer_correctly_or_locate_the_error(kind, p, harmless, corrupt
             np.testing.assert_array_equal(np.asarray(q.contacts), np.asarray(p.contacts))
     elif q is not None:
         _valid_packing(q)
+
+
+# --------------------------------------------------------------------------- DEM files
+
+
+def _box(pos, rad):
+    lo = float(np.min(pos) - 10 * max(rad))
+    hi = float(np.max(pos) + 10 * max(rad))
+    return [lo] * 3, [hi] * 3
+
+
+def _write_dem_file(p: Packing, kind: str, folder: Path) -> tuple[Path, bytes, bytes, bool]:
+    """(path, bytes, comment marker, binary) of ``p`` in the DEM layout ``kind``."""
+    pos, rad = np.asarray(p.positions), np.asarray(p.radii)
+    lo, hi = _box(pos, rad)
+    f = folder / {"vtk": "p.vtu", "mercury": "p.data"}.get(kind, "p.txt")
+    if kind == "vtk":
+        W.yade_vtk(f, pos, rad)
+        return f, f.read_bytes(), b"", True
+    text, comment = {
+        "lammps-data": lambda: (W.lammps_data(pos, rad, lo=lo, hi=hi), b"#"),
+        "yade-textext": lambda: (W.yade_text(pos, rad, fmt="id_x_y_z_r_attrs", attrs=2), b"#"),
+        "spherepack": lambda: (W.spherepack(pos, rad), b"#"),
+        "mercury": lambda: (
+            W.mercury_data([(0.5, pos, rad, lo[: p.dim], hi[: p.dim])]),
+            b"",
+        ),
+        "periodic-dump": lambda: (W.lammps_dump(pos, rad, lo=lo, hi=hi), b""),
+    }[kind]()
+    f.write_text(text)
+    return f, text.encode(), comment, False
+
+
+def _dem_reader(kind: str, d: int):
+    return {
+        "lammps-data": lambda f: read_lammps_data(f, dim=d),
+        "yade-textext": lambda f: read_yade_text(f, dim=d, volume=1.0),
+        "spherepack": lambda f: read_yade_text(f, dim=d, volume=1.0),
+        "mercury": lambda f: read_mercury_data(f),
+        "vtk": lambda f: read_yade_vtk(f, dim=d, volume=1.0),
+        "periodic-dump": lambda f: read_lammps_dump(f, dim=d, periodic=True),
+    }[kind]
+
+
+@pytest.mark.parametrize("kind", DEM_KINDS)
+@_settings(EXAMPLES["dem"])
+@given(p=packings(), harmless=HARMLESS, corruption=st.none() | CORRUPTION)
+def test_dem_readers_answer_correctly_or_locate_the_error(kind, p, harmless, corruption):
+    with tempfile.TemporaryDirectory() as tmp:
+        f, raw, comment, binary = _write_dem_file(p, kind, Path(tmp))
+        if not binary:
+            raw = _harmless(raw, harmless, comment)
+        if corruption is not None:
+            raw = _corrupt(raw, corruption)
+        f.write_bytes(raw)
+        q = _outcome(lambda: _dem_reader(kind, p.dim)(f), f)
+    if corruption is None:
+        assert q is not None, "a valid file was refused"
+        np.testing.assert_array_equal(np.asarray(q.positions), np.asarray(p.positions))
+        np.testing.assert_array_equal(np.asarray(q.radii), np.asarray(p.radii))
+    elif q is not None:
+        _valid_packing(q)
+
+
+def _contact_rows(p: Packing):
+    """Contacts of ``p`` as written by each code, and the force on a jaxgran reads back."""
+    con = np.asarray(p.contacts)
+    cp = np.asarray(p.contact_points)
+    n = np.asarray(p.normals)
+    pad = (lambda v: v) if p.dim == 3 else (lambda v: np.column_stack([v, np.zeros(len(v))]))
+    cp3, n3 = pad(cp), pad(n)
+    f_on_a = -2.0 * n3  # compressive, magnitude 2
+    return con, cp3, n3, f_on_a
+
+
+def _write_contact_file(p: Packing, kind: str, folder: Path):
+    con, cp, n, f = _contact_rows(p)
+    if kind == "lammps-local":
+        names = "id1 id2 fx fy fz delta cpx cpy cpz"
+        rows = [
+            " ".join([str(a + 1), str(b + 1)] + [repr(float(v)) for v in (*f[k], 0.01, *cp[k])])
+            for k, (a, b) in enumerate(con)
+        ]
+        head = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ENTRIES", str(len(con))]
+        head += ["ITEM: BOX BOUNDS pp pp pp", "0 1", "0 1", "0 1", "ITEM: ENTRIES " + names]
+        text, comment = "\n".join(head + rows) + "\n", b""
+    elif kind == "yade-contacts":  # YADE's normalForce on id2 = -force on id1
+        rows = [
+            (a, b, *n[k], *cp[k], *(-f[k]), 0, 0, 0, 1.0, 0.5, 0.1, 0.1)
+            for k, (a, b) in enumerate(con)
+        ]
+        text, comment = W.yade_contacts(rows), b"#"
+    else:  # MercuryDPM: i = b, j = a, normal from j to i = n; force on i = 2 n = -f on a
+        rows = [
+            (b, a, *cp[k], 0.01, 0.0, 2.0, 0.0, *n[k], 0, 0, 1.0) for k, (a, b) in enumerate(con)
+        ]
+        text, comment = W.mercury_fstat(0.5, rows), b"#"
+    g = folder / "contacts.txt"
+    g.write_text(text)
+    return g, text.encode(), comment, f
+
+
+@pytest.mark.parametrize("kind", CONTACT_KINDS)
+@_settings(EXAMPLES["contacts"])
+@given(p=packings(), harmless=HARMLESS, corruption=st.none() | CORRUPTION)
+def test_contact_files_answer_correctly_or_locate_the_error(kind, p, harmless, corruption):
+    with tempfile.TemporaryDirectory() as tmp:
+        particles = {
+            "lammps-local": "periodic-dump",
+            "yade-contacts": "yade-textext",
+            "mercury-fstat": "mercury",
+        }[kind]
+        pf = _write_dem_file(p, particles, Path(tmp))[0]
+        g, raw, comment, f_on_a = _write_contact_file(p, kind, Path(tmp))
+        raw = _harmless(raw, harmless, comment)
+        if corruption is not None:
+            raw = _corrupt(raw, corruption)
+        g.write_bytes(raw)
+        q = _outcome(lambda: read_dem(pf, contacts=g, dim=p.dim), g)
+    if corruption is None:
+        assert q is not None, "a valid contact file was refused"
+        np.testing.assert_array_equal(np.asarray(q.packing.contacts), np.asarray(p.contacts))
+        np.testing.assert_allclose(q.force, f_on_a[:, : p.dim], rtol=1e-15, atol=0)
+    elif q is not None:
+        _valid_packing(q.packing)
+        if q.force is not None:  # None: a cut header names no force columns
+            assert np.isfinite(q.force).all() and len(q.force) == q.packing.num_contacts
 
 
 # --------------------------------------------------------------------------- periodic

@@ -84,9 +84,10 @@ def test_lammps_scaled_unwrapped_and_image_flags(tmp_path):
     g.write_text(W.lammps_dump(shifted, rad, lo=LO, hi=HI, coords="xu", flags=flags))
     q, info = read_lammps_dump(g, periodic="auto", return_info=True)
     np.testing.assert_array_equal(info["image_flags"], flags)
-    np.testing.assert_allclose(np.asarray(q.positions), pos, rtol=0, atol=1e-13 * 10)
+    np.testing.assert_array_equal(np.asarray(q.positions), shifted)  # as written
     np.testing.assert_array_equal(np.asarray(q.contacts), np.asarray(p.contacts))
-    np.testing.assert_array_equal(np.asarray(q.image), np.asarray(p.image))
+    bq, bp = np.asarray(q.branch_vector), np.asarray(p.branch_vector)
+    np.testing.assert_allclose(bq, bp, rtol=0, atol=1e-13 * 10)  # the same contacts
 
 
 def test_lammps_data_round_trip(tmp_path):
@@ -207,9 +208,7 @@ def test_periodic_dump_yields_the_contact_across_the_boundary():
 
 def test_triclinic_periodic_contact_through_the_tilted_face(tmp_path):
     tilt = (2.0, 0.0, 0.0)
-    pos = np.array(
-        [[0.6, 5.0, 5.0], [9.65, 5.0, 5.0], [4.0, 0.3, 5.0], [6.0, 9.85, 5.0]]
-    )
+    pos = np.array([[0.6, 5.0, 5.0], [9.65, 5.0, 5.0], [4.0, 0.3, 5.0], [6.0, 9.85, 5.0]])
     rad = np.full(4, 0.5)
     f = tmp_path / "tri.dump"
     f.write_text(W.lammps_dump(pos, rad, lo=LO, hi=HI, tilt=tilt))

@@ -157,7 +157,7 @@ def frame_packing(
     contacts=None,
     image=None,
     contact_points=None,
-    wrap: bool = True,
+    wrap: bool = False,
     what: str = "particle",
 ) -> Packing | PeriodicPacking:
     """The packing of a frame: periodic (contacts through the images) or free.
@@ -165,8 +165,9 @@ def frame_packing(
     ``volume``: ``"box"`` (the box volume, its area in 2D, origin the box centre; needs a
     box), ``"hull"`` (convex hull of the centres), or a number. ``contacts`` (M, 2) indices
     with ``a < b`` (``a <= b`` and ``image`` in a periodic cell) are used as given; else
-    they are detected (gap at most ``gap_tolerance``); ``wrap=False`` keeps the centres of
-    a periodic frame as they are (images and contact points relative to them)."""
+    they are detected (gap at most ``gap_tolerance``); the centres of a periodic frame are kept
+    as the file writes them (``wrap=False``; images relative to them), ``wrap=True`` moves
+    them into the cell based at the origin."""
     check_dim_option(dim)
     pos, d = frame_dim(path, frame, dim, what)
     rad = frame.radii

@@ -18,9 +18,9 @@ detection), with the file's contact points, and:
 * :meth:`DEMState.equilibrium_residuals` sums the contact forces and moments on every
   particle (gravity, walls and inertia are not in the files: their particles show them).
 
-In a periodic cell each file contact takes the image of b nearest to a (exact when the cell
-is wider than twice the largest contact), and its contact point is moved by whole cell
-vectors next to particle a.
+In a periodic cell the centres are kept as the file writes them; each file contact takes
+the image of b nearest to a (exact when the cell is wider than twice the largest contact),
+and its contact point is moved by whole cell vectors next to particle a.
 """
 
 from __future__ import annotations
@@ -207,11 +207,6 @@ def _check_duplicates(con: np.ndarray, table: ContactTable, path) -> None:
         )
 
 
-def _wrapped(pos: np.ndarray, cell: np.ndarray) -> np.ndarray:
-    frac = pos @ np.linalg.inv(cell)
-    return pos - np.floor(frac) @ cell
-
-
 def contacts_packing(
     path, contacts_path, frame: ParticleFrame, table: ContactTable, *, dim, periodic, rule
 ) -> DEMState:
@@ -224,13 +219,11 @@ def contacts_packing(
     point = None if table.point is None else table.point[:, :d]
     if wants_periodic(contacts_path, frame, d, periodic):
         cell = frame.cell[:d, :d]
-        wpos = _wrapped(pos, cell)
-        img = minimum_images(wpos, cell, con)
+        img = minimum_images(pos, cell, con)
         if point is not None:  # next to particle a (whole cell vectors)
-            xa = wpos[con[:, 0]]
+            xa = pos[con[:, 0]]
             point = point - np.round((point - xa) @ np.linalg.inv(cell)) @ cell
-        fr = dataclasses.replace(frame, positions=wpos)
-        packing = frame_packing(path, fr, **kw, image=img, contact_points=point, wrap=False)
+        packing = frame_packing(path, frame, **kw, image=img, contact_points=point)
     else:
         vol = "hull" if frame.cell is None else "box"
         packing = frame_packing(path, frame, **kw, contact_points=point, volume=vol)

@@ -44,6 +44,8 @@ Supported layouts (units are the file's):
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 
 import numpy as np
@@ -192,6 +194,13 @@ def read_yade_text(
     return (packing, frame_info(fr, packing)) if return_info else packing
 
 
+def _xml(path) -> bool:
+    """Whether the file is VTK XML (opened safely: regular files only)."""
+    with open_binary(path) as fh:
+        head = fh.read(256).lstrip(b"\xef\xbb\xbf").lstrip()
+    return head.startswith(b"<?xml") or head.startswith(b"<VTKFile")
+
+
 def read_vtk_frame(path) -> ParticleFrame:
     """A VTKRecorder spheres file as a ParticleFrame (meshio)."""
     try:
@@ -200,14 +209,13 @@ def read_vtk_frame(path) -> ParticleFrame:
         raise MissingDependencyError(
             "reading VTK needs meshio: pip install 'jaxgran[vtk]'"
         ) from exc
-    with open_binary(path):  # the same refusal of folders, FIFOs and devices
-        pass
+    sink = io.StringIO()  # meshio prints its complaints (and may call sys.exit)
     try:
-        mesh = meshio.read(os.fspath(path))
-    except Exception as exc:  # meshio raises many kinds for a bad file
-        raise ParseError(
-            f"not a readable VTK file: {type(exc).__name__}: {exc}", path=path
-        ) from exc
+        with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+            mesh = meshio.read(os.fspath(path), file_format="vtu" if _xml(path) else None)
+    except (Exception, SystemExit) as exc:  # meshio raises many kinds for a bad file
+        why = f"{type(exc).__name__}: {exc}" if str(exc) not in ("", "1") else "meshio refused it"
+        raise ParseError(f"not a readable VTK file ({why})", path=path) from None
     data = mesh.point_data
     key = next((k for k in ("radii", "radius", "Radius", "radii_0") if k in data), None)
     if key is None:
