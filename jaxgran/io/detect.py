@@ -11,7 +11,8 @@
 ``yade-vtk``        VTK XML (``<VTKFile``) or legacy (``# vtk DataFile``)
 ``mercury-data``    a header of 8 (or 6) numbers starting with an integer count, then
                     rows of 14 (or 8) numbers
-``mercury-fstat``   ``#`` lines then rows of 16 numbers
+``mercury-fstat``   ``#`` lines then rows of 16 numbers (or its ``# time info`` and
+                    ``# domain`` header lines)
 ``npz``             a zip archive (``save_packing``; ``periodic-npz`` with a ``cell``)
 ``json``            ``{`` (``save_packing``)
 ``csv``             a ``.csv`` suffix, or a first line of comma-separated names
@@ -88,6 +89,9 @@ def _text_format(lines: list[str], suffix: str) -> str | None:
             return "yade-contacts" if text.split()[1:3] == ["id1", "id2"] else "yade-text"
         if ln.startswith("#") and text.startswith("PERIODIC::"):
             return "yade-text"
+    if len(body) > 1 and body[0].startswith("#") and body[1].startswith("#"):
+        if _numbers(body[0][1:]) == 2 and _numbers(body[1][1:]) in (4, 6):
+            return "mercury-fstat"  # its time-step header: "# time info", "# domain"
     data = [ln for ln in body if not ln.startswith("#")]
     if suffix == ".csv" or (
         data and "," in data[0] and _numbers(data[0].replace(",", " ")) is None

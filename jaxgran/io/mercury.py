@@ -25,6 +25,7 @@ Supported layouts (as MercuryDPM writes them; units are the file's):
 from __future__ import annotations
 
 import os
+import re
 from collections import deque
 
 import numpy as np
@@ -45,6 +46,8 @@ from ._dem import (
 from .lammps import frame_info
 
 __all__ = ["read_mercury_data", "read_mercury_fstat"]
+
+_NUMBER = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 
 _WIDTH = {8: (3, 14), 6: (2, 8)}  # header fields -> (dim, particle columns)
 
@@ -189,28 +192,33 @@ def read_mercury_fstat(path: str | os.PathLike, *, time: float | None = None) ->
     ``time`` (default the last time in the file). Rows with a wall (negative ``j``) are
     dropped (``meta["walls"]`` counts them). Returns a
     :class:`~jaxgran.io._dem.ContactTable` in jaxgran's signs (force on i, normal i -> j)."""
-    rows, linenos = [], []
+    rows, linenos, headers = [], [], []
     with open_binary(path) as f:
-        for ln, content, _ in data_lines(f, path):
-            if content:
-                fields = split_fields(content)
-                if len(fields) != len(_FSTAT):
-                    raise ParseError(
-                        f"expected {len(_FSTAT)} fields ({' '.join(_FSTAT)}), got {len(fields)}",
-                        path=path,
-                        line=ln,
-                    )
-                rows.append(fields)
-                linenos.append(ln)
-    if not rows:
-        raise ParseError("no contact rows", path=path)
-    table = to_floats(rows, linenos, path, "contact")
+        for ln, content, comment in data_lines(f, path):
+            if not content:
+                head = comment.split()
+                if len(head) == 2 and all(_NUMBER.match(v) for v in head):
+                    headers.append(float(head[0]))  # "# time info": a time step begins
+                continue
+            fields = split_fields(content)
+            if len(fields) != len(_FSTAT):
+                raise ParseError(
+                    f"expected {len(_FSTAT)} fields ({' '.join(_FSTAT)}), got {len(fields)}",
+                    path=path,
+                    line=ln,
+                )
+            rows.append(fields)
+            linenos.append(ln)
+    if not rows and not headers:
+        raise ParseError("no contact rows and no time-step header", path=path)
+    table = to_floats(rows, linenos, path, "contact").reshape(len(rows), len(_FSTAT))
     lines = np.asarray(linenos, dtype=np.int64)
     times = table[:, 0]
-    t = times[-1] if time is None else time
+    last = max([*headers, *(times[-1:].tolist())])
+    t = last if time is None else time
     pick = np.nonzero(times == t)[0]
-    if len(pick) == 0:
-        raise ParseError(f"no contacts at time {t}", path=path)
+    if len(pick) == 0 and t not in headers:
+        raise ParseError(f"no time step at time {t}", path=path)
     table, lines = table[pick], lines[pick]
     ij = np.column_stack([int_column(table[:, k], lines, path, "index") for k in (1, 2)])
     wall = (ij < 0).any(axis=1)
