@@ -274,3 +274,56 @@ def unique_ids(ids: np.ndarray, lines, path, what: str) -> np.ndarray:
         k = int(order[dup[0] + 1])
         raise ParseError(f"duplicate {what} id {ids[k]}", path=path, line=int(lines[k]))
     return order
+
+
+def frame_info(fr: ParticleFrame, packing) -> dict:
+    """The report dict of a frame (``return_info=True``)."""
+    d = packing.dim
+    info = dict(fr.meta)
+    info.pop("has_z", None)
+    lo = None if fr.box_lo is None else fr.box_lo[:d].copy()
+    info.update(
+        ids=fr.ids,
+        box_lo=lo,
+        box_hi=None if lo is None else lo + np.diag(fr.cell)[:d],
+        periodic=isinstance(packing, PeriodicPacking),
+        periodic_axes=[ax for ax, b in zip("xyz", fr.periodic[:d], strict=False) if b],
+    )
+    return info
+
+
+_VECTOR_COLUMNS = {
+    "force": ("fx", "fy", "fz"),
+    "normal_force": ("fnx", "fny", "fnz"),
+    "shear_force": ("ftx", "fty", "ftz"),
+    "point": ("cpx", "cpy", "cpz"),
+    "normal": ("nx", "ny", "nz"),
+}
+_SCALAR_COLUMNS = {"overlap": "delta", "kn": "kn", "ks": "ks", "kr": "kr", "ktw": "ktw"}
+
+
+def table_from_columns(table, cols, linenos, path, meta) -> ContactTable:
+    """A ContactTable from named float columns (the names of the module docstring)."""
+    for need in ("id1", "id2"):
+        if need not in cols:
+            raise ParseError(
+                f"no {need} column in {cols} (name the columns with columns=, e.g. "
+                "liggghts_columns('pos id force delta contactPoint'))",
+                path=path,
+            )
+    ids = np.column_stack(
+        [int_column(table[:, cols.index(c)], linenos, path, c) for c in ("id1", "id2")]
+    )
+    out = {"ids": ids, "lines": np.asarray(linenos), "meta": meta}
+    for key, names in _VECTOR_COLUMNS.items():
+        have = [c for c in names if c in cols]
+        if len(have) >= 2:
+            v = np.zeros((len(ids), 3))
+            for k, c in enumerate(names):
+                if c in cols:
+                    v[:, k] = table[:, cols.index(c)]
+            out[key] = v
+    for key, name in _SCALAR_COLUMNS.items():
+        if name in cols:
+            out[key] = table[:, cols.index(name)].copy()
+    return ContactTable(**out)

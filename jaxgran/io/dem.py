@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 
 from ..errors import FormatError, ParseError
-from . import lammps, mercury, yade
+from . import lammps, lammps_data, mercury, yade
 from ._dem import ContactTable, ParticleFrame
 from .detect import CONTACT_FORMATS, detect_format
 from .lammps import read_lammps_contacts, read_lammps_data, read_lammps_dump
@@ -63,7 +63,7 @@ def particle_frame(
     if frame not in (None, 0, -1):
         raise FormatError(f"a {fmt} file holds one frame; frame={frame} asked")
     if fmt == "lammps-data":
-        return lammps.read_data_frame(path, periodic=periodic is True)
+        return lammps_data.read_data_frame(path, periodic=periodic is True)
     if fmt == "yade-text":
         return yade.read_text_frame(path)
     if fmt == "yade-vtk":

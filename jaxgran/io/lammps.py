@@ -46,11 +46,14 @@ from ._dem import (
     box_cell,
     check_dim_option,
     check_periodic_option,
+    frame_info,
     frame_packing,
     int_column,
     parse_rows,
+    table_from_columns,
     unique_ids,
 )
+from .lammps_data import read_data_frame, read_lammps_data  # noqa: F401 (re-exported)
 
 __all__ = [
     "liggghts_columns",
@@ -402,174 +405,6 @@ def read_lammps_dump(
     return packing
 
 
-def frame_info(fr: ParticleFrame, packing) -> dict:
-    """The report dict of a frame (``return_info=True``)."""
-    d = packing.dim
-    info = dict(fr.meta)
-    info.pop("has_z", None)
-    lo = None if fr.box_lo is None else fr.box_lo[:d].copy()
-    info.update(
-        ids=fr.ids,
-        box_lo=lo,
-        box_hi=None if lo is None else lo + np.diag(fr.cell)[:d],
-        periodic=isinstance(packing, PeriodicPacking),
-        periodic_axes=[ax for ax, b in zip("xyz", fr.periodic[:d], strict=False) if b],
-    )
-    return info
-
-
-# --------------------------------------------------------------------------- data files
-
-
-_HEADER_KEYS = {
-    "atoms": 1,
-    "xlo xhi": 2,
-    "ylo yhi": 2,
-    "zlo zhi": 2,
-    "xy xz yz": 3,
-}
-_DATA_STYLES = {  # atom style -> (id, diameter, x, y, z) column indices
-    "sphere": (0, 2, 4),
-    "granular": (0, 2, 4),
-}
-
-
-def _data_header(f, path) -> tuple[dict, int, str, list]:
-    """Header values, the line of ``Atoms``, its style comment and lines seen."""
-    head: dict = {"comment": ""}
-    n = 0
-    for raw in f:
-        n += 1
-        text = decode(raw, path, n)
-        if n == 1:
-            head["comment"] = text.strip()
-            continue
-        content = text.split("#", 1)[0].strip()
-        if not content:
-            continue
-        if content.split()[0] == "Atoms":
-            style = text.split("#", 1)[1].strip() if "#" in text else ""
-            return head, n, style, []
-        for key, count in _HEADER_KEYS.items():
-            if content.endswith(key):
-                vals = content[: -len(key)].split()
-                if len(vals) != count:
-                    raise ParseError(
-                        f"header line '{key}' needs {count} number(s)", path=path, line=n
-                    )
-                head[key] = to_floats([vals], [n], path, key)[0]
-                break
-    raise ParseError("no 'Atoms' section (not a LAMMPS data file?)", path=path, line=n)
-
-
-def read_data_frame(path, *, periodic=False) -> ParticleFrame:
-    """The ``Atoms`` section of a ``write_data`` file as a ParticleFrame."""
-    with open_binary(path) as f:
-        head, at, style, _ = _data_header(f, path)
-        style = style.split()[0] if style else "sphere"
-        if style not in _DATA_STYLES:
-            raise ParseError(
-                f"atom style {style!r} is not read; use sphere or granular "
-                "(id type diameter density x y z [ix iy iz])",
-                path=path,
-                line=at,
-            )
-        if "atoms" not in head:
-            raise ParseError("header has no 'N atoms' line", path=path, line=at)
-        n = int(head["atoms"][0])
-        if n <= 0 or n > MAX_FILE_PARTICLES or n != head["atoms"][0]:
-            raise ParseError(f"header declares {head['atoms'][0]:g} atoms", path=path, line=at)
-        raw, lineno, first = [], at, None
-        for r in f:
-            lineno += 1
-            s = r.split(b"#", 1)[0].strip()
-            if not s:
-                if raw:
-                    break
-                continue
-            if first is None:
-                first = lineno
-            raw.append(s)
-            if len(raw) == n:
-                break
-    if len(raw) < n:
-        raise ParseError(f"Atoms section has {len(raw)} of {n} atom lines", path=path, line=lineno)
-    ncols = len(decode(raw[0], path, first).split())
-    if ncols not in (7, 10):
-        raise ParseError(
-            f"atom line has {ncols} fields; style {style} has 7 (id type diameter density x y "
-            "z) or 10 (with ix iy iz)",
-            path=path,
-            line=first,
-        )
-    table = parse_rows(raw, ncols, first, path, "atom")
-    linenos = np.arange(first, first + n)
-    ids = int_column(table[:, 0], linenos, path, "id")
-    order = unique_ids(ids, linenos, path, "atom")
-    lo = np.array([head.get(k, np.array([0.0, 0.0]))[0] for k in ("xlo xhi", "ylo yhi", "zlo zhi")])
-    hi = np.array([head.get(k, np.array([0.0, 1.0]))[1] for k in ("xlo xhi", "ylo yhi", "zlo zhi")])
-    has_box = "xlo xhi" in head and "ylo yhi" in head
-    ts = head["comment"].rsplit("timestep =", 1)
-    meta = {
-        "format": "LAMMPS data",
-        "frame": 0,
-        "timestep": int(ts[1].split(",")[0])
-        if len(ts) == 2 and ts[1].split(",")[0].strip().isdigit()
-        else None,
-        "boundary": None,
-        "columns": ["id", "type", "diameter", "density", "x", "y", "z"]
-        + (["ix", "iy", "iz"] if ncols == 10 else []),
-        "style": style,
-        "image_flags": table[order, 7:10].astype(np.int64) if ncols == 10 else None,
-    }
-    periodic_axes = (bool(periodic),) * 3 if periodic is True else (False,) * 3
-    return ParticleFrame(
-        positions=table[order, 4:7],
-        radii=0.5 * table[order, 2],
-        lines=linenos[order],
-        ids=ids[order],
-        cell=box_cell(lo, hi, head.get("xy xz yz")) if has_box else None,
-        periodic=periodic_axes,
-        box_lo=lo if has_box else None,
-        head_line=at,
-        meta=meta,
-    )
-
-
-def read_lammps_data(
-    path: str | os.PathLike,
-    *,
-    dim: int | None = None,
-    contact_point_rule: ContactPointRule = DEM_CONTACT_POINT,
-    gap_tolerance: float = 0.0,
-    volume: float | str = "box",
-    origin=None,
-    periodic: bool = False,
-    return_info: bool = False,
-):
-    """Read a LAMMPS/LIGGGHTS ``write_data`` file (atom style sphere or granular: ``id type
-    diameter density x y z [ix iy iz]``; module docstring). Particles are ordered by id.
-    A data file does not record the boundary, so ``periodic=True`` makes the box a periodic
-    cell (contacts through the images); other arguments as for :func:`read_lammps_dump`.
-    The timestep is read from the first line (``... timestep = N``) when written."""
-    check_dim_option(dim)
-    if periodic not in (True, False):
-        raise FormatError(f"periodic must be True or False for a data file, got {periodic!r}")
-    fr = read_data_frame(path, periodic=periodic)
-    packing = frame_packing(
-        path,
-        fr,
-        dim=dim,
-        periodic=periodic,
-        contact_point_rule=contact_point_rule,
-        gap_tolerance=gap_tolerance,
-        volume=volume,
-        origin=origin,
-        what="atom",
-    )
-    return (packing, frame_info(fr, packing)) if return_info else packing
-
-
 # --------------------------------------------------------------------------- contacts
 
 
@@ -601,43 +436,6 @@ def liggghts_columns(keywords: str | list[str]) -> list[str]:
     if bad:
         raise FormatError(f"unknown pair/gran/local keyword(s) {bad}; accepted: {', '.join(known)}")
     return [c for name, cols in _LIGGGHTS_BLOCKS if name in words for c in cols]
-
-
-_VECTOR_COLUMNS = {
-    "force": ("fx", "fy", "fz"),
-    "normal_force": ("fnx", "fny", "fnz"),
-    "shear_force": ("ftx", "fty", "ftz"),
-    "point": ("cpx", "cpy", "cpz"),
-    "normal": ("nx", "ny", "nz"),
-}
-_SCALAR_COLUMNS = {"overlap": "delta", "kn": "kn", "ks": "ks", "kr": "kr", "ktw": "ktw"}
-
-
-def table_from_columns(table, cols, linenos, path, meta) -> ContactTable:
-    """A ContactTable from named float columns (the names of the module docstring)."""
-    for need in ("id1", "id2"):
-        if need not in cols:
-            raise ParseError(
-                f"no {need} column in {cols} (name the columns with columns=, e.g. "
-                "liggghts_columns('pos id force delta contactPoint'))",
-                path=path,
-            )
-    ids = np.column_stack(
-        [int_column(table[:, cols.index(c)], linenos, path, c) for c in ("id1", "id2")]
-    )
-    out = {"ids": ids, "lines": np.asarray(linenos), "meta": meta}
-    for key, names in _VECTOR_COLUMNS.items():
-        have = [c for c in names if c in cols]
-        if len(have) >= 2:
-            v = np.zeros((len(ids), 3))
-            for k, c in enumerate(names):
-                if c in cols:
-                    v[:, k] = table[:, cols.index(c)]
-            out[key] = v
-    for key, name in _SCALAR_COLUMNS.items():
-        if name in cols:
-            out[key] = table[:, cols.index(name)].copy()
-    return ContactTable(**out)
 
 
 def read_lammps_contacts(

@@ -39,11 +39,11 @@ from ._dem import (
     ParticleFrame,
     box_cell,
     check_dim_option,
+    frame_info,
     frame_packing,
     int_column,
     parse_rows,
 )
-from .lammps import frame_info
 
 __all__ = ["read_mercury_data", "read_mercury_fstat"]
 

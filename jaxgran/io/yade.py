@@ -59,11 +59,12 @@ from ._dem import (
     ContactTable,
     ParticleFrame,
     check_dim_option,
+    frame_info,
     frame_packing,
     int_column,
+    table_from_columns,
     unique_ids,
 )
-from .lammps import frame_info, table_from_columns
 
 __all__ = ["read_yade_contacts", "read_yade_text", "read_yade_vtk"]
 
