@@ -576,3 +576,20 @@ def test_law_option_names_the_dem_laws(capsys):
         _one_line_error(capsys, "needs jaxgran.laws")
     else:
         assert code == 0 and "modulus" in capsys.readouterr().out
+
+
+def test_as_linear_recovers_spring_constants():
+    """The projection of a law's tangent onto springs (for commands whose core takes the
+    linear law): CoupledLaw with c = 0 gives back kn, ks, G exactly; c != 0 is refused."""
+    from coupled_law import CoupledLaw
+
+    from jaxgran.cli.common import as_linear
+    from jaxgran.errors import ContactLawError
+    from jaxgran.io import read_dem
+
+    p = read_dem(DEM / "yade_spheres.txt").packing
+    lin = as_linear(CoupledLaw(kn=100.0, ks=40.0, G=3.0, c=0.0), p)
+    for name, want in (("kn", 100.0), ("ks", 40.0), ("kt", 40.0), ("Gn", 3.0), ("Gt", 3.0)):
+        np.testing.assert_allclose(np.asarray(getattr(lin, name)), want, rtol=1e-14)
+    with pytest.raises(ContactLawError, match="couples"):
+        as_linear(CoupledLaw(kn=100.0, ks=40.0, G=3.0, c=1.0), p)
