@@ -5,7 +5,8 @@ by up to 0.01, radius 0.502 (every lattice neighbour overlaps: about 3 contacts 
 particle), ``ITEM: ATOMS id type x y z radius`` with the rows in random order (an unsorted
 dump), box ``pp pp pp`` of side 100, two frames (the last is read, the first skipped).
 
-Timed (median of the repeats, the first call apart):
+Timed (median of the repeats, the first call apart; wall and process CPU time, the latter
+a guide on a shared machine):
 
 * ``new free``: :func:`jaxgran.io.read_lammps_dump` (a free packing, contacts detected);
 * ``new periodic``: the same with ``periodic="auto"`` (a periodic packing, contacts through
@@ -77,14 +78,16 @@ def _time(fn, repeats: int) -> dict:
     t0 = time.perf_counter()
     p = fn()
     first = time.perf_counter() - t0
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     return {
         "first_s": first,
         "median_s": statistics.median(times) if times else first,
+        "median_cpu_s": statistics.median(cpu) if cpu else None,
         "contacts": int(p.num_contacts),
         "particles": int(p.num_particles),
     }
@@ -117,12 +120,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     res = run(args.side, args.repeats)
-    res["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count()}
+    res["machine"] = {
+        "platform": platform.platform(),
+        "cpus": os.cpu_count(),
+        "load_average": os.getloadavg()[0],
+    }
     print(f"{res['particles']} particles, {res['file_MB']:.0f} MB dump (2 frames)")
-    print(f"{'case':14s}{'first s':>10s}{'median s':>10s}{'contacts':>10s}{'/ main':>8s}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall times)")
+    head = f"{'case':14s}{'first s':>10s}{'median s':>10s}{'cpu s':>8s}{'contacts':>10s}"
+    print(head + f"{'/ main':>8s}")
     for name, c in res["cases"].items():
         ratio = f"{c['ratio_to_main']:.2f}" if c["ratio_to_main"] else "-"
-        print(f"{name:14s}{c['first_s']:10.2f}{c['median_s']:10.2f}{c['contacts']:10d}{ratio:>8s}")
+        cpu = c["median_cpu_s"] or float("nan")
+        print(
+            f"{name:14s}{c['first_s']:10.2f}{c['median_s']:10.2f}{cpu:8.2f}{c['contacts']:10d}"
+            f"{ratio:>8s}"
+        )
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(res, indent=2))
     print(f"results in {RESULTS}")

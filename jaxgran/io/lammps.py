@@ -98,14 +98,34 @@ class _Lines:
         return out
 
     def skip(self, count: int, what: str) -> None:
-        for k in range(count):
-            if not self.f.readline():
+        """Skip ``count`` lines unparsed (counted in blocks of 1 MiB, then one seek)."""
+        left, partial = count, False
+        while left > 0:
+            start = self.f.tell()
+            chunk = self.f.read(1 << 20)
+            if not chunk and partial and left == 1:  # a last line without its newline
+                self.n += 1
+                return None
+            if not chunk:
                 raise ParseError(
-                    f"file ends after {k} of the {count} {what} lines (truncated?)",
+                    f"file ends after {count - left + partial} of the {count} {what} lines "
+                    "(truncated?)",
                     path=self.path,
                     line=self.n + 1,
                 )
-            self.n += 1
+            partial = not chunk.endswith(b"\n")
+            found = chunk.count(b"\n")
+            if found < left:
+                left -= found
+                self.n += found
+                continue
+            cut = -1
+            for _ in range(left):
+                cut = chunk.index(b"\n", cut + 1)
+            self.f.seek(start + cut + 1)
+            self.n += left
+            left = 0
+        return None
 
 
 def _int_line(lines: _Lines, what: str) -> int:
