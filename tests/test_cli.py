@@ -593,3 +593,24 @@ def test_as_linear_recovers_spring_constants():
         np.testing.assert_allclose(np.asarray(getattr(lin, name)), want, rtol=1e-14)
     with pytest.raises(ContactLawError, match="couples"):
         as_linear(CoupledLaw(kn=100.0, ks=40.0, G=3.0, c=1.0), p)
+
+
+def test_info_plots_of_a_periodic_dump(tmp_path, capsys):
+    """The plots of a periodic cell hold every contact: the unfolded view has the cell's
+    contacts, with the same normals (those through the images join a ghost of b)."""
+    from jaxgran.cli.info import unfolded
+    from jaxgran.periodic import hexagonal_lattice
+
+    p = hexagonal_lattice(2, 2, 0.5)
+    u = unfolded(p)
+    assert u.num_contacts == p.num_contacts
+    key = lambda n: np.round(np.asarray(n), 12).tolist()  # noqa: E731
+    assert sorted(key(u.normals)) == sorted(key(p.normals))
+    assert (
+        main(
+            ["info", str(DEM / "liggghts_pp.dump"), "--frame", "0", "--plots", str(tmp_path / "f")]
+        )
+        == 0
+    )
+    assert {q.name for q in (tmp_path / "f").iterdir()} == {"packing.png", "contact_normals.png"}
+    _png_pixels(tmp_path / "f" / "packing.png")

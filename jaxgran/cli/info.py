@@ -16,6 +16,8 @@ import numpy as np
 from ..conventions import float64
 from ..fabric import fabric_measures
 from ..io.atomic import check_output_folder, staged_folder
+from ..packing import Packing
+from ..periodic import PeriodicPacking
 from .common import add_dem_options, add_figure_options, read_state, source_line
 
 
@@ -115,6 +117,31 @@ def _print_summary(summary: dict, source: dict, dem: dict, as_json: bool) -> Non
         print(f"{k:20s} {format_indices(v) if k == 'rattlers' else v}")
 
 
+def unfolded(packing):
+    """A periodic cell as a plain Packing for the plots: the cell's particles plus, for
+    every contact through an image, that image of b (once per particle and image), joined
+    to a -- so the contact network and the normal rose hold every contact. A free packing
+    is returned as it is."""
+    if not isinstance(packing, PeriodicPacking):
+        return packing
+    pos, rad = np.asarray(packing.positions), np.asarray(packing.radii)
+    con, img = np.asarray(packing.contacts), np.asarray(packing.image)
+    through = np.nonzero(np.any(img != 0, axis=1))[0]
+    keys, ghost_of = np.unique(
+        np.column_stack([con[through, 1], img[through]]), axis=0, return_inverse=True
+    )
+    ghosts = pos[keys[:, 0]] + keys[:, 1:] @ np.asarray(packing.cell)
+    b = con[:, 1].copy()
+    b[through] = len(pos) + ghost_of.ravel()
+    pairs = np.sort(np.column_stack([con[:, 0], b]), axis=1)
+    return Packing.from_arrays(
+        np.concatenate([pos, ghosts]),
+        np.concatenate([rad, rad[keys[:, 0]]]),
+        pairs,
+        volume=float(packing.volume),
+    )
+
+
 def _save_plots(args, packing, plots: dict, units) -> None:
     import matplotlib.pyplot as plt
 
@@ -147,5 +174,5 @@ def run(args: argparse.Namespace) -> int:
     summary["fabric"] = {k: round(v, 4) for k, v in fabric_measures(packing).items()}
     _print_summary(summary, source, dem, args.json)
     if args.plots:
-        _save_plots(args, packing, plots, units)
+        _save_plots(args, unfolded(packing), plots, units)
     return 0
