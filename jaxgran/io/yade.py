@@ -26,9 +26,9 @@ Supported layouts (units are the file's):
                   continue
               g, p = i.geom, i.phys
               kr, ktw = getattr(p, "kr", 0.0), getattr(p, "ktw", 0.0)
-              out.write(" ".join(repr(float(v)) for v in (
-                  *g.normal, *g.contactPoint, *p.normalForce, *p.shearForce,
-                  p.kn, p.ks, kr, ktw)).join((f"{i.id1} {i.id2} ", "\\n")))
+              vals = (*g.normal, *g.contactPoint, *p.normalForce, *p.shearForce,
+                      p.kn, p.ks, kr, ktw)
+              out.write(f"{i.id1} {i.id2} " + " ".join(repr(float(v)) for v in vals) + "\\n")
 
   Columns: body ids ``id1 id2``; the normal ``nx ny nz`` (YADE's ``ScGeom.normal``, from
   id1 to id2); the contact point ``cpx cpy cpz``; ``NormPhys.normalForce`` ``fnx fny fnz``
@@ -39,7 +39,8 @@ Supported layouts (units are the file's):
   jaxgran's sign (tension positive) is ``-(normalForce + shearForce)``: the reader converts.
   The ids are YADE body ids; they index the spheres of the particle file when it has an
   ``id`` column (``textExt(format='id_x_y_z_r_matId')``), else its row order (no
-  non-spherical bodies before the spheres).
+  non-spherical bodies before the spheres). In a periodic cell the image of id2 is taken
+  as the nearest one (``i.cellDist`` is not needed).
 """
 
 from __future__ import annotations
