@@ -14,7 +14,12 @@ and geometric stiffness ``Kg_c`` (d, d) (:func:`jaxgran.law.geometric_stiffness`
 * the contact block of the discrete stiffness (:func:`pair_blocks`)
   ``K_c = D_c^T S_c D_c + L^T Kg_c L`` (2k, 2k), assembled by :mod:`jaxgran.discrete.assembly`;
 * ``[C] = (1/V) sum_c (B_c^T S_c B_c + B^l_c^T Kg_c B^l_c)`` (:func:`constitutive_from_blocks`),
-  the one place [C] is summed (eqn 70 and its autodiff form).
+  the one place [C] is summed (eqn 70 and its autodiff form);
+* for a periodic cell under a macroscopic displacement gradient ``E`` (d, d):
+  ``B^E_c`` (k, d^2), :func:`cell_strain_operator`, ``z_c = B^E_c vec(E)`` (``delta = E l``
+  through the image, ``theta = 0``), and ``L^E_c`` (d, d^2), :func:`cell_branch_operator`,
+  ``dl = E l``; the cell problem's contact blocks over ``[q_a, q_b, vec E]``
+  (:func:`cell_blocks`) are ``[D_c B^E_c]^T S_c [D_c B^E_c] + [L L^E_c]^T Kg_c [L L^E_c]``.
 
 Shapes: M contacts, d, r, k = d + r, n the strain-vector size (12 in 2D, 36 in 3D). Every
 public function here is transformable (jit, grad, vmap) and returns float64 (the rule of
@@ -38,6 +43,9 @@ from .law import ContactLaw, contact_geometry, contact_stiffness, geometric_stif
 __all__ = [
     "branch_operator",
     "branch_strain_operator",
+    "cell_blocks",
+    "cell_branch_operator",
+    "cell_strain_operator",
     "constitutive_from_blocks",
     "pair_blocks",
     "pair_operator",
@@ -136,3 +144,60 @@ def constitutive_from_blocks(
         C = C + jnp.einsum("can,cab,cbm->nm", Bl, Kg, Bl)
     C = C / volume
     return 0.5 * (C + C.T)
+
+
+# --------------------------------------------------------------------------- periodic cells
+
+
+@float64
+def cell_branch_operator(branch: jax.Array) -> jax.Array:
+    """``L^E_c`` (M, d, d^2): ``dl = E l`` of each branch vector ``l`` (M, d) (through the
+    periodic image) under a displacement gradient ``E`` (d, d), ``vec E`` row-major
+    (``E_pq`` at ``p d + q``): ``L^E[c, i, p d + q] = delta_ip l_q``."""
+    m, d = branch.shape
+    eye = jnp.eye(d, dtype=branch.dtype)
+    return jnp.einsum("ip,cq->cipq", eye, branch).reshape(m, d, d * d)
+
+
+@float64
+def cell_strain_operator(branch: jax.Array) -> jax.Array:
+    """``B^E_c`` (M, k, d^2): the contact deformation ``z_c = (delta, theta)`` that a
+    displacement gradient ``E`` gives the contact through its image, ``delta = E l``,
+    ``theta = 0`` (the periodic image shift moves with the cell); branch (M, d)."""
+    m, d = branch.shape
+    LE = cell_branch_operator(branch)
+    return jnp.concatenate([LE, jnp.zeros((m, rotation_dim(d), d * d), LE.dtype)], axis=1)
+
+
+@float64
+def cell_blocks(
+    D: jax.Array,
+    branch: jax.Array,
+    S: jax.Array,
+    Kg: jax.Array | None = None,
+    *,
+    rotations: bool = True,
+) -> jax.Array:
+    """The cell problem's contact blocks (M, 2k' + d^2, 2k' + d^2) over
+    ``[q_a, q_b, vec E]``: ``[D B^E]^T S [D B^E] (+ [L L^E]^T Kg [L L^E])``, the Hessian of
+    the contact energy at the reference with ``delta = D q + E l`` and ``dl = u_b - u_a + E l``.
+
+    D (M, k, 2k) (:func:`pair_operator`), branch (M, d), S (M, k, k), Kg (M, d, d) or None.
+    ``rotations=False`` holds the particle rotations (their columns are dropped: k' = d);
+    else k' = k."""
+    m, d = branch.shape
+    k = D.shape[1]
+    if rotations:
+        cols = jnp.arange(2 * k)
+    else:
+        cols = jnp.concatenate([jnp.arange(d), k + jnp.arange(d)])
+    Dq = D[:, :, cols]
+    full = jnp.concatenate([Dq, cell_strain_operator(branch)], axis=2)
+    H = jnp.einsum("cai,cab,cbj->cij", full, S, full)
+    if Kg is not None:
+        L = branch_operator(d, D.dtype)[:, cols]
+        Lfull = jnp.concatenate(
+            [jnp.broadcast_to(L, (m, *L.shape)), cell_branch_operator(branch)], axis=2
+        )
+        H = H + jnp.einsum("cai,cab,cbj->cij", Lfull, Kg, Lfull)
+    return 0.5 * (H + jnp.swapaxes(H, 1, 2))
