@@ -69,11 +69,22 @@ def check_law(law, num_contacts: int) -> None:
 # --------------------------------------------------------------------------- blocks
 
 
+_tangent_jit = jax.jit(tangent)
+
+
 def cell_tangent(packing, law):
-    """``(l (M, d), r_ac, r_bc, S (M, k, k), Kg (M, d, d) | None)`` of the cell's contacts,
-    numpy when concrete (the stiffness from :func:`jaxgran.operators.tangent`)."""
-    S, Kg = tangent(law, packing)
-    return packing.branch_vector, packing.r_ac, packing.r_bc, S, Kg
+    """``(l (M, d), r_ac, r_bc, S (M, k, k), Kg (M, d, d) | None)`` of the cell's contacts
+    (the stiffness from :func:`jaxgran.operators.tangent`, jitted when concrete: one compile
+    per packing shape and law structure); numpy when concrete."""
+    traced = any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves((packing, law)))
+    if traced:
+        S, Kg = tangent(law, packing)
+        return packing.branch_vector, packing.r_ac, packing.r_bc, S, Kg
+    with jax.enable_x64(True):
+        S, Kg = _tangent_jit(law, packing)
+        S, Kg = np.asarray(S), None if Kg is None else np.asarray(Kg)
+    l, r_ac, r_bc = (np.asarray(x) for x in (packing.branch_vector, packing.r_ac, packing.r_bc))
+    return l, r_ac, r_bc, S, Kg
 
 
 def _blocks_impl(r_ac, r_bc, l, S, Kg, free):
