@@ -2,260 +2,56 @@
 
 Shapes: N particles, M contacts, d dimensions (2 or 3). See :mod:`jaxgran.conventions`
 for signs and the meaning of ``X`` (positions measured from the packing's origin).
+
+Construction is shared with :class:`jaxgran.periodic.PeriodicPacking`: the validation
+helpers live in :mod:`jaxgran.packing_checks`, contact detection and the contact-point
+rules in :mod:`jaxgran.contact_detection` (their public names are re-exported here).
 """
 
 from __future__ import annotations
 
-import itertools
-from typing import Literal
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, QhullError
 
+from .contact_detection import (  # noqa: F401  (re-exported)
+    MAX_NEIGHBOURS,
+    ContactPointRule,
+    detect_contacts,
+    place_contact_points,
+)
 from .conventions import check_dim, device_resident, float64, pytree_dataclass
-from .errors import PackingError, fmt_ids
+from .errors import PackingError
+from .packing_checks import (  # noqa: F401  (re-exported)
+    _COINCIDENT_SIZE,
+    _COINCIDENT_ULPS,
+    _UNITS_HINT,
+    LENGTH_MAX,
+    LENGTH_MIN,
+    _as_float_array,
+    _check_branch_lengths,
+    _check_coincident,
+    _check_contacts,
+    _check_finite,
+    _check_magnitudes,
+    _normalised,
+    _positive_volume,
+    branch_lengths_np,
+    check_max_overlap,
+    check_radii,
+    coincident,
+    contact_gaps_np,
+    given_contact_points,
+    positions_and_radii,
+    roundoff,
+    row_norms,
+    vector_norms,
+)
 
-ContactPointRule = Literal["center_line", "gap_middle"]
-
-__all__ = ["Packing", "detect_contacts", "place_contact_points"]
-
-
-def _as_float_array(name: str, x, shape_desc: str) -> np.ndarray:
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise PackingError(f"{name} must be a numeric array of shape {shape_desc}: {exc}") from exc
-    return arr
-
-
-def _check_finite(name: str, arr: np.ndarray, *, kind: str = "particles") -> None:
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        rows = np.unique(np.nonzero(bad.reshape(arr.shape[0], -1))[0]) if arr.ndim else [0]
-        what = "particle" if kind == "particles" else "contact"
-        raise PackingError(
-            f"{name} has NaN or infinite values at {what}(s) {rows[:20].tolist()}",
-            **{kind: rows},
-        )
-
-
-#: lengths (radii, branch lengths, distances of the centers from the origin) must lie in
-#: ``[LENGTH_MIN, LENGTH_MAX]``: the squares and products of lengths that the geometry and the
-#: mechanics form (|l|^2, J = X X) stay normal float64 numbers (about 1e-308 .. 1e308)
-LENGTH_MIN, LENGTH_MAX = 1e-150, 1e150
-#: contact detection refuses to build more candidate pairs than this many per particle (plus
-#: a constant): a mistyped radius or gap tolerance would otherwise consider every pair
-MAX_NEIGHBOURS = 128
-#: two centers closer than this many ulps of their coordinates are the same point
-_COINCIDENT_ULPS = 16
-#: ... and so are two centers closer than this fraction of the sum of their radii
-_COINCIDENT_SIZE = 1e-12
-
-
-def row_norms(v: np.ndarray) -> np.ndarray:
-    """(M,) Euclidean norms of the rows of ``v`` (M, d), without overflow or underflow of
-    the squares (each row is scaled by its largest component first)."""
-    v = np.asarray(v, dtype=np.float64)
-    m = np.abs(v).max(axis=1, initial=0.0)
-    safe = np.where(m > 0, m, 1.0)
-    return m * np.sqrt(((v / safe[:, None]) ** 2).sum(axis=1))
-
-
-def roundoff(coord, ulps: float = _COINCIDENT_ULPS):
-    """``ulps`` units in the last place of coordinates of magnitude ``coord`` (scalar or
-    array): the round-off of a difference of such coordinates, in any units."""
-    return ulps * np.finfo(np.float64).eps * np.asarray(coord, dtype=np.float64)
-
-
-def _normalised(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Positions mapped to ``[-1, 1]^d``: ``(xn (N, d), mid (d,), s)`` with
-    ``positions ~= mid + s xn``; ``s`` is the largest half extent (1 for one point).
-    Overflow-free for any finite positions (no difference of two large numbers is formed
-    before scaling)."""
-    lo, hi = positions.min(axis=0), positions.max(axis=0)
-    half = hi * 0.5 - lo * 0.5
-    mid = lo * 0.5 + hi * 0.5
-    s = float(half.max())
-    if not s > 0:
-        s = 1.0
-    return positions / s - mid / s, mid, s
-
-
-def _check_gap_tolerance(gap_tolerance) -> float:
-    try:
-        g = float(gap_tolerance)
-    except (TypeError, ValueError) as exc:
-        raise PackingError(f"gap_tolerance must be a number, got {gap_tolerance!r}") from exc
-    if not np.isfinite(g):
-        raise PackingError(f"gap_tolerance must be finite, got {g}")
-    return g
-
-
-def _size_classes(radii: np.ndarray) -> list[np.ndarray]:
-    """Particle indices grouped by radius, a factor of 2 a class (smallest first)."""
-    level = np.floor(np.log2(radii / radii.min())).astype(np.int64)
-    order = np.argsort(level, kind="stable")
-    cuts = np.nonzero(np.diff(level[order]))[0] + 1
-    return np.split(order, cuts)
-
-
-def detect_contacts(
-    positions: np.ndarray,
-    radii: np.ndarray,
-    gap_tolerance: float = 0.0,
-    *,
-    max_neighbours: int = MAX_NEIGHBOURS,
-) -> np.ndarray:
-    """Pairs ``(a, b)``, ``a < b``, whose surface gap ``|X^b - X^a| - r_a - r_b`` is at most
-    ``gap_tolerance`` (overlaps have negative gaps). O(N log N) with KD-trees.
-
-    positions: (N, d); radii: (N,). Returns an int array (M, 2) sorted lexicographically.
-
-    Scale-aware: the search runs in coordinates normalised by the packing's extent (any
-    finite coordinates, any units; the gaps are then tested in the given coordinates), and
-    particles are grouped by size (a factor 2 a group), each group searching the groups of
-    smaller particles within its own reach, so that one huge radius does not make every
-    pair a candidate. The candidate pairs are counted before any is built: more than
-    ``max_neighbours`` a particle (a mistyped radius or gap tolerance) raises
-    :class:`PackingError` naming the particle with the most candidates. A non-finite
-    ``gap_tolerance`` raises too.
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    radii = np.asarray(radii, dtype=np.float64)
-    g = _check_gap_tolerance(gap_tolerance)
-    n = len(radii)
-    if n < 2:
-        return np.zeros((0, 2), dtype=np.int64)
-    xn, _, s = _normalised(positions)
-    rn = radii / s
-    reach_g = max(g / s, 0.0)
-    groups = _size_classes(radii)
-    rmax = [float(rn[idx].max()) for idx in groups]
-    # the pairs of groups (i >= j) and their search radii, a little more than the reach so
-    # that round-off in the normalised coordinates never loses a pair
-    plan = [
-        (i, j, (rmax[i] + rmax[j] + reach_g) * (1.0 + 1e-9))
-        for i in range(len(groups))
-        for j in range(i + 1)
-    ]
-    limit = int(max_neighbours) * n + 1024
-    total, bounds = 0, []
-    trees: dict[int, cKDTree] = {}
-
-    def tree(i: int) -> cKDTree:
-        if i not in trees:
-            trees[i] = cKDTree(xn[groups[i]])
-        return trees[i]
-
-    for i, j, reach in plan:  # counted before any pair is built: a grid bound, else exact
-        xi = xn[groups[i]] if len(groups) > 1 else xn
-        per = _grid_neighbours(xi, xi if i == j else xn[groups[j]], reach)
-        bounds.append(per)
-        c = None if per is None else int(per.sum())
-        if c is None or limit < c <= 16 * limit:  # the bound over-counts 3x-7x: count
-            c = int(tree(i).count_neighbors(tree(j), reach))
-        total += (c - len(groups[i])) // 2 if i == j else c
-        if total > limit:
-            raise _too_many_pairs(radii, s, groups, plan, bounds, (total, limit, g))
-    found = []
-    for i, j, reach in plan:
-        if i == j:
-            pr = tree(i).query_pairs(reach, output_type="ndarray")
-            a, b = groups[i][pr[:, 0]], groups[i][pr[:, 1]]
-        else:
-            dm = tree(i).sparse_distance_matrix(tree(j), reach, output_type="ndarray")
-            a, b = groups[i][dm["i"]], groups[j][dm["j"]]
-        found.append(np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1))
-    pairs = np.concatenate(found).astype(np.int64)
-    if len(pairs) == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    gap = contact_gaps_np(positions, radii, pairs)
-    pairs = pairs[gap <= g]
-    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    return pairs[order]
-
-
-def _grid_neighbours(xa: np.ndarray, xb: np.ndarray, reach: float) -> np.ndarray | None:
-    """(A,) for each point of ``xa`` (A, d) an upper bound on the points of ``xb`` (B, d)
-    within ``reach`` (both in ``[-1, 1]^d``): the points of B in the ``3^d`` grid cells of
-    side ``reach`` around its own. O((A + B) log B) time, O(A + B) memory; ``None`` when
-    the grid would be too fine to number (the KD-tree counts instead)."""
-    d = xa.shape[1]
-    m = 2.0 / reach + 4.0
-    if not m < 2.0 ** (62 // d):
-        return None
-    weights = int(m) ** np.arange(d, dtype=np.int64)
-
-    def keys(x):
-        return (np.floor((x + 1.0) / reach).astype(np.int64) + 1) @ weights  # cells 1..m-2
-
-    if xa is xb:
-        kb, inv, nb = np.unique(keys(xb), return_inverse=True, return_counts=True)
-        ka = kb
-    else:
-        kb, nb = np.unique(keys(xb), return_counts=True)
-        ka, inv = np.unique(keys(xa), return_inverse=True)
-    per_cell = np.zeros(len(ka), dtype=np.int64)
-    for off in itertools.product((-1, 0, 1), repeat=d):
-        key = ka + int(np.asarray(off, dtype=np.int64) @ weights)
-        pos = np.minimum(np.searchsorted(kb, key), len(kb) - 1)
-        hit = kb[pos] == key
-        per_cell[hit] += nb[pos[hit]]
-    return per_cell[inv.ravel()]
-
-
-def _too_many_pairs(radii, s, groups, plan, bounds, what) -> PackingError:
-    """The error for a search that would build ``total > limit`` candidate pairs, naming
-    the particle with the most candidates (by the grid bounds: counted, not built)."""
-    total, limit, g = what
-    counts = np.zeros(len(radii), dtype=np.int64)
-    for (i, _, _), per in zip(plan, bounds, strict=True):
-        if per is not None:
-            counts[groups[i]] += per  # the larger particle of a pair counts it
-    worst = int(np.argmax(counts)) if counts.any() else int(np.argmax(radii))
-    return PackingError(
-        f"contact detection would consider {total} or more candidate pairs (limit {limit}): "
-        f"particle {worst} (radius {radii[worst]:.6g}, the packing spans {2 * s:.6g}) "
-        f"reaches up to {max(int(counts[worst]) - 1, 0)} particles with gap_tolerance={g:g}. "
-        "Check that particle's radius and the gap tolerance, raise max_neighbours, or pass "
-        "contacts=",
-        particles=[worst],
-    )
-
-
-def place_contact_points(
-    positions: np.ndarray,
-    radii: np.ndarray,
-    contacts: np.ndarray,
-    rule: ContactPointRule = "center_line",
-    branch: np.ndarray | None = None,
-) -> np.ndarray:
-    """Contact points X^c, shape (M, d), by a documented rule.
-
-    * ``"center_line"``: on the center line at distance ``r_a`` from the center of ``a``
-      (the paper's picture of touching disks);
-    * ``"gap_middle"``: in the middle of the gap (or overlap) between the two surfaces,
-      ``X^a + (r_a + g/2) n`` with ``g = |l| - r_a - r_b`` (as DEM codes such as YADE do).
-
-    For touching particles both rules agree; with gaps they differ by ``g/2`` along ``n``.
-    ``branch`` (M, d) overrides ``X^b - X^a`` (a periodic cell passes the branch vector
-    through the image).
-    """
-    a, b = contacts[:, 0], contacts[:, 1]
-    l = positions[b] - positions[a] if branch is None else branch
-    dist = vector_norms(l)
-    n = l / dist[:, None]
-    if rule == "center_line":
-        s = radii[a]
-    elif rule == "gap_middle":
-        s = radii[a] + 0.5 * (dist - radii[a] - radii[b])
-    else:
-        raise PackingError(
-            f"unknown contact point rule {rule!r}: use 'center_line' or 'gap_middle'"
-        )
-    return positions[a] + s[:, None] * n
+__all__ = ["ContactStatistics", "Packing", "detect_contacts", "place_contact_points"]
 
 
 def _sphere_samples(d: int) -> np.ndarray:
@@ -409,27 +205,7 @@ class Packing(ContactStatistics):
             max_overlap: if given, an overlap deeper than this raises, naming the pairs.
         """
         with jax.enable_x64(True):
-            pos = _as_float_array("positions", positions, "(N, d)")
-            if pos.ndim != 2:
-                raise PackingError(f"positions must have shape (N, d), got shape {pos.shape}")
-            check_dim(pos.shape[1])
-            _check_finite("positions", pos)
-            rad = _as_float_array("radii", radii, "(N,)")
-            if rad.ndim == 0:
-                rad = np.full(pos.shape[0], float(rad))
-            if rad.shape != (pos.shape[0],):
-                raise PackingError(
-                    f"radii must have shape ({pos.shape[0]},) to match positions, got {rad.shape}"
-                )
-            _check_finite("radii", rad)
-            bad = np.nonzero(rad <= 0)[0]
-            if len(bad):
-                raise PackingError(
-                    f"radii must be positive; particle(s) {bad[:20].tolist()} have "
-                    f"{rad[bad[:5]].tolist()}",
-                    particles=bad,
-                )
-            _check_magnitudes(pos, rad)
+            pos, rad = positions_and_radii(positions, radii)
             given_contacts = contacts is not None
             if contacts is None:
                 con = detect_contacts(pos, rad, gap_tolerance)
@@ -441,23 +217,10 @@ class Packing(ContactStatistics):
                 cp = place_contact_points(pos, rad, con, contact_point_rule)
                 rule = contact_point_rule
             else:
-                cp = _as_float_array("contact_points", contact_points, "(M, d)")
-                if cp.shape != (len(con), pos.shape[1]):
-                    raise PackingError(
-                        f"contact_points must have shape ({len(con)}, {pos.shape[1]}), "
-                        f"got {cp.shape}"
-                    )
+                cp = given_contact_points(contact_points, len(con), pos.shape[1])
                 rule = "given"
             if max_overlap is not None and len(con):
-                gap = contact_gaps_np(pos, rad, con)
-                deep = np.nonzero(gap < -max_overlap)[0]
-                if len(deep):
-                    raise PackingError(
-                        f"{len(deep)} contact(s) overlap by more than {max_overlap}: "
-                        f"contacts {deep[:10].tolist()} (pairs {con[deep[:10]].tolist()}), "
-                        f"deepest overlap {-gap.min():.4g}",
-                        contacts=deep,
-                    )
+                check_max_overlap(contact_gaps_np(pos, rad, con), con, max_overlap)
             if volume is None:
                 vol, cen = _hull_volume_and_centroid(pos, rad)
             else:
@@ -481,8 +244,6 @@ class Packing(ContactStatistics):
 
     def replace(self, **changes) -> Packing:
         """A copy with some fields changed (validated again)."""
-        import dataclasses
-
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ geometry (eqns 21-28)
@@ -573,156 +334,6 @@ class Packing(ContactStatistics):
         }
 
 
-def vector_norms(l: np.ndarray) -> np.ndarray:
-    """(M,) norms of the rows of ``l`` (M, d): ``np.linalg.norm`` where its squares are
-    normal numbers (the values every other routine computes), :func:`row_norms` where they
-    would overflow or underflow."""
-    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
-        dist = np.linalg.norm(l, axis=1)
-    odd = ~np.isfinite(dist) | (dist < LENGTH_MIN)
-    if odd.any():
-        with np.errstate(over="ignore", invalid="ignore"):
-            dist[odd] = row_norms(l[odd])
-    return dist
-
-
-def branch_lengths_np(pos: np.ndarray, con: np.ndarray) -> np.ndarray:
-    """(M,) ``|X^b - X^a|`` of the contacts (see :func:`vector_norms`)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        return vector_norms(pos[con[:, 1]] - pos[con[:, 0]])
-
-
-def contact_gaps_np(pos: np.ndarray, rad: np.ndarray, con: np.ndarray) -> np.ndarray:
-    """(M,) surface gaps ``|X^b - X^a| - r_a - r_b`` (negative for overlaps)."""
-    return branch_lengths_np(pos, con) - rad[con[:, 0]] - rad[con[:, 1]]
-
-
-def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
-    if con.size == 0:
-        return np.zeros((0, 2), dtype=np.int64)
-    if con.ndim != 2 or con.shape[1] != 2:
-        raise PackingError(f"contacts must have shape (M, 2), got {con.shape}")
-    if not np.issubdtype(con.dtype, np.integer):
-        if not np.all(np.isfinite(con)) or np.any(con != np.round(con)):
-            rows = np.nonzero(~np.isfinite(con).all(1) | (con != np.round(con)).any(1))[0]
-            raise PackingError(
-                f"contacts must hold integer particle indices; contact(s) {rows[:20].tolist()} do not",
-                contacts=rows,
-            )
-    con = con.astype(np.int64)
-    out = np.nonzero((con < 0).any(1) | (con >= n).any(1))[0]
-    if len(out):
-        raise PackingError(
-            f"contact(s) {out[:20].tolist()} name particles out of range 0..{n - 1}: "
-            f"{con[out[:5]].tolist()}",
-            contacts=out,
-        )
-    selfc = np.nonzero(con[:, 0] == con[:, 1])[0]
-    if len(selfc):
-        raise PackingError(
-            f"contact(s) {selfc[:20].tolist()} join a particle to itself "
-            f"(particles {con[selfc[:20], 0].tolist()})",
-            contacts=selfc,
-            particles=con[selfc, 0],
-        )
-    swapped = con[:, 0] > con[:, 1]
-    if swapped.any():
-        rows = np.nonzero(swapped)[0]
-        raise PackingError(
-            f"contacts must be ordered a < b; contact(s) {rows[:20].tolist()} are not "
-            f"(e.g. {con[rows[0]].tolist()}); sort each pair with np.sort(contacts, axis=1)",
-            contacts=rows,
-        )
-    _, first, counts = np.unique(con, axis=0, return_index=True, return_counts=True)
-    if (counts > 1).any():
-        dup_pairs = np.unique(con, axis=0)[counts > 1]
-        rows = [int(i) for p in dup_pairs[:10] for i in np.nonzero((con == p).all(1))[0]]
-        raise PackingError(
-            f"duplicate contacts: pair(s) {dup_pairs[:10].tolist()} appear more than once "
-            f"(contacts {rows[:20]})",
-            contacts=rows,
-        )
-    return con
-
-
-def _positive_volume(volume) -> float:
-    try:
-        vol = float(volume)
-    except (TypeError, ValueError, OverflowError):
-        raise PackingError(f"volume must be a positive number, got {volume!r}") from None
-    if not (np.isfinite(vol) and vol > 0):
-        raise PackingError(f"volume must be positive and finite, got {volume!r}")
-    return vol
-
-
-def coincident(xa: np.ndarray, xb: np.ndarray, size: np.ndarray | None = None) -> np.ndarray:
-    """Indices of the rows of the centers ``xa``, ``xb`` (M, d) that coincide: closer than
-    the round-off of their coordinates (:func:`roundoff`) or than ``_COINCIDENT_SIZE`` of
-    ``size`` (M,), the sum of the two radii, when given. Relative: any units."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        dist = vector_norms(xb - xa)
-    coord = np.maximum(np.abs(xa).max(axis=1, initial=0.0), np.abs(xb).max(axis=1, initial=0.0))
-    tol = roundoff(coord)
-    if size is not None:
-        tol = np.maximum(tol, _COINCIDENT_SIZE * size)
-    return np.nonzero(dist <= tol)[0]
-
-
-def _check_coincident(pos: np.ndarray, con: np.ndarray, rad: np.ndarray | None = None) -> None:
-    """Raise for contacts whose centers coincide: closer than the round-off of their
-    coordinates (``_COINCIDENT_ULPS`` ulps: the normal is undefined) or than
-    ``_COINCIDENT_SIZE`` of the sum of their radii (duplicate particles). Both are relative:
-    any units work."""
-    if len(con) == 0:
-        return
-    size = None if rad is None else rad[con[:, 0]] + rad[con[:, 1]]
-    bad = coincident(pos[con[:, 0]], pos[con[:, 1]], size)
-    if len(bad):
-        raise PackingError(
-            f"contact(s) {fmt_ids(bad)} join particles at the same position "
-            f"(pairs {con[bad[:5]].tolist()}): duplicate particles?",
-            contacts=bad,
-            particles=con[bad].ravel(),
-        )
-
-
-_UNITS_HINT = "; express the packing in other units (lengths between 1e-150 and 1e150)"
-
-
-def _check_magnitudes(pos: np.ndarray, rad: np.ndarray) -> None:
-    """Radii and coordinates must lie within ``[LENGTH_MIN, LENGTH_MAX]`` (see there); else
-    a PackingError naming the particles and asking for other units."""
-    small = np.nonzero(rad < LENGTH_MIN)[0]
-    big = np.nonzero(rad > LENGTH_MAX)[0]
-    far = np.nonzero(np.abs(pos).max(axis=1, initial=0.0) > LENGTH_MAX)[0]
-    for what, ids, vals in (
-        (f"radii below {LENGTH_MIN:g}", small, rad),
-        (f"radii above {LENGTH_MAX:g}", big, rad),
-        (f"coordinates above {LENGTH_MAX:g}", far, np.abs(pos).max(axis=1, initial=0.0)),
-    ):
-        if len(ids):
-            raise PackingError(
-                f"{what} at particle(s) {fmt_ids(ids)} ({vals[ids[:3]].tolist()}){_UNITS_HINT}",
-                particles=ids,
-            )
-
-
-def _check_branch_lengths(pos: np.ndarray, con: np.ndarray) -> None:
-    """Branch lengths ``|X^b - X^a|`` below ``LENGTH_MIN`` (their squares underflow) raise
-    a PackingError naming the contacts."""
-    if len(con) == 0:
-        return
-    lens = branch_lengths_np(pos, con)
-    short = np.nonzero((lens < LENGTH_MIN) & (lens > 0))[0]
-    if len(short):
-        raise PackingError(
-            f"contact(s) {fmt_ids(short)} have branch lengths below {LENGTH_MIN:g} "
-            f"(pairs {con[short[:5]].tolist()}){_UNITS_HINT}",
-            contacts=short,
-            particles=con[short].ravel(),
-        )
-
-
 def validate(p: Packing) -> None:
     """Check a packing's fields; raise :class:`PackingError` naming what is wrong and where."""
     pos = np.asarray(p.positions, dtype=np.float64)
@@ -731,24 +342,12 @@ def validate(p: Packing) -> None:
     check_dim(pos.shape[1])
     _check_finite("positions", pos)
     rad = np.asarray(p.radii, dtype=np.float64)
-    if rad.shape != (pos.shape[0],):
-        raise PackingError(f"radii must have shape ({pos.shape[0]},), got {rad.shape}")
-    _check_finite("radii", rad)
-    bad = np.nonzero(rad <= 0)[0]
-    if len(bad):
-        raise PackingError(
-            f"radii must be positive; particle(s) {bad[:20].tolist()}", particles=bad
-        )
+    check_radii(rad, pos.shape[0])
     _check_magnitudes(pos, rad)
     con = _check_contacts(np.asarray(p.contacts), pos.shape[0])
     _check_coincident(pos, con, rad)
     _check_branch_lengths(pos, con)
-    cp = np.asarray(p.contact_points, dtype=np.float64)
-    if cp.shape != (len(con), pos.shape[1]):
-        raise PackingError(
-            f"contact_points must have shape ({len(con)}, {pos.shape[1]}), got {cp.shape}"
-        )
-    _check_finite("contact_points", cp, kind="contacts")
+    given_contact_points(p.contact_points, len(con), pos.shape[1])
     vol = float(np.asarray(p.volume))
     if not np.isfinite(vol) or vol <= 0:
         raise PackingError(f"volume must be positive and finite, got {vol}")

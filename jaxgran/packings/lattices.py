@@ -22,22 +22,20 @@ the block's repeat box (``diag`` of the counts times the lattice's repeat length
 particle has the interior coordination. A periodic block must repeat: ``hexagonal_disks``
 needs an even ``ny`` and ``hcp`` an even ``ny`` and ``nz``. Periodic contacts are found with
 ``gap_tolerance`` (default ``2e-6 r``, as :mod:`jaxgran.periodic`'s lattices). The names
-:func:`jaxgran.periodic.square_lattice` and :func:`jaxgran.periodic.cubic_lattice`
-(``kind="simple"``) are thin wrappers of this route.
+:func:`jaxgran.periodic.square_lattice`, :func:`jaxgran.periodic.cubic_lattice` (simple and
+fcc) and :func:`jaxgran.periodic.hexagonal_lattice` (rectangular cell) are thin wrappers of
+this route.
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import PackingError
 from ..packing import Packing
-
-if TYPE_CHECKING:
-    from ..periodic import PeriodicPacking
+from ..periodic_packing import PeriodicPacking
 
 __all__ = ["fcc", "hcp", "hexagonal_disks", "simple_cubic", "square_disks"]
 
@@ -64,8 +62,6 @@ def _build(pos: np.ndarray, r: float, cell: float, box=None, periodic=False, tol
     """``cell``: the cell volume per particle in units of ``r^d``; ``box``: the (d,) repeat
     lengths of the block (the periodic cell's diagonal)."""
     if periodic:
-        from ..periodic import PeriodicPacking  # periodic imports this package
-
         tol = 2e-6 * r if tol is None else tol
         return PeriodicPacking.from_arrays(pos, r, np.diag(box), gap_tolerance=tol)
     if len(pos) < 2:
