@@ -29,6 +29,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
+from ..caching import ByKey, digest
 from ..conventions import dofs_per_particle, rotation_dim
 from ..discrete.assembly import StiffnessPattern, assemble, stiffness_pattern
 from ..discrete.solvers import get_solver
@@ -125,16 +126,55 @@ def contact_blocks(geom, free: bool) -> tuple[np.ndarray, int]:
     return out, k
 
 
-def born_part(geom) -> np.ndarray:
-    """``d2W/dE2`` (d^2, d^2), row-major ``vec E``: the affine (uniform-strain) energy Hessian,
-    ``sum_c B^E_c^T S_c B^E_c (+ L^E_c^T Kg_c L^E_c)`` by
-    :func:`jaxgran.operators.constitutive_from_blocks` with V = 1."""
-    l, _, _, S, Kg = geom
+def _born_impl(l, S, Kg):
     LE = cell_branch_operator(l) if Kg is not None else None
     return constitutive_from_blocks(cell_strain_operator(l), S, 1.0, LE, Kg)
 
 
+_born_jit = jax.jit(_born_impl)
+
+
+def born_part(geom):
+    """``d2W/dE2`` (d^2, d^2), row-major ``vec E``: the affine (uniform-strain) energy Hessian,
+    ``sum_c B^E_c^T S_c B^E_c (+ L^E_c^T Kg_c L^E_c)`` by
+    :func:`jaxgran.operators.constitutive_from_blocks` with V = 1 (jitted when concrete)."""
+    l, _, _, S, Kg = geom
+    if any(isinstance(x, jax.core.Tracer) for x in (l, S, Kg)):
+        return _born_impl(l, S, Kg)
+    with jax.enable_x64(True):
+        return np.asarray(_born_jit(l, S, Kg))
+
+
 # --------------------------------------------------------------------------- assembly
+
+
+def _pattern_key(packing) -> ByKey:
+    """``packing`` keyed by what its patterns depend on: particles, dimension, contacts."""
+    return ByKey(packing, (packing.num_particles, packing.dim, digest(packing.contacts)))
+
+
+# the patterns of the last few cells, reused when only the law changes (sweeps, repeats);
+# an entry holds its packing until it is evicted
+@functools.lru_cache(maxsize=4)
+def _cached_patterns(key: ByKey):
+    pattern = periodic_pattern(key.value)
+    return pattern, _translation_entries(pattern)
+
+
+def _translation_entries(pattern: StiffnessPattern):
+    """``(entries, indices, indptr)``: the entries of the (d + r)-dof CSR ``pattern`` that
+    couple translations only, and the CSR structure they form on the N d translation dofs
+    (rotations held)."""
+    d, k = pattern.dim, pattern.dofs_per_particle
+    rows = pattern.row_indices()
+    cols = pattern.indices
+    keep = (rows % k < d) & (cols % k < d)
+    entries = np.nonzero(keep)[0]
+    new_rows = (rows[entries] // k) * d + rows[entries] % k
+    indices = ((cols[entries] // k) * d + cols[entries] % k).astype(cols.dtype)
+    indptr = np.zeros(pattern.num_particles * d + 1, dtype=pattern.indptr.dtype)
+    np.cumsum(np.bincount(new_rows, minlength=pattern.num_particles * d), out=indptr[1:])
+    return entries, indices, indptr
 
 
 def periodic_pattern(packing) -> StiffnessPattern:
@@ -194,11 +234,13 @@ def system_from_geometry(packing, geom, free: bool, pattern=None) -> _System:
         t = np.concatenate([np.arange(d), kf + np.arange(d)])
         full[:, t[:, None], t[None, :]] = Hqq
         Hqq = full
-    pattern = periodic_pattern(packing) if pattern is None else pattern
+    if pattern is None:
+        pattern, (entries, indices, indptr) = _cached_patterns(_pattern_key(packing))
+    else:
+        entries, indices, indptr = _translation_entries(pattern)
     K = assemble(pattern, packing, None, blocks=Hqq)
-    if not free:
-        trans = (np.arange(n)[:, None] * kf + np.arange(d)).ravel()
-        K = K[trans][:, trans]
+    if not free:  # the translation entries (rows sorted, as in the full pattern)
+        K = sp.csr_matrix((K.data[entries], indices, indptr), shape=(n * d, n * d))
     born = np.asarray(born_part(geom))
     _drop_roundoff(K, born, packing, k)
     con = np.asarray(packing.contacts)
