@@ -10,12 +10,16 @@ For ``rotations="free"`` (3 unknowns a disk) and ``"held"`` (2 a disk), the firs
 compilation of the per-contact Hessian blocks included) is reported apart from the median
 of the repeats:
 
-* ``assembly``: the vmapped per-contact autodiff Hessian blocks, the sparse K and dense Xi
-  (``d^2`` columns) scatter, and the reduction (dropped dofs, pinned translation);
+* ``assembly``: the law's tangent (``jaxgran.operators.tangent``), the per-contact blocks
+  over ``[q_a, q_b, vec E]`` (``jaxgran.operators.cell_blocks``), the sparse K scatter
+  (``jaxgran.discrete.assembly.assemble`` into the cell's CSR pattern, cached by content
+  after the first call) and dense Xi (``d^2`` columns), and the reduction (dropped dofs,
+  pinned translation);
 * ``order``: a fill-reducing order of the particle blocks (minimum degree on the contact
   graph, expanded to the dofs);
-* ``factor`` and ``solve``: SuperLU (symmetric mode, that order) and its solve for the
-  d^2 = 4 right-hand sides.
+* ``factor`` and ``solve``: the discrete method's direct solver
+  (``jaxgran.discrete.solvers.DirectSolver``: SuperLU, symmetric mode, that order) and its
+  solve for the d^2 = 4 right-hand sides.
 
 Usage::
 
