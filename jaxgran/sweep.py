@@ -39,18 +39,12 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .caching import Unkeyed
-from .calibrate import (
-    ConstitutiveModel,
-    DiscreteModel,
-    cached_model,
-    constitutive_from_operator,
-    spring_matrices,
-    strain_operator,
-)
+from .calibrate import ConstitutiveModel, DiscreteModel, cached_model
 from .conventions import float64, rotation_dim
 from .errors import LoadError, OptionError, PackingError
 from .law import LinearContactLaw
 from .moduli import MODULI_NAMES_2D, MODULI_NAMES_3D, moduli_from_C
+from .operators import branch_strain_operator, constitutive_from_blocks, strain_operator, tangent
 from .packing import Packing
 from .progress import reporter
 from .runtime import warn_if_unconfigured
@@ -534,9 +528,10 @@ def sweep_packings(
 
     def f(args):
         p, m = args
-        B = strain_operator(p)
-        S = spring_matrices(law, p.normals) * m[:, None, None]
-        C = constitutive_from_operator(B, S, p.volume)
+        S, Kg = tangent(law, p)
+        Bl = None if Kg is None else branch_strain_operator(p)
+        Kg = None if Kg is None else Kg * m[:, None, None]
+        C = constitutive_from_blocks(strain_operator(p), S * m[:, None, None], p.volume, Bl, Kg)
         return {"C": C, **moduli_from_C(C, d)}
 
     return batched_map(f, (batched, jnp.asarray(mask)), shard=shard, chunk_size=chunk_size)
