@@ -1,8 +1,10 @@
 """Parameter sweeps: vmapped (and sharded) evaluation over many spring constants or packings.
 
 * :func:`law_grid` / :func:`law_samples` — a batch of contact laws (a
-  :class:`~jaxgran.LinearContactLaw` whose constants have a leading batch axis B) from a grid
-  (Cartesian product) or from samples;
+  :class:`~jaxgran.LinearContactLaw`, or with ``law=`` any :class:`~jaxgran.law.ContactLaw`,
+  whose parameters have a leading batch axis B) from a grid (Cartesian product) or from
+  samples; any field of a law pytree can be swept (``law_grid(law=CoupledLaw(...),
+  c=[0, 10, 40])``);
 * :func:`sweep_constitutive` — [C] (B, n, n) for every law (one jitted ``vmap``);
 * :func:`sweep_moduli` — macroscopic moduli (:func:`jaxgran.moduli.moduli_from_C`, also
   importable from here) from the symmetric part of the uniform-strain block A of [C] (and
@@ -10,7 +12,8 @@
 * :func:`sweep_discrete` — the discrete method for every law (dense Cholesky; small packings);
 * :func:`stack_packings` / :func:`sweep_packings` — the same over a batch of packings
   (equal sizes; for [C] and the moduli, unequal ones padded with massless dummy contacts);
-* :func:`batched_map` — the machinery: ``jit(vmap(fn))`` over chunks of the batch, sharded
+* :func:`batched_map` (:mod:`jaxgran.sweep_map`) — the machinery: ``jit(vmap(fn))`` over
+  chunks of the batch, sharded
   over every JAX device with ``jax.sharding`` (a 1-D ``Mesh`` over all devices and a
   ``NamedSharding`` of the batch axis, the batch padded to a multiple of the device count)
   when more than one device is present. The same code runs on one CPU, several GPUs, or
@@ -29,25 +32,20 @@ Shapes: B batch, N particles, M contacts, d, r, n = 12 (2D) or 36 (3D).
 from __future__ import annotations
 
 import dataclasses
-import functools
-import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .caching import Unkeyed
-from .calibrate import ConstitutiveModel, DiscreteModel, cached_model
+from .calibrate import ConstitutiveModel, DiscreteModel, cached_model, law_fields
 from .conventions import float64, rotation_dim
 from .errors import LoadError, OptionError, PackingError
-from .law import LinearContactLaw
+from .law import ContactLaw, LinearContactLaw
 from .moduli import MODULI_NAMES_2D, MODULI_NAMES_3D, moduli_from_C
 from .operators import branch_strain_operator, constitutive_from_blocks, strain_operator, tangent
 from .packing import Packing
-from .progress import reporter
-from .runtime import warn_if_unconfigured
+from .sweep_map import RunStats, batched_map, stable
 
 __all__ = [
     "LawGrid",
@@ -76,14 +74,14 @@ class LawGrid:
 
     Fields:
         law: a :class:`~jaxgran.LinearContactLaw` whose six constants are (B,) arrays (or
-            (B, M) for per-contact fields).
+            (B, M) for per-contact fields), or another contact law batched the same way.
         shape: the grid's shape (``(B,)`` for samples); ``B = prod(shape)``.
         axes: ``{name: values}`` the axes of the grid, in order (empty for samples).
         points: ``{name: (B,) values}`` of every named input (``kn``, ``ks``, ``G``,
             ``ks_over_kn``, ...) at every point, in C order of ``shape``.
     """
 
-    law: LinearContactLaw
+    law: ContactLaw
     shape: tuple[int, ...]
     axes: dict
     points: dict
@@ -149,7 +147,7 @@ def _check_names(values: Mapping) -> None:
         raise OptionError("give G or G_over_kn, not both")
 
 
-def law_grid(*, d: int = 2, **values) -> LawGrid:
+def law_grid(*, d: int = 2, law: ContactLaw | None = None, **values) -> LawGrid:
     """The Cartesian product of the given values of the constants.
 
     Keywords (each a number or a 1-D sequence): ``kn`` (default 1), ``ks`` or ``ks_over_kn``
@@ -157,42 +155,92 @@ def law_grid(*, d: int = 2, **values) -> LawGrid:
     3D ``kt`` (default ks), ``Gn, Gs, Gt`` (default G). The grid's axes are the keywords with
     more than one value, in the order given; ``d`` is the packing's dimension.
 
+    With ``law`` (any :class:`~jaxgran.law.ContactLaw`), the keywords are its fields and the
+    others keep the template's values (:func:`law_from_template`).
+
     Example: ``law_grid(kn=1000.0, ks_over_kn=np.linspace(0.05, 1, 10), G=[0, 10, 100])``
     has shape (10, 3)."""
+    if law is not None and not isinstance(law, LinearContactLaw):
+        return _template_grid(law, values, product=True)
     _check_names(values)
     values = {"kn": 1.0, **values} if "kn" not in values else values
     arrays = _arrays(values)
     for k, a in arrays.items():
         if a.ndim != 1 or a.size == 0:
             raise LoadError(f"{k}: give a number or a non-empty 1-D sequence")
+    axes, shape, pts = _product(arrays)
+    law = _law_from_points(pts, d)
+    pts = _derived(pts, law)
+    return LawGrid(law=law, shape=shape, axes=axes, points=pts)
+
+
+def _product(arrays: Mapping[str, np.ndarray]) -> tuple[dict, tuple, dict]:
+    """``(axes, shape, points)`` of the Cartesian product of 1-D ``arrays``."""
     axes = {k: a for k, a in arrays.items() if a.size > 1}
     shape = tuple(a.size for a in axes.values()) or (1,)
     mesh = np.meshgrid(*axes.values(), indexing="ij") if axes else []
     B = int(np.prod(shape))
     pts = {}
     for k, a in arrays.items():
-        if k in axes:
-            pts[k] = mesh[list(axes).index(k)].reshape(-1)
-        else:
-            pts[k] = np.full(B, a[0])
-    law = _law_from_points(pts, d)
-    pts = _derived(pts, law)
-    return LawGrid(law=law, shape=shape, axes=axes, points=pts)
+        pts[k] = mesh[list(axes).index(k)].reshape(-1) if k in axes else np.full(B, a[0])
+    return axes, shape, pts
 
 
-def law_samples(*, d: int = 2, **values) -> LawGrid:
+def law_samples(*, d: int = 2, law: ContactLaw | None = None, **values) -> LawGrid:
     """B laws from equal-length (B,) arrays of the constants (no product), e.g. random
-    samples; a scalar is repeated. Keywords as :func:`law_grid`."""
+    samples; a scalar is repeated. Keywords as :func:`law_grid` (``law=`` as there)."""
+    if law is not None and not isinstance(law, LinearContactLaw):
+        return _template_grid(law, values, product=False)
     _check_names(values)
     values = {"kn": 1.0, **values} if "kn" not in values else values
     arrays = _arrays(values)
+    B = _common_size(arrays)
+    pts = {k: np.broadcast_to(a, (B,)).copy() for k, a in arrays.items()}
+    law = _law_from_points(pts, d)
+    return LawGrid(law=law, shape=(B,), axes={}, points=_derived(pts, law))
+
+
+def _common_size(arrays: Mapping[str, np.ndarray]) -> int:
     B = max(a.size for a in arrays.values())
     for k, a in arrays.items():
         if a.size not in (1, B):
             raise LoadError(f"{k} has {a.size} values; every array needs {B} (or 1)")
-    pts = {k: np.broadcast_to(a, (B,)).copy() for k, a in arrays.items()}
-    law = _law_from_points(pts, d)
-    return LawGrid(law=law, shape=(B,), axes={}, points=_derived(pts, law))
+    return B
+
+
+def _template_grid(law: ContactLaw, values: Mapping, *, product: bool) -> LawGrid:
+    """A grid (or samples) over fields of any law: the others keep the template's values."""
+    fields = law_fields(law)
+    bad = [k for k in values if k not in fields]
+    if bad:
+        raise OptionError(f"unknown field(s) {bad}; {type(law).__name__} has {list(fields)}")
+    if not values:
+        raise OptionError(f"name the field(s) of {type(law).__name__} to sweep: {list(fields)}")
+    arrays = {}
+    for k, v in values.items():
+        a = np.atleast_1d(np.asarray(v))
+        if a.dtype.kind not in "iuf" or a.ndim != 1 or a.size == 0 or not np.isfinite(a).all():
+            raise OptionError(f"{k}: give a finite number or a non-empty 1-D sequence")
+        arrays[k] = a.astype(np.float64)
+    if product:
+        axes, shape, pts = _product(arrays)
+    else:
+        B = _common_size(arrays)
+        axes, shape = {}, (B,)
+        pts = {k: np.broadcast_to(a, (B,)).copy() for k, a in arrays.items()}
+    B = int(np.prod(shape))
+    batched = law_from_template(law, pts, B)
+    return LawGrid(law=batched, shape=shape, axes=axes, points=pts)
+
+
+def law_from_template(law: ContactLaw, points: Mapping[str, np.ndarray], B: int) -> ContactLaw:
+    """``law`` with the fields in ``points`` set to their (B,) values and every other
+    numeric field repeated B times (a batch of B laws)."""
+    out = {}
+    for k in law_fields(law):
+        v = np.asarray(points[k] if k in points else getattr(law, k), np.float64)
+        out[k] = v if k in points else np.broadcast_to(v, (B,) + np.shape(v)).copy()
+    return dataclasses.replace(law, **out)
 
 
 def _derived(pts: dict, law: LinearContactLaw) -> dict:
@@ -203,143 +251,18 @@ def _derived(pts: dict, law: LinearContactLaw) -> dict:
     return out
 
 
-def _as_batch(laws) -> tuple[LinearContactLaw, int]:
+def _as_batch(laws) -> tuple[ContactLaw, int]:
+    """``(law, B)``: a batched law (every leaf with the leading batch axis B)."""
     law = laws.law if isinstance(laws, LawGrid) else laws
-    if not isinstance(law, LinearContactLaw):
-        raise LoadError("laws must be a LawGrid or a LinearContactLaw with batched constants")
-    sizes = {np.shape(getattr(law, k))[0] for k in _LAW_NAMES if np.ndim(getattr(law, k)) >= 1}
+    if not isinstance(law, ContactLaw):
+        raise LoadError("laws must be a LawGrid or a contact law with batched parameters")
+    leaves, tree = jax.tree_util.tree_flatten(law)
+    sizes = {np.shape(x)[0] for x in leaves if np.ndim(x) >= 1}
     if len(sizes) != 1:
         raise LoadError("every constant of a batched law needs the same leading batch size")
     B = sizes.pop()
-    leaves = {
-        k: np.broadcast_to(np.asarray(getattr(law, k), float), (B,) + np.shape(getattr(law, k))[1:])
-        for k in _LAW_NAMES
-    }
-    return jax.tree.unflatten(jax.tree.structure(law), [leaves[k] for k in _LAW_NAMES]), B
-
-
-# --------------------------------------------------------------------------- machinery
-
-
-def _stable(model, kind: str, make: Callable) -> Callable:
-    """The same function object for the same (cached) model, so that jit caches hit."""
-    return _stable_fn(model, kind, Unkeyed(make))
-
-
-@functools.lru_cache(maxsize=64)
-def _stable_fn(model, kind: str, make: Unkeyed) -> Callable:
-    return make.value()
-
-
-@functools.lru_cache(maxsize=64)
-def _jitted(fn: Callable, devices: tuple | None):
-    """``(jit(vmap(fn)), sharding)``: one a (function, devices), so repeated sweeps reuse
-    it; sharded over a 1-D mesh of ``devices`` (None: not sharded, sharding None)."""
-    if devices is None:
-        return jax.jit(jax.vmap(fn)), None
-    sh = NamedSharding(Mesh(np.asarray(devices), ("batch",)), PartitionSpec("batch"))
-    return jax.jit(jax.vmap(fn), in_shardings=(sh,), out_shardings=sh), sh
-
-
-@dataclasses.dataclass(frozen=True)
-class RunStats:
-    """What one :func:`batched_map` did (``with_stats=True``).
-
-    Fields: ``devices`` (in the mesh, 1 if not sharded), ``sharded``, ``batch`` (B),
-    ``chunk`` (points a call), ``chunks`` (calls), ``padded_to`` (the last chunk's padded
-    size), ``output_devices`` (devices holding the last chunk's output)."""
-
-    devices: int
-    sharded: bool
-    batch: int
-    chunk: int
-    chunks: int
-    padded_to: int
-    output_devices: int
-
-
-def _put(x: np.ndarray, sharding) -> jax.Array:
-    if jax.process_count() > 1:
-        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
-    return jax.device_put(x, sharding)
-
-
-def _gather(x) -> np.ndarray:
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
-
-        return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-    return np.asarray(x)
-
-
-@float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
-def batched_map(
-    fn: Callable,
-    batched,
-    *,
-    shard: bool | str = "auto",
-    chunk_size: int | None = None,
-    devices: Sequence | None = None,
-    progress=None,
-    with_stats: bool = False,
-):
-    """``fn`` applied to every slice of a batched pytree, as numpy arrays (B, ...); with
-    ``with_stats=True``, ``(result, RunStats)``.
-
-    Args:
-        fn: a pure-JAX function of one unbatched pytree (closed-over arrays are
-            replicated).
-        batched: a pytree whose every leaf has the leading batch axis B.
-        shard: ``"auto"`` — shard the batch over all devices when there are several;
-            ``True``/``False`` force it on/off.
-        chunk_size: evaluate at most this many points at a time (memory); rounded up to a
-            multiple of the device count. Default: all at once.
-        devices: the devices of the mesh (default ``jax.devices()``, all hosts').
-        progress: None (silent), True (a tqdm bar over the B points on stderr) or a
-            callable receiving :class:`jaxgran.progress.ProgressEvent` after every chunk.
-        with_stats: also return the :class:`RunStats` of the run (devices, chunks).
-
-    Every chunk is padded (repeating its last point) to a multiple of the device count
-    (and, after the first, to the chunk size, so one compilation serves all chunks).
-    """
-    leaves = jax.tree.leaves(batched)
-    if not leaves:
-        raise LoadError("batched_map needs at least one batched array")
-    warn_if_unconfigured("jaxgran.sweep")  # batched solves: jaxlib's CPU hang (jaxgran.runtime)
-    B = int(np.shape(leaves[0])[0])
-    if any(np.shape(x)[0] != B for x in leaves):
-        raise LoadError("every batched leaf needs the same leading size")
-    host = jax.tree.map(lambda x: np.asarray(x), batched)
-    devs = list(devices) if devices is not None else jax.devices()
-    ndev = len(devs)
-    use_shard = (shard == "auto" and ndev > 1) or shard is True
-    step = ndev if use_shard else 1
-    misses = _jitted.cache_info().misses
-    jf, sh = _jitted(fn, tuple(devs) if use_shard else None)
-    fresh = _jitted.cache_info().misses > misses
-    chunk = B if chunk_size is None else max(1, int(chunk_size))
-    chunk = int(math.ceil(chunk / step) * step)
-    outs = []
-    rep = reporter(progress, "sweep", B, unit="point")
-    rep.phase("compiling and evaluating" if fresh else "evaluating")
-    size = out_devs = 0
-    for start in range(0, B, chunk):
-        stop = min(start + chunk, B)
-        size = chunk if B > chunk else int(math.ceil((stop - start) / step) * step)
-        idx = np.minimum(np.arange(start, start + size), stop - 1)
-        part = jax.tree.map(lambda x, idx=idx: x[idx], host)
-        if use_shard:
-            part = jax.tree.map(lambda x: _put(np.ascontiguousarray(x), sh), part)
-        res = jf(part)
-        out_devs = len(jax.tree.leaves(res)[0].sharding.device_set)
-        outs.append(jax.tree.map(lambda y, n=stop - start: _gather(y)[:n], res))
-        rep.advance(stop - start, f"{stop}/{B} points")
-    rep.close()
-    out = jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
-    if not with_stats:
-        return out
-    stats = RunStats(ndev if use_shard else 1, use_shard, B, chunk, len(outs), size, out_devs)
-    return out, stats
+    leaves = [np.broadcast_to(np.asarray(x, float), (B,) + np.shape(x)[1:]) for x in leaves]
+    return jax.tree_util.tree_unflatten(tree, leaves), B
 
 
 # --------------------------------------------------------------------------- sweeps
@@ -358,7 +281,7 @@ def sweep_constitutive(
     ``with_stats``: as for :func:`batched_map`."""
     law, _ = _as_batch(laws)
     model = cached_model(ConstitutiveModel, packing)
-    fn = _stable(model, "C", lambda: lambda lw: model(lw))
+    fn = stable(model, "C", lambda: lambda lw: model(lw))
     return batched_map(fn, law, shard=shard, chunk_size=chunk_size, with_stats=with_stats)
 
 
@@ -391,7 +314,7 @@ def sweep_moduli(
 
         return f
 
-    fn = _stable(model, "moduli", make)
+    fn = stable(model, "moduli", make)
     opts = dict(shard=shard, chunk_size=chunk_size, progress=progress)
     out, stats = batched_map(fn, law, **opts, with_stats=True)
     scalars = [np.asarray(v) for k, v in out.items() if np.ndim(v) == 1]
@@ -400,11 +323,14 @@ def sweep_moduli(
     return (out, stats) if with_stats else out
 
 
-def _swept_parameters(laws, law: LinearContactLaw, d: int) -> dict[str, np.ndarray]:
+def _swept_parameters(laws, law: ContactLaw, d: int) -> dict[str, np.ndarray]:
     """The constants of each point of a sweep, ``{name: (B,) or (B, M)}`` float64."""
     if isinstance(laws, LawGrid):
         return {k: np.asarray(v, np.float64) for k, v in laws.points.items()}
-    names = ("kn", "ks", "G") if d == 2 else _LAW_NAMES
+    if isinstance(law, LinearContactLaw):
+        names = ("kn", "ks", "G") if d == 2 else _LAW_NAMES
+    else:
+        names = law_fields(law)
     return {k: np.asarray(getattr(law, k), np.float64) for k in names}
 
 
@@ -448,7 +374,7 @@ def sweep_discrete(
     B = _as_batch(laws)[1]
     rhs = np.broadcast_to(b, (B, len(b)))
     return batched_map(
-        _stable(model, "discrete", make),
+        stable(model, "discrete", make),
         (law, rhs),
         shard=shard,
         chunk_size=chunk_size,
@@ -504,7 +430,7 @@ def stack_packings(packings: Sequence[Packing], *, pad: bool = False) -> tuple[P
 @float64(transformable=False, use_instead="jax.vmap over jaxgran.constitutive_matrix")
 def sweep_packings(
     packings: Sequence[Packing] | Packing,
-    law: LinearContactLaw,
+    law: ContactLaw,
     *,
     mask: np.ndarray | None = None,
     pad: bool = True,
@@ -519,7 +445,7 @@ def sweep_packings(
         if mask is None:
             mask = np.ones((np.shape(packings.volume)[0], np.shape(packings.contacts)[1]))
     else:
-        if any(np.ndim(getattr(law, k)) for k in _LAW_NAMES):
+        if any(np.ndim(x) for x in jax.tree_util.tree_leaves(law)):
             raise LoadError(
                 "sweep_packings needs scalar constants (contacts differ between packings)"
             )
@@ -541,9 +467,13 @@ def sweep_packings(
 
 
 def moduli_table(grid: LawGrid, mod: dict, d: int) -> tuple[list[str], np.ndarray]:
-    """The columns (inputs kn, ks, ks_over_kn, G, then the moduli and the relaxed moduli)
+    """The columns (inputs kn, ks, ks_over_kn, G, or the swept fields of another law, then
+    the moduli and the relaxed moduli)
     and the (B, columns) table of a :func:`sweep_moduli` result ``mod`` over ``grid``."""
     names = MODULI_NAMES_2D if d == 2 else MODULI_NAMES_3D
-    cols = ["kn", "ks", "ks_over_kn", "G"] + list(names) + ["relaxed_" + n for n in names]
-    data = [np.asarray(grid.points[c]) for c in cols[:4]] + [np.asarray(mod[c]) for c in cols[4:]]
+    linear = isinstance(grid.law, LinearContactLaw)
+    inputs = ["kn", "ks", "ks_over_kn", "G"] if linear else list(grid.points)
+    cols = inputs + list(names) + ["relaxed_" + n for n in names]
+    data = [np.asarray(grid.points[c]) for c in inputs]
+    data += [np.asarray(mod[c]) for c in cols[len(inputs) :]]
     return cols, np.stack(data, axis=1)

@@ -83,7 +83,7 @@ from .forward import (
     contact_adjacency,
     reference_particle,
 )
-from .parameters import ParameterSpec
+from .parameters import ParameterSpec, law_fields
 from .result import CalibrationResult
 from .synthetic import perturb, synthetic_cases
 from .uncertainty import (
@@ -115,6 +115,7 @@ __all__ = [
     "constitutive_from_operator",
     "constitutive_matrix_jax",
     "contact_adjacency",
+    "law_fields",
     "motion_operator",
     "perturb",
     "reference_particle",

@@ -27,7 +27,14 @@ import numpy as np
 from ..errors import OptionError
 from ..law import ContactLaw, LinearContactLaw
 
-__all__ = ["LINEAR_2D", "LINEAR_3D", "ParameterSpec", "law_from_constants", "make_spec"]
+__all__ = [
+    "LINEAR_2D",
+    "LINEAR_3D",
+    "ParameterSpec",
+    "law_fields",
+    "law_from_constants",
+    "make_spec",
+]
 
 LINEAR_2D = ("kn", "ks", "G")
 """The constants of the 2D linear law that can be calibrated."""
@@ -177,7 +184,10 @@ def _linear_fixed(fixed, params: tuple, d: int, allowed) -> dict:
 
 
 def law_fields(law: ContactLaw) -> tuple[str, ...]:
-    """The numeric fields of a law pytree (the names that can be fitted)."""
+    """The numeric fields of a law pytree (those a calibration or a sweep can vary; the six
+    constants of a :class:`~jaxgran.LinearContactLaw`)."""
+    if isinstance(law, LinearContactLaw):
+        return ("kn", "ks", "kt", "Gn", "Gs", "Gt")
     return tuple(
         f.name
         for f in dataclasses.fields(law)
