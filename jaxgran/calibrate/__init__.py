@@ -74,7 +74,7 @@ Everything is deterministic: no random numbers unless ``restarts > 0`` (seeded).
 from .api import calibrate
 from .compat import constitutive_from_operator, motion_operator, spring_matrices, strain_operator
 from .config import DiscreteOptions, Optimizer, Priors, Progress, Thresholds
-from .files import write_example
+from .files import MAX_GENERATED_PARTICLES, load_packing_file, read_measurements, write_example
 from .forward import (
     ConstitutiveModel,
     DiscreteModel,
@@ -100,6 +100,7 @@ __all__ = [
     "AMPLIFICATION_THRESHOLD",
     "COND_THRESHOLD",
     "DIVERGENCE_DECADES",
+    "MAX_GENERATED_PARTICLES",
     "RSE_THRESHOLD",
     "CalibrationResult",
     "ConstitutiveModel",
@@ -116,8 +117,10 @@ __all__ = [
     "constitutive_matrix_jax",
     "contact_adjacency",
     "law_fields",
+    "load_packing_file",
     "motion_operator",
     "perturb",
+    "read_measurements",
     "reference_particle",
     "spring_matrices",
     "strain_operator",

@@ -7,10 +7,9 @@ import json
 import math
 from pathlib import Path
 
-from ..calibrate import calibrate, write_example
+from ..calibrate import calibrate, load_packing_file, read_measurements, write_example
 from ..errors import LoadError, OptionError
 from ..io.atomic import atomic_write, check_writable
-from ..measurements import load_packing_file, read_measurements
 from .common import progress
 
 

@@ -13,10 +13,9 @@ import numpy as np
 
 from ..errors import OptionError
 from ..io.atomic import atomic_write, check_output_folder, staged_folder
-from ..measurements import load_packing_file
 from ..packings import random_disks
 from ..sweep import law_grid, moduli_table, sweep_moduli
-from .common import add_figure_options, add_quiet_option, progress, seed_type
+from .common import add_figure_options, add_quiet_option, load_packing, progress, seed_type
 
 _OWNED = {"sweep.csv", "sweep.json", "sweep.png", "sweep.pdf", "sweep.svg"}
 
@@ -77,7 +76,7 @@ def _json_numbers(a: np.ndarray) -> list:
 def _packing(args):
     """The packing of the options, and a description of where it came from."""
     if args.packing:
-        return load_packing_file(args.packing), {"file": str(Path(args.packing).resolve())}
+        return load_packing(args.packing), {"file": str(Path(args.packing).resolve())}
     gen = random_disks(
         args.particles, args.radius, target_coordination=args.coordination, seed=args.seed
     )
