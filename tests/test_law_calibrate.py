@@ -134,3 +134,24 @@ def test_sweep_over_c(packing):
     model = ConstitutiveModel(packing)
     one = np.asarray(model(CoupledLaw(KN, KS, G, C)))
     assert np.max(np.abs(Cs[2] - one)) <= 1e-12 * np.max(np.abs(one))
+
+
+def test_configuration_objects_equal_the_earlier_keywords(packing, stresses):
+    from jaxgran.calibrate import Priors, Thresholds
+
+    cases = perturb(synthetic_cases(packing, LinearContactLaw(KN, KS, G), stresses=stresses), 0.01)
+    old = calibrate(
+        packing, cases, steps=5, xtol=1e-10, prior={"G": (30.0, 0.5)}, rse_threshold=0.2
+    )
+    new = calibrate(
+        packing,
+        cases,
+        optimizer=Optimizer(steps=5, xtol=1e-10),
+        priors=Priors(prior={"G": (30.0, 0.5)}),
+        thresholds=Thresholds(relative_standard_error=0.2),
+    )
+    assert old.estimates == new.estimates
+    assert old.thresholds == new.thresholds and old.thresholds["relative_standard_error"] == 0.2
+    np.testing.assert_array_equal(old.loss_history, new.loss_history)
+    with pytest.raises(TypeError, match="stepz"):
+        calibrate(packing, cases, stepz=3)

@@ -7,7 +7,16 @@ import json
 import math
 from pathlib import Path
 
-from ..calibrate import calibrate, load_packing_file, read_measurements, write_example
+from ..calibrate import (
+    DiscreteOptions,
+    Optimizer,
+    Priors,
+    Progress,
+    calibrate,
+    load_packing_file,
+    read_measurements,
+    write_example,
+)
 from ..errors import LoadError, OptionError
 from ..io.atomic import atomic_write, check_writable
 from .common import progress
@@ -90,10 +99,11 @@ def _calibrate(args: argparse.Namespace):
     """The measurements read and calibrated as the options say."""
     if not math.isfinite(args.smoothness) or args.smoothness < 0:
         raise OptionError(f"--smoothness must be a finite number >= 0, got {args.smoothness}")
-    options = dict(
-        fixed=parse_assign(args.fixed, option="--fixed") or None,
-        init=parse_assign(args.init, option="--init") or None,
+    fixed = parse_assign(args.fixed, option="--fixed") or None
+    init = parse_assign(args.init, option="--init") or None
+    priors = Priors(
         prior=parse_assign(args.prior, pair=True, option="--prior") or None,
+        smoothness=args.smoothness,
     )
     if args.out:  # before the work
         check_writable(args.out, args.overwrite)
@@ -104,16 +114,15 @@ def _calibrate(args: argparse.Namespace):
     return calibrate(
         meas.packing,
         meas,
-        params=_names(args.params),
+        fit=_names(args.params),
+        fixed=fixed,
+        init=init,
         route=args.route,
         per_contact=_names(args.per_contact) or None,
-        smoothness=args.smoothness,
-        optimizer=args.optimizer,
-        steps=args.steps,
-        solver=args.solver,
-        progress=progress(args),  # lines on a terminal, none on a pipe
-        progress_every=args.progress_every,
-        **options,
+        optimizer=Optimizer(args.optimizer, steps=args.steps),
+        priors=priors,
+        discrete=DiscreteOptions(solver=args.solver),
+        progress=Progress(progress(args), every=args.progress_every),  # lines on a terminal
     )
 
 

@@ -108,100 +108,12 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path, stress_loads) -> 
     if route is None:
         route = "displacement" if "observed" in c else "stress_strain" if "block" in c else "strain"
     where = f"case {name!r}"
+    build = {"strain": _json_strain, "stress_strain": _json_stress_strain}
     try:
-        if route == "strain":
-            st = c["strain"]
-            scale = number(st.get("scale", 1.0), f"{where} strain.scale")
-            strain = strain_vector(st["values"], d, what=f"{where} strain") * scale
-            std = per_entry(
-                st.get("std"), (strain_size(d),), what=f"{where} std", labels=strain_labels(d)
-            )
-            weight = per_entry(
-                st.get("weight"), (strain_size(d),), what=f"{where} weight", labels=strain_labels(d)
-            )
-            stress = stress_from_mapping(c["stress"], d, what=f"{where} stress")[0]
-            return StrainCase(
-                stress=stress,
-                strain=strain,
-                std=None if std is None else std * scale,
-                weight=weight,
-                name=name,
-            )
-        if route == "stress_strain":
-            block = c.get("block", "full")
-            st = c["strain"]
-            scale = number(st.get("scale", 1.0), f"{where} strain.scale")
-            strain = strain_vector(st["values"], d, what=f"{where} strain", fill=0.0) * scale
-            vals, std, weight = stress_from_mapping(
-                c["stress"], d, what=f"{where} stress", missing=np.nan
-            )
-            if block == "A":
-                k = d * d
-                vals, std, weight = (None if a is None else a[:k] for a in (vals, std, weight))
-                strain = strain[:k]
-            return StressStrainCase(
-                strain=strain, stress=vals, std=std, weight=weight, block=block, name=name
-            )
+        if route in build:
+            return build[route](c, d, name, where)
         if route == "displacement":
-            if packing is None:
-                raise ParseError(f"{where}: a displacement case needs the packing", path=path)
-            N = packing.num_particles
-            r = rotation_dim(d)
-            loads = c.get("loads", {})
-            if "stress" in loads:
-                target = stress_from_mapping(loads["stress"], d, what=f"{where} loads.stress")[0]
-                if stress_loads is None:
-                    raise ParseError(
-                        f"{where}: loads given as a stress need stress_loads= (the caller's "
-                        "loads for a stress, e.g. jaxgran.calibrate.read_measurements)",
-                        path=path,
-                    )
-                forces, moments = (np.asarray(a, float) for a in stress_loads(packing, target))
-            else:
-                forces = _sparse_rows(loads.get("forces", []), N, d, what=f"{where} loads.forces")
-                moments = _sparse_rows(
-                    loads.get("moments", []), N, r, what=f"{where} loads.moments"
-                )
-            ob = c["observed"]
-            if not isinstance(ob, Mapping):
-                raise LoadError(f"{where}: 'observed' must be an object")
-            parts = (
-                int_array(ob["particles"], f"{where} observed.particles")
-                if "particles" in ob
-                else np.arange(N)
-            )
-            if parts.ndim != 1:
-                raise LoadError(f"{where}: observed.particles must be a list of integers")
-            scale = number(ob.get("scale", 1.0), f"{where} observed.scale")
-
-            def arr(key, k):
-                v = ob.get(key)
-                if v is None:
-                    return None
-                a = float_array(v, f"{where} observed.{key}")
-                if a.shape != (len(parts), k):
-                    raise ParseError(
-                        f"{where}: observed.{key} must have shape ({len(parts)}, {k})", path=path
-                    )
-                return a * scale
-
-            def sc(key):
-                v = ob.get(key)
-                return None if v is None else float_array(v, f"{where} observed.{key}") * scale
-
-            return DisplacementCase(
-                forces=forces,
-                moments=moments,
-                particles=parts,
-                u=arr("u", d),
-                omega=arr("omega", r),
-                std_u=sc("std_u"),
-                std_omega=sc("std_omega"),
-                weight_u=ob.get("weight_u"),
-                weight_omega=ob.get("weight_omega"),
-                frame=c.get("frame", "reference"),
-                name=name,
-            )
+            return _json_displacement(c, packing, d, name, where, path, stress_loads)
     except LoadError as exc:
         raise ParseError(str(exc), path=path) from exc
     except KeyError as exc:
@@ -209,6 +121,103 @@ def _case_from_json(c: Mapping, i: int, packing, d: int, path, stress_loads) -> 
     except (TypeError, ValueError, AttributeError) as exc:
         raise ParseError(f"{where}: malformed entry: {exc}", path=path) from exc
     raise ParseError(f"{where}: unknown route {route!r:.40}", path=path)
+
+
+def _json_strain(c: Mapping, d: int, name: str, where: str) -> StrainCase:
+    st = c["strain"]
+    scale = number(st.get("scale", 1.0), f"{where} strain.scale")
+    strain = strain_vector(st["values"], d, what=f"{where} strain") * scale
+    n, labels = strain_size(d), strain_labels(d)
+    std = per_entry(st.get("std"), (n,), what=f"{where} std", labels=labels)
+    weight = per_entry(st.get("weight"), (n,), what=f"{where} weight", labels=labels)
+    stress = stress_from_mapping(c["stress"], d, what=f"{where} stress")[0]
+    return StrainCase(
+        stress=stress,
+        strain=strain,
+        std=None if std is None else std * scale,
+        weight=weight,
+        name=name,
+    )
+
+
+def _json_stress_strain(c: Mapping, d: int, name: str, where: str) -> StressStrainCase:
+    block = c.get("block", "full")
+    st = c["strain"]
+    scale = number(st.get("scale", 1.0), f"{where} strain.scale")
+    strain = strain_vector(st["values"], d, what=f"{where} strain", fill=0.0) * scale
+    vals, std, weight = stress_from_mapping(c["stress"], d, what=f"{where} stress", missing=np.nan)
+    if block == "A":
+        k = d * d
+        vals, std, weight = (None if a is None else a[:k] for a in (vals, std, weight))
+        strain = strain[:k]
+    return StressStrainCase(
+        strain=strain, stress=vals, std=std, weight=weight, block=block, name=name
+    )
+
+
+def _json_loads(c: Mapping, packing, d: int, where: str, path, stress_loads):
+    """(forces (N, d), moments (N, r)) of a displacement case: rows, or a stress."""
+    N, r = packing.num_particles, rotation_dim(d)
+    loads = c.get("loads", {})
+    if "stress" not in loads:
+        forces = _sparse_rows(loads.get("forces", []), N, d, what=f"{where} loads.forces")
+        moments = _sparse_rows(loads.get("moments", []), N, r, what=f"{where} loads.moments")
+        return forces, moments
+    target = stress_from_mapping(loads["stress"], d, what=f"{where} loads.stress")[0]
+    if stress_loads is None:
+        raise ParseError(
+            f"{where}: loads given as a stress need stress_loads= (the caller's "
+            "loads for a stress, e.g. jaxgran.calibrate.read_measurements)",
+            path=path,
+        )
+    return tuple(np.asarray(a, float) for a in stress_loads(packing, target))
+
+
+def _json_displacement(c: Mapping, packing, d, name, where, path, stress_loads):
+    if packing is None:
+        raise ParseError(f"{where}: a displacement case needs the packing", path=path)
+    N, r = packing.num_particles, rotation_dim(d)
+    forces, moments = _json_loads(c, packing, d, where, path, stress_loads)
+    ob = c["observed"]
+    if not isinstance(ob, Mapping):
+        raise LoadError(f"{where}: 'observed' must be an object")
+    parts = (
+        int_array(ob["particles"], f"{where} observed.particles")
+        if "particles" in ob
+        else np.arange(N)
+    )
+    if parts.ndim != 1:
+        raise LoadError(f"{where}: observed.particles must be a list of integers")
+    scale = number(ob.get("scale", 1.0), f"{where} observed.scale")
+
+    def arr(key, k):
+        v = ob.get(key)
+        if v is None:
+            return None
+        a = float_array(v, f"{where} observed.{key}")
+        if a.shape != (len(parts), k):
+            raise ParseError(
+                f"{where}: observed.{key} must have shape ({len(parts)}, {k})", path=path
+            )
+        return a * scale
+
+    def sc(key):
+        v = ob.get(key)
+        return None if v is None else float_array(v, f"{where} observed.{key}") * scale
+
+    return DisplacementCase(
+        forces=forces,
+        moments=moments,
+        particles=parts,
+        u=arr("u", d),
+        omega=arr("omega", r),
+        std_u=sc("std_u"),
+        std_omega=sc("std_omega"),
+        weight_u=ob.get("weight_u"),
+        weight_omega=ob.get("weight_omega"),
+        frame=c.get("frame", "reference"),
+        name=name,
+    )
 
 
 def _sparse_rows(rows, N: int, k: int, *, what: str) -> np.ndarray:
@@ -355,114 +364,120 @@ def _csv_numbers(val: str, std: str, part: str, path, lineno: int):
 
 def _case_from_csv(name: str, g: dict, packing, d: int, path) -> Case:
     route, _, option = g["route"].partition(":")
+    if route in ("strain", "stress_strain"):
+        return _csv_continuum(name, g, route, option, d, path)
+    if route == "displacement":
+        return _csv_displacement(name, g, option, packing, d, path)
+    raise ParseError(f"case {name!r}: unknown route {g['route']!r}", path=path)
+
+
+def _csv_continuum(name: str, g: dict, route: str, option: str, d: int, path) -> Case:
     n = strain_size(d)
     elabels = strain_labels(d)
     factors = conjugate_factors(d)
-    r = rotation_dim(d)
-    ax = "xyz"
-    if route in ("strain", "stress_strain"):
-        stress = np.full(n, np.nan)
-        stress_std = np.full(n, np.nan)
-        strain = np.full(n, np.nan)
-        strain_std = np.full(n, np.nan)
-        for lineno, qty, _, comp, value, sd in g["rows"]:
-            if qty == "stress":
-                i = stress_label_index(comp, d)
-                if i is None:
-                    raise ParseError(f"unknown stress label {comp!r}", path=path, line=lineno)
-                stress[i] = value * factors[i]
-                stress_std[i] = np.nan if sd is None else sd * factors[i]
-            elif qty == "strain":
-                if comp not in elabels:
-                    raise ParseError(f"unknown strain label {comp!r}", path=path, line=lineno)
-                i = elabels.index(comp)
-                strain[i] = value
-                strain_std[i] = np.nan if sd is None else sd
-            else:
-                raise ParseError(
-                    f"quantity {qty!r} does not belong to route {route!r}", path=path, line=lineno
-                )
-        try:
-            if route == "strain":
-                std = strain_std if np.isfinite(strain_std[np.isfinite(strain)]).all() else None
-                return StrainCase(
-                    stress=np.nan_to_num(stress, nan=0.0), strain=strain, std=std, name=name
-                )
-            block = option or "full"
-            std = stress_std if np.isfinite(stress_std[np.isfinite(stress)]).all() else None
-            strain = np.nan_to_num(strain, nan=0.0)
-            if block == "A":
-                return StressStrainCase(
-                    strain=strain[: d * d],
-                    stress=stress[: d * d],
-                    std=None if std is None else std[: d * d],
-                    block="A",
-                    name=name,
-                )
-            return StressStrainCase(strain=strain, stress=stress, std=std, block="full", name=name)
-        except LoadError as exc:
-            raise ParseError(str(exc), path=path) from exc
-    if route == "displacement":
-        if packing is None:
-            raise ParseError(f"case {name!r}: a displacement case needs the packing", path=path)
-        N = packing.num_particles
-        forces, moments = np.zeros((N, d)), np.zeros((N, r))
-        obs: dict[int, dict] = {}
-        for lineno, qty, pi, comp, value, sd in g["rows"]:
-            if pi is None or not 0 <= pi < N:
-                raise ParseError(
-                    f"particle index {pi} out of range 0..{N - 1}", path=path, line=lineno
-                )
-            if comp not in ax[:d] and not (qty in ("moment", "omega") and comp in ax):
-                raise ParseError(f"bad component {comp!r}", path=path, line=lineno)
-            k = ax.index(comp)
-            if qty in ("moment", "omega"):
-                k = 0 if d == 2 else k
-            if qty == "force":
-                forces[pi, k] += value
-            elif qty == "moment":
-                moments[pi, k] += value
-            elif qty in ("u", "omega"):
-                o = obs.setdefault(
-                    pi,
-                    {
-                        "u": np.full(d, np.nan),
-                        "omega": np.full(r, np.nan),
-                        "su": np.full(d, np.nan),
-                        "sw": np.full(r, np.nan),
-                    },
-                )
-                o[qty][k] = value
-                o["su" if qty == "u" else "sw"][k] = np.nan if sd is None else sd
-            else:
-                raise ParseError(
-                    f"quantity {qty!r} does not belong to route displacement",
-                    path=path,
-                    line=lineno,
-                )
-        parts = np.asarray(sorted(obs), dtype=np.int64)
-        u = np.stack([obs[p]["u"] for p in parts]) if len(parts) else np.zeros((0, d))
-        w = np.stack([obs[p]["omega"] for p in parts]) if len(parts) else np.zeros((0, r))
-        su = np.stack([obs[p]["su"] for p in parts]) if len(parts) else None
-        sw = np.stack([obs[p]["sw"] for p in parts]) if len(parts) else None
-        has_w = np.isfinite(w).any()
-        std_u = su if su is not None and np.isfinite(su[np.isfinite(u)]).all() else None
-        std_w = sw if sw is not None and has_w and np.isfinite(sw[np.isfinite(w)]).all() else None
-        try:
-            return DisplacementCase(
-                forces=forces,
-                moments=moments,
-                particles=parts,
-                u=u if np.isfinite(u).any() else None,
-                omega=w if has_w else None,
-                std_u=std_u,
-                std_omega=std_w,
-                frame="free" if option == "free" else "reference",
+    stress = np.full(n, np.nan)
+    stress_std = np.full(n, np.nan)
+    strain = np.full(n, np.nan)
+    strain_std = np.full(n, np.nan)
+    for lineno, qty, _, comp, value, sd in g["rows"]:
+        if qty == "stress":
+            i = stress_label_index(comp, d)
+            if i is None:
+                raise ParseError(f"unknown stress label {comp!r}", path=path, line=lineno)
+            stress[i] = value * factors[i]
+            stress_std[i] = np.nan if sd is None else sd * factors[i]
+        elif qty == "strain":
+            if comp not in elabels:
+                raise ParseError(f"unknown strain label {comp!r}", path=path, line=lineno)
+            i = elabels.index(comp)
+            strain[i] = value
+            strain_std[i] = np.nan if sd is None else sd
+        else:
+            raise ParseError(
+                f"quantity {qty!r} does not belong to route {route!r}", path=path, line=lineno
+            )
+    try:
+        if route == "strain":
+            std = strain_std if np.isfinite(strain_std[np.isfinite(strain)]).all() else None
+            return StrainCase(
+                stress=np.nan_to_num(stress, nan=0.0), strain=strain, std=std, name=name
+            )
+        block = option or "full"
+        std = stress_std if np.isfinite(stress_std[np.isfinite(stress)]).all() else None
+        strain = np.nan_to_num(strain, nan=0.0)
+        if block == "A":
+            return StressStrainCase(
+                strain=strain[: d * d],
+                stress=stress[: d * d],
+                std=None if std is None else std[: d * d],
+                block="A",
                 name=name,
             )
-        except LoadError as exc:
-            raise ParseError(str(exc), path=path) from exc
-    raise ParseError(f"case {name!r}: unknown route {g['route']!r}", path=path)
+        return StressStrainCase(strain=strain, stress=stress, std=std, block="full", name=name)
+    except LoadError as exc:
+        raise ParseError(str(exc), path=path) from exc
+
+
+def _csv_displacement(name: str, g: dict, option: str, packing, d: int, path) -> Case:
+    r = rotation_dim(d)
+    ax = "xyz"
+    if packing is None:
+        raise ParseError(f"case {name!r}: a displacement case needs the packing", path=path)
+    N = packing.num_particles
+    forces, moments = np.zeros((N, d)), np.zeros((N, r))
+    obs: dict[int, dict] = {}
+    for lineno, qty, pi, comp, value, sd in g["rows"]:
+        if pi is None or not 0 <= pi < N:
+            raise ParseError(f"particle index {pi} out of range 0..{N - 1}", path=path, line=lineno)
+        if comp not in ax[:d] and not (qty in ("moment", "omega") and comp in ax):
+            raise ParseError(f"bad component {comp!r}", path=path, line=lineno)
+        k = ax.index(comp)
+        if qty in ("moment", "omega"):
+            k = 0 if d == 2 else k
+        if qty == "force":
+            forces[pi, k] += value
+        elif qty == "moment":
+            moments[pi, k] += value
+        elif qty in ("u", "omega"):
+            o = obs.setdefault(
+                pi,
+                {
+                    "u": np.full(d, np.nan),
+                    "omega": np.full(r, np.nan),
+                    "su": np.full(d, np.nan),
+                    "sw": np.full(r, np.nan),
+                },
+            )
+            o[qty][k] = value
+            o["su" if qty == "u" else "sw"][k] = np.nan if sd is None else sd
+        else:
+            raise ParseError(
+                f"quantity {qty!r} does not belong to route displacement",
+                path=path,
+                line=lineno,
+            )
+    parts = np.asarray(sorted(obs), dtype=np.int64)
+    u = np.stack([obs[p]["u"] for p in parts]) if len(parts) else np.zeros((0, d))
+    w = np.stack([obs[p]["omega"] for p in parts]) if len(parts) else np.zeros((0, r))
+    su = np.stack([obs[p]["su"] for p in parts]) if len(parts) else None
+    sw = np.stack([obs[p]["sw"] for p in parts]) if len(parts) else None
+    has_w = np.isfinite(w).any()
+    std_u = su if su is not None and np.isfinite(su[np.isfinite(u)]).all() else None
+    std_w = sw if sw is not None and has_w and np.isfinite(sw[np.isfinite(w)]).all() else None
+    try:
+        return DisplacementCase(
+            forces=forces,
+            moments=moments,
+            particles=parts,
+            u=u if np.isfinite(u).any() else None,
+            omega=w if has_w else None,
+            std_u=std_u,
+            std_omega=std_w,
+            frame="free" if option == "free" else "reference",
+            name=name,
+        )
+    except LoadError as exc:
+        raise ParseError(str(exc), path=path) from exc
 
 
 # --------------------------------------------------------------------------- writing
@@ -492,72 +507,68 @@ def write_measurements(
     path = Path(path)
     if path.exists() and not overwrite:
         raise OutputExistsError(f"{path} exists; pass overwrite=True to replace it")
-    docs = []
-    for c in cases:
-        if isinstance(c, StrainCase):
-            e = {"values": _nan_list(c.strain)}
-            if c.std is not None:
-                e["std"] = _nan_list(c.std)
-            if c.weight is not None:
-                e["weight"] = _nan_list(c.weight)
-            docs.append(
-                {
-                    "name": c.name,
-                    "route": "strain",
-                    "stress": {"conjugate": _nan_list(c.stress)},
-                    "strain": e,
-                }
-            )
-        elif isinstance(c, StressStrainCase):
-            k = len(c.stress)
-            strain = np.zeros(12 if k in (4, 12) else 36)
-            strain[: len(c.strain)] = c.strain
-            s: dict = {
-                "conjugate": _nan_list(np.concatenate([c.stress, np.full(len(strain) - k, np.nan)]))
-            }
-            for fld in ("std", "weight"):
-                v = getattr(c, fld)
-                if v is not None:
-                    s[fld] = _nan_list(np.concatenate([v, np.full(len(strain) - k, np.nan)]))
-            docs.append(
-                {
-                    "name": c.name,
-                    "route": "stress_strain",
-                    "block": c.block,
-                    "strain": {"values": _nan_list(strain)},
-                    "stress": s,
-                }
-            )
-        elif isinstance(c, DisplacementCase):
-            f = np.asarray(c.forces)
-            m = np.asarray(c.moments)
-            nzf = np.flatnonzero(np.abs(f).sum(1))
-            nzm = np.flatnonzero(np.abs(m).sum(1))
-            ob: dict = {"particles": np.asarray(c.particles).tolist()}
-            for key in ("u", "omega"):
-                if getattr(c, key) is not None:
-                    ob[key] = _nan_list(getattr(c, key))
-            for key in ("std_u", "std_omega", "weight_u", "weight_omega"):
-                v = getattr(c, key)
-                if v is not None:
-                    ob[key] = np.asarray(v, float).tolist()
-            docs.append(
-                {
-                    "name": c.name,
-                    "route": "displacement",
-                    "frame": c.frame,
-                    "loads": {
-                        "forces": [[int(i), *map(float, f[i])] for i in nzf],
-                        "moments": [[int(i), *map(float, m[i])] for i in nzm],
-                    },
-                    "observed": ob,
-                }
-            )
-        else:
-            raise LoadError(f"cannot write {type(c).__name__}")
+    docs = [_case_doc(c) for c in cases]
     doc = {"format": "jaxgran-measurements", "version": 1, "description": description}
     if packing_source is not None:
         doc["packing"] = packing_source
     doc["cases"] = docs
     atomic_write(path, json.dumps(doc, indent=1), overwrite=overwrite)
     return path
+
+
+def _case_doc(c) -> dict:
+    """The JSON object of one case."""
+    if isinstance(c, StrainCase):
+        e = {"values": _nan_list(c.strain)}
+        if c.std is not None:
+            e["std"] = _nan_list(c.std)
+        if c.weight is not None:
+            e["weight"] = _nan_list(c.weight)
+        return {
+            "name": c.name,
+            "route": "strain",
+            "stress": {"conjugate": _nan_list(c.stress)},
+            "strain": e,
+        }
+    if isinstance(c, StressStrainCase):
+        k = len(c.stress)
+        strain = np.zeros(12 if k in (4, 12) else 36)
+        strain[: len(c.strain)] = c.strain
+        s: dict = {
+            "conjugate": _nan_list(np.concatenate([c.stress, np.full(len(strain) - k, np.nan)]))
+        }
+        for fld in ("std", "weight"):
+            v = getattr(c, fld)
+            if v is not None:
+                s[fld] = _nan_list(np.concatenate([v, np.full(len(strain) - k, np.nan)]))
+        return {
+            "name": c.name,
+            "route": "stress_strain",
+            "block": c.block,
+            "strain": {"values": _nan_list(strain)},
+            "stress": s,
+        }
+    if isinstance(c, DisplacementCase):
+        f = np.asarray(c.forces)
+        m = np.asarray(c.moments)
+        nzf = np.flatnonzero(np.abs(f).sum(1))
+        nzm = np.flatnonzero(np.abs(m).sum(1))
+        ob: dict = {"particles": np.asarray(c.particles).tolist()}
+        for key in ("u", "omega"):
+            if getattr(c, key) is not None:
+                ob[key] = _nan_list(getattr(c, key))
+        for key in ("std_u", "std_omega", "weight_u", "weight_omega"):
+            v = getattr(c, key)
+            if v is not None:
+                ob[key] = np.asarray(v, float).tolist()
+        return {
+            "name": c.name,
+            "route": "displacement",
+            "frame": c.frame,
+            "loads": {
+                "forces": [[int(i), *map(float, f[i])] for i in nzf],
+                "moments": [[int(i), *map(float, m[i])] for i in nzm],
+            },
+            "observed": ob,
+        }
+    raise LoadError(f"cannot write {type(c).__name__}")
