@@ -126,7 +126,7 @@ class ParameterSpec:
             vals = dict(fixed)
             vals.update(self.values(theta))
             return law_from_constants(vals, self.d)
-        return dataclasses.replace(fixed, **self.values(theta))
+        return replace_leaves(fixed, self.values(theta))
 
     def fixed_law(self, values: Mapping) -> ContactLaw:
         """The law with the fitted parameters at ``values`` (numpy, for checks and results)."""
@@ -135,6 +135,17 @@ class ParameterSpec:
             vals.update(values)
             return law_from_constants(vals, self.d)
         return dataclasses.replace(self.fixed, **values)
+
+
+def replace_leaves(law: ContactLaw, values: Mapping) -> ContactLaw:
+    """``law`` with the top-level fields in ``values`` replaced, through the pytree (no
+    ``__init__``, so no validation runs on traced values)."""
+    leaves, tree = jax.tree_util.tree_flatten_with_path(law)
+    out = []
+    for path, leaf in leaves:
+        name = path[0].name if len(path) == 1 and hasattr(path[0], "name") else None
+        out.append(values[name] if name in values else leaf)
+    return jax.tree_util.tree_unflatten(tree, out)
 
 
 def law_from_constants(vals: Mapping, d: int) -> LinearContactLaw:
