@@ -32,14 +32,20 @@ from ..conventions import dofs_per_particle, float64, rotation_dim
 from ..discrete import differentiable_cg
 from ..errors import OptionError, SingularSystemError
 from ..kinematics import split_dofs
-from ..law import ContactLaw, LinearContactLaw
+from ..law import (
+    ContactLaw,
+    LinearContactLaw,
+    contact_geometry,
+    contact_stiffness,
+    geometric_stiffness,
+)
 from ..operators import (
+    branch_operator,
     branch_strain_operator,
     constitutive_from_blocks,
     pair_blocks,
     pair_operator,
     strain_operator,
-    tangent,
 )
 from ..packing import Packing
 from ..runtime import warn_if_unconfigured
@@ -60,6 +66,21 @@ def constitutive_matrix_jax(packing: Packing, law: ContactLaw) -> jax.Array:
     Hessian of :func:`~jaxgran.energy.strain_energy_of_strain` at zero strain), kept under
     this name as the independent reference of :class:`ConstitutiveModel`."""
     return constitutive_matrix(packing, law, method="hessian")
+
+
+class _Tangent:
+    """The law's tangent at one packing with the contact geometry computed once: what
+    :func:`jaxgran.operators.tangent` returns, without recomputing the geometry each call."""
+
+    def __init__(self, packing: Packing):
+        self.packing = packing
+        self.geometry = jax.jit(contact_geometry)(packing)
+
+    def __call__(self, law: ContactLaw):
+        """``(S (M, k, k), Kg (M, d, d) or None)``."""
+        reference = law.reference(self.packing)
+        S = contact_stiffness(law, self.geometry, reference)
+        return S, geometric_stiffness(law, self.geometry, reference)
 
 
 def _entry_pairs(law: ContactLaw, d: int, k: int) -> list[tuple[int, int]]:
@@ -93,6 +114,7 @@ class ConstitutiveModel:
     def __init__(self, packing: Packing, *, basis_entries: float = 2.5e7):
         self.packing = packing
         self.B = jax.jit(strain_operator)(packing)
+        self._tangent = _Tangent(packing)
         self.volume = packing.volume
         self.basis_entries = basis_entries
         self._basis: dict = {}
@@ -115,8 +137,8 @@ class ConstitutiveModel:
         return self._basis[kind]
 
     def tangent(self, law: ContactLaw):
-        """``(S, Kg)`` of the law at this packing (:func:`jaxgran.operators.tangent`)."""
-        return tangent(law, self.packing)
+        """``(S, Kg)`` of the law at this packing (as :func:`jaxgran.operators.tangent`)."""
+        return self._tangent(law)
 
     def __call__(self, law: ContactLaw) -> jax.Array:
         S, Kg = self.tangent(law)
@@ -200,6 +222,8 @@ class DiscreteModel:
         )  # (M, 2k)
         self.contact_free_dofs = full_to_free[dof]
         self.D = jax.jit(pair_operator)(packing.r_ac, packing.r_bc)
+        self.L = branch_operator(d)
+        self.tangent = _Tangent(packing)
         if solver == "auto":
             solver = "dense" if self.n_free <= 4000 else "cg"
         if solver not in ("dense", "cg"):
@@ -215,7 +239,7 @@ class DiscreteModel:
     def contact_blocks(self, law: ContactLaw) -> jax.Array:
         """(M, 2k, 2k) per-contact stiffness blocks ``D^T S D (+ L^T Kg L)``
         (:func:`jaxgran.operators.pair_blocks`; dof order ``[u_a, omega_a, u_b, omega_b]``)."""
-        S, Kg = tangent(law, self.packing)
+        S, Kg = self.tangent(law)
         return pair_blocks(self.D, S, Kg)
 
     def _scatter(self, values: jax.Array, idx) -> jax.Array:
@@ -246,8 +270,16 @@ class DiscreteModel:
         return jnp.concatenate([x_free, zero], axis=-1)[..., jnp.asarray(self.contact_free_dofs)]
 
     def matvec(self, law: ContactLaw, x_free: jax.Array) -> jax.Array:
-        """``K_ff x`` matrix-free, contact by contact (vectorised): ``sum_c K_c x_c``."""
-        g = jnp.einsum("cij,cj->ci", self.contact_blocks(law), self.contact_motions(x_free))
+        """``K_ff x`` matrix-free, contact by contact (vectorised): ``sum_c K_c x_c`` with the
+        factors of the blocks, ``D^T (S (D x_c)) + L^T (Kg (L x_c))`` (fewer operations than
+        forming the blocks)."""
+        S, Kg = self.tangent(law)
+        xc = self.contact_motions(x_free)
+        z = jnp.einsum("cai,ci->ca", self.D, xc)
+        g = jnp.einsum("cai,ca->ci", self.D, jnp.einsum("cab,cb->ca", S, z))
+        if Kg is not None:
+            dl = jnp.einsum("ai,ci->ca", self.L, xc)
+            g = g + jnp.einsum("ai,ca->ci", self.L, jnp.einsum("cab,cb->ca", Kg, dl))
         return self._scatter(g, jnp.asarray(self.contact_free_dofs))
 
     def factor(self, law: ContactLaw):
