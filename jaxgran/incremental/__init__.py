@@ -1,0 +1,43 @@
+"""Quasi-static incremental loading with Coulomb sliding, contact opening and rolling
+resistance (issue 13): small displacements about a reference state that carries forces.
+
+* :mod:`.contact`: the frictional contact law (no tension, Coulomb return mapping and its
+  consistent tangent by autodiff, rolling resistance, gaps that close), sign convention
+  and energy accounting;
+* :mod:`.system`: unknowns ``x = [q, E]``, contact kinematics, forces and tangents;
+* :mod:`.paths`: targets (strain / stress / mixed control of a periodic cell; motions and
+  loads of particles of a free packing) and the builders isotropic, biaxial, triaxial,
+  simple shear;
+* :mod:`.newton`: one increment (Newton, status iterations, line search);
+* :mod:`.driver`: :func:`load_path`, increment control;
+* :mod:`.outputs`: stresses, fractions, fabric, energy balance, tangents and stability;
+* :mod:`.sensitivity`: derivatives with respect to mu, kn, ks, G by implicit differentiation
+  through every converged increment.
+"""
+
+from .contact import ContactState, FrictionalLaw, initial_state
+from .driver import load_path, prestress
+from .outputs import PathResult
+from .paths import (
+    CellTarget,
+    ParticleTarget,
+    biaxial,
+    isotropic,
+    simple_shear,
+    triaxial,
+)
+
+__all__ = [
+    "CellTarget",
+    "ContactState",
+    "FrictionalLaw",
+    "ParticleTarget",
+    "PathResult",
+    "biaxial",
+    "initial_state",
+    "isotropic",
+    "load_path",
+    "prestress",
+    "simple_shear",
+    "triaxial",
+]

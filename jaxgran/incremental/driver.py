@@ -1,0 +1,154 @@
+"""Quasi-static incremental loading along a path (the driver).
+
+:func:`load_path` runs a list of targets (:mod:`.paths`) on a free or periodic packing with
+a :class:`~.contact.FrictionalLaw`, increment by increment (:func:`.newton.solve_increment`),
+and records the outputs of every converged increment (:class:`.outputs.PathResult`).
+
+Small displacements, linearized geometry about the reference (as Chang & Liao 1990): the
+reference positions, normals, contact points and branch vectors are used throughout and not
+updated; contacts are the packing's pairs (touching, overlapping, or candidates with a
+positive gap, which form when the gap closes) and stay the same pairs -- the sparsity
+pattern holds for the whole path. The geometric stiffness of the carried forces is not
+included (it is second order in the displacements).
+
+Increment control: a target is reached in ``steps`` equal increments; an increment that
+fails is cut in half, up to ``max_cuts`` times, and the nominal size is restored after a
+success. The reference state carries the contact forces given (``force``/``couple``, e.g.
+from a DEM file) or none; an isotropic compression computed here is a first target
+(:func:`.paths.isotropic`) or :func:`prestress`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..conventions import float64
+from ..errors import ContactLawError, ConvergenceError, SingularSystemError
+from ..progress import reporter
+from .contact import FrictionalLaw, initial_state, stored_energy
+from .newton import LinearSolver, _frozen, solve_increment
+from .outputs import Recorder
+from .paths import initial_controls, to_segment
+from .sensitivity import Sensitivity
+from .system import build_system, evaluate
+
+__all__ = ["load_path", "prestress"]
+
+
+def _pinned(system) -> int:
+    return int(np.argmax(np.bincount(np.concatenate([system.a, system.b]), minlength=system.N)))
+
+
+@float64(transformable=False)
+def load_path(
+    packing,
+    law: FrictionalLaw,
+    path,
+    *,
+    force=None,
+    couple=None,
+    state=None,
+    tol: float = 1e-11,
+    maxiter: int = 60,
+    max_cuts: int = 6,
+    tangent_steps="all",
+    sensitivities=(),
+    progress=None,
+):
+    """Run the load ``path`` (a list of targets) and return a :class:`.outputs.PathResult`.
+
+    Args:
+        packing: :class:`~jaxgran.Packing` or :class:`~jaxgran.periodic.PeriodicPacking`.
+        law: :class:`~.contact.FrictionalLaw` (parameters scalar or per contact).
+        path: list of :class:`.paths.CellTarget` (periodic) or :class:`.paths.ParticleTarget`.
+        force, couple: (M, d), (M, r) forces/couples the reference carries (on a, tension
+            positive); or ``state``, a :class:`~.contact.ContactState` (e.g. a previous
+            result's ``final_state``) -- in both cases the reference is taken to be in
+            equilibrium under the loads its internal forces define.
+        tol: Newton tolerance on the unbalanced force relative to the load scale.
+        maxiter, max_cuts: Newton iterations per increment; increment halvings allowed.
+        tangent_steps: ``"all"`` or indices of recorded steps (0 = reference) at which the
+            consistent tangent, [C] and the stability measures are computed.
+        sensitivities: names of scalar law parameters (``"mu"``, ``"kn"``, ``"ks"``, ``"G"``)
+            whose derivatives of every output stress are carried along the path
+            (:mod:`.sensitivity`).
+        progress: ``progress=`` as :mod:`jaxgran.progress`.
+
+    Raises :class:`~jaxgran.errors.ConvergenceError` naming the increment, the unbalanced
+    force and the contacts that keep flipping status."""
+    if not isinstance(law, FrictionalLaw):
+        raise ContactLawError(f"load_path needs a FrictionalLaw, got {type(law).__name__}")
+    system = build_system(packing)
+    law.check_size(system.M)
+    if state is None:
+        gaps = np.asarray(packing.gaps)
+        # touching to round-off (a lattice) counts as touching: gaps below 1e-9 radii
+        gaps = np.where(gaps > 1e-9 * float(np.mean(np.asarray(packing.radii))), gaps, 0.0)
+        state = initial_state(system.normals, force, couple, gap=gaps)
+    pinned = _pinned(system) if system.periodic else None
+    prescribed, _ = initial_controls(system, pinned)
+    x = np.zeros(system.size)
+    out = evaluate(system, law, state, np.zeros(system.size))
+    loads = out["F"].copy()  # the reference is in equilibrium under its own forces
+    linear = LinearSolver(system)
+    sens = Sensitivity(system, law, sensitivities) if sensitivities else None
+    rec = Recorder(system, law, tangent_steps)
+    rec.record(x, out, state, prescribed, loads, None, linear, sens)
+    segments = []
+    for target in path:
+        seg = to_segment(system, target, prescribed)
+        segments.append(seg)
+    total = sum(s.steps for s in segments)
+    rep = reporter(progress, "load path", total, unit="increment")
+    for si, seg in enumerate(segments):
+        new_free = ~seg.prescribed
+        start_loads = np.where(new_free & prescribed, out["F"], loads)
+        end_loads = np.where(np.isnan(seg.load), start_loads, seg.load)
+        x_start = x.copy()
+        if sens is not None:
+            sens.start_segment(new_free & prescribed, np.isnan(seg.load))
+        prescribed = seg.prescribed
+        lam, nominal = 0.0, 1.0 / seg.steps
+        dlam, cuts = nominal, 0
+        while lam < 1.0 - 1e-14:
+            lam_n = min(1.0, lam + dlam)
+            x_t = x_start + lam_n * seg.dx
+            F_t = start_loads + lam_n * (end_loads - start_loads)
+            label = f"increment {rec.count} (target {si} {seg.name!r}, load factor {lam_n:.4g})"
+            try:
+                inc = solve_increment(
+                    system, law, state, x, prescribed, x_t, F_t,
+                    tol=tol, maxiter=maxiter, linear=linear, label=label,
+                )  # fmt: skip
+            except (ConvergenceError, SingularSystemError) as exc:
+                cuts += 1
+                if cuts > max_cuts:
+                    raise type(exc)(f"{exc} (after {max_cuts} halvings of the increment)") from exc
+                dlam *= 0.5
+                continue
+            if sens is not None:
+                free = ~prescribed & ~_frozen(inc.out, system, prescribed)
+                sens.advance(state, x, inc, prescribed, lam_n, free, linear)
+            rec.record(inc.x, inc.out, inc.state, prescribed, F_t, (x, state, loads), linear, sens,
+                       segment=si, lam=lam_n, iterations=inc.iterations)  # fmt: skip
+            x, state, out, loads = inc.x, inc.state, inc.out, F_t
+            lam = lam_n
+            dlam = min(nominal, 2.0 * dlam)
+            rep.advance(1)
+    rep.close()
+    return rec.result(final_state=state, x=x, pinned=pinned)
+
+
+@float64(transformable=False)
+def prestress(packing, law: FrictionalLaw, pressure: float, *, steps: int = 5, **kwargs):
+    """The state after isotropic compression of a periodic cell to ``pressure`` (a reference
+    carrying forces, computed here): the :class:`~.contact.ContactState` at the end."""
+    from .paths import isotropic
+
+    res = load_path(packing, law, [isotropic(pressure, d=packing.dim, steps=steps)], **kwargs)
+    return res.final_state
+
+
+def energy_of(law, state, normals) -> float:
+    """Total stored energy of a state (a convenience for checks)."""
+    return float(np.sum(stored_energy(law, state.f, state.m, normals)))

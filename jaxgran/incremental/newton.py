@@ -1,0 +1,205 @@
+"""One increment: Newton on equilibrium with contact-status iterations and a line search.
+
+The unknowns ``x = [q, E]`` (:mod:`.system`) split into *prescribed* entries (a target value
+for this increment) and *free* ones (a target load). Each Newton iteration evaluates the
+return-mapped contact forces at the trial ``x`` (the contact statuses -- open, stick,
+slip -- follow from the trial), assembles the consistent tangent (autodiff of the return
+mapping, :func:`.contact.consistent_tangent`) and solves ``K_ff dx_f = r_f``; a backtracking
+line search on ``|r|^2`` damps the step when the statuses flip. The iterations end when
+the weighted unbalanced force is below ``tol`` times the load scale (the larger of the
+applied loads and the internal forces, reactions included); the status is then consistent
+with the forces by construction.
+
+The factorization of ``K_ff`` is reused while the tangent is unchanged entry for entry
+(same statuses and, in 2D, the same slip directions: the tangent is then piecewise
+constant) and the free set is the same. Dofs without stiffness (a particle whose contacts
+all opened, rotations without rotational stiffness) are held for the iteration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..discrete.solvers import get_solver
+from ..errors import ConvergenceError, SingularSystemError, fmt_ids
+from .contact import ContactState
+from .system import System, evaluate
+
+__all__ = ["IncrementResult", "LinearSolver", "solve_increment"]
+
+
+class LinearSolver:
+    """Solves ``K_ff dx_f = r_f`` on the free unknowns (particle block sparse, E block dense
+    by a Schur complement), keeping the factorization while the tangent is the same."""
+
+    def __init__(self, system: System):
+        self.system = system
+        self._key = None
+        self.factorizations = 0
+
+    def _factor(self, out, free):
+        s = self.system
+        nq = s.N * s.k
+        qf = np.nonzero(free[:nq])[0]
+        ef = np.nonzero(free[nq:])[0]
+        A = out["K"][qf][:, qf].tocsc()
+        try:
+            if abs(A - A.T).max() <= 1e-14 * abs(A).max():
+                lu = get_solver("direct").factor(A)
+            else:
+                lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
+        except RuntimeError as exc:
+            raise SingularSystemError(
+                f"the tangent stiffness is singular ({exc}): a mechanism (too few supports, "
+                "or sliding and open contacts leave particles free)",
+                kind="mechanism",
+            ) from exc
+        self.factorizations += 1
+        Z = lu.solve(out["KqE"][qf][:, ef]) if len(ef) else np.zeros((len(qf), 0))
+        S = out["KEE"][np.ix_(ef, ef)] - out["KEq"][np.ix_(ef, qf)] @ Z if len(ef) else None
+        return qf, ef, lu, Z, S
+
+    def solve(self, out, free, rhs):
+        """dx (size,) with ``K_ff dx_f = rhs_f``, zero elsewhere."""
+        T = out["T"]
+        if self._key is None or not (
+            np.array_equal(self._key[0], T) and np.array_equal(self._key[1], free)
+        ):
+            self._key = (T.copy(), free.copy(), self._factor(out, free))
+        qf, ef, lu, Z, S = self._key[2]
+        nq = self.system.N * self.system.k
+        rq, re = rhs[:nq][qf], rhs[nq:][ef]
+        yq = lu.solve(rq)
+        dx = np.zeros(self.system.size)
+        if len(ef):
+            xe = np.linalg.solve(S, re - out["KEq"][np.ix_(ef, qf)] @ yq)
+            dx[nq + ef] = xe
+            dx[qf] = yq - Z @ xe
+        else:
+            dx[qf] = yq
+        if not np.all(np.isfinite(dx)):
+            raise SingularSystemError("the tangent solve gave non-finite values: a mechanism")
+        return dx
+
+
+@dataclasses.dataclass
+class IncrementResult:
+    """A converged increment: ``x`` (size,), the evaluation ``out`` at it (forces, tangent,
+    statuses), the new contact ``state``, Newton ``iterations``, the relative unbalance."""
+
+    x: np.ndarray
+    out: dict
+    state: ContactState
+    iterations: int
+    unbalance: float
+
+
+def _frozen(out, system: System, prescribed):
+    """Dofs with no stiffness (zero diagonal relative to the largest)."""
+    K = out["K"]
+    diag = np.abs(K.diagonal())
+    w = system.weights()[: system.N * system.k]
+    dscale = diag * w * w
+    frozen = np.zeros(system.size, bool)
+    frozen[: len(diag)] = dscale <= 1e-12 * max(dscale.max(initial=0.0), 1e-300)
+    return frozen & ~prescribed
+
+
+def _unbalance(out, system, prescribed, F_target, w):
+    r = F_target - out["F"]
+    r[prescribed] = 0.0
+    scale = max(np.linalg.norm((w * out["F"])), np.linalg.norm(w * np.where(prescribed, 0, F_target)))
+    return r, np.linalg.norm(w * r) / max(scale, 1e-300)
+
+
+def _flipping(history):
+    """Contacts whose status changed at least twice over the iterations."""
+    if len(history) < 3:
+        return np.zeros(0, np.int64)
+    h = np.stack(history)
+    changes = np.sum(h[1:] != h[:-1], axis=0)
+    return np.nonzero(changes >= 2)[0]
+
+
+def solve_increment(
+    system: System,
+    law,
+    state: ContactState,
+    x_prev: np.ndarray,
+    prescribed: np.ndarray,
+    x_target: np.ndarray,
+    F_target: np.ndarray,
+    *,
+    tol: float = 1e-11,
+    maxiter: int = 60,
+    linear: LinearSolver | None = None,
+    label: str = "increment",
+) -> IncrementResult:
+    """Newton with status iterations and line search for one increment (module docstring).
+
+    prescribed (size,) bool; x_target (size,) the values of the prescribed entries;
+    F_target (size,) the loads on the free entries. Raises :class:`ConvergenceError`
+    naming ``label``, the unbalanced force and the contacts that keep flipping."""
+    linear = LinearSolver(system) if linear is None else linear
+    w = system.weights()
+    x = np.where(prescribed, x_target, x_prev)
+    out = evaluate(system, law, state, x - x_prev)
+    history = [out["status"]]
+    r, rel = _unbalance(out, system, prescribed, F_target, w)
+    for it in range(maxiter):
+        if rel <= tol:
+            new = ContactState(
+                z=np.asarray(state.z) + out["dz"],
+                f=out["f"],
+                m=out["m"],
+                fn0=state.fn0,
+                gap=state.gap,
+            )
+            return IncrementResult(x=x, out=out, state=new, iterations=it, unbalance=rel)
+        free = ~prescribed & ~_frozen(out, system, prescribed)
+        dx = linear.solve(out, free, np.where(free, r, 0.0))
+        phi0 = rel
+        best = None
+        alpha = 1.0
+        for _ in range(8):
+            xt = x + alpha * dx
+            ot = evaluate(system, law, state, xt - x_prev)
+            rt, relt = _unbalance(ot, system, prescribed, F_target, w)
+            if best is None or relt < best[3]:
+                best = (xt, ot, rt, relt)
+            if relt <= (1.0 - 1e-4 * alpha) * phi0:
+                break
+            alpha *= 0.5
+        x, out, r, rel = best
+        history.append(out["status"])
+    flips = _flipping(history)
+    worst = np.argsort(-np.abs(w * r))[:5]
+    parts = sorted({int(i) // system.k for i in worst if i < system.N * system.k})
+    raise ConvergenceError(
+        f"{label}: Newton did not converge in {maxiter} iterations; unbalanced force "
+        f"{rel:.3g} of the load scale (tolerance {tol:g}); contacts that keep flipping "
+        f"status: {fmt_ids(flips) if len(flips) else 'none'}",
+        iterations=maxiter,
+        residual=float(rel),
+        particles=parts,
+    )
+
+
+def tangent_at(system: System, law, state: ContactState, dx=None) -> dict:
+    """The evaluation (forces, consistent tangent) at increment ``dx`` from ``state``."""
+    return evaluate(system, law, state, np.zeros(system.size) if dx is None else dx)
+
+
+def full_free_matrix(out, free) -> sp.csr_matrix:
+    """The tangent restricted to the free unknowns, one sparse matrix (small systems)."""
+    K = sp.bmat(
+        [[out["K"], sp.csr_matrix(out["KqE"])], [sp.csr_matrix(out["KEq"]), out["KEE"]]]
+        if out["KEE"].size
+        else [[out["K"]]]
+    ).tocsr()
+    idx = np.nonzero(free)[0]
+    return K[idx][:, idx]
