@@ -94,10 +94,10 @@ def load_path(
     sens = Sensitivity(system, law, sensitivities) if sensitivities else None
     rec = Recorder(system, law, tangent_steps)
     rec.record(x, out, state, prescribed, loads, None, linear, sens)
-    segments = []
+    segments, controls = [], prescribed
     for target in path:
-        seg = to_segment(system, target, prescribed)
-        segments.append(seg)
+        segments.append(to_segment(system, target, controls))
+        controls = segments[-1].prescribed
     total = sum(s.steps for s in segments)
     rep = reporter(progress, "load path", total, unit="increment")
     for si, seg in enumerate(segments):

@@ -32,6 +32,11 @@ from .system import System, evaluate
 __all__ = ["IncrementResult", "LinearSolver", "solve_increment"]
 
 
+class _Empty:
+    def solve(self, b):
+        return np.zeros_like(b)
+
+
 class LinearSolver:
     """Solves ``K_ff dx_f = r_f`` on the free unknowns (particle block sparse, E block dense
     by a Schur complement), keeping the factorization while the tangent is the same."""
@@ -47,17 +52,20 @@ class LinearSolver:
         qf = np.nonzero(free[:nq])[0]
         ef = np.nonzero(free[nq:])[0]
         A = out["K"][qf][:, qf].tocsc()
-        try:
-            if abs(A - A.T).max() <= 1e-14 * abs(A).max():
-                lu = get_solver("direct").factor(A)
-            else:
-                lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
-        except RuntimeError as exc:
-            raise SingularSystemError(
-                f"the tangent stiffness is singular ({exc}): a mechanism (too few supports, "
-                "or sliding and open contacts leave particles free)",
-                kind="mechanism",
-            ) from exc
+        if len(qf) == 0:
+            lu = _Empty()
+        else:
+            try:
+                if abs(A - A.T).max() <= 1e-14 * abs(A).max():
+                    lu = get_solver("direct").factor(A)
+                else:
+                    lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
+            except RuntimeError as exc:
+                raise SingularSystemError(
+                    f"the tangent stiffness is singular ({exc}): a mechanism (too few supports, "
+                    "or sliding and open contacts leave particles free)",
+                    kind="mechanism",
+                ) from exc
         self.factorizations += 1
         Z = lu.solve(out["KqE"][qf][:, ef]) if len(ef) else np.zeros((len(qf), 0))
         S = out["KEE"][np.ix_(ef, ef)] - out["KEq"][np.ix_(ef, qf)] @ Z if len(ef) else None
@@ -112,7 +120,9 @@ def _frozen(out, system: System, prescribed):
 def _unbalance(out, system, prescribed, F_target, w):
     r = F_target - out["F"]
     r[prescribed] = 0.0
-    scale = max(np.linalg.norm((w * out["F"])), np.linalg.norm(w * np.where(prescribed, 0, F_target)))
+    scale = max(
+        np.linalg.norm((w * out["F"])), np.linalg.norm(w * np.where(prescribed, 0, F_target))
+    )
     return r, np.linalg.norm(w * r) / max(scale, 1e-300)
 
 

@@ -189,7 +189,7 @@ class Recorder:
             return C, float(np.linalg.eigvalsh(Hs)[0])
         free = ~prescribed & ~frozen
         idx = np.nonzero(free)[0]
-        if len(idx) > 3000:
+        if len(idx) > 3000 or len(idx) == 0:
             return None, float("nan")
         A = out["K"][idx][:, idx].toarray()
         return None, float(np.linalg.eigvalsh(0.5 * (A + A.T))[0])
@@ -274,4 +274,3 @@ class Recorder:
             pinned=pinned,
             status=self.status,
         )
-

@@ -66,8 +66,11 @@ class Sensitivity:
         self.dloads = {p: np.zeros(n) for p in names}
         self.dstate = {
             p: ContactState(
-                z=np.zeros((M, k)), f=np.zeros((M, d)), m=np.zeros((M, k - d)),
-                fn0=np.zeros(M), gap=np.zeros(M),
+                z=np.zeros((M, k)),
+                f=np.zeros((M, d)),
+                m=np.zeros((M, k - d)),
+                fn0=np.zeros(M),
+                gap=np.zeros(M),
             )  # fmt: skip
             for p in names
         }

@@ -185,9 +185,7 @@ def evaluate(system: System, law: FrictionalLaw, state, dx) -> dict:
 def deformation(system: System, dx) -> np.ndarray:
     """(M, k) the contact deformations ``A_c dx`` of a change ``dx`` (size,) of the unknowns."""
     s = system
-    return np.asarray(
-        _z(s.D, s.B, jnp.asarray(s.a), jnp.asarray(s.b), jnp.asarray(dx), s.N, s.k)
-    )
+    return np.asarray(_z(s.D, s.B, jnp.asarray(s.a), jnp.asarray(s.b), jnp.asarray(dx), s.N, s.k))
 
 
 def internal_force(system: System, fm) -> np.ndarray:
