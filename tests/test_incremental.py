@@ -83,7 +83,9 @@ def test_gap_closes_into_new_contact():
     pos = np.array([[0.0, 0.0], [1.1, 0.0]])
     pk = jaxgran.Packing.from_arrays(pos, 0.5, [[0, 1]], volume=1.0)
     law = FrictionalLaw(kn=KN, ks=KS, G=G, mu=MU)
-    path = [ParticleTarget(motions={**_hold(0, 3), (1, 0): -0.2, (1, 1): 0.0, (1, 2): 0.0}, steps=4)]
+    path = [
+        ParticleTarget(motions={**_hold(0, 3), (1, 0): -0.2, (1, 1): 0.0, (1, 2): 0.0}, steps=4)
+    ]
     r = load_path(pk, law, path)
     approach = np.arange(5) * 0.05
     hand = -KN * np.maximum(approach - 0.1, 0.0)

@@ -217,6 +217,7 @@ def _per(law, m):
     return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, float), (m,)), law)
 
 
+@jax.jit
 def return_map(law: FrictionalLaw, dz, state: ContactState, normals, rstar):
     """Return-mapped forces of every contact for the increment ``dz`` (M, k).
 
@@ -231,6 +232,7 @@ def _force_vec(law, dz, state, normal, rstar):
     return jnp.concatenate([f, m])
 
 
+@jax.jit
 def consistent_tangent(law: FrictionalLaw, dz, state: ContactState, normals, rstar):
     """(M, k, k) the derivative of the return-mapped ``(f, m)`` over ``dz`` (autodiff)."""
     mm = dz.shape[0]

@@ -120,9 +120,7 @@ def _frozen(out, system: System, prescribed):
 def _unbalance(out, system, prescribed, F_target, w):
     r = F_target - out["F"]
     r[prescribed] = 0.0
-    scale = max(
-        np.linalg.norm((w * out["F"])), np.linalg.norm(w * np.where(prescribed, 0, F_target))
-    )
+    scale = max(np.linalg.norm(w * out["F"]), np.linalg.norm(w * np.where(prescribed, 0, F_target)))
     return r, np.linalg.norm(w * r) / max(scale, 1e-300)
 
 

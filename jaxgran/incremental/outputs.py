@@ -205,7 +205,8 @@ class Recorder:
             bal = 0.0
         else:
             x_old = prev[0]
-            Fb_old = np.where(prescribed, self._F_old, prev[2])
+            # at the previous step loads and reactions equal the internal forces (to tol)
+            Fb_old = self._F_old
             dx = x - x_old
             W = 0.5 * float((Fb_old + Fb) @ dx)
             D = float(np.sum(out["diss"]))
