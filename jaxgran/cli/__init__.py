@@ -16,12 +16,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")  # before matplotlib: figures without
 # The library imports JAX but starts no backend, so XLA_FLAGS set in main() still count.
 from ..errors import JaxgranError  # noqa: E402
 from ..runtime import configure_xla_cpu  # noqa: E402
-from . import calibrate, homogenize, info, reproduce, sweep  # noqa: E402
+from . import calibrate, homogenize, info, load, reproduce, sweep  # noqa: E402
 from .common import Parser, error_line  # noqa: E402
 
 __all__ = ["build_parser", "main"]
 
-COMMANDS = (reproduce, info, homogenize, calibrate, sweep)
+COMMANDS = (reproduce, info, homogenize, calibrate, sweep, load)
 
 
 def build_parser() -> Parser:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..conventions import float64
-from ..errors import ContactLawError, ConvergenceError, SingularSystemError
+from ..errors import ContactLawError, ConvergenceError, OptionError, SingularSystemError
 from ..progress import reporter
 from .contact import FrictionalLaw, initial_state, stored_energy
 from .newton import LinearSolver, _frozen, solve_increment
@@ -53,6 +53,7 @@ def load_path(
     max_cuts: int = 6,
     tangent_steps="all",
     sensitivities=(),
+    gaps: str = "packing",
     progress=None,
 ):
     """Run the load ``path`` (a list of targets) and return a :class:`.outputs.PathResult`.
@@ -69,6 +70,9 @@ def load_path(
         maxiter, max_cuts: Newton iterations per increment; increment halvings allowed.
         tangent_steps: ``"all"`` or indices of recorded steps (0 = reference) at which the
             consistent tangent, [C] and the stability measures are computed.
+        gaps: ``"packing"`` (the packing's gaps: pairs apart are candidates that form when
+            the gap closes) or ``"zero"`` (every listed pair touches at the reference, as the
+            linear methods of jaxgran take them).
         sensitivities: names of scalar law parameters (``"mu"``, ``"kn"``, ``"ks"``, ``"G"``)
             whose derivatives of every output stress are carried along the path
             (:mod:`.sensitivity`).
@@ -81,7 +85,9 @@ def load_path(
     system = build_system(packing)
     law.check_size(system.M)
     if state is None:
-        gaps = np.asarray(packing.gaps)
+        if gaps not in ("packing", "zero"):
+            raise OptionError(f"gaps must be 'packing' or 'zero', got {gaps!r}")
+        gaps = np.asarray(packing.gaps) * (gaps == "packing")
         # touching to round-off (a lattice) counts as touching: gaps below 1e-9 radii
         gaps = np.where(gaps > 1e-9 * float(np.mean(np.asarray(packing.radii))), gaps, 0.0)
         state = initial_state(system.normals, force, couple, gap=gaps)
@@ -109,28 +115,32 @@ def load_path(
             sens.start_segment(new_free & prescribed, np.isnan(seg.load))
         prescribed = seg.prescribed
         lam, nominal = 0.0, 1.0 / seg.steps
-        dlam, cuts = nominal, 0
+        dlam, cuts, last = nominal, 0, None
         while lam < 1.0 - 1e-14:
             lam_n = min(1.0, lam + dlam)
             x_t = x_start + lam_n * seg.dx
             F_t = start_loads + lam_n * (end_loads - start_loads)
             label = f"increment {rec.count} (target {si} {seg.name!r}, load factor {lam_n:.4g})"
+            # predictor: the free unknowns continue the last increment of this target
+            guess = None if last is None else x + (x - last[0]) * ((lam_n - lam) / last[1])
             try:
                 inc = solve_increment(
                     system, law, state, x, prescribed, x_t, F_t,
-                    tol=tol, maxiter=maxiter, linear=linear, label=label,
+                    tol=tol, maxiter=maxiter, linear=linear, label=label, guess=guess,
                 )  # fmt: skip
             except (ConvergenceError, SingularSystemError) as exc:
                 cuts += 1
                 if cuts > max_cuts:
                     raise type(exc)(f"{exc} (after {max_cuts} halvings of the increment)") from exc
                 dlam *= 0.5
+                last = None
                 continue
             if sens is not None:
                 free = ~prescribed & ~_frozen(inc.out, system, prescribed)
                 sens.advance(state, x, inc, prescribed, lam_n, free, linear)
             rec.record(inc.x, inc.out, inc.state, prescribed, F_t, (x, state, loads), linear, sens,
                        segment=si, lam=lam_n, iterations=inc.iterations)  # fmt: skip
+            last = (x, lam_n - lam)
             x, state, out, loads = inc.x, inc.state, inc.out, F_t
             lam = lam_n
             dlam = min(nominal, 2.0 * dlam)

@@ -19,12 +19,14 @@ all opened, rotations without rotational stiffness) are held for the iteration.
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..discrete.solvers import get_solver
+from ..discrete.assembly import stiffness_pattern
+from ..discrete.solvers import DirectSolver, get_solver
 from ..errors import ConvergenceError, SingularSystemError, fmt_ids
 from .contact import ContactState
 from .system import System, evaluate
@@ -38,28 +40,33 @@ class _Empty:
 
 
 class LinearSolver:
-    """Solves ``K_ff dx_f = r_f`` on the free unknowns (particle block sparse, E block dense
-    by a Schur complement), keeping the factorization while the tangent is the same."""
+    """Solves ``K_ff dx_f = r_f`` on the free unknowns: the particle block by SuperLU in a
+    nested-dissection order (:func:`jaxgran.discrete.assembly.stiffness_pattern`), the E
+    block by a Schur complement. The factorization is kept while the free set holds; when
+    the tangent has changed since (statuses flipped at some contacts: a low-rank change),
+    the old factorization preconditions GMRES on the current tangent, and a new one is made
+    only when GMRES does not reach ``1e-12`` in ``gmres_iterations``."""
 
-    def __init__(self, system: System):
+    def __init__(self, system: System, gmres_iterations: int = 40):
         self.system = system
         self._key = None
         self.factorizations = 0
+        self.gmres_iterations = gmres_iterations
+        nd = stiffness_pattern(system.packing, ordering="nested_dissection")
+        self.order = nd.dof_order
+        self._refresh, self._factor_s = False, 0.0
 
     def _factor(self, out, free):
         s = self.system
         nq = s.N * s.k
-        qf = np.nonzero(free[:nq])[0]
+        qf = self.order[free[self.order]]
         ef = np.nonzero(free[nq:])[0]
         A = out["K"][qf][:, qf].tocsc()
         if len(qf) == 0:
             lu = _Empty()
         else:
             try:
-                if abs(A - A.T).max() <= 1e-14 * abs(A).max():
-                    lu = get_solver("direct").factor(A)
-                else:
-                    lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
+                lu = get_solver(DirectSolver(permc_spec="NATURAL")).factor(A, preordered=True)
             except RuntimeError as exc:
                 raise SingularSystemError(
                     f"the tangent stiffness is singular ({exc}): a mechanism (too few supports, "
@@ -69,26 +76,58 @@ class LinearSolver:
         self.factorizations += 1
         Z = lu.solve(out["KqE"][qf][:, ef]) if len(ef) else np.zeros((len(qf), 0))
         S = out["KEE"][np.ix_(ef, ef)] - out["KEq"][np.ix_(ef, qf)] @ Z if len(ef) else None
-        return qf, ef, lu, Z, S
+        return qf, ef, lu, Z, S, out["KEq"][np.ix_(ef, qf)]
+
+    def _apply(self, fact, b):
+        qf, ef, lu, Z, S, KEq = fact
+        nq = len(qf)
+        yq = lu.solve(b[:nq])
+        if not len(ef):
+            return yq
+        xe = np.linalg.solve(S, b[nq:] - KEq @ yq)
+        return np.concatenate([yq - Z @ xe, xe])
+
+    def _operator(self, out, qf, ef):
+        Kqq = out["K"][qf][:, qf]
+        KqE = out["KqE"][qf][:, ef]
+        KEq = out["KEq"][np.ix_(ef, qf)]
+        KEE = out["KEE"][np.ix_(ef, ef)]
+        nq = len(qf)
+
+        def mv(v):
+            v = np.ravel(v)
+            top = Kqq @ v[:nq] + KqE @ v[nq:]
+            return np.concatenate([top, KEq @ v[:nq] + KEE @ v[nq:]]) if len(ef) else top
+
+        n = nq + len(ef)
+        return spla.LinearOperator((n, n), matvec=mv, dtype=float)
 
     def solve(self, out, free, rhs):
         """dx (size,) with ``K_ff dx_f = rhs_f``, zero elsewhere."""
-        T = out["T"]
-        if self._key is None or not (
-            np.array_equal(self._key[0], T) and np.array_equal(self._key[1], free)
-        ):
-            self._key = (T.copy(), free.copy(), self._factor(out, free))
-        qf, ef, lu, Z, S = self._key[2]
+        if self._key is None or self._refresh or not np.array_equal(self._key[1], free):
+            t0 = time.perf_counter()
+            self._key = (out["T"].copy(), free.copy(), self._factor(out, free))
+            self._factor_s, self._refresh = time.perf_counter() - t0, False
+        qf, ef = self._key[2][:2]
         nq = self.system.N * self.system.k
-        rq, re = rhs[:nq][qf], rhs[nq:][ef]
-        yq = lu.solve(rq)
+        b = np.concatenate([rhs[qf], rhs[nq + ef]])
+        bn = max(float(np.linalg.norm(b)), 1e-300)
+        y = self._apply(self._key[2], b)
+        A = self._operator(out, qf, ef)
+        if np.linalg.norm(b - A @ y) > 1e-12 * bn:
+            P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(self._key[2], v))
+            its = [0]
+            t0 = time.perf_counter()
+            y, info = spla.gmres(A, b, x0=y, M=P, rtol=1e-12, atol=0.0, callback=lambda _: its.__setitem__(0, its[0] + 1),
+                                 callback_type="pr_norm", restart=self.gmres_iterations, maxiter=1)  # fmt: skip
+            # refactor for the next solve once GMRES costs more than half a factorization
+            self._refresh = time.perf_counter() - t0 > 0.5 * self._factor_s
+            if np.linalg.norm(b - A @ y) > 1e-10 * bn:
+                self._key = (out["T"].copy(), free.copy(), self._factor(out, free))
+                y = self._apply(self._key[2], b)
         dx = np.zeros(self.system.size)
-        if len(ef):
-            xe = np.linalg.solve(S, re - out["KEq"][np.ix_(ef, qf)] @ yq)
-            dx[nq + ef] = xe
-            dx[qf] = yq - Z @ xe
-        else:
-            dx[qf] = yq
+        dx[qf] = y[: len(qf)]
+        dx[nq + ef] = y[len(qf) :]
         if not np.all(np.isfinite(dx)):
             raise SingularSystemError("the tangent solve gave non-finite values: a mechanism")
         return dx
@@ -146,15 +185,17 @@ def solve_increment(
     maxiter: int = 60,
     linear: LinearSolver | None = None,
     label: str = "increment",
+    guess: np.ndarray | None = None,
 ) -> IncrementResult:
     """Newton with status iterations and line search for one increment (module docstring).
 
     prescribed (size,) bool; x_target (size,) the values of the prescribed entries;
-    F_target (size,) the loads on the free entries. Raises :class:`ConvergenceError`
+    F_target (size,) the loads on the free entries; ``guess`` a first iterate of the free
+    entries (default ``x_prev``). Raises :class:`ConvergenceError`
     naming ``label``, the unbalanced force and the contacts that keep flipping."""
     linear = LinearSolver(system) if linear is None else linear
     w = system.weights()
-    x = np.where(prescribed, x_target, x_prev)
+    x = np.where(prescribed, x_target, x_prev if guess is None else guess)
     out = evaluate(system, law, state, x - x_prev)
     history = [out["status"]]
     r, rel = _unbalance(out, system, prescribed, F_target, w)

@@ -181,7 +181,7 @@ class Recorder:
             free = np.ones(s.size, bool)
             free[s.N * s.k :] = True
             free[: s.N * s.k] = ~frozen[: s.N * s.k] & ~prescribed[: s.N * s.k]
-            _, _, _, _, H = linear._factor(out, free)
+            H = linear._factor(out, free)[4]
             d = s.d
             C = H.reshape(d, d, d, d).transpose(1, 0, 2, 3) / s.volume
             P = _mandel_basis(d)

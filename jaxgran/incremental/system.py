@@ -171,11 +171,12 @@ def evaluate(system: System, law: FrictionalLaw, state, dx) -> dict:
     out["F"] = np.concatenate([Fq, out["FE"]])
     out["K"] = assemble(s.pattern, s.packing, None, blocks=out["Kqq"])
     if s.e:
-        KqE = np.zeros((N * k, s.e))
-        KEq = np.zeros((s.e, N * k))
-        np.add.at(KqE, dof.reshape(-1), out["KqE"].reshape(-1, s.e))
-        np.add.at(KEq.T, dof.reshape(-1), np.swapaxes(out["KEq"], 1, 2).reshape(-1, s.e))
-        out["KqE"], out["KEq"] = KqE, KEq
+        flat = dof.reshape(-1)
+        qe = out["KqE"].reshape(-1, s.e)
+        eq = np.swapaxes(out["KEq"], 1, 2).reshape(-1, s.e)
+        cols = range(s.e)
+        out["KqE"] = np.stack([np.bincount(flat, qe[:, j], N * k) for j in cols], axis=1)
+        out["KEq"] = np.stack([np.bincount(flat, eq[:, j], N * k) for j in cols], axis=0)
     else:
         out["KqE"] = np.zeros((N * k, 0))
         out["KEq"] = np.zeros((0, N * k))
