@@ -13,6 +13,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 def test_there_are_notebooks():
     names = [p.name for p in NOTEBOOKS]
     assert "01_chang_liao_1990.ipynb" in names
+    assert "06_load_paths.ipynb" in names
 
 
 @pytest.mark.slow

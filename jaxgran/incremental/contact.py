@@ -232,6 +232,20 @@ def _force_vec(law, dz, state, normal, rstar):
     return jnp.concatenate([f, m])
 
 
+def _with_aux(law, dz, state, normal, rstar):
+    f, m, diss, trans, status = _one(law, dz, state, normal, rstar)
+    return jnp.concatenate([f, m]), (f, m, diss, trans, status)
+
+
+@jax.jit
+def map_and_tangent(law: FrictionalLaw, dz, state: ContactState, normals, rstar):
+    """:func:`return_map`'s outputs and :func:`consistent_tangent` from one trace."""
+    mm = dz.shape[0]
+    jac = jax.jacfwd(_with_aux, argnums=1, has_aux=True)
+    T, aux = jax.vmap(jac)(_per(law, mm), dz, state, normals, rstar)
+    return (*aux, T)
+
+
 @jax.jit
 def consistent_tangent(law: FrictionalLaw, dz, state: ContactState, normals, rstar):
     """(M, k, k) the derivative of the return-mapped ``(f, m)`` over ``dz`` (autodiff)."""

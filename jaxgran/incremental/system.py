@@ -31,7 +31,7 @@ from ..discrete.assembly import assemble, stiffness_pattern
 from ..errors import PackingError
 from ..operators import pair_operator
 from ..periodic import PeriodicPacking
-from .contact import FrictionalLaw, consistent_tangent, return_map
+from .contact import FrictionalLaw, map_and_tangent
 
 __all__ = ["System", "build_system"]
 
@@ -140,8 +140,7 @@ def _z(D, B, a, b, x, N, k):
 def _evaluate(law, state, D, B, a, b, normals, rstar, dx, N, k):
     """Forces, status, tangent blocks for the increment dx of the unknowns."""
     dz = _z(D, B, a, b, dx, N, k)
-    f, m, diss, trans, status = return_map(law, dz, state, normals, rstar)
-    T = consistent_tangent(law, dz, state, normals, rstar)
+    f, m, diss, trans, status, T = map_and_tangent(law, dz, state, normals, rstar)
     fm = jnp.concatenate([f, m], axis=1)
     Fpair = jnp.einsum("cij,ci->cj", D, fm)  # (M, 2k)
     FE = jnp.einsum("cie,ci->e", B, fm)
