@@ -47,6 +47,27 @@ def test_two_disks_pressed_then_sheared_slip_at_hand_value():
     assert np.max(r.balance[1:]) < 1e-8
 
 
+def test_rolling_resistance_limits_the_couple_at_hand_value():
+    """Pressed by dn, the disks turned by -phi/2 and +phi/2 (rolling, no shear at the contact
+    point): m = G phi until |m| = mu_r R* |f_n|, then the rolling slip dissipates."""
+    mu_r = 0.2
+    law = FrictionalLaw(kn=KN, ks=KS, G=G, mu=MU, mu_r=mu_r)
+    dn = 0.01
+    m_max = mu_r * 0.25 * KN * dn  # R* = 1/4
+    phi = 2.0 * m_max / G
+    path = [
+        ParticleTarget(motions={**_hold(0, 3), (1, 0): -dn, (1, 1): 0.0, (1, 2): 0.0}, steps=1),
+        ParticleTarget(motions={(0, 2): -0.5 * phi, (1, 2): 0.5 * phi}, steps=4),
+    ]
+    r = load_path(_pair(), law, path)
+    f = np.asarray(r.final_state.f)[0]
+    assert abs(f[1]) <= 1e-12 * KN * dn  # no shear force
+    np.testing.assert_allclose(np.asarray(r.final_state.m)[0, 0], m_max, rtol=1e-12)
+    assert r.sliding_fraction[2] == 0.0
+    assert np.max(r.balance[1:]) < 1e-8
+    assert r.dissipation[-1] == pytest.approx(m_max * (phi - m_max / G), rel=1e-10)
+
+
 def _three_disks(P):
     pos = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
     pk = jaxgran.Packing.from_arrays(pos, 0.5, [[0, 1], [1, 2]], volume=1.0)

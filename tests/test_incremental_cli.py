@@ -34,6 +34,8 @@ def test_path_syntax():
 
 
 def test_bad_path_is_one_line(tmp_path, capsys):
+    assert main(["load", "--help"]) == 0
+    assert "--overwrite" in capsys.readouterr().out
     rc = main(["load", "hexagonal", "--path", "twist:1", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "unknown path target 'twist'" in err[0]

@@ -137,3 +137,6 @@ def test_gradients_match_finite_differences(hexa):
         got = r.dsigma[p]
         assert np.abs(got - fd).max() <= 1e-5 * max(np.abs(fd).max(), scale / v), p
     assert np.abs(r.dsigma["mu"][-1]).max() > 1e-3 * scale / MU  # friction matters here
+    k, peak = r.peak_sensitivity(0, 1)
+    assert k == int(np.argmax(np.abs(r.sigma[:, 0, 1])))
+    assert peak["mu"] == r.dsigma["mu"][k, 0, 1]

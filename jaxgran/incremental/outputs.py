@@ -89,6 +89,13 @@ class PathResult:
         idx = np.nonzero(bad[1:])[0]
         return int(idx[0] + 1) if len(idx) else None
 
+    def peak_sensitivity(self, i: int = 0, j: int = 1) -> tuple[int, dict]:
+        """The step of the peak ``|sigma_ij|`` and the derivatives of ``sigma_ij`` there
+        (the derivative of the peak stress, where the peak is a smooth maximum or a
+        plateau), ``{parameter: value}``."""
+        k = int(np.argmax(np.abs(self.sigma[:, i, j])))
+        return k, {p: float(ds[k, i, j]) for p, ds in self.dsigma.items()}
+
     def table(self) -> dict:
         """Flat columns (CSV): the series, E and sigma entries."""
         d = self.dim
