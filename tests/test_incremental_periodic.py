@@ -50,6 +50,9 @@ def test_first_tangent_equals_homogenized_C_eff(hexa, name):
     Ce = effective_stiffness(hexa, law.linear()).C
     assert _rel(r.C[0], Ce) < 1e-8
     assert _rel(r.C[1], Ce) < 1e-8  # the first increment sticks everywhere
+    assert r.moduli(0).bulk == pytest.approx(
+        effective_stiffness(hexa, law.linear()).moduli().bulk, rel=1e-10
+    )
     assert np.max(r.balance[1:]) < 1e-8
 
 

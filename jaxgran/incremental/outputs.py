@@ -30,7 +30,9 @@ import json
 
 import numpy as np
 
+from ..errors import OptionError
 from ..io.atomic import atomic_open
+from ..moduli import moduli
 from ..packing import Packing
 from ..stress import stress_measures
 from .contact import OPEN, SLIP, stored_energy
@@ -88,6 +90,13 @@ class PathResult:
         bad = (me <= 1e-9 * scale_e) | (w2 <= 1e-9 * scale_w)
         idx = np.nonzero(bad[1:])[0]
         return int(idx[0] + 1) if len(idx) else None
+
+    def moduli(self, step: int = 0):
+        """Bulk, shear, Poisson... (:func:`jaxgran.moduli.moduli`) of the tangent ``C`` at a
+        tangent step (periodic cells)."""
+        if step not in self.C:
+            raise OptionError(f"no tangent at step {step}: the tangent steps are {sorted(self.C)}")
+        return moduli(self.C[step])
 
     def peak_sensitivity(self, i: int = 0, j: int = 1) -> tuple[int, dict]:
         """The step of the peak ``|sigma_ij|`` and the derivatives of ``sigma_ij`` there
