@@ -1,4 +1,4 @@
-"""Command line: ``jaxgran reproduce | info | tensors | homogenize | calibrate | sweep``.
+"""Command line: ``jaxgran reproduce | info | tensors | homogenize | calibrate | sweep | load``.
 
 One module a command (``add_command(subparsers)`` and ``run(args) -> exit status``);
 :mod:`.common` holds what they share. Errors that jaxgran raises on purpose
