@@ -11,7 +11,8 @@ The energy (unit masses) is harmonic in the overlap ``h = sigma - r`` of each pa
 with ``k_ij = 1`` (the free generators of :mod:`jaxgran.packings.random`, whose particles
 also press on the walls of the box ``[0, L]`` with stiffness ``k_w``) or
 ``k_ij = eps / sigma^2`` (the periodic jammer :func:`jaxgran.periodic.jam`, for which
-``U(r) = eps/2 (1 - r/sigma)^2``).
+``U(r) = eps/2 (1 - r/sigma)^2``). In a periodic box ``exponent=alpha`` gives instead
+``U(r) = (eps/alpha)(1 - r/sigma)^alpha`` (jax-md's ``soft_sphere``; alpha = 5/2 Hertzian).
 
 The neighbour list (:func:`neighbour_pairs`, one KD-tree, ``boxsize=L`` in a periodic box)
 holds the pairs whose surface gap is below ``skin``; it is rebuilt when some particle has
@@ -100,7 +101,13 @@ class SoftSpheres:
         periodic: bool = False,
         wall_stiffness: float = 0.0,
         energy_scale: float | None = None,
+        exponent: float = 2.0,
     ):
+        if exponent != 2.0 and (energy_scale is None or not periodic):
+            raise PackingError("an exponent other than 2 needs a periodic box and energy_scale")
+        if not exponent > 1.0:
+            raise PackingError(f"the exponent must exceed 1, got {exponent}")
+        self.exponent = float(exponent)
         self.rad = rad
         self.L = np.asarray(L, dtype=np.float64)
         self.skin = skin
@@ -153,7 +160,12 @@ class SoftSpheres:
         """Forces (N, d) on the particles (minus the gradient of the energy)."""
         dx, dist, h = self.pair_geometry(x)
         # force on j is +k h n (pushed away from i), on i it is -k h n
-        h *= self.k
+        if self.exponent == 2.0:
+            h *= self.k
+        else:  # -U'(r) = eps/sigma (h/sigma)^(alpha-1)
+            h /= self.sig
+            h **= self.exponent - 1.0
+            h *= self.energy_scale / self.sig
         h /= np.maximum(dist, 1e-300)
         dx *= h[:, None]
         F = self.scatter @ dx
@@ -169,7 +181,12 @@ class SoftSpheres:
         """The energy and the relative overlaps ``h / sigma`` of the overlapping pairs."""
         _, _, h = self.pair_geometry(x)
         on = h > 0
-        energy = 0.5 * float(np.einsum("i,i->", h * self.k, h))
+        if self.exponent == 2.0:
+            energy = 0.5 * float(np.einsum("i,i->", h * self.k, h))
+        else:
+            energy = (
+                self.energy_scale / self.exponent * float(np.sum((h / self.sig) ** self.exponent))
+            )
         if not self.periodic:
             r = self.rad[:, None]
             lo = np.maximum(r - x, 0.0)
