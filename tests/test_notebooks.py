@@ -13,6 +13,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.i
 def test_there_are_notebooks():
     names = [p.name for p in NOTEBOOKS]
     assert "01_chang_liao_1990.ipynb" in names
+    assert "05_dem_state.ipynb" in names  # a DEM state to its tensors and moduli (issue 12)
 
 
 @pytest.mark.slow

@@ -44,6 +44,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..conventions import float64
 from ..law import ContactLaw, contact_geometry
 from ._common import (
     JitStiffness,
@@ -107,6 +108,7 @@ class HertzMindlin(JitStiffness, ContactLaw):
         wt = 0.5 * kt * dt @ dt
         return wn + wt + rotation_energy(theta, n, self.rolling, self.twisting)
 
+    @float64
     def tangent_constants(self, packing):
         """``(k_n, k_t)`` (M,) of the module docstring at ``packing``'s overlaps (zero where
         the particles do not overlap)."""

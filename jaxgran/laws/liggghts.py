@@ -28,7 +28,7 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 
-from ..conventions import pytree_dataclass
+from ..conventions import float64, pytree_dataclass
 from ..errors import ContactLawError, OptionError
 from ..law import ContactLaw, contact_geometry
 from ._common import JitStiffness, check_range, rotation_energy
@@ -93,6 +93,7 @@ class RollingResistance(JitStiffness, ContactLaw, register=False):
         kn, kt = self.law.liggghts_constants(geometry, reference)
         return rolling_stiffness(self.model, kn, kt, self.mu_r, geometry.reduced_radius)
 
+    @float64
     def rolling_constants(self, packing):
         """``k_r`` (M,) at ``packing``'s reference state."""
         g = contact_geometry(packing)
