@@ -208,13 +208,15 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=120.0, help="old jammer's limit, s")
     ap.add_argument("--new-timeout", type=float, default=1200.0, help="new jammer's limit, s")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(RESULTS), help="the JSON written")
     ap.add_argument("--steps-only", action="store_true", help="only the force-step timings")
     ap.add_argument("--case", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
         kind, n, seed, out = args.case
         return _case(kind, int(n), int(seed), out)
-    tmp = RESULTS.parent / "_jamming_tmp"
+    out = Path(args.out)
+    tmp = out.parent / "_jamming_tmp"
     tmp.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in (int(float(s)) for s in args.sizes.split(",")) if not args.steps_only else ():
@@ -225,8 +227,8 @@ def main() -> None:
             print(rows[-1], flush=True)
         if n <= args.old_max:
             rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
-    if args.steps_only and RESULTS.exists():  # keep the jamming rows of the last full run
-        rows = [r for r in json.loads(RESULTS.read_text())["rows"] if r["kind"] != "force_step"]
+    if args.steps_only and out.exists():  # keep the jamming rows of the last full run
+        rows = [r for r in json.loads(out.read_text())["rows"] if r["kind"] != "force_step"]
     rows += [_force_step(n) for n in (10_000, 100_000)]
     print(rows[-2:], flush=True)
     for f in tmp.iterdir():
@@ -244,7 +246,7 @@ def main() -> None:
         "timeout_s": {"old": args.timeout, "new": args.new_timeout},
         "rows": rows,
     }
-    RESULTS.write_text(json.dumps(result, indent=2))
+    out.write_text(json.dumps(result, indent=2))
     print("\n| N | jammer | wall s | CPU s | FIRE steps | max force | z | phi | rattlers |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:

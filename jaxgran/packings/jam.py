@@ -26,8 +26,11 @@ compilations for a small gain: see ``benchmarks/README.md``.)
 :func:`fire` is FIRE (Bitzek et al. 2006) with the FIRE 2.0 back-step of Guenole et al.
 (2020) and a semi-implicit Euler step. In a periodic box its loop runs compiled by numba
 when numba is installed (``jaxgran[fast]``; :mod:`jaxgran.packings._fire_numba`: the same
-algorithm, one pass over the pairs a step; ~1.8x less CPU than numpy at 1e4 disks on the
-busy 2 cores, ``benchmarks/jamming.py``), else in numpy.
+algorithm, one pass over the pairs a step), else in numpy. Measured on the busy 2 cores
+(CPU seconds): 1.3x less than numpy at 1e4 disks (``benchmarks/jamming.py``, numba's
+compile included), 1.25x over the first 1000 steps at 1e5, where the list rebuilds dominate
+(0.19 s of CPU each at 1e5, 85 in those steps; a numba cell list measured no faster than
+the KD-tree): fewer rebuilds (a wider skin), not faster steps, is the next lever.
 """
 
 from __future__ import annotations
