@@ -27,8 +27,9 @@ compilations for a small gain: see ``benchmarks/README.md``.)
 (2020) and a semi-implicit Euler step. In a periodic box its loop runs compiled by numba
 when numba is installed (``jaxgran[fast]``; :mod:`jaxgran.packings._fire_numba`: the same
 algorithm, one pass over the pairs a step), else in numpy. Measured on the busy 2 cores
-(CPU seconds): 1.3x less than numpy at 1e4 disks (``benchmarks/jamming.py``, numba's
-compile included), 1.25x over the first 1000 steps at 1e5, where the list rebuilds dominate
+(``benchmarks/jamming.py``, ``results/jamming_numba.json``): 1.1x less wall time than
+numpy at 1e4 disks (numba's compile included; slower at 2048), 1.25x less CPU over the
+first 1000 steps at 1e5, where the list rebuilds dominate
 (0.19 s of CPU each at 1e5, 85 in those steps; a numba cell list measured no faster than
 the KD-tree): fewer rebuilds (a wider skin), not faster steps, is the next lever.
 """
@@ -222,7 +223,9 @@ def fire(
     ``engine``: ``"auto"`` (default) runs a periodic system's loop compiled by numba when it
     is installed (:mod:`jaxgran.packings._fire_numba`, the same algorithm, ~5x faster), else
     in numpy; ``"numpy"`` always numpy; ``"numba"`` requires numba. Systems with walls (the
-    free generators) always run in numpy."""
+    free generators) always run in numpy. The two loops differ at round-off (sums in another
+    order), so FIRE's path, and the jammed state a seed gives, depend on whether numba is
+    installed; both are minima to the same tolerance."""
     if engine not in ("auto", "numpy", "numba"):
         raise PackingError(f"engine must be 'auto', 'numpy' or 'numba', got {engine!r}")
     if engine == "numba" and not _fire_numba.available():
