@@ -8,11 +8,8 @@ threads) are both reported: the machine is shared.
 * ``old``: the jammer ``jaxgran.periodic.jam`` used up to commit ba8ab7c, kept here as
   ``_old_jam``: FIRE (velocity Verlet, dt_max 0.2) in a ``lax.while_loop`` on the dense
   all-pairs JAX energy (O(N^2) a step); run only up to ``--old-max`` particles.
-* ``numpy``: :func:`jaxgran.periodic.random_jammed` with its numpy FIRE loop (the jammer
-  before the numba loop; run up to ``--numpy-max`` particles): FIRE over a KD-tree
-  neighbour list with ``boxsize``, O(N) a step;
-* ``new``: the same with the FIRE loop compiled by numba when it is installed
-  (:mod:`jaxgran.packings._fire_numba`; the row's ``engine`` says which ran).
+* ``new``: :func:`jaxgran.periodic.random_jammed` (:mod:`jaxgran.packings.jam`: FIRE over a
+  KD-tree neighbour list with ``boxsize``, numpy, O(N) a step).
 
 Every case runs in its own subprocess with a wall-clock limit (``--timeout``, default
 120 s, for the old jammer; ``--new-timeout``, default 1200 s, for the new); a case over it
@@ -40,7 +37,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.packings import _fire_numba
 from jaxgran.packings.jam import SoftSpheres
 from jaxgran.periodic import random_jammed
 
@@ -103,9 +99,7 @@ def _old_jam(n: int, seed: int) -> dict:
     return {"steps": int(steps), "max_force": float(np.abs(f).max()), "x": x}
 
 
-def _new_jam(n: int, seed: int, numpy_only: bool = False) -> dict:
-    if numpy_only:  # the jammer as it was before the numba loop: its numpy FIRE
-        _fire_numba.numba = None
+def _new_jam(n: int, seed: int) -> dict:
     res = random_jammed(n, seed=seed)
     p = res.packing
     return {
@@ -115,17 +109,13 @@ def _new_jam(n: int, seed: int, numpy_only: bool = False) -> dict:
         "z": float(p.coordination_number()),
         "phi": float(p.packing_fraction()),
         "rattlers": len(res.rattlers),
-        "engine": "numba" if _fire_numba.available() else "numpy",
     }
 
 
 def _case(kind: str, n: int, seed: int, out: str) -> None:
     """One timed case (in a subprocess); writes its JSON (and positions) to ``out``."""
     t0, c0 = time.perf_counter(), time.process_time()
-    if kind == "old":
-        r = _old_jam(n, seed)
-    else:
-        r = _new_jam(n, seed, numpy_only=kind == "numpy")
+    r = (_old_jam if kind == "old" else _new_jam)(n, seed)
     r["seconds"] = time.perf_counter() - t0
     r["cpu_seconds"] = time.process_time() - c0  # all threads: the machine is shared
     np.save(out + ".npy", r.pop("x"))
@@ -202,33 +192,27 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="512,2048,10000,100000")
     ap.add_argument("--old-max", type=int, default=2048)
-    ap.add_argument(
-        "--numpy-max", type=int, default=10000, help="largest size for the numpy FIRE (before)"
-    )
     ap.add_argument("--timeout", type=float, default=120.0, help="old jammer's limit, s")
     ap.add_argument("--new-timeout", type=float, default=1200.0, help="new jammer's limit, s")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=str(RESULTS), help="the JSON written")
     ap.add_argument("--steps-only", action="store_true", help="only the force-step timings")
     ap.add_argument("--case", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
         kind, n, seed, out = args.case
         return _case(kind, int(n), int(seed), out)
-    out = Path(args.out)
-    tmp = out.parent / "_jamming_tmp"
+    tmp = RESULTS.parent / "_jamming_tmp"
     tmp.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in (int(float(s)) for s in args.sizes.split(",")) if not args.steps_only else ():
-        kinds = [k for k, m in (("old", args.old_max), ("numpy", args.numpy_max)) if n <= m]
-        for kind in (*kinds, "new"):
+        for kind in ("old", "new") if n <= args.old_max else ("new",):
             limit = args.timeout if kind == "old" else args.new_timeout
             rows.append(_run(kind, n, args.seed, limit, tmp))
             print(rows[-1], flush=True)
         if n <= args.old_max:
             rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
-    if args.steps_only and out.exists():  # keep the jamming rows of the last full run
-        rows = [r for r in json.loads(out.read_text())["rows"] if r["kind"] != "force_step"]
+    if args.steps_only and RESULTS.exists():  # keep the jamming rows of the last full run
+        rows = [r for r in json.loads(RESULTS.read_text())["rows"] if r["kind"] != "force_step"]
     rows += [_force_step(n) for n in (10_000, 100_000)]
     print(rows[-2:], flush=True)
     for f in tmp.iterdir():
@@ -246,7 +230,7 @@ def main() -> None:
         "timeout_s": {"old": args.timeout, "new": args.new_timeout},
         "rows": rows,
     }
-    out.write_text(json.dumps(result, indent=2))
+    RESULTS.write_text(json.dumps(result, indent=2))
     print("\n| N | jammer | wall s | CPU s | FIRE steps | max force | z | phi | rattlers |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:

@@ -160,38 +160,3 @@ def test_jam_raises_when_fire_runs_out_of_steps():
     with pytest.raises(ConvergenceError, match="after 10 steps") as e:
         jam(rng.uniform(0.0, 5.0, (40, 2)), 0.5, [5.0, 5.0], max_steps=10)
     assert e.value.iterations == 10 and e.value.residual > 1e-12
-
-
-@pytest.mark.parametrize("exponent", [2.0, 2.5])
-def test_numba_and_numpy_fire_reach_the_same_minimum(exponent):
-    """The numba-compiled FIRE loop (optional dependency) is the numpy loop's algorithm:
-    from a compressed jittered lattice (one minimum up to translation) both reach it, with
-    list rebuilds on the way (a skin small enough to need them)."""
-    pytest.importorskip("numba", reason="numba not installed (optional extra 'fast')")
-    lat = jittered_hexagonal(6, 4, jitter=0.08, seed=5)
-    x0 = np.asarray(lat.positions)
-    L = np.diag(np.asarray(lat.cell))
-    rad = np.full(len(x0), 0.53)
-    out = {}
-    for engine in ("numpy", "numba"):
-        system = SoftSpheres(rad, L, 0.02, periodic=True, energy_scale=1.5, exponent=exponent)
-        x, F, steps = fire(system, x0, ftol=1e-12, max_steps=50000, engine=engine)
-        assert np.linalg.norm(F, axis=1).max() < 1e-12
-        np.testing.assert_array_equal(F, system.forces(x))
-        assert system.rebuilds > 1
-        out[engine] = (x, steps)
-    d = out["numba"][0] - out["numpy"][0]
-    d -= L * np.round(d / L)
-    np.testing.assert_allclose(d, 0.0, atol=1e-9)  # positions in radii of 0.53
-    # the same algorithm: step counts equal but for round-off in the last steps
-    assert abs(out["numba"][1] - out["numpy"][1]) <= 0.05 * out["numpy"][1]
-
-
-def test_fire_engine_option():
-    system = SoftSpheres(
-        np.full(4, 0.5), np.array([4.0, 4.0]), 0.3, periodic=True, energy_scale=1.0
-    )
-    with pytest.raises(PackingError, match="engine must be"):
-        fire(system, np.zeros((4, 2)), ftol=1e-9, max_steps=5, engine="cuda")
-    _, _, five = fire(system, np.random.default_rng(0).uniform(0, 4, (4, 2)), ftol=0.0, max_steps=5)
-    assert five == 5  # the default engine counts steps as the numpy loop does

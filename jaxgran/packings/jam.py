@@ -24,14 +24,7 @@ it is not used, since it would change the free generators' trajectories at round
 compilations for a small gain: see ``benchmarks/README.md``.)
 
 :func:`fire` is FIRE (Bitzek et al. 2006) with the FIRE 2.0 back-step of Guenole et al.
-(2020) and a semi-implicit Euler step. In a periodic box its loop runs compiled by numba
-when numba is installed (``jaxgran[fast]``; :mod:`jaxgran.packings._fire_numba`: the same
-algorithm, one pass over the pairs a step), else in numpy. Measured on the busy 2 cores
-(``benchmarks/jamming.py``, ``results/jamming_numba.json``): 1.1x less wall time than
-numpy at 1e4 disks (numba's compile included; slower at 2048), 1.25x less CPU over the
-first 1000 steps at 1e5, where the list rebuilds dominate
-(0.19 s of CPU each at 1e5, 85 in those steps; a numba cell list measured no faster than
-the KD-tree): fewer rebuilds (a wider skin), not faster steps, is the next lever.
+(2020) and a semi-implicit Euler step.
 """
 
 from __future__ import annotations
@@ -43,7 +36,6 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..errors import PackingError
-from . import _fire_numba
 
 __all__ = ["SoftSpheres", "fire", "neighbour_pairs"]
 
@@ -215,25 +207,9 @@ def fire(
     max_steps: int,
     dt_start: float = 0.05,
     dt_max: float = 0.6,
-    engine: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """FIRE minimization of ``system``'s energy from x (N, d), until every particle's force
-    is below ``ftol`` (Euclidean norm) or ``max_steps``. Returns (x, forces (N, d), steps).
-
-    ``engine``: ``"auto"`` (default) runs a periodic system's loop compiled by numba when it
-    is installed (:mod:`jaxgran.packings._fire_numba`, the same algorithm, ~5x faster), else
-    in numpy; ``"numpy"`` always numpy; ``"numba"`` requires numba. Systems with walls (the
-    free generators) always run in numpy. The two loops differ at round-off (sums in another
-    order), so FIRE's path, and the jammed state a seed gives, depend on whether numba is
-    installed; both are minima to the same tolerance."""
-    if engine not in ("auto", "numpy", "numba"):
-        raise PackingError(f"engine must be 'auto', 'numpy' or 'numba', got {engine!r}")
-    if engine == "numba" and not _fire_numba.available():
-        raise PackingError("engine='numba' needs numba (pip install numba)")
-    if system.periodic and engine != "numpy" and _fire_numba.available():
-        return _fire_numba.fire_periodic(
-            system, x, ftol=ftol, max_steps=max_steps, dt_start=dt_start, dt_max=dt_max
-        )
+    is below ``ftol`` (Euclidean norm) or ``max_steps``. Returns (x, forces (N, d), steps)."""
     n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
     x = x.copy()
     v = np.zeros_like(x)
