@@ -356,8 +356,8 @@ def _dem_laws(pk):
 @pytest.mark.parametrize("d", [2, 3])
 def test_constitutive_matrix_of_the_dem_laws(d):
     """[C] through the operator layer equals constitutive_matrix of the linear law with the
-    same contact stiffnesses; constitutive_matrix on the law itself once it takes any
-    ContactLaw (issue 11; main's today takes LinearContactLaw only)."""
+    same contact stiffnesses; and constitutive_matrix on the law itself
+    (any ContactLaw, issue 11)."""
     pk = overlapping_grid(d, n_side=4 if d == 2 else 3)
     B = strain_operator(pk)
     direct = {}
@@ -368,14 +368,10 @@ def test_constitutive_matrix_of_the_dem_laws(d):
         C = constitutive_from_blocks(B, S, pk.volume)
         C_lin = jaxgran.constitutive_matrix(pk, lin)
         assert np.abs(C - C_lin).max() <= 1e-12 * np.abs(C).max(), name
-        try:
-            direct[name] = (jaxgran.constitutive_matrix(pk, law), C)
-        except TypeError as e:
-            rejected = f"constitutive_matrix rejects {type(law).__name__} on this branch: {e}"
+        direct[name] = (jaxgran.constitutive_matrix(pk, law), C)
     for name, (C_direct, C) in direct.items():
         assert np.abs(C_direct - C).max() <= 1e-12 * np.abs(C).max(), name
-    if len(direct) < 3:
-        pytest.xfail(rejected)
+    assert len(direct) == 3
 
 
 def test_solve_discrete_with_a_dem_law():
@@ -387,8 +383,5 @@ def test_solve_discrete_with_a_dem_law():
     ref = jaxgran.solve_discrete(pk, lin, forces=F, warn_imbalance=False)
     scale = np.abs(ref.u).max()
     assert scale > 0
-    try:
-        sol = jaxgran.solve_discrete(pk, law, forces=F, warn_imbalance=False)
-    except (TypeError, AttributeError) as e:
-        pytest.xfail(f"solve_discrete takes only LinearContactLaw on this branch: {e}")
+    sol = jaxgran.solve_discrete(pk, law, forces=F, warn_imbalance=False)
     assert np.abs(sol.u - ref.u).max() <= 1e-9 * scale

@@ -128,17 +128,14 @@ def test_moduli_equal_the_dense_hessian(state):
 
 def test_prestressed_law_in_homogenize_equals_the_dense_hessian(state):
     """The law itself (Prestressed(SoftSpherePotential)) in homogenize, once it takes any
-    ContactLaw (issue 11, helper h4's change): xfail on a branch where it does not."""
+    ContactLaw (issue 11)."""
     d, alpha, pk, _, law = state
     C_ref, _ = dense_moduli(
         np.asarray(pk.positions), np.asarray(pk.radii), np.diag(np.asarray(pk.cell)), alpha
     )
     ref = np.swapaxes(C_ref, 0, 1)
     scale = np.abs(ref).max()
-    try:
-        e_law = effective_stiffness(pk, law, rotations="held")
-    except (TypeError, AttributeError) as exc:
-        pytest.xfail(f"effective_stiffness takes only LinearContactLaw on this branch: {exc}")
+    e_law = effective_stiffness(pk, law, rotations="held")
     assert np.abs(np.asarray(e_law.C) - ref).max() <= 1e-8 * scale
 
 
