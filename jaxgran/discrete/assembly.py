@@ -3,17 +3,19 @@
 The stiffness matrix is the Hessian of the strain energy ``W`` (:mod:`jaxgran.energy`)
 with respect to the flat dof vector ``q`` (length ``N (d + r)``, particle by particle as in
 :mod:`jaxgran.conventions`). Eqns 9-10 are ``F = K q`` written out; here they are not
-written out at all: every contact contributes the Hessian of
-:func:`jaxgran.energy.pair_energy`, a ``(2k, 2k)`` block (``k = d + r``: 6x6 in 2D, 12x12
-in 3D) over the dofs ``[u_a, omega_a, u_b, omega_b]`` of its two particles.
+written out at all: every contact contributes the block ``K_c = D_c^T S_c D_c + L^T Kg_c L``
+(:func:`jaxgran.operators.pair_blocks`; ``2k x 2k``, ``k = d + r``: 6x6 in 2D, 12x12 in 3D)
+over the dofs ``[u_a, omega_a, u_b, omega_b]`` of its two particles, ``S_c`` the contact
+stiffness of any :class:`jaxgran.law.ContactLaw` (the Hessian of its energy) and ``Kg_c`` the
+geometric stiffness of a :class:`jaxgran.law.Prestressed` law.
 
 Three routes to ``K``:
 
 * :func:`assemble` (sparse, the production route): the per-contact blocks
-  ``jax.vmap(jax.hessian(pair_energy))`` are computed by one jitted function and summed into
+  (:func:`contact_blocks`) are computed by one jitted function and summed into
   the data array of a scipy CSR matrix whose structure (a :class:`StiffnessPattern`) is
   computed once per packing by :func:`stiffness_pattern` and reused when only the spring
-  constants change;
+  constants change (:func:`assemble_bsr`: the same matrix in BSR form);
 * :func:`dense_stiffness` (dense, for small packings and cross-checks): ``jax.hessian`` of
   :func:`jaxgran.energy.strain_energy` over the flat dof vector;
 * :func:`stiffness_matvec` (matrix-free): ``q -> K q`` as a Hessian-vector product
@@ -31,10 +33,11 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from ..conventions import dofs_per_particle, float64
-from ..energy import pair_energy, strain_energy
-from ..errors import OptionError
+from ..energy import strain_energy
+from ..errors import ContactLawError, OptionError
 from ..kinematics import split_dofs
-from ..law import LinearContactLaw, stiffness_tensors
+from ..law import ContactLaw, per_contact
+from ..operators import pair_blocks, pair_operator, tangent
 from ..packing import Packing
 from .ordering import nested_dissection
 
@@ -320,48 +323,52 @@ def block_pattern(packing: Packing) -> BlockPattern:
 # --------------------------------------------------------------------------- blocks
 
 
-def _blocks_impl(positions, contacts, contact_points, law):
-    a, b = contacts[:, 0], contacts[:, 1]
-    r_ac = contact_points - positions[a]
-    r_bc = contact_points - positions[b]
-    l = positions[b] - positions[a]
-    n = l / jnp.linalg.norm(l, axis=1, keepdims=True)
-    K, G = stiffness_tensors(law, n)
-    k = positions.shape[1] + G.shape[-1]
-    q0 = jnp.zeros((contacts.shape[0], 2 * k), dtype=positions.dtype)
-    H = jax.vmap(jax.hessian(pair_energy))(q0, r_ac, r_bc, K, G)
-    return 0.5 * (H + jnp.swapaxes(H, 1, 2))  # exactly symmetric
+def _blocks_impl(packing, law: ContactLaw):
+    """``D_c^T S_c D_c (+ L^T Kg_c L)`` of every contact (M, 2k, 2k), exactly symmetric."""
+    S, Kg = tangent(law, packing)
+    H = pair_blocks(pair_operator(packing.r_ac, packing.r_bc), S, Kg)
+    return 0.5 * (H + jnp.swapaxes(H, 1, 2))
 
 
 _blocks_jit = jax.jit(_blocks_impl)
 
 
-def _law_arrays(law: LinearContactLaw, num_contacts: int) -> LinearContactLaw:
-    """The law with every constant a float64 (M,) array, so that jitted functions compile
-    once per packing shape, whether the constants are scalars or per-contact arrays."""
-    return jax.tree_util.tree_map(
-        lambda v: jnp.broadcast_to(jnp.asarray(v, dtype=jnp.float64), (num_contacts,)), law
-    )
+def _as_float64(v):
+    v = jnp.asarray(v)
+    return v.astype(jnp.float64) if jnp.issubdtype(v.dtype, jnp.floating) else v
+
+
+def _law_arrays(law: ContactLaw, num_contacts: int) -> ContactLaw:
+    """The law with every float parameter in float64 and every scalar broadcast to (M,), so
+    that jitted functions compile once per packing shape, whether the parameters are
+    scalars or per-contact arrays."""
+    return per_contact(jax.tree_util.tree_map(_as_float64, law), num_contacts)
+
+
+def _check_law(law, num_contacts: int) -> None:
+    if not isinstance(law, ContactLaw):
+        raise ContactLawError(
+            f"law must be a jaxgran.law.ContactLaw (e.g. LinearContactLaw), got "
+            f"{type(law).__name__}"
+        )
+    law.check_size(num_contacts)
 
 
 @float64
-def contact_blocks(packing: Packing, law: LinearContactLaw) -> np.ndarray:
+def contact_blocks(packing: Packing, law: ContactLaw) -> np.ndarray:
     """Per-contact stiffness blocks, (M, 2k, 2k) numpy float64 (``k = d + r``).
 
-    Block ``c`` is the Hessian of :func:`jaxgran.energy.pair_energy` over
-    ``[u_a, omega_a, u_b, omega_b]``: eqns 9-10 restricted to one contact. Jitted once per
-    (dimension, number of contacts, scalar-or-array law) and cached at module level."""
-    law.check_size(packing.num_contacts)
+    Block ``c`` is ``D_c^T S_c D_c + L^T Kg_c L`` over ``[u_a, omega_a, u_b, omega_b]``
+    (:func:`jaxgran.operators.pair_blocks`): ``S_c`` the Hessian of the law's energy over
+    ``(delta, theta)`` (eqns 3-6 for the linear law), ``D_c`` the pair kinematics (eqns 1-2)
+    and, when the law is :class:`~jaxgran.law.Prestressed`, the geometric stiffness of the
+    carried forces; eqns 9-10 restricted to one contact. Any
+    :class:`~jaxgran.law.ContactLaw`. Jitted once per (packing shape, law structure)."""
+    _check_law(law, packing.num_contacts)
     k = dofs_per_particle(packing.dim)
     if packing.num_contacts == 0:
         return np.zeros((0, 2 * k, 2 * k))
-    H = _blocks_jit(
-        jnp.asarray(packing.positions, jnp.float64),
-        jnp.asarray(packing.contacts),
-        jnp.asarray(packing.contact_points, jnp.float64),
-        _law_arrays(law, packing.num_contacts),
-    )
-    return np.asarray(H)
+    return np.asarray(_blocks_jit(packing, _law_arrays(law, packing.num_contacts)))
 
 
 def _check_pattern(pattern: StiffnessPattern | BlockPattern, packing: Packing) -> None:
@@ -387,7 +394,7 @@ def _check_pattern(pattern: StiffnessPattern | BlockPattern, packing: Packing) -
 def assemble(
     pattern: StiffnessPattern,
     packing: Packing,
-    law: LinearContactLaw,
+    law: ContactLaw,
     *,
     blocks: np.ndarray | None = None,
 ) -> sp.csr_matrix:
@@ -412,7 +419,7 @@ def assemble(
 def assemble_bsr(
     pattern: BlockPattern,
     packing: Packing,
-    law: LinearContactLaw,
+    law: ContactLaw,
     *,
     blocks: np.ndarray | None = None,
 ) -> sp.bsr_matrix:
@@ -450,7 +457,7 @@ def assemble_bsr(
 
 @float64
 def stiffness_diagonal(
-    packing: Packing, law: LinearContactLaw, *, blocks: np.ndarray | None = None
+    packing: Packing, law: ContactLaw, *, blocks: np.ndarray | None = None
 ) -> np.ndarray:
     """The diagonal of K, (N (d + r),), summed from the contact blocks (no assembly)."""
     N, k = packing.num_particles, dofs_per_particle(packing.dim)
@@ -465,7 +472,7 @@ def stiffness_diagonal(
 # --------------------------------------------------------------------------- dense & matrix-free
 
 
-def _flat_energy(packing: Packing, law: LinearContactLaw):
+def _flat_energy(packing: Packing, law: ContactLaw):
     d = packing.dim
 
     def W(q):
@@ -475,7 +482,7 @@ def _flat_energy(packing: Packing, law: LinearContactLaw):
     return W
 
 
-def _dense_impl(packing: Packing, law: LinearContactLaw) -> jax.Array:
+def _dense_impl(packing: Packing, law: ContactLaw) -> jax.Array:
     n = packing.num_particles * dofs_per_particle(packing.dim)
     q0 = jnp.zeros(n, dtype=packing.positions.dtype)
     return jax.hessian(_flat_energy(packing, law))(q0)
@@ -485,15 +492,15 @@ _dense_jit = jax.jit(_dense_impl)
 
 
 @float64
-def dense_stiffness(packing: Packing, law: LinearContactLaw) -> np.ndarray:
+def dense_stiffness(packing: Packing, law: ContactLaw) -> np.ndarray:
     """K (n, n) as ``jax.hessian`` of :func:`jaxgran.energy.strain_energy` over the flat dof
     vector (jitted). O(n^2) memory and O(n^2 M) work: for small packings and cross-checks."""
-    law.check_size(packing.num_contacts)
+    _check_law(law, packing.num_contacts)
     return np.asarray(_dense_jit(packing, _law_arrays(law, packing.num_contacts)))
 
 
 @float64
-def stiffness_matvec(packing: Packing, law: LinearContactLaw):
+def stiffness_matvec(packing: Packing, law: ContactLaw):
     """A function ``q -> K q`` (flat (n,) to (n,)) as the Hessian-vector product
     ``jax.jvp(jax.grad(W), (q0,), (q,))`` (W quadratic, so exact at any q0).
 
@@ -501,7 +508,7 @@ def stiffness_matvec(packing: Packing, law: LinearContactLaw):
     :func:`jaxgran.discrete.differentiable_cg` (gradients flow to the packing and law it closes
     over). Call it with float64 arrays (inside ``jax.enable_x64(True)`` or with
     ``jax_enable_x64`` set) to keep float64."""
-    law.check_size(packing.num_contacts)
+    _check_law(law, packing.num_contacts)
     grad_W = jax.grad(_flat_energy(packing, law))
 
     def matvec(q):

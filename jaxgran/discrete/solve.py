@@ -35,13 +35,15 @@ from ..energy import contact_forces as _contact_forces
 from ..energy import energy_split, strain_energy
 from ..errors import ConvergenceError, LoadError, SingularSystemError, fmt_ids
 from ..kinematics import split_dofs
-from ..law import LinearContactLaw
+from ..law import ContactLaw
 from ..packing import Packing
 from ..progress import reporter
 from ..stress import StressMeasures, stress_from_loads, stress_measures
 from .assembly import (
     BlockPattern,
     StiffnessPattern,
+    _blocks_impl,
+    _check_law,
     _check_pattern,
     _law_arrays,
     assemble,
@@ -171,7 +173,7 @@ class DiscreteSolution:
     """
 
     packing: Packing
-    law: LinearContactLaw
+    law: ContactLaw
     u: np.ndarray
     omega: np.ndarray
     contact_forces: np.ndarray
@@ -720,7 +722,7 @@ class _PhaseDict(dict):
 @float64(transformable=False, use_instead="jaxgran.discrete.solve_displacements")
 def solve_discrete(
     packing: Packing,
-    law: LinearContactLaw,
+    law: ContactLaw,
     *,
     forces=None,
     moments=None,
@@ -798,7 +800,7 @@ def solve_discrete(
     r = rotation_dim(d)
     k = d + r
     n = N * k
-    law.check_size(M)
+    _check_law(law, M)
     F_u = _parse_loads(forces, "forces", N, d, d)
     F_w = _parse_loads(moments, "moments", N, r, d)
     constrained, values = _parse_constraints(packing, fixed, prescribed)
@@ -1053,7 +1055,7 @@ _solve_displacements_jit = jax.jit(_solve_displacements_impl, static_argnums=(7,
 @float64
 def solve_displacements(
     packing: Packing,
-    law: LinearContactLaw,
+    law: ContactLaw,
     forces: jax.Array,
     moments: jax.Array,
     constrained: jax.Array,
@@ -1083,6 +1085,7 @@ def solve_displacements(
     Raises (outside transformations) :class:`SingularSystemError` for a singular system
     and :class:`ConvergenceError` for a CG that misses ``tol``.
     """
+    _check_law(law, packing.num_contacts)
     F = jnp.asarray(forces)
     qv = (
         jnp.zeros(np.shape(constrained), F.dtype)
@@ -1151,10 +1154,8 @@ def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) ->
     _certify_iterative(probe, diag, free, d, {})
 
 
-def _diag_jax(packing: Packing, law: LinearContactLaw) -> jax.Array:
-    from .assembly import _blocks_impl
-
-    H = _blocks_impl(packing.positions, packing.contacts, packing.contact_points, law)
+def _diag_jax(packing: Packing, law: ContactLaw) -> jax.Array:
+    H = _blocks_impl(packing, law)
     k = H.shape[-1] // 2
     dg = jnp.diagonal(H, axis1=1, axis2=2)
     dof = (packing.contacts[:, :, None] * k + jnp.arange(k)).reshape(-1, 2 * k)
