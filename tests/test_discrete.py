@@ -127,7 +127,7 @@ def test_pattern_is_reused_when_constants_change():
 def test_solve_pattern_cache_follows_the_contacts():
     """The cached nested-dissection pattern is reused for the same contacts (new constants),
     recomputed when the contacts change: the answer changes and equals a fresh solve."""
-    from jaxgran.discrete import solve as solve_module
+    from jaxgran.discrete import routes as solve_module
 
     p = hex_patch()
     f, m = balanced_loads(p)

@@ -1,0 +1,260 @@
+"""Singularity checks of the discrete method: rattlers, unsupported clusters, dofs without
+stiffness, floppy particles (before any solve) and the spectral probe (a random load solved
+with the same factor or iteration). Every route of :func:`jaxgran.discrete.solve_discrete`
+and :func:`jaxgran.discrete.solve_displacements` runs them; each raises
+:class:`jaxgran.errors.SingularSystemError` naming the particles. Shapes: N particles,
+n = N k dofs, k = d + r."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from ..conventions import dof_labels, dofs_per_particle, levi_civita, rotation_dim
+from ..errors import ConvergenceError, SingularSystemError, fmt_ids
+from ..packing import Packing
+from .solvers import largest_entries
+
+__all__ = ["FLOPPY", "MAX_GAIN", "MAX_RESIDUAL", "ZERO_STIFFNESS", "probe_tolerance"]
+
+ZERO_STIFFNESS = 1e-12
+#: a direct solve whose relative residual stays above this is singular (a mechanism)
+MAX_RESIDUAL = 1e-8
+#: a random load whose solution is this many times larger than load / stiffness reveals a
+#: (near) mechanism: condition numbers of real packings are far smaller, a zero pivot gives
+#: about 1 / machine epsilon
+MAX_GAIN = 1e13
+#: a particle whose own block of K (its free dofs, Jacobi-scaled, eigenvalues in [0, k]) has
+#: an eigenvalue below this can move alone without deforming any spring (a floppy particle)
+FLOPPY = 1e-13
+
+
+def probe_tolerance(nfree: int) -> float:
+    """The relative residual to which the random probe load is solved by an iterative
+    solver. A singular K leaves at least the probe's null-space part ``P w`` in the
+    residual (``P (w - K y) = P w``, K symmetric), and for a Gaussian probe ``|P w| / |w|``
+    is below ``1e-4 / sqrt(nfree)`` with probability below 1e-4 per null vector: a probe
+    solved this far certifies that K is regular."""
+    return min(1e-6, 1e-4 / np.sqrt(max(int(nfree), 1)))
+
+
+def _probe_load(diag: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """(n,) the probe ``w = D^(1/2) g`` on the free dofs (g standard normal, seed 0; D the
+    diagonal of K), 0 on the constrained ones: every dof loaded in its own scale."""
+    g = np.random.default_rng(0).standard_normal(len(diag))
+    return np.where(free, np.sqrt(np.where(free, np.abs(diag), 0.0)) * g, 0.0)
+
+
+def _gain(y: np.ndarray, w: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float:
+    """``max |D^(1/2) y| / max |D^(-1/2) w|`` over the free dofs: how much larger the answer
+    to the probe is than load / stiffness, dof by dof (unit-free; ~1 / lambda_min of the
+    Jacobi-scaled K)."""
+    sd = np.sqrt(np.where(free, np.abs(diag), 1.0))
+    top = np.abs(np.where(free, w / sd, 0.0)).max(initial=0.0)
+    if top == 0.0:
+        return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.abs(np.where(free, sd * y, 0.0)).max() / top)
+
+
+def _xcap(b: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float | None:
+    """A bound on |x| past which an iterative solve of ``K x = b`` stops: ``MAX_GAIN``
+    times the largest ``|b_i| / D_ii`` (None for b = 0)."""
+    ratio = np.abs(np.where(free, b / np.where(free, np.abs(diag), 1.0), 0.0))
+    top = float(ratio.max(initial=0.0))
+    return None if top == 0.0 else 10.0 * MAX_GAIN * top
+
+
+def _check_supports(packing: Packing, constrained: np.ndarray, pattern_components=None) -> None:
+    """Raise for rattlers with free dofs and clusters whose rigid-body motions the
+    constrained dofs do not all stop (a rank test on the rigid-body modes, exact)."""
+    N, d = packing.num_particles, packing.dim
+    r = rotation_dim(d)
+    nc = packing.contacts_per_particle()
+    ratt = np.nonzero((nc == 0) & ~constrained.all(axis=1))[0]
+    if len(ratt):
+        raise SingularSystemError(
+            f"particle(s) {fmt_ids(ratt)} have no contact (rattlers) and free dofs: nothing "
+            "holds them. Remove them from the packing, or fix them (fixed=[...]).",
+            particles=ratt,
+            kind="rattler",
+        )
+    if pattern_components is None:
+        con = np.asarray(packing.contacts)
+        g = sp.csr_matrix((np.ones(len(con), np.int8), (con[:, 0], con[:, 1])), shape=(N, N))
+        ncomp, lab = connected_components(g, directed=False)
+    else:
+        ncomp, lab = pattern_components
+    # rigid-body modes (translations, rotations about X0) evaluated at the constrained dofs,
+    # lengths scaled by the mean radius L so that the rows are O(1)
+    X = np.asarray(packing.X)
+    L = float(np.mean(np.asarray(packing.radii)))
+    pi, ji = np.nonzero(constrained)
+    w = np.bincount(lab[pi], minlength=ncomp).astype(float)
+    X0 = np.stack([np.bincount(lab[pi], weights=X[pi, i], minlength=ncomp) for i in range(d)], 1)
+    X0 = X0 / np.maximum(w, 1.0)[:, None]
+    rel = (X[pi] - X0[lab[pi]]) / L  # (C, d)
+    nrb = d + r
+    # row of a constrained dof: the value of each mode there. Modes: translations e_i
+    # (u = e_i), rotations e_m (omega = e_m, u = e_m x (X - X0)); a dof's index j equals the
+    # column of the mode that moves it by 1 (u_j <-> translation j, omega <-> rotation).
+    rows = np.zeros((len(pi), nrb))
+    rows[np.arange(len(pi)), ji] = 1.0
+    ui = np.nonzero(ji < d)[0]
+    if d == 2:  # rotation about z: u = (-y, x)
+        rows[ui, 2] = np.where(ji[ui] == 0, -rel[ui, 1], rel[ui, 0])
+    else:  # u_i of rotation m: (e_m x x)_i = e_imk x_k
+        rows[ui, d:] = np.einsum("cmk,ck->cm", levi_civita()[ji[ui]], rel[ui])
+    gram = np.zeros((ncomp, nrb, nrb))
+    np.add.at(gram, lab[pi], rows[:, :, None] * rows[:, None, :])
+    ev = np.linalg.eigvalsh(gram)  # ascending
+    bad = np.nonzero(ev[:, 0] <= 1e-9 * ev[:, -1])[0]  # (all 0 without a constrained dof)
+    if len(bad):
+        parts = np.nonzero(np.isin(lab, bad))[0]
+        held = [int(np.sum(constrained[lab == c])) for c in bad[:5]]
+        what = (
+            "no constrained dof"
+            if all(h == 0 for h in held)
+            else "too few constrained dofs to stop all rigid-body motions"
+        )
+        raise SingularSystemError(
+            f"{len(bad)} cluster(s) of particles connected by contacts have {what} "
+            f"(constrained dofs per cluster: {held}{' ...' if len(bad) > 5 else ''}): "
+            f"particle(s) {fmt_ids(parts)} can move rigidly. Fix a particle of each cluster "
+            f"(fixed=[...]) or prescribe enough dofs ({d + r} independent ones in {d}D).",
+            particles=parts,
+            kind="unsupported",
+        )
+
+
+def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
+    k = dofs_per_particle(d)
+    labels = dof_labels(d)
+    parts = np.unique(dofs // k)
+    named = [f"particle {int(i // k)} {labels[int(i % k)]}" for i in dofs[:12]]
+    more = f" ... ({len(dofs)} dofs in all)" if len(dofs) > 12 else ""
+    return SingularSystemError(
+        f"the stiffness matrix is singular: {why}: {', '.join(named)}{more}. Give the springs "
+        "that resist these motions a stiffness (e.g. ks > 0 or G > 0 for rotations) or "
+        "constrain these dofs (prescribed={(particle, dof): 0.0}).",
+        particles=parts,
+        kind="mechanism",
+    )
+
+
+def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, free) -> None:
+    """Structural checks on K before any solve: free dofs without stiffness (the diagonal,
+    relative to the largest of the same kind of dof) and floppy particles (a particle that
+    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY)."""
+    N, d = packing.num_particles, packing.dim
+    k = dofs_per_particle(d)
+    if N == 0:
+        return
+    dg = diag.reshape(N, k)
+    # unit-free: a rotation's stiffness (moment / radian) over L^2 is a force / length, as
+    # a translation's is (L the mean radius)
+    L = float(np.mean(np.asarray(packing.radii)))
+    per_length = dg / np.where(np.arange(k) < d, 1.0, L * L)
+    top = float(np.abs(per_length).max())
+    zero = np.nonzero(free & (per_length.reshape(-1) <= ZERO_STIFFNESS * top))[0]
+    if len(zero):
+        raise _mechanism_error(zero, d, "these free dofs have no stiffness")
+    if len(blocks) == 0:
+        return
+    con = np.asarray(packing.contacts)
+    M = len(con)
+    own = np.zeros((N, k * k))
+    for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
+        P = sp.csr_matrix((np.ones(M), (con[:, side], np.arange(M))), shape=(N, M))
+        own += P @ blocks[:, sl, sl].reshape(M, k * k)
+    own = own.reshape(N, k, k)
+    fr = free.reshape(N, k)
+    sd = np.where(fr, 1.0 / np.sqrt(np.where(fr, np.abs(dg), 1.0)), 0.0)
+    scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]
+    # unit diagonal, PSD, eigenvalues in [0, k]: lambda_min >= det / k^(k-1), so only the
+    # blocks with a small determinant need their eigenvalues
+    cand = np.nonzero(np.linalg.det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
+    lam, vec = np.linalg.eigh(scaled[cand])
+    floppy = cand[lam[:, 0] <= FLOPPY]
+    if len(floppy):
+        p0 = int(floppy[0])
+        v = vec[int(np.nonzero(cand == p0)[0][0]), :, 0]
+        moves = ", ".join(
+            f"{lab} {c:+.3f}" for lab, c in zip(dof_labels(d), v, strict=True) if abs(c) > 1e-3
+        )
+        raise SingularSystemError(
+            f"the stiffness matrix is singular: particle(s) {fmt_ids(floppy)} can move alone "
+            f"without deforming any spring (a floppy particle, e.g. particle {p0} along "
+            f"{moves}): too few contacts, or contacts in a line with ks = 0. Give it more "
+            "contacts or stiffer springs (ks > 0, G > 0), or fix it (fixed=[...]).",
+            particles=floppy,
+            kind="mechanism",
+        )
+
+
+def _probe_error(y: np.ndarray, d: int, gain: float, what: str) -> SingularSystemError:
+    """The error of a probe that revealed a (near) mechanism; ``y`` the probe's answer (or
+    residual) in the natural dof order: its largest entries show who moves."""
+    a = np.abs(np.asarray(y, dtype=np.float64))
+    bad = ~np.isfinite(a)
+    top = np.nanmax(np.where(bad, np.nan, a)) if (~bad).any() else 0.0
+    big = np.nonzero(bad | (a >= 0.1 * top) & (a > 0))[0]
+    return _mechanism_error(
+        big,
+        d,
+        f"{what} (a random load gives displacements {gain:.2g} times load / stiffness), "
+        "a mechanism moving mostly",
+    )
+
+
+def _null_space_particles(A, free, k: int, order=None) -> np.ndarray:
+    """The particles that move most in a near-null vector of the Jacobi-scaled ``A``
+    (unit diagonal on the free dofs; ``order[i]`` the natural dof of row i): one solve of
+    ``(A + 1e-8 I) y = w`` for the random probe ``w`` (only when A failed to factor)."""
+    import scipy.sparse.linalg as spla
+
+    n = A.shape[0]
+    try:
+        lu = spla.splu(sp.csc_matrix(A + 1e-8 * sp.identity(n)), permc_spec="MMD_AT_PLUS_A")
+        y = lu.solve(_probe_load(np.ones(n), free))
+    except RuntimeError:
+        return np.zeros(0, dtype=np.int64)
+    y = np.where(free, y, 0.0)
+    if order is not None:
+        yn = np.empty(n)
+        yn[order] = y
+        y = yn
+    return largest_entries(y, k)
+
+
+def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
+    """The spectral check of an iterative solve: solve the probe ``w`` (:func:`_probe_load`)
+    to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe that
+    breaks down, blows up or stagnates, or whose answer is more than ``MAX_GAIN`` times
+    load / stiffness, raises SingularSystemError naming the particles."""
+    tp = time.perf_counter()
+    w = _probe_load(diag, free)
+    tol = probe_tolerance(int(free.sum()))
+    try:
+        y, _ = solve(w, tol, _xcap(w, diag, free))
+    except SingularSystemError as exc:
+        raise SingularSystemError(
+            f"the stiffness matrix is singular: a random load could not be solved: {exc}",
+            particles=exc.particles,
+            kind="mechanism",
+        ) from exc
+    except ConvergenceError as exc:
+        raise SingularSystemError(
+            "the stiffness matrix is singular or nearly so: a random load could not be solved "
+            f"to {tol:.2g} ({exc}); a mechanism, with residual left mostly at particle(s) "
+            f"{fmt_ids(exc.particles)}. Check ks and G, and the supports.",
+            particles=exc.particles,
+            kind="mechanism",
+        ) from exc
+    phases["probe"] = time.perf_counter() - tp
+    gain = _gain(y, w, diag, free)
+    if not np.isfinite(gain) or gain > MAX_GAIN:
+        raise _probe_error(np.where(free, y, 0.0), d, gain, "the system is nearly singular")
