@@ -1,14 +1,18 @@
 """The discrete method of Chang & Liao (1990), section 2: particle equilibrium (eqns 7-10).
 
-* :mod:`.assembly` — the stiffness matrix as the Hessian of the strain energy: sparse
-  CSR (:func:`stiffness_pattern`, :func:`assemble`) or block BSR (:func:`block_pattern`,
-  :func:`assemble_bsr`), dense (:func:`dense_stiffness`) and
-  matrix-free (:func:`stiffness_matvec`);
+* :mod:`.assembly` — the stiffness matrix of any :class:`jaxgran.law.ContactLaw` from the
+  contact blocks ``D_c^T S_c D_c (+ L^T Kg_c L)``: sparse CSR (:func:`stiffness_pattern`,
+  :func:`assemble`) or block BSR (:func:`block_pattern`, :func:`assemble_bsr`), dense
+  (:func:`dense_stiffness`) and matrix-free (:func:`stiffness_matvec`);
 * :mod:`.solvers` — operators and solvers (SuperLU direct, CG in JAX), :class:`SolveStats`,
   :func:`solve_operator` (an operator and a chosen solver) and the differentiable
   Jacobi-CG :func:`differentiable_cg`;
 * :mod:`.solve` — :func:`solve_discrete` (supports, prescribed motions, singularity
-  diagnosis, reactions, energies, stresses) and the pure-JAX :func:`solve_displacements`.
+  diagnosis, reactions, energies, stresses; transformable: ``jax.grad``/``jacrev``/``vmap``
+  /``jit`` with respect to the law, the loads and the prescribed values), built from
+  :mod:`.inputs`, :mod:`.checks`, :mod:`.routes` (the host solvers), :mod:`.differentiable`
+  (its custom VJP, and the pure-JAX :func:`solve_displacements`, differentiable also with
+  respect to the positions) and :mod:`.solution` (:class:`DiscreteSolution`).
 """
 
 from .assembly import (
