@@ -152,6 +152,32 @@ class StiffnessPattern(_PatternSize):
         return connected_components(graph, directed=False)
 
 
+def _scalar_csr(N: int, k: int, brow, bcol, bptr, deg):
+    """The scalar CSR of a block structure (sorted blocks ``(brow, bcol)``, block-row
+    pointers ``bptr``, blocks per row ``deg``): ``(indptr, indices, base, row_len)``, base
+    (nblocks,) the data position of each block's (0, 0) entry, row_len (N,) the entries in
+    each scalar row of a block row."""
+    nblocks = int(bptr[-1])
+    nnz = nblocks * k * k
+    idx_t = np.int32 if nnz < np.iinfo(np.int32).max else np.int64
+    row_len = (deg * k).astype(idx_t)
+    indptr = np.zeros(N * k + 1, dtype=np.int64)
+    np.cumsum(np.repeat(row_len, k), out=indptr[1:])
+    # block position p -> position of its (0, 0) entry in data
+    p = np.arange(nblocks, dtype=np.int64)
+    base = (k * k * bptr[brow] + k * (p - bptr[brow])).astype(idx_t)  # (nblocks,)
+    ar = np.arange(k, dtype=idx_t)
+    # entry (alpha, beta) of block p sits at base[p] + alpha * row_len[brow[p]] + beta
+    # and has column bcol[p] k + beta
+    pos_blocks = (
+        base[:, None, None] + ar[None, :, None] * row_len[brow][:, None, None] + ar[None, None, :]
+    )  # (nblocks, k, k)
+    indices = np.empty(nnz, dtype=idx_t)
+    cols = bcol.astype(idx_t)[:, None] * k + ar[None, :]  # (nblocks, k)
+    indices[pos_blocks] = cols[:, None, :]
+    return indptr.astype(idx_t), indices, base, row_len
+
+
 def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) -> StiffnessPattern:
     """Compute the CSR structure of the packing's stiffness matrix (numpy only, O(M log M)).
 
@@ -201,26 +227,9 @@ def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) ->
     deg = np.bincount(brow, minlength=N)  # blocks per block row (incl. diagonal)
     bptr = np.zeros(N + 1, dtype=np.int64)
     np.cumsum(deg, out=bptr[1:])
-    nblocks = int(bptr[-1])
-    nnz = nblocks * k * k
-    idx_t = np.int32 if nnz < np.iinfo(np.int32).max else np.int64
-
-    # scalar CSR
-    row_len = (deg * k).astype(idx_t)  # entries in each scalar row of block row I
-    indptr = np.zeros(N * k + 1, dtype=np.int64)
-    np.cumsum(np.repeat(row_len, k), out=indptr[1:])
-    # block position p -> position of its (0, 0) entry in data
-    p = np.arange(nblocks, dtype=np.int64)
-    base = (k * k * bptr[brow] + k * (p - bptr[brow])).astype(idx_t)  # (nblocks,)
+    indptr, indices, base, row_len = _scalar_csr(N, k, brow, bcol, bptr, deg)
+    idx_t = indices.dtype
     ar = np.arange(k, dtype=idx_t)
-    # entry (alpha, beta) of block p sits at base[p] + alpha * row_len[brow[p]] + beta
-    # and has column bcol[p] k + beta
-    pos_blocks = (
-        base[:, None, None] + ar[None, :, None] * row_len[brow][:, None, None] + ar[None, None, :]
-    )  # (nblocks, k, k)
-    indices = np.empty(nnz, dtype=idx_t)
-    cols = bcol.astype(idx_t)[:, None] * k + ar[None, :]  # (nblocks, k)
-    indices[pos_blocks] = cols[:, None, :]
 
     # block position of each (row, col) key of the unsorted list
     inv = np.empty_like(order)
@@ -240,7 +249,7 @@ def stiffness_pattern(packing: Packing, *, ordering=None, leaf_size: int = 8) ->
         num_particles=N,
         dim=d,
         num_contacts=M,
-        indptr=indptr.astype(idx_t),
+        indptr=indptr,
         indices=indices,
         positions=positions,
         diagonal_positions=diag_pos,
@@ -311,7 +320,7 @@ def block_pattern(packing: Packing) -> BlockPattern:
         num_particles=N,
         dim=d,
         num_contacts=M,
-        indptr=indptr.astype(idx_t),
+        indptr=indptr,
         indices=cols[order].astype(idx_t),
         diagonal=inv[:N],
         off_ab=inv[N : N + M],
