@@ -195,6 +195,20 @@ def _packing_and_info(packing, tick, **generator) -> tuple[Packing, dict]:
     return packing, info
 
 
+def _results_header(packing_info: dict, springs: dict, loads: str) -> dict:
+    """The start of ``results.json``: the set-up and the labels; ``"cases"`` to be filled."""
+    return {
+        "paper": "Chang & Liao (1990), section 4",
+        "packing": packing_info,
+        "spring_constants": springs,
+        "loads_method": loads,
+        "strain_labels": list(strain_labels(2)),
+        "table2_rows": list(TABLE2_ROWS),
+        "stress_labels": list(stress_labels(2)),
+        "cases": {},
+    }
+
+
 def _table1(case_loads, sol, paper_t1: dict) -> dict:
     """Table 1 of one case: the applied stress, that of the contact forces, the paper's."""
     applied = case_loads.achieved.table()
@@ -383,28 +397,14 @@ def reproduce(
     tables = paper_tables()
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    generator = dict(
-        n_particles=n_particles,
-        radius=radius,
-        seed=seed,
-        polydispersity=polydispersity,
-        size_ratio=size_ratio,
-        gap_tolerance=gap_tolerance,
-    )
-    packing, packing_info = _packing_and_info(packing, tick, **generator)
+    packing, packing_info = _packing_and_info(
+        packing, tick, n_particles=n_particles, radius=radius, seed=seed,
+        polydispersity=polydispersity, size_ratio=size_ratio, gap_tolerance=gap_tolerance,
+    )  # fmt: skip
     timings["packing"] = time.perf_counter() - t
 
     law = LinearContactLaw(kn, ks, G)
-    results: dict = {
-        "paper": "Chang & Liao (1990), section 4",
-        "packing": packing_info,
-        "spring_constants": {"kn": kn, "ks": ks, "G": G},
-        "loads_method": loads,
-        "strain_labels": list(strain_labels(2)),
-        "table2_rows": list(TABLE2_ROWS),
-        "stress_labels": list(stress_labels(2)),
-        "cases": {},
-    }
+    results = _results_header(packing_info, {"kn": kn, "ks": ks, "G": G}, loads)
     solutions = {}
     for case in CASES:
         entry, solutions[case], timings[f"case_{case}"] = _run_case(
