@@ -21,6 +21,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ConvergenceError, MissingDependencyError, SingularSystemError, fmt_ids
+from .stats import SolveStats, _rel, largest_entries
 
 __all__ = ["AMGSolver", "rigid_body_modes", "v_cycle"]
 
@@ -159,26 +160,39 @@ class AMGSolver:
             return sp.bsr_matrix(sp.csr_matrix(A), blocksize=(bs, bs))
         return sp.csr_matrix(A)
 
-    def setup(self, A: sp.spmatrix):
-        """The pyamg multilevel hierarchy of A (n, n) (CSR, or BSR with the block size)."""
+    def setup(self, A: sp.spmatrix, *, keep: bool = False, reuse=None):
+        """The pyamg multilevel hierarchy of A (n, n) (CSR, or BSR with the block size).
+
+        keep: keep each level's strength graph ``C`` and aggregation ``AggOp`` (what
+        ``reuse`` needs). reuse: a hierarchy of a matrix with the same pattern (the same
+        packing, other spring constants), built with ``keep=True``: its strength graphs and
+        aggregates are taken as they are (pyamg's ``"predefined"``), so only the tentative
+        and smoothed prolongators and the Galerkin products are recomputed."""
         pyamg = _pyamg()
+        strength, aggregate = self.strength, "standard"
+        lv = [] if reuse is None else reuse.levels[:-1]  # one level: nothing to reuse
+        if lv:
+            if getattr(lv[0], "AggOp", None) is None:
+                raise ValueError("reuse= needs a hierarchy built with keep=True")
+            strength = [("predefined", {"C": L.C}) for L in lv]
+            aggregate = [("predefined", {"AggOp": L.AggOp}) for L in lv]
         return pyamg.smoothed_aggregation_solver(
             self._matrix(A),
             B=self.near_null_space,
             symmetry="hermitian",
-            strength=self.strength,
+            strength=strength,
+            aggregate=aggregate,
             smooth=self.smooth,
             max_coarse=self.max_coarse,
             improve_candidates=self.improve_candidates,
             presmoother=self.presmoother,
             postsmoother=self.postsmoother,
+            keep=keep or reuse is not None,
         )
 
     def solve(self, op, b: np.ndarray, x0: np.ndarray | None = None, *, hierarchy=None):
         """Solve ``A x = b`` (op: a :class:`SparseOperator`), returns ``(x, SolveStats)``;
         ``hierarchy``: a :meth:`setup` of the same matrix to reuse."""
-        from .solvers import SolveStats, _rel, largest_entries
-
         t0 = time.perf_counter()
         A = self._matrix(op.matrix)  # BSR stays BSR: its products are as fast as CSR's
         b = np.asarray(b, dtype=np.float64)

@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import MissingDependencyError, SingularSystemError
+from .stats import SolveStats, _rel
 
 __all__ = ["CholmodFactorization", "CholmodSolver"]
 
@@ -81,8 +82,6 @@ class CholmodSolver:
     def solve(self, op, b: np.ndarray, *, factorization: CholmodFactorization | None = None):
         """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``
         (op: a :class:`SparseOperator`)."""
-        from .solvers import SolveStats, _rel
-
         t0 = time.perf_counter()
         fact = self.factor(op.matrix) if factorization is None else factorization
         t_factor = time.perf_counter() - t0

@@ -43,6 +43,9 @@ import scipy.sparse.linalg as spla
 
 from ..conventions import float64
 from ..errors import ConvergenceError, OptionError, SingularSystemError, fmt_ids
+from .amg import AMGSolver, _pyamg
+from .cholmod import CholmodSolver, _cholespy
+from .stats import SolveStats, SolveStatus, _rel, largest_entries
 
 __all__ = [
     "CGSolver",
@@ -50,50 +53,13 @@ __all__ = [
     "LUFactorization",
     "MatrixFreeOperator",
     "SolveStats",
+    "SolveStatus",
     "SparseOperator",
     "available",
     "get_solver",
     "solve_operator",
     "differentiable_cg",
 ]
-
-
-# --------------------------------------------------------------------------- stats
-
-
-@dataclasses.dataclass(frozen=True)
-class SolveStats:
-    """What a linear solve did.
-
-    solver: ``"direct"`` or ``"cg"``. status: ``"converged"`` or ``"failed"``.
-    iterations: CG iterations (direct: the number of triangular solves, 1 + refinements).
-    residual: relative residual ``||A x - b|| / ||b||`` of the solved system (0 for b = 0).
-    wall_time: seconds. info: a short note (ordering, factor size, reason for failure).
-    phases: ``((name, seconds), ...)``; :func:`jaxgran.discrete.solve_discrete` records
-    ``checks``, ``blocks``, ``pattern``, ``assembly``, ``factor``, ``solve`` and ``post``
-    (its ``wall_time`` is then the whole call).
-    """
-
-    solver: str
-    status: str
-    iterations: int
-    residual: float
-    wall_time: float
-    info: str = ""
-    phases: tuple[tuple[str, float], ...] = ()
-
-    @property
-    def converged(self) -> bool:
-        return self.status == "converged"
-
-    def phase_times(self) -> dict[str, float]:
-        return dict(self.phases)
-
-
-def _rel(res_norm: float, b_norm: float) -> float:
-    if b_norm == 0.0:
-        return 0.0 if res_norm == 0.0 else float("inf")
-    return float(res_norm / b_norm)
 
 
 # --------------------------------------------------------------------------- operators
@@ -344,16 +310,6 @@ def _pcg_impl(fn, args, b, x0, minv, tol, maxiter, dscale, xcap):
 _pcg_jit = jax.jit(_pcg_impl, static_argnums=(0,))
 
 
-def largest_entries(v: np.ndarray, k: int, frac: float = 0.1) -> np.ndarray:
-    """The particles (dof // k) whose dofs carry the largest entries of ``v`` (at least
-    ``frac`` of the largest; all non-finite ones), sorted: who moves in a near-null vector."""
-    v = np.abs(np.asarray(v, dtype=np.float64))
-    bad = ~np.isfinite(v)
-    top = float(v[~bad].max()) if (~bad).any() else 0.0
-    sel = bad | ((v >= frac * top) & (v > 0))
-    return np.unique(np.nonzero(sel)[0] // max(int(k), 1))
-
-
 @dataclasses.dataclass(frozen=True)
 class CGSolver:
     """Jacobi-preconditioned conjugate gradients in JAX (matrix-free).
@@ -540,13 +496,9 @@ def get_solver(
     if solver == "cg":
         return CGSolver(tol=tol, maxiter=maxiter)
     if solver == "cholmod":
-        from .cholmod import CholmodSolver, _cholespy
-
         _cholespy()  # MissingDependencyError now, not at the solve
         return CholmodSolver()
     if solver == "amg":
-        from .amg import AMGSolver, _pyamg
-
         _pyamg()
         return AMGSolver(tol=tol) if maxiter is None else AMGSolver(tol=tol, maxiter=maxiter)
     raise OptionError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")

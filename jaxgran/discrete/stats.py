@@ -1,0 +1,75 @@
+"""What a linear solve did: :class:`SolveStats` and its :class:`SolveStatus` (one result type
+for every solver), plus the two small helpers every solver module shares.
+
+A leaf module: :mod:`.solvers`, :mod:`.amg`, :mod:`.cholmod`, :mod:`.gpu` and
+:mod:`.prepared` import from here, so none of them imports another for its result type (the
+``solvers <-> amg/cholmod`` import cycle of issue 11 is gone).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+
+import numpy as np
+
+__all__ = ["SolveStats", "SolveStatus", "largest_entries"]
+
+
+class SolveStatus(enum.StrEnum):
+    """How a solve ended. A ``str`` enum: ``SolveStatus.CONVERGED == "converged"``."""
+
+    CONVERGED = "converged"
+    FAILED = "failed"
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveStats:
+    """What a linear solve did.
+
+    solver: ``"direct"``, ``"cholmod"``, ``"amg"``, ``"cg"``, ``"block_cg"``, ...
+    status: a :class:`SolveStatus` (``"converged"`` or ``"failed"``; a plain string given
+    here is converted). iterations: CG iterations (direct: the number of triangular solves,
+    1 + refinements). residual: relative residual ``||A x - b|| / ||b||`` of the solved
+    system (0 for b = 0). wall_time: seconds. info: a short note (ordering, factor size,
+    reason for failure). phases: ``((name, seconds), ...)``;
+    :func:`jaxgran.discrete.solve_discrete` records ``checks``, ``blocks``, ``pattern``,
+    ``assembly``, ``factor``, ``solve`` and ``post`` (its ``wall_time`` is then the whole
+    call). reused: what a :class:`jaxgran.discrete.prepared.PreparedSolver` reused
+    (e.g. ``("pattern", "factor")``; empty for a fresh solve).
+    """
+
+    solver: str
+    status: SolveStatus
+    iterations: int
+    residual: float
+    wall_time: float
+    info: str = ""
+    phases: tuple[tuple[str, float], ...] = ()
+    reused: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        object.__setattr__(self, "status", SolveStatus(self.status))
+
+    @property
+    def converged(self) -> bool:
+        return self.status == SolveStatus.CONVERGED
+
+    def phase_times(self) -> dict[str, float]:
+        return dict(self.phases)
+
+
+def _rel(res_norm: float, b_norm: float) -> float:
+    if b_norm == 0.0:
+        return 0.0 if res_norm == 0.0 else float("inf")
+    return float(res_norm / b_norm)
+
+
+def largest_entries(v: np.ndarray, k: int, frac: float = 0.1) -> np.ndarray:
+    """The particles (dof // k) whose dofs carry the largest entries of ``v`` (at least
+    ``frac`` of the largest; all non-finite ones), sorted: who moves in a near-null vector."""
+    v = np.abs(np.asarray(v, dtype=np.float64))
+    bad = ~np.isfinite(v)
+    top = float(v[~bad].max()) if (~bad).any() else 0.0
+    sel = bad | ((v >= frac * top) & (v > 0))
+    return np.unique(np.nonzero(sel)[0] // max(int(k), 1))
