@@ -1,0 +1,177 @@
+"""Many solves for the price of one (issue 15, item 2): the reuse handle
+:func:`jaxgran.discrete.prepared.prepare` on a 1e5-disk packing.
+
+For each route (``direct``: SuperLU with nested dissection, what ``"auto"`` picks at 1e5
+disks; ``amg``), in one process, after a warm-up run that compiles the JAX kernels:
+
+* ``first``: ``prepare(packing, law)`` + one ``solve`` (what one ``solve_discrete`` does),
+  and ``solve_discrete`` itself in the same run as the baseline;
+* ``loads``: later ``solve`` s with new random self-equilibrated loads (median of 3);
+* ``springs``: ``update(new_law)`` + ``solve`` for new spring magnitudes (median of 3
+  laws: per-contact kn within +-20 %, ks and G scaled; spread < 4, the old factor stays as
+  CG's preconditioner), and the same with ``refactor=True``;
+
+each checked against a fresh ``solve_discrete`` (largest dof difference relative to the
+largest dof). Targets: loads <= 20 % and springs <= 50 % of first.
+
+Usage::
+
+    python benchmarks/reuse.py                 # 1e5 disks, direct and amg
+    python benchmarks/reuse.py --n 1e4 --routes direct
+
+Writes ``benchmarks/results/reuse.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from jaxgran.discrete import solve_discrete
+from jaxgran.discrete.prepared import prepare
+from jaxgran.law import LinearContactLaw
+from jaxgran.packings.large import large_random_disks, large_random_spheres
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TOL = 1e-8
+
+
+def _loads(p, rng):
+    f = rng.standard_normal((p.num_particles, p.dim))
+    return f - f.mean(axis=0)
+
+
+def _err(sol, ref) -> float:
+    return float(np.abs(sol.q - ref.q).max() / np.abs(ref.q).max())
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t
+
+
+def run_route(p, route: str, reps: int) -> dict:
+    law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)
+    rng = np.random.default_rng(0)
+    f0 = _loads(p, rng)
+    # warm-up: JIT compilation of the blocks, the post-processing and the contact
+    # stiffnesses of scalar and per-contact laws (both update paths)
+    warm = prepare(p, law, solver=route, tol=TOL)
+    warm.solve(f0)
+    for refactor in ("auto", True):
+        kn = np.full(p.num_contacts, 1.1)
+        warm.update(LinearContactLaw(kn=kn, ks=0.5, G=0.05), refactor=refactor).solve(f0)
+    del warm
+    base, t_base = _timed(lambda: solve_discrete(p, law, forces=f0, solver=route, tol=TOL))
+    prep, t_prep = _timed(lambda: prepare(p, law, solver=route, tol=TOL))
+    sol, t_sol = _timed(lambda: prep.solve(f0))
+    first = t_prep + t_sol
+    out = {
+        "route": route,
+        "solve_discrete_s": t_base,
+        "first_s": first,
+        "prepare_s": t_prep,
+        "prepare_phases_s": prep.phases,
+        "first_solve_s": t_sol,
+        "first_err_vs_solve_discrete": _err(sol, base),
+    }
+    loads, errs = [], []
+    for _ in range(reps):
+        f = _loads(p, rng)
+        s, t = _timed(lambda f=f: prep.solve(f))
+        loads.append(t)
+        errs.append(_err(s, solve_discrete(p, law, forces=f, solver="direct")))
+    out |= {"loads_s": loads, "loads_median_s": float(np.median(loads)), "loads_err": errs}
+    M = p.num_contacts
+    for refactor in ("auto", True):
+        times, errs, info = [], [], []
+        for i in range(reps):
+            kn = rng.uniform(0.8, 1.2, M) * (1.0 + 0.1 * i)
+            new = LinearContactLaw(kn=kn, ks=0.5 * (0.9 + 0.1 * i), G=0.05 * (1.1 + 0.1 * i))
+            (up, s), t = _timed(lambda new=new, r=refactor: _update_solve(prep, new, f0, r))
+            times.append(t)
+            errs.append(_err(s, solve_discrete(p, new, forces=f0, solver="direct")))
+            info.append(
+                {
+                    "reused": up.reused,
+                    "spread": up.spread,
+                    "iterations": s.stats.iterations,
+                    "phases_s": up.phases,
+                }
+            )
+        key = "springs" if refactor == "auto" else "springs_refactor"
+        out |= {
+            f"{key}_s": times,
+            f"{key}_median_s": float(np.median(times)),
+            f"{key}_err": errs,
+            f"{key}_info": info,
+        }
+    out["loads_ratio"] = out["loads_median_s"] / first
+    out["springs_ratio"] = out["springs_median_s"] / first
+    out["springs_refactor_ratio"] = out["springs_refactor_median_s"] / first
+    return out
+
+
+def _update_solve(prep, law, f, refactor):
+    up = prep.update(law, refactor=refactor)
+    return up, up.solve(f)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=float, default=1e5)
+    ap.add_argument("--dim", type=int, default=2)
+    ap.add_argument("--routes", default="direct,amg")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--out", default=str(RESULTS / "reuse.json"))
+    a = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    make = large_random_disks if a.dim == 2 else large_random_spheres
+    p = make(int(a.n), seed=0)
+    rows = []
+    print(
+        f"{a.dim}D, {p.num_particles} particles, {p.num_contacts} contacts, load "
+        f"{os.getloadavg()[0]:.1f}"
+    )
+    print(
+        "| route | solve_discrete s | first s | loads s (ratio) | springs s (ratio) | "
+        "springs refactor s (ratio) | max err |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    for route in a.routes.split(","):
+        r = run_route(p, route, a.reps)
+        rows.append(r)
+        err = max(r["loads_err"] + r["springs_err"] + r["springs_refactor_err"])
+        print(
+            f"| {route} | {r['solve_discrete_s']:.2f} | {r['first_s']:.2f} | "
+            f"{r['loads_median_s']:.2f} ({r['loads_ratio']:.2f}) | "
+            f"{r['springs_median_s']:.2f} ({r['springs_ratio']:.2f}) | "
+            f"{r['springs_refactor_median_s']:.2f} ({r['springs_refactor_ratio']:.2f}) | "
+            f"{err:.1e} |",
+            flush=True,
+        )
+    meta = {
+        "machine": platform.platform(),
+        "cpus": os.cpu_count(),
+        "loadavg_end": os.getloadavg(),
+        "dim": a.dim,
+        "particles": p.num_particles,
+        "contacts": p.num_contacts,
+        "tol": TOL,
+    }
+    RESULTS.mkdir(exist_ok=True)
+    tmp = Path(a.out).with_suffix(".tmp")
+    tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
+    tmp.replace(a.out)
+
+
+if __name__ == "__main__":
+    main()
