@@ -66,9 +66,8 @@ def run_route(p, route: str, reps: int) -> dict:
     # stiffnesses of scalar and per-contact laws (both update paths)
     warm = prepare(p, law, solver=route, tol=TOL)
     warm.solve(f0)
-    for refactor in ("auto", True):
-        kn = np.full(p.num_contacts, 1.1)
-        warm.update(LinearContactLaw(kn=kn, ks=0.5, G=0.05), refactor=refactor).solve(f0)
+    kn = np.full(p.num_contacts, 1.1)
+    warm.update(LinearContactLaw(kn=kn, ks=0.5, G=0.05), refactor=False).solve(f0)
     del warm
     base, t_base = _timed(lambda: solve_discrete(p, law, forces=f0, solver=route, tol=TOL))
     prep, t_prep = _timed(lambda: prepare(p, law, solver=route, tol=TOL))
@@ -88,7 +87,8 @@ def run_route(p, route: str, reps: int) -> dict:
         f = _loads(p, rng)
         s, t = _timed(lambda f=f: prep.solve(f))
         loads.append(t)
-        errs.append(_err(s, solve_discrete(p, law, forces=f, solver="direct")))
+        if not errs:  # one check against a fresh solve (each costs a factorization)
+            errs.append(_err(s, solve_discrete(p, law, forces=f, solver="direct")))
     out |= {"loads_s": loads, "loads_median_s": float(np.median(loads)), "loads_err": errs}
     M = p.num_contacts
     for refactor in ("auto", True):
@@ -98,7 +98,8 @@ def run_route(p, route: str, reps: int) -> dict:
             new = LinearContactLaw(kn=kn, ks=0.5 * (0.9 + 0.1 * i), G=0.05 * (1.1 + 0.1 * i))
             (up, s), t = _timed(lambda new=new, r=refactor: _update_solve(prep, new, f0, r))
             times.append(t)
-            errs.append(_err(s, solve_discrete(p, new, forces=f0, solver="direct")))
+            if not errs:
+                errs.append(_err(s, solve_discrete(p, new, forces=f0, solver="direct")))
             info.append(
                 {
                     "reused": up.reused,

@@ -287,3 +287,33 @@ def test_large_generators_are_deterministic_and_sized():
     assert 2 * s.num_contacts / s.num_particles == pytest.approx(6.0, abs=0.1)
     p3 = large_random_disks(2000, seed=6)
     assert not np.array_equal(np.asarray(p1.positions), np.asarray(p3.positions))
+
+
+def test_amg_threaded_products_give_the_same_solve(monkeypatch):
+    """AMGSolver(threads=2) splits the large products into row blocks run in threads
+    (RowSplit): the same iterations and the same solution to round-off; RowSplit's
+    product equals A @ x for CSR and BSR."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from jaxgran.discrete.amg import RowSplit
+
+    p = large_random_disks(3000, seed=1)
+    law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    K = assemble_bsr(block_pattern(p), p, law)
+    n = K.shape[0]
+    A = sp.bsr_matrix(K + 1e-3 * K.diagonal().max() * sp.identity(n), blocksize=(3, 3))
+    x = np.random.default_rng(0).standard_normal(n)
+    with ThreadPoolExecutor(2) as ex:
+        for M in (A, A.tocsr()):
+            for parts in (2, 3):
+                y = RowSplit(M, parts).dot(x, ex)
+                np.testing.assert_allclose(y, M @ x, rtol=0, atol=1e-13 * np.abs(M @ x).max())
+    base = AMGSolver(tol=1e-10, max_coarse=50).with_packing(np.asarray(p.X), 2)
+    ml = base.setup(A)
+    import jaxgran.discrete.amg as amg_mod
+
+    x1, s1 = base.solve(SparseOperator(A), x, hierarchy=ml)
+    monkeypatch.setattr(amg_mod, "THREAD_MIN_NNZ", 0)  # split every level, whatever its size
+    x2, s2 = AMGSolver(**{**base.__dict__, "threads": 2}).solve(SparseOperator(A), x, hierarchy=ml)
+    assert s1.iterations == s2.iterations
+    assert np.abs(x1 - x2).max() <= 1e-9 * np.abs(x1).max()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sp
@@ -64,25 +65,72 @@ def rigid_body_modes(positions: np.ndarray) -> np.ndarray:
     return B.reshape(N * 6, 6)
 
 
-def v_cycle(ml) -> spla.LinearOperator:
+#: a product is split over threads only for matrices with more stored entries than this
+THREAD_MIN_NNZ = 200_000
+
+
+class RowSplit:
+    """A sparse matrix (CSR or BSR) as ``parts`` row blocks of about equal stored entries
+    (views of its arrays, no copy), multiplied in the threads of ``executor``: scipy's
+    sparse products release the GIL, so two row halves run on two cores."""
+
+    def __init__(self, A: sp.spmatrix, parts: int):
+        A = A if A.format in ("csr", "bsr") else sp.csr_matrix(A)
+        self.A = A
+        ptr = A.indptr
+        cuts = np.unique(np.searchsorted(ptr, np.linspace(0, ptr[-1], parts + 1)))
+        cuts[0], cuts[-1] = 0, len(ptr) - 1
+        br = A.blocksize[0] if A.format == "bsr" else 1
+        self.rows = []
+        self.blocks = []
+        for r0, r1 in zip(cuts[:-1], cuts[1:], strict=True):
+            p0, p1 = ptr[r0], ptr[r1]
+            shape = ((r1 - r0) * br, A.shape[1])
+            arrs = (A.data[p0:p1], A.indices[p0:p1], ptr[r0 : r1 + 1] - p0)
+            sub = sp.bsr_matrix(arrs, shape=shape) if br > 1 else sp.csr_matrix(arrs, shape=shape)
+            self.rows.append((r0 * br, r1 * br))
+            self.blocks.append(sub)
+
+    def dot(self, x: np.ndarray, executor) -> np.ndarray:
+        futs = [executor.submit(B.dot, x) for B in self.blocks]
+        out = np.empty(self.A.shape[0], dtype=np.result_type(self.A.dtype, x.dtype))
+        for (r0, r1), f in zip(self.rows, futs, strict=True):
+            out[r0:r1] = f.result()
+        return out
+
+
+def _product(M: sp.spmatrix, executor, parts: int):
+    """``x -> M @ x``, split over threads when ``executor`` is given and M is large."""
+    if executor is None or parts < 2 or M.nnz < THREAD_MIN_NNZ:
+        return M.dot
+    split = RowSplit(M, parts)
+    return lambda x: split.dot(x, executor)
+
+
+def v_cycle(ml, executor=None, parts: int = 2) -> spla.LinearOperator:
     """One V-cycle of the pyamg hierarchy ``ml`` from a zero initial guess, as a linear
     operator (the preconditioner of CG).
 
     The same cycle as ``ml.aspreconditioner("V")`` (pre-smoothing, residual, restriction,
     the coarse level, prolongation, post-smoothing), without the two residual norms that
     pyamg's ``solve`` computes around it (``||b - A x||`` before and after, for its own
-    stopping test): two fine-level products saved per CG iteration."""
+    stopping test): two fine-level products saved per CG iteration. With a thread
+    ``executor`` the residual, restriction and prolongation products of the large levels
+    run as ``parts`` row blocks in its threads (:class:`RowSplit`); the smoothers stay
+    pyamg's (sequential)."""
     levels = ml.levels
     last = len(levels) - 1
+    prods = [tuple(_product(M, executor, parts) for M in (L.A, L.R, L.P)) for L in levels[:last]]
 
     def cycle(lvl: int, b: np.ndarray) -> np.ndarray:
         if lvl == last:
             return np.asarray(ml.coarse_solver(levels[lvl].A, b)).reshape(b.shape)
         L = levels[lvl]
+        Amul, Rmul, Pmul = prods[lvl]
         x = np.zeros_like(b)
         L.presmoother(L.A, x, b)
-        coarse = cycle(lvl + 1, L.R @ (b - L.A @ x))
-        x += L.P @ coarse
+        coarse = cycle(lvl + 1, Rmul(b - Amul(x)))
+        x += Pmul(coarse)
         L.postsmoother(L.A, x, b)
         return x
 
@@ -124,6 +172,10 @@ class AMGSolver:
             or :class:`SingularSystemError` when the iterate passed ``xcap`` (a mechanism
             takes up the load), each naming the particles (``dofs_per_node`` dofs a particle).
         xcap: stop once ``max |x|`` passes this (``None``: never).
+        threads: run the large sparse products (CG's, and the V-cycle's residual,
+            restriction and prolongation) as this many row blocks in threads
+            (:class:`RowSplit`; 1: one thread). ``benchmarks/README.md`` has the measured
+            effect.
     """
 
     tol: float = 1e-10
@@ -137,6 +189,7 @@ class AMGSolver:
     presmoother: object = ("block_gauss_seidel", {"sweep": "forward"})
     postsmoother: object = ("block_gauss_seidel", {"sweep": "backward"})
     restarts: int = 3
+    threads: int = 1
     raise_on_failure: bool = True
     name: str = "amg"
     xcap: float | None = None
@@ -190,13 +243,45 @@ class AMGSolver:
             keep=keep or reuse is not None,
         )
 
+    def _cg(self, A, b, x0, ml, ex, cb, count):
+        """CG preconditioned by one V-cycle, restarted from the current x while the true
+        residual misses tol (CG's recursive residual drifts from it on ill-conditioned
+        systems); returns (x, true relative residual, blown up)."""
+        M = v_cycle(ml, ex, self.threads)
+        Amul = _product(A, ex, self.threads)
+        Aop = spla.LinearOperator(A.shape, matvec=lambda v: Amul(np.ravel(v)), dtype=A.dtype)
+        bn = float(np.linalg.norm(b))
+        x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)
+        res = _rel(float(np.linalg.norm(Amul(x) - b)), bn)
+        blown = False
+        for _ in range(1 + self.restarts):
+            left = self.maxiter - count[0]
+            if res <= self.tol or left <= 0 or bn == 0.0:
+                break
+            try:
+                x, _ = spla.cg(
+                    Aop,
+                    b,
+                    x0=x,
+                    rtol=0.0,
+                    atol=self.tol * bn,
+                    maxiter=left,
+                    M=M,
+                    callback=cb,
+                )
+            except _Blowup as stop:
+                x, blown = stop.x, True
+            res = _rel(float(np.linalg.norm(Amul(x) - b)), bn)
+            if blown:
+                break
+        return x, res, blown
+
     def solve(self, op, b: np.ndarray, x0: np.ndarray | None = None, *, hierarchy=None):
         """Solve ``A x = b`` (op: a :class:`SparseOperator`), returns ``(x, SolveStats)``;
         ``hierarchy``: a :meth:`setup` of the same matrix to reuse."""
         t0 = time.perf_counter()
         A = self._matrix(op.matrix)  # BSR stays BSR: its products are as fast as CSR's
         b = np.asarray(b, dtype=np.float64)
-        bn = float(np.linalg.norm(b))
         ml = self.setup(A) if hierarchy is None else hierarchy
         t_setup = time.perf_counter() - t0
         count = [0]
@@ -207,25 +292,12 @@ class AMGSolver:
             if not np.abs(xk).max() <= cap:
                 raise _Blowup(np.array(xk))
 
-        M = v_cycle(ml)
-        x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)
-        res = _rel(float(np.linalg.norm(A @ x - b)), bn)
-        blown = False
-        # CG's recursive residual drifts from the true one on ill-conditioned systems:
-        # restart from the current x (true residual) until the true residual meets tol
-        for _ in range(1 + self.restarts):
-            left = self.maxiter - count[0]
-            if res <= self.tol or left <= 0 or bn == 0.0:
-                break
-            try:
-                x, _ = spla.cg(
-                    A, b, x0=x, rtol=0.0, atol=self.tol * bn, maxiter=left, M=M, callback=cb
-                )
-            except _Blowup as stop:
-                x, blown = stop.x, True
-            res = _rel(float(np.linalg.norm(A @ x - b)), bn)
-            if blown:
-                break
+        ex = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        try:
+            x, res, blown = self._cg(A, b, x0, ml, ex, cb, count)
+        finally:
+            if ex is not None:
+                ex.shutdown()
         k = count[0]
         ok = bool(np.isfinite(res) and res <= self.tol) and not blown
         why = ""
