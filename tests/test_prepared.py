@@ -11,9 +11,10 @@ import pytest
 
 from jaxgran.discrete import solve_discrete
 from jaxgran.discrete.amg import AMGSolver
-from jaxgran.discrete.prepared import REUSE_SPREAD, prepare, stiffness_spread
+from jaxgran.discrete.prepared import REUSE_SPREAD, law_spread, prepare, stiffness_spread
 from jaxgran.errors import LoadError, OptionError, PackingError, SingularSystemError
 from jaxgran.law import LinearContactLaw
+from jaxgran.operators import tangent
 from jaxgran.packings import hexagonal_disks, simple_cubic
 from jaxgran.packings.large import large_random_disks, large_random_spheres
 
@@ -218,3 +219,22 @@ def test_bad_options():
         prepare(p, law, solver="bogus")
     with pytest.raises(OptionError, match="refactor"):
         prepare(p, law).update(law, refactor="sometimes")
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_law_spread_of_linear_laws_equals_the_eigenvalue_bound(d):
+    """The ratio shortcut for two LinearContactLaws equals stiffness_spread of their
+    autodiff contact stiffnesses (the same local frames)."""
+    p, law, _, _ = _case(d)
+    M = p.num_contacts
+    rng = np.random.default_rng(4)
+    kw = dict(kn=rng.uniform(0.5, 2.0, M), ks=0.3, G=rng.uniform(0.01, 0.1, M))
+    if d == 3:
+        kw |= dict(kt=0.35, Gn=0.02, Gs=0.03)
+    new = LinearContactLaw(**kw)
+    lo, hi = law_spread(law, new, p)
+    S0, _ = tangent(law, p)
+    S1, _ = tangent(new, p)
+    lo2, hi2 = stiffness_spread(np.asarray(S0), np.asarray(S1))
+    assert abs(lo - lo2) <= 1e-10 * hi2 and abs(hi - hi2) <= 1e-10 * hi2
+    assert np.isnan(law_spread(LinearContactLaw(1.0, 0.0, 0.1), new, p)[0])  # ks = 0: none

@@ -7,6 +7,9 @@
 * :mod:`.solvers` — operators and solvers (SuperLU direct, CG in JAX), :class:`SolveStats`,
   :func:`solve_operator` (an operator and a chosen solver) and the differentiable
   Jacobi-CG :func:`differentiable_cg`;
+* :mod:`.prepared` — :func:`prepare` -> :class:`PreparedSolver`: one packing prepared
+  (pattern, ordering, factor or AMG hierarchy, spectral check) for many solves and spring
+  updates; :mod:`.gpu` — block-Jacobi CG in JAX (the accelerator route);
 * :mod:`.solve` — :func:`solve_discrete` (supports, prescribed motions, singularity
   diagnosis, reactions, energies, stresses) and the pure-JAX :func:`solve_displacements`.
 """
@@ -24,6 +27,7 @@ from .assembly import (
     stiffness_pattern,
 )
 from .ordering import nested_dissection
+from .prepared import PreparedSolver, prepare
 from .solve import (
     DiscreteSolution,
     LoadImbalance,
@@ -36,6 +40,7 @@ from .solvers import (
     DirectSolver,
     MatrixFreeOperator,
     SolveStats,
+    SolveStatus,
     SparseOperator,
     differentiable_cg,
     get_solver,
@@ -50,7 +55,9 @@ __all__ = [
     "LoadImbalance",
     "LoadImbalanceWarning",
     "MatrixFreeOperator",
+    "PreparedSolver",
     "SolveStats",
+    "SolveStatus",
     "SparseOperator",
     "StiffnessPattern",
     "assemble",
@@ -61,6 +68,7 @@ __all__ = [
     "get_solver",
     "solve_operator",
     "nested_dissection",
+    "prepare",
     "solve_discrete",
     "solve_displacements",
     "differentiable_cg",

@@ -49,7 +49,7 @@ from ..errors import (
     SingularSystemError,
     fmt_ids,
 )
-from ..law import ContactLaw
+from ..law import _FIELDS, ContactLaw, LinearContactLaw
 from ..operators import tangent
 from ..packing import Packing
 from .assembly import (
@@ -86,7 +86,7 @@ from .solve import (
 from .solvers import DirectSolver, SparseOperator, get_solver, on_accelerator
 from .stats import SolveStats, _rel, largest_entries
 
-__all__ = ["REUSE_SPREAD", "PreparedSolver", "prepare"]
+__all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]
 
 #: ``update`` keeps the old factor as CG's preconditioner while the new contact
 #: stiffnesses are within this factor of the old ones (``rho_max / rho_min``): PCG then
@@ -138,6 +138,34 @@ def stiffness_spread(S_old: np.ndarray, S_new: np.ndarray) -> tuple[float, float
     C = Li @ S_new @ np.swapaxes(Li, 1, 2)
     ev = np.linalg.eigvalsh(0.5 * (C + np.swapaxes(C, 1, 2)))
     return float(ev[:, 0].min()), float(ev[:, -1].max())
+
+
+def law_spread(old: ContactLaw, new: ContactLaw, packing: Packing) -> tuple[float, float]:
+    """:func:`stiffness_spread` of two laws on ``packing``'s contacts (``(nan, nan)`` when a
+    law carries forces: the geometric stiffness is not bounded by it). Two
+    :class:`LinearContactLaw` s share each contact's local frame, so their generalized
+    eigenvalues are the ratios of their constants (``kn``, ``ks``, ``Gt``; in 3D also
+    ``kt``, ``Gn``, ``Gs``), contact by contact: no eigenproblem."""
+    M = packing.num_contacts
+    if type(old) is LinearContactLaw and type(new) is LinearContactLaw:
+        names = ("kn", "ks", "Gt") if packing.dim == 2 else _FIELDS
+        lo, hi = np.inf, -np.inf
+        for f in names:
+            a = np.broadcast_to(np.asarray(getattr(old, f), dtype=np.float64), (M,))
+            b = np.broadcast_to(np.asarray(getattr(new, f), dtype=np.float64), (M,))
+            if M and not (a > 0).all():
+                return float("nan"), float("nan")
+            ratio = b / a
+            lo, hi = (
+                min(lo, float(ratio.min(initial=np.inf))),
+                max(hi, float(ratio.max(initial=-np.inf))),
+            )
+        return (lo, hi) if M else (1.0, 1.0)
+    S0, G0 = tangent(old, packing)
+    S1, G1 = tangent(new, packing)
+    if G0 is not None or G1 is not None:
+        return float("nan"), float("nan")
+    return stiffness_spread(np.asarray(S0), np.asarray(S1))
 
 
 def _probe_iterative(solve, free: np.ndarray, d: int) -> float:
@@ -604,11 +632,7 @@ class PreparedSolver:
         law.check_size(p.num_contacts)
         t0 = time.perf_counter()
         phases: dict = {}
-        S0, G0 = tangent(self.law, p)
-        S1, G1 = tangent(law, p)
-        lo, hi = (float("nan"),) * 2
-        if G0 is None and G1 is None:
-            lo, hi = stiffness_spread(np.asarray(S0), np.asarray(S1))
+        lo, hi = law_spread(self.law, law, p)
         ok = np.isfinite(lo) and lo > 0 and hi > 0
         certified = bool(ok and old.gain * hi / lo <= MAX_GAIN)
         phases["spread"] = time.perf_counter() - t0
