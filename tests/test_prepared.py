@@ -63,7 +63,11 @@ def test_loads_only_reuse_equals_a_fresh_solve(d, route):
     for i, (ff, mm) in enumerate([(f, m), (-2.0 * f, 0.5 * m), (f[::-1] - f[::-1].mean(0), m)]):
         sol = prep.solve(ff, mm, warn_imbalance=False)
         _close(sol, _fresh(p, law, forces=ff, moments=mm), (d, _name(route), i))
-        assert "prepared" in sol.stats.reused
+        # the first solve reports the preparation's phases, the later ones reuse it
+        assert ("prepared" in sol.stats.reused) == (i > 0)
+        assert ("factor" in sol.stats.phase_times() or "setup" in sol.stats.phase_times()) == (
+            i == 0 and _name(route) not in ("cg", "block_cg")
+        )
         assert sol.stats.converged
         # equilibrium and energy balance hold for the handle's solution too
         assert float(sol.residual) <= 1e-6

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -58,7 +59,6 @@ from .assembly import (
     _law_arrays,
     assemble,
     assemble_bsr,
-    block_pattern,
     contact_blocks,
     stiffness_diagonal,
     stiffness_pattern,
@@ -70,6 +70,8 @@ from .solve import (
     DiscreteSolution,
     LoadImbalance,
     LoadImbalanceWarning,
+    _cached_block_pattern,
+    _cached_pattern,
     _check_stiffness,
     _check_supports,
     _gain,
@@ -83,7 +85,7 @@ from .solve import (
     _xcap,
     probe_tolerance,
 )
-from .solvers import DirectSolver, SparseOperator, get_solver, on_accelerator
+from .solvers import DirectSolver, SparseOperator, get_solver
 from .stats import SolveStats, _rel, largest_entries
 
 __all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]
@@ -100,9 +102,10 @@ ROUTES = ("direct", "cholmod", "amg", "cg", "block_cg")
 
 
 def _solver(solver, tol: float, n: int, d: int):
-    """The solver instance of a route name (``"block_cg"``: the GPU route; ``"auto"``: it on
-    an accelerator, else :func:`get_solver`'s choice) or a solver instance."""
-    if solver == "block_cg" or (solver == "auto" and on_accelerator()):
+    """The solver instance of a route name (``"block_cg"``: the block-Jacobi GPU route;
+    ``"auto"`` and the others: :func:`get_solver`'s choice, as solve_discrete makes it) or a
+    solver instance."""
+    if solver == "block_cg":
         return BlockCGSolver(tol=tol)
     if isinstance(solver, str) and solver not in ROUTES + ("auto",):
         raise OptionError(f"unknown solver {solver!r}: use one of {', '.join(ROUTES)} or 'auto'")
@@ -430,9 +433,9 @@ def _build(packing, law, constrained, slv, route, tol, phases, prev: _System | N
         system.pattern = prev.pattern
         system.reused += ("pattern",)
     elif route == "direct":
-        system.pattern = stiffness_pattern(packing, ordering="nested_dissection")
+        system.pattern = _cached_pattern(packing)  # shared with solve_discrete's cache
     elif route == "amg":
-        system.pattern = block_pattern(packing)
+        system.pattern = _cached_block_pattern(packing)
     else:
         system.pattern = stiffness_pattern(packing)
     phases["pattern"] = time.perf_counter() - tp
@@ -479,6 +482,7 @@ class PreparedSolver:
         self.tol = tol
         self._system = system
         self.phases = dict(phases)
+        self._solves = 0  # the first solve reports the preparation's phases too
         self.spread = spread
 
     @property
@@ -557,8 +561,6 @@ class PreparedSolver:
             and isinstance(self.fixed, str)
             and (self.prescribed is None)
         ):
-            import warnings
-
             warnings.warn(
                 f"the applied loads are not self-equilibrated (net force "
                 f"{imbalance.force.tolist()}, net moment {imbalance.moment.tolist()}): the "
@@ -582,6 +584,13 @@ class PreparedSolver:
             )
         q = np.where(free, sysm.sc * x, qc)
         Kq = sysm.Kmul(q)
+        # the first solve reports what preparing cost (as one solve_discrete call would),
+        # later ones only their own work and "prepared" among what they reused
+        first = self._solves == 0
+        self._solves += 1
+        phases = tuple(self.phases.items()) if first else ()
+        reused = sysm.reused if first else sysm.reused + ("prepared",)
+        extra = sum(self.phases.values()) if first else 0.0
         return _solution(
             p,
             self.law,
@@ -592,9 +601,9 @@ class PreparedSolver:
             self.constrained,
             imbalance,
             st,
-            (("solve", t_solve),),
-            sysm.reused + ("prepared",),
-            t0,
+            phases + (("solve", t_solve),),
+            reused,
+            t0 - extra,
         )
 
     def update(
@@ -767,8 +776,8 @@ def prepare(
             are part of the matrix, their prescribed values can change at every solve.
         solver: ``"direct"`` (SuperLU, nested dissection), ``"cholmod"``, ``"amg"``,
             ``"cg"`` (Jacobi CG in JAX), ``"block_cg"`` (block-Jacobi CG in JAX on the
-            contact blocks, the GPU route), ``"auto"`` (``"block_cg"`` on an accelerator,
-            else :func:`jaxgran.discrete.get_solver`'s choice) or a solver instance. For
+            contact blocks, the GPU route), ``"auto"`` (:func:`jaxgran.discrete.get_solver`'s
+            choice, ``"cg"`` on an accelerator) or a solver instance. For
             many load cases a factorization (``"direct"``, ``"cholmod"``) pays most: its
             later solves are two triangular solves.
         tol: the iterative solvers' tolerance (relative residual of the scaled system).
@@ -793,7 +802,7 @@ def prepare(
     tp = time.perf_counter()
     if route not in ("cg", "block_cg"):
         _factor(system, packing)
-    phases["factor"] = time.perf_counter() - tp
+        phases["setup" if route == "amg" else "factor"] = time.perf_counter() - tp
     tp = time.perf_counter()
     system.gain = _probe(system, d, tol)
     phases["probe"] = time.perf_counter() - tp
