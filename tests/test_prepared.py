@@ -98,6 +98,7 @@ def test_prescribed_values_change_on_the_same_dofs(d):
 def test_law_update_equals_a_fresh_solve(d, route):
     p, law, f, m = _case(d)
     prep = prepare(p, law, solver=route, tol=TOL)
+    prep.solve(f, m, warn_imbalance=False)  # an iterative route probes at its first solve
     M = p.num_contacts
     rng = np.random.default_rng(2)
     near = LinearContactLaw(kn=1.3 * rng.uniform(0.8, 1.2, M), ks=0.35, G=0.06)  # spread < 4

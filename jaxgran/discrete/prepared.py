@@ -56,6 +56,7 @@ from ..packing import Packing
 from .assembly import (
     BlockPattern,
     StiffnessPattern,
+    _check_pattern,
     _law_arrays,
     assemble,
     assemble_bsr,
@@ -405,7 +406,24 @@ def _probe(system: _System, d: int, tol: float) -> float:
     return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d)
 
 
-def _build(packing, law, constrained, slv, route, tol, phases, prev: _System | None = None):
+def _usable_pattern(pattern, route: str, packing: Packing):
+    """A user's pattern if it serves the route (as solve_discrete takes it): a
+    StiffnessPattern for SuperLU (any order) and CHOLMOD (natural order), a BlockPattern for
+    AMG; checked against the packing. Anything else: None (the route computes its own)."""
+    ok = (
+        (route == "direct" and isinstance(pattern, StiffnessPattern))
+        or (route == "cholmod" and isinstance(pattern, StiffnessPattern) and pattern.is_natural)
+        or (route == "amg" and isinstance(pattern, BlockPattern))
+    )
+    if not ok:
+        return None
+    _check_pattern(pattern, packing)
+    return pattern
+
+
+def _build(
+    packing, law, constrained, slv, route, tol, phases, prev: _System | None = None, pattern=None
+):
     """Blocks, checks, scaling, pattern (reused from ``prev``), assembly, factor/setup."""
     d = packing.dim
     tp = time.perf_counter()
@@ -429,9 +447,12 @@ def _build(packing, law, constrained, slv, route, tol, phases, prev: _System | N
         system.op = pair_block_operator(blocks, packing.contacts, free, sc)
         phases["assembly"] = time.perf_counter() - tp
         return system
+    given = _usable_pattern(pattern, route, packing)
     if prev is not None and prev.pattern is not None:
         system.pattern = prev.pattern
         system.reused += ("pattern",)
+    elif given is not None:
+        system.pattern = given
     elif route == "direct":
         system.pattern = _cached_pattern(packing)  # shared with solve_discrete's cache
     elif route == "amg":
@@ -576,6 +597,11 @@ class PreparedSolver:
         rhs = sysm.sc * b
         x, st = sysm.linear(rhs, self.tol, _xcap(rhs, np.ones(len(free)), free))
         t_solve = time.perf_counter() - ts
+        own = [("solve", t_solve)]
+        if not np.isfinite(sysm.gain):  # an iterative route's spectral probe, once
+            tp = time.perf_counter()
+            sysm.gain = _probe(sysm, d, self.tol)
+            own.append(("probe", time.perf_counter() - tp))
         if st.residual > MAX_RESIDUAL:
             raise SingularSystemError(
                 f"the {st.solver} solve left a relative residual of {st.residual:.3g} (> "
@@ -601,7 +627,7 @@ class PreparedSolver:
             self.constrained,
             imbalance,
             st,
-            phases + (("solve", t_solve),),
+            phases + tuple(own),
             reused,
             t0 - extra,
         )
@@ -669,7 +695,7 @@ class PreparedSolver:
         if certified:
             system.gain = old.gain * hi / lo
             system.reused += ("probe",)
-        else:
+        elif system.fact is not None:
             system.gain = _probe(system, p.dim, self.tol)
         phases["probe"] = time.perf_counter() - tp
         return PreparedSolver(
@@ -766,6 +792,7 @@ def prepare(
     prescribed=None,
     solver="auto",
     tol: float = 1e-10,
+    pattern=None,
     progress=None,
 ) -> PreparedSolver:
     """Prepare ``packing`` with ``law`` for many solves: a :class:`PreparedSolver`.
@@ -781,6 +808,9 @@ def prepare(
             many load cases a factorization (``"direct"``, ``"cholmod"``) pays most: its
             later solves are two triangular solves.
         tol: the iterative solvers' tolerance (relative residual of the scaled system).
+        pattern: a pattern of this packing to use, as for solve_discrete (a
+            StiffnessPattern for SuperLU / a natural one for CHOLMOD, a BlockPattern for
+            AMG); by default the route's own, cached by content as solve_discrete's.
         progress: accepted for symmetry with solve_discrete (phases are in ``.phases``).
 
     Raises what solve_discrete raises before and during its factorization: LoadError,
@@ -798,14 +828,17 @@ def prepare(
     phases = {"checks": time.perf_counter() - t0}
     slv = _solver(solver, tol, N * k, d)
     route = _route(slv)
-    system = _build(packing, law, constrained, slv, route, tol, phases)
+    system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern)
     tp = time.perf_counter()
     if route not in ("cg", "block_cg"):
         _factor(system, packing)
         phases["setup" if route == "amg" else "factor"] = time.perf_counter() - tp
-    tp = time.perf_counter()
-    system.gain = _probe(system, d, tol)
-    phases["probe"] = time.perf_counter() - tp
+    if system.fact is not None:  # a factor: the probe is one more right-hand side, now
+        tp = time.perf_counter()
+        system.gain = _probe(system, d, tol)
+        phases["probe"] = time.perf_counter() - tp
+    # iterative routes probe after their first load solve, as solve_discrete does (a solve
+    # that cannot converge then raises ConvergenceError, not a singular-system error)
     return PreparedSolver(
         packing, law, fixed, prescribed, constrained, values, solver, tol, system, phases
     )
