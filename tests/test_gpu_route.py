@@ -107,7 +107,7 @@ def test_block_cg_breakdown_and_blowup_are_singular():
     p = hexagonal_disks(4, 4)
     law = LinearContactLaw(1000.0, 0.0, 100.0)
     with pytest.raises(SingularSystemError):
-        prepare(p, law, solver="block_cg").solve(np.eye(16, 2))
+        prepare(p, law, solver="block_cg").solve(np.eye(16, 2), warn_imbalance=False)
     k = 3
     n = p.num_particles * k
     blocks = contact_blocks(p, law)
