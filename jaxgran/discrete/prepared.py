@@ -3,7 +3,8 @@
 :func:`prepare` does everything of :func:`jaxgran.discrete.solve_discrete` that does not
 depend on the loads: the support checks, the contact blocks (eqns 9-10), the pattern and
 its fill-reducing ordering, the assembly, the factorization (SuperLU, CHOLMOD) or the AMG
-hierarchy, and the spectral check that certifies the system regular. The
+hierarchy, and the spectral check that certifies the system regular (a factor's probe at
+once; an iterative route's after its first load solve, as ``solve_discrete`` orders them). The
 :class:`PreparedSolver` it returns then
 
 * :meth:`~PreparedSolver.solve` s for loads (forces, moments, prescribed values on the
