@@ -61,7 +61,7 @@ def main(argv=None) -> None:
     S = sp.diags(sc * free)
     A = sp.bsr_matrix(S @ K @ S + sp.diags((~free).astype(float)), blocksize=(3, 3))
     rng = np.random.default_rng(1)
-    b = np.where(free, rng.standard_normal(N * k), 0.0)
+    b = A @ np.where(free, rng.standard_normal(N * k), 0.0)  # a consistent, smooth-enough load
     base = AMGSolver(tol=1e-8).with_packing(np.asarray(p.X), 2)
     base = AMGSolver(tol=1e-8, block_size=3, near_null_space=base.near_null_space / sc[:, None])
     t = time.perf_counter()
