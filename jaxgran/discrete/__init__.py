@@ -7,6 +7,9 @@
 * :mod:`.solvers` — operators and solvers (SuperLU direct, CG in JAX), :class:`SolveStats`,
   :func:`solve_operator` (an operator and a chosen solver) and the differentiable
   Jacobi-CG :func:`differentiable_cg`;
+* :mod:`.prepared` — :func:`prepare` -> :class:`PreparedSolver`: one packing prepared
+  (pattern, ordering, factor or AMG hierarchy, spectral check) for many solves and spring
+  updates; :mod:`.gpu` — block-Jacobi CG in JAX (the accelerator route);
 * :mod:`.solve` — :func:`solve_discrete` (supports, prescribed motions, singularity
   diagnosis, reactions, energies, stresses; transformable: ``jax.grad``/``jacrev``/``vmap``
   /``jit`` with respect to the law, the loads and the prescribed values), built from
@@ -28,6 +31,7 @@ from .assembly import (
     stiffness_pattern,
 )
 from .ordering import nested_dissection
+from .prepared import PreparedSolver, prepare
 from .solve import (
     DiscreteSolution,
     LoadImbalance,
@@ -40,6 +44,7 @@ from .solvers import (
     DirectSolver,
     MatrixFreeOperator,
     SolveStats,
+    SolveStatus,
     SparseOperator,
     differentiable_cg,
     get_solver,
@@ -54,7 +59,9 @@ __all__ = [
     "LoadImbalance",
     "LoadImbalanceWarning",
     "MatrixFreeOperator",
+    "PreparedSolver",
     "SolveStats",
+    "SolveStatus",
     "SparseOperator",
     "StiffnessPattern",
     "assemble",
@@ -65,6 +72,7 @@ __all__ = [
     "get_solver",
     "solve_operator",
     "nested_dissection",
+    "prepare",
     "solve_discrete",
     "solve_displacements",
     "differentiable_cg",

@@ -1,0 +1,462 @@
+"""Many solves for the price of one: a packing prepared once, solved again and again.
+
+:func:`prepare` does everything of :func:`jaxgran.discrete.solve_discrete` that does not
+depend on the loads: the support checks, the contact blocks (eqns 9-10), the pattern and
+its fill-reducing ordering, the assembly, the factorization (SuperLU, CHOLMOD) or the AMG
+hierarchy, and the spectral check that certifies the system regular (a factor's probe at
+once; an iterative route's after its first load solve, as ``solve_discrete`` orders them). The
+:class:`PreparedSolver` it returns then
+
+* :meth:`~PreparedSolver.solve` s for loads (forces, moments, prescribed values on the
+  same dofs) with only the triangular solves / the CG iterations and the post-processing;
+* :meth:`~PreparedSolver.update` s to new spring magnitudes (any :class:`ContactLaw` on the
+  same contacts): the pattern, the ordering and the AMG aggregates are kept; the matrix is
+  reassembled into the same pattern. When the new contact stiffnesses ``S_c`` lie within a
+  factor ``spread <= REUSE_SPREAD`` of the old ones (generalized eigenvalues of each
+  contact's ``(S_new, S_old)`` in ``[rho_min, rho_max]``), the old factor stays as the
+  preconditioner of CG (``K_new`` and ``K_old`` are then spectrally equivalent, with
+  condition number at most ``rho_max / rho_min``), and the old probe certifies the new
+  system (``K_new >= rho_min K_old`` in the Loewner order, contact by contact); otherwise
+  it refactors and probes again;
+* refuses (:class:`jaxgran.errors.PackingError`) a packing whose contacts or positions are
+  not those it was prepared for; ``update(packing=...)`` prepares the new packing afresh.
+
+Results are :class:`jaxgran.discrete.DiscreteSolution` s, equal to those of
+``solve_discrete`` on the same input to the solver's tolerance; ``solution.stats.reused``
+names what was reused. Not traced by JAX (NumPy in, NumPy out).
+
+For ``solve_discrete`` the hook is one line (see the report of issue 15):
+``return prepare(packing, law, fixed=fixed, prescribed=prescribed, solver=solver, tol=tol,
+pattern=pattern, progress=progress).solve(forces, moments, prescribed=prescribed,
+warn_imbalance=warn_imbalance)``.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..conventions import dofs_per_particle, float64
+from ..errors import (
+    LoadError,
+    OptionError,
+    PackingError,
+    SingularSystemError,
+    fmt_ids,
+)
+from ..law import ContactLaw
+from ..packing import Packing
+from .assembly import (
+    _law_arrays,
+)
+from .prepared_system import (
+    _build,
+    _factor,
+    _probe,
+    _route,
+    _solver,
+    _System,
+    law_spread,
+    stiffness_spread,
+)
+from .solve import (
+    MAX_GAIN,
+    MAX_RESIDUAL,
+    DiscreteSolution,
+    LoadImbalance,
+    LoadImbalanceWarning,
+    _check_supports,
+    _parse_constraints,
+    _parse_loads,
+    _post_jit,
+    _xcap,
+)
+from .stats import SolveStats
+
+__all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]
+
+#: ``update`` keeps the old factor as CG's preconditioner while the new contact
+#: stiffnesses are within this factor of the old ones (``rho_max / rho_min``): PCG then
+#: needs at most ~``sqrt(spread) ln(2 / tol) / 2`` iterations (~25 at 1e-10)
+REUSE_SPREAD = 4.0
+
+
+# --------------------------------------------------------------------------- the handle
+
+
+class PreparedSolver:
+    """A packing and a contact law prepared for many solves (see the module docstring).
+
+    Made by :func:`prepare`; do not construct directly. Attributes: ``packing``, ``law``,
+    ``constrained`` (N, k) bool, ``route`` (``"direct"``, ``"cholmod"``, ``"amg"``,
+    ``"cg"``, ``"block_cg"``), ``gain`` (the spectral probe's gain, ~1 / lambda_min of the
+    Jacobi-scaled K; certified below ``MAX_GAIN``), ``phases`` (what preparing cost, s) and
+    ``reused`` (what this preparation took over from the one it updated).
+    """
+
+    def __init__(
+        self,
+        packing,
+        law,
+        fixed,
+        prescribed,
+        constrained,
+        values,
+        solver,
+        tol,
+        system: _System,
+        phases: dict,
+        spread: tuple[float, float] | None = None,
+    ):
+        self.packing = packing
+        self.law = law
+        self.fixed = fixed
+        self.prescribed = prescribed
+        self.constrained = constrained
+        self.values = values
+        self.solver = solver
+        self.tol = tol
+        self._system = system
+        self.phases = dict(phases)
+        self._solves = 0  # the first solve reports the preparation's phases too
+        self.spread = spread
+
+    @property
+    def route(self) -> str:
+        return self._system.route
+
+    @property
+    def gain(self) -> float:
+        return self._system.gain
+
+    @property
+    def reused(self) -> tuple[str, ...]:
+        return self._system.reused
+
+    def matches(self, packing: Packing) -> bool:
+        """Whether ``packing`` has this preparation's particles, contacts and positions."""
+        p = self.packing
+        if packing is p:
+            return True
+        return (
+            packing.num_particles == p.num_particles
+            and packing.dim == p.dim
+            and packing.num_contacts == p.num_contacts
+            and np.array_equal(np.asarray(packing.contacts), np.asarray(p.contacts))
+            and np.array_equal(np.asarray(packing.positions), np.asarray(p.positions))
+            and np.array_equal(np.asarray(packing.contact_points), np.asarray(p.contact_points))
+        )
+
+    def _check_packing(self, packing) -> None:
+        if packing is not None and not self.matches(packing):
+            raise PackingError(
+                "this PreparedSolver was prepared for another packing (its contacts or "
+                "positions differ): its pattern, ordering and factorization do not apply. "
+                "Call prepared.update(packing=new_packing) or prepare(new_packing, law)."
+            )
+
+    def solve(
+        self,
+        forces=None,
+        moments=None,
+        prescribed=None,
+        *,
+        packing=None,
+        warn_imbalance: bool = True,
+    ) -> DiscreteSolution:
+        """Solve for loads (eqns 7-10) with what was prepared.
+
+        forces (N, d) / moments (N, r) or ``{particle: vector}``, as for
+        :func:`jaxgran.discrete.solve_discrete`. prescribed: new values for the dofs
+        prepared as prescribed (the same dofs; ``None``: the prepared values). packing: if
+        given, checked to be the prepared one (:class:`PackingError` otherwise).
+        Returns a :class:`DiscreteSolution`; ``stats.reused`` lists what was reused."""
+        self._check_packing(packing)
+        t0 = time.perf_counter()
+        p, sysm = self.packing, self._system
+        N, d = p.num_particles, p.dim
+        k = dofs_per_particle(d)
+        r = k - d
+        F_u = _parse_loads(forces, "forces", N, d, d)
+        F_w = _parse_loads(moments, "moments", N, r, d)
+        values = self.values
+        if prescribed is not None:
+            mask, values = _parse_constraints(p, self.fixed, prescribed)
+            if not np.array_equal(mask, self.constrained):
+                diff = np.nonzero((mask != self.constrained).any(axis=1))[0]
+                raise LoadError(
+                    f"prescribed constrains other dofs than were prepared (particle(s) "
+                    f"{fmt_ids(diff)}): the constrained dofs fix the matrix; prepare() again "
+                    "with these prescribed dofs",
+                    particles=diff,
+                )
+        imbalance = _imbalance(p, F_u, F_w)
+        if (
+            warn_imbalance
+            and not imbalance.balanced
+            and isinstance(self.fixed, str)
+            and (self.prescribed is None)
+        ):
+            warnings.warn(
+                f"the applied loads are not self-equilibrated (net force "
+                f"{imbalance.force.tolist()}, net moment {imbalance.moment.tolist()}): the "
+                "fixed particle nearest the centroid carries the difference as a reaction",
+                LoadImbalanceWarning,
+                stacklevel=2,
+            )
+        free = sysm.free
+        F = np.concatenate([F_u, F_w], axis=1).reshape(-1)
+        qc = np.where(self.constrained, values, 0.0).reshape(-1)
+        b = np.where(free, F - sysm.Kmul(qc), 0.0)
+        ts = time.perf_counter()
+        rhs = sysm.sc * b
+        x, st = sysm.linear(rhs, self.tol, _xcap(rhs, np.ones(len(free)), free))
+        t_solve = time.perf_counter() - ts
+        own = [("solve", t_solve)]
+        if not np.isfinite(sysm.gain):  # an iterative route's spectral probe, once
+            tp = time.perf_counter()
+            sysm.gain = _probe(sysm, d, self.tol)
+            own.append(("probe", time.perf_counter() - tp))
+        if st.converged and st.residual > MAX_RESIDUAL:  # failed: the caller asked for it
+            raise SingularSystemError(
+                f"the {st.solver} solve left a relative residual of {st.residual:.3g} (> "
+                f"{MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
+                kind="mechanism",
+            )
+        q = np.where(free, sysm.sc * x, qc)
+        Kq = sysm.Kmul(q)
+        # the first solve reports what preparing cost (as one solve_discrete call would),
+        # later ones only their own work and "prepared" among what they reused
+        first = self._solves == 0
+        self._solves += 1
+        phases = tuple(self.phases.items()) if first else ()
+        reused = sysm.reused if first else sysm.reused + ("prepared",)
+        extra = sum(self.phases.values()) if first else 0.0
+        return _solution(
+            p,
+            self.law,
+            q,
+            Kq,
+            F,
+            free,
+            self.constrained,
+            imbalance,
+            st,
+            phases + tuple(own),
+            reused,
+            t0 - extra,
+        )
+
+    def update(
+        self,
+        law: ContactLaw | None = None,
+        *,
+        packing: Packing | None = None,
+        refactor="auto",
+        progress=None,
+    ) -> PreparedSolver:
+        """A :class:`PreparedSolver` for new spring magnitudes (``law``, any ContactLaw on
+        the same contacts) and/or a new ``packing``.
+
+        A packing whose contacts or positions differ is prepared afresh (nothing is
+        reused). Otherwise the pattern, the ordering and the AMG aggregates are kept and K
+        is reassembled into them. refactor: ``"auto"`` keeps the old factor as CG's
+        preconditioner while :func:`stiffness_spread` of the contact stiffnesses is within
+        :data:`REUSE_SPREAD` (and the old probe then certifies the new system), else
+        refactors (and probes); ``True`` always refactors; ``False`` always keeps the
+        factor."""
+        if refactor not in ("auto", True, False):
+            raise OptionError(f"refactor must be 'auto', True or False, got {refactor!r}")
+        law = self.law if law is None else law
+        if packing is not None and not self.matches(packing):
+            return prepare(
+                packing,
+                law,
+                fixed=self.fixed,
+                prescribed=self.prescribed,
+                solver=self.solver,
+                tol=self.tol,
+                progress=progress,
+            )
+        p, old = self.packing, self._system
+        law.check_size(p.num_contacts)
+        t0 = time.perf_counter()
+        phases: dict = {}
+        lo, hi = law_spread(self.law, law, p)
+        ok = np.isfinite(lo) and lo > 0 and hi > 0
+        certified = bool(ok and old.gain * hi / lo <= MAX_GAIN)
+        phases["spread"] = time.perf_counter() - t0
+        system = _build(
+            p, law, self.constrained, self.solver_instance, old.route, self.tol, phases, prev=old
+        )
+        keep = old.fact is not None and (
+            refactor is False or (refactor == "auto" and certified and hi / lo <= REUSE_SPREAD)
+        )
+        tp = time.perf_counter()
+        if keep:
+            fact, Dr0 = (old.fact, np.ones(len(old.sc))) if old.prec is None else old.prec
+            o = system.order
+            ratio = old.sc / system.sc if o is None else (old.sc / system.sc)[o]
+            system.fact, system.prec = fact, (fact, Dr0 * ratio)
+            system.reused += ("factor",)
+        else:
+            if system.route == "amg":
+                system.ml = old.ml
+                system.reused += ("aggregation",)
+            if system.route not in ("cg", "block_cg"):
+                _factor(system, p)
+        phases["factor"] = time.perf_counter() - tp
+        tp = time.perf_counter()
+        if certified:
+            system.gain = old.gain * hi / lo
+            system.reused += ("probe",)
+        elif system.fact is not None:
+            system.gain = _probe(system, p.dim, self.tol)
+        phases["probe"] = time.perf_counter() - tp
+        return PreparedSolver(
+            p,
+            law,
+            self.fixed,
+            self.prescribed,
+            self.constrained,
+            self.values,
+            self.solver,
+            self.tol,
+            system,
+            phases,
+            (lo, hi),
+        )
+
+    @property
+    def solver_instance(self):
+        return self._system.base if self._system.base is not None else self._system.slv
+
+
+def _imbalance(p: Packing, F_u: np.ndarray, F_w: np.ndarray) -> LoadImbalance:
+    """Net force and moment about the origin of the applied loads (as solve_discrete)."""
+    X = np.asarray(p.X)
+    net_f = F_u.sum(axis=0)
+    if p.dim == 2:
+        mom = (X[:, 0] * F_u[:, 1] - X[:, 1] * F_u[:, 0])[:, None]
+    else:
+        mom = np.cross(X, F_u)
+    net_m = (F_w + mom).sum(axis=0)
+    scale_f = np.abs(F_u).sum()
+    scale_m = np.abs(F_w).sum() + np.abs(mom).sum()
+    balanced = bool(
+        np.all(np.abs(net_f) <= 1e-9 * scale_f) and np.all(np.abs(net_m) <= 1e-9 * scale_m)
+    )
+    return LoadImbalance(force=net_f, moment=net_m, balanced=balanced)
+
+
+@float64
+def _solution(p, law, q, Kq, F, free, constrained, imbalance, st, phases, reused, t0):
+    """The DiscreteSolution of a solved state q (natural order), as solve_discrete's."""
+    N, d = p.num_particles, p.dim
+    k = dofs_per_particle(d)
+    R = np.where(free, 0.0, Kq - F)
+    Ftot = F + R
+    fn = float(np.linalg.norm(Ftot))
+    rn = float(np.linalg.norm(np.where(free, Kq - F, 0.0)))
+    residual = 0.0 if rn == 0.0 else (rn / fn if fn > 0 else float("inf"))
+    qq = q.reshape(N, k)
+    u, omega = qq[:, :d], qq[:, d:]
+    tp = time.perf_counter()
+    f, m, ws, wr = _post_jit(
+        p, _law_arrays(law, p.num_contacts), jnp.asarray(u), jnp.asarray(omega)
+    )
+    ws, wr = float(ws), float(wr)
+    Ft = Ftot.reshape(N, k)
+    stats = SolveStats(
+        solver=st.solver,
+        status=st.status,
+        iterations=st.iterations,
+        residual=st.residual,
+        wall_time=time.perf_counter() - t0,
+        info=st.info,
+        phases=tuple(phases) + (("post", time.perf_counter() - tp),),
+        reused=tuple(reused),
+    )
+    return DiscreteSolution(
+        packing=p,
+        law=law,
+        u=u.copy(),
+        omega=omega.copy(),
+        contact_forces=np.asarray(f),
+        contact_couples=np.asarray(m),
+        reactions=R.reshape(N, k),
+        constrained=constrained,
+        external_forces=Ft[:, :d].copy(),
+        external_moments=Ft[:, d:].copy(),
+        residual=np.asarray(residual),
+        energy_stretch=np.asarray(ws),
+        energy_rotation=np.asarray(wr),
+        energy_total=np.asarray(ws + wr),
+        external_work=np.asarray(0.5 * float(Ftot @ q)),
+        load_imbalance=imbalance,
+        stats=stats,
+    )
+
+
+@float64(transformable=False, use_instead="jaxgran.discrete.solve_displacements")
+def prepare(
+    packing: Packing,
+    law: ContactLaw,
+    *,
+    fixed="centroid",
+    prescribed=None,
+    solver="auto",
+    tol: float = 1e-10,
+    pattern=None,
+    progress=None,
+) -> PreparedSolver:
+    """Prepare ``packing`` with ``law`` for many solves: a :class:`PreparedSolver`.
+
+    Args:
+        packing, law: as for :func:`jaxgran.discrete.solve_discrete`.
+        fixed, prescribed: the supports (as for ``solve_discrete``); the constrained dofs
+            are part of the matrix, their prescribed values can change at every solve.
+        solver: ``"direct"`` (SuperLU, nested dissection), ``"cholmod"``, ``"amg"``,
+            ``"cg"`` (Jacobi CG in JAX), ``"block_cg"`` (block-Jacobi CG in JAX on the
+            contact blocks, the GPU route), ``"auto"`` (:func:`jaxgran.discrete.get_solver`'s
+            choice, ``"cg"`` on an accelerator) or a solver instance. For
+            many load cases a factorization (``"direct"``, ``"cholmod"``) pays most: its
+            later solves are two triangular solves.
+        tol: the iterative solvers' tolerance (relative residual of the scaled system).
+        pattern: a pattern of this packing to use, as for solve_discrete (a
+            StiffnessPattern for SuperLU / a natural one for CHOLMOD, a BlockPattern for
+            AMG); by default the route's own, cached by content as solve_discrete's.
+        progress: accepted for symmetry with solve_discrete (phases are in ``.phases``).
+
+    Raises what solve_discrete raises before and during its factorization: LoadError,
+    ContactLawError, SingularSystemError (rattlers, unsupported clusters, mechanisms: the
+    same checks and the same spectral probe, paid once here rather than at every solve).
+    """
+    if not isinstance(packing, Packing):
+        raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
+    t0 = time.perf_counter()
+    N, M, d = packing.num_particles, packing.num_contacts, packing.dim
+    k = dofs_per_particle(d)
+    law.check_size(M)
+    constrained, values = _parse_constraints(packing, fixed, prescribed)
+    _check_supports(packing, constrained)
+    phases = {"checks": time.perf_counter() - t0}
+    slv = _solver(solver, tol, N * k, d)
+    route = _route(slv)
+    system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern)
+    tp = time.perf_counter()
+    if route not in ("cg", "block_cg"):
+        _factor(system, packing)
+        phases["setup" if route == "amg" else "factor"] = time.perf_counter() - tp
+    if system.fact is not None:  # a factor: the probe is one more right-hand side, now
+        tp = time.perf_counter()
+        system.gain = _probe(system, d, tol)
+        phases["probe"] = time.perf_counter() - tp
+    # iterative routes probe after their first load solve, as solve_discrete does (a solve
+    # that cannot converge then raises ConvergenceError, not a singular-system error)
+    return PreparedSolver(
+        packing, law, fixed, prescribed, constrained, values, solver, tol, system, phases
+    )
