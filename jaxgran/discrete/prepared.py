@@ -52,6 +52,8 @@ from ..packing import Packing
 from .assembly import (
     _law_arrays,
 )
+from .checks import MAX_GAIN, MAX_RESIDUAL, _check_supports, _xcap
+from .inputs import _parse_constraints, _parse_loads
 from .prepared_system import (
     _build,
     _factor,
@@ -62,18 +64,8 @@ from .prepared_system import (
     law_spread,
     stiffness_spread,
 )
-from .solve import (
-    MAX_GAIN,
-    MAX_RESIDUAL,
-    DiscreteSolution,
-    LoadImbalance,
-    LoadImbalanceWarning,
-    _check_supports,
-    _parse_constraints,
-    _parse_loads,
-    _post_jit,
-    _xcap,
-)
+from .routes import _post_jit
+from .solution import DiscreteSolution, LoadImbalance, LoadImbalanceWarning
 from .stats import SolveStats
 
 __all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]

@@ -33,20 +33,18 @@ from .assembly import (
     stiffness_diagonal,
     stiffness_pattern,
 )
-from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
-from .solve import (
+from .checks import (
     MAX_GAIN,
-    _cached_block_pattern,
-    _cached_pattern,
     _check_stiffness,
     _gain,
     _null_space_particles,
     _probe_error,
     _probe_load,
-    _with,
     _xcap,
     probe_tolerance,
 )
+from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
+from .routes import _cached_block_pattern, _cached_pattern, _with
 from .solvers import DirectSolver, SparseOperator, get_solver
 from .stats import SolveStats, _rel, largest_entries
 
