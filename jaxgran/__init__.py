@@ -3,7 +3,18 @@
 Public names only; see README.md and :mod:`jaxgran.conventions` for the conventions.
 """
 
-from . import calibrate, conventions, errors, homogenize, io, packings, periodic, sweep
+from . import (
+    calibrate,
+    conventions,
+    errors,
+    homogenize,
+    io,
+    laws,
+    operators,
+    packings,
+    periodic,
+    sweep,
+)
 from .continuum import (
     ConstitutiveTensors,
     ContinuumSolution,
@@ -15,7 +26,7 @@ from .continuum import (
 from .discrete import DiscreteSolution, SolveStats, solve_discrete
 from .energy import contact_forces, energy_split, strain_energy, strain_energy_of_strain
 from .fit import FitResult, fit_polynomial_fields
-from .law import LinearContactLaw
+from .law import ContactLaw, LinearContactLaw, Prestressed
 from .loads import Loads, boundary_particles, loads_for_stress, stress_from_table
 from .packing import Packing
 from .stress import (
@@ -50,8 +61,12 @@ __all__ = [
     "solve_discrete",
     "stress_from_table",
     "stress_vector",
+    "ContactLaw",
     "LinearContactLaw",
     "Packing",
+    "Prestressed",
+    "laws",
+    "operators",
     "StressMeasures",
     "conjugate_to_paper",
     "contact_forces",

@@ -288,6 +288,27 @@ def check_calibrate():
     return [res], abs(float(res.law.kn) - kn) / (H * kn)
 
 
+def check_contact_law():
+    """A law written as an energy (the ContactLaw interface), prestressed: S_c and Kg."""
+    force = -np.asarray(tri.normals)
+
+    def S(s):
+        return jaxgran.operators.tangent(jaxgran.Prestressed(scaled(law, s), force * s), tri)
+
+    (S0, K0), (S1, K1) = S(1.0), S(1 + H)
+    return [S0, K0], max(linear(S0, S1), linear(K0, K1))
+
+
+def check_laws():
+    """A DEM tangent law (Hertz-Mindlin): [C] is linear in E* at a fixed state."""
+    pk = jaxgran.Packing.from_arrays([[0.0, 0.0], [1.98, 0.0], [1.0, 1.7]], 1.0)
+    a = jaxgran.constitutive_matrix(pk, jaxgran.laws.HertzMindlin.from_materials(pk, 1e6, 0.0))
+    b = jaxgran.constitutive_matrix(
+        pk, jaxgran.laws.HertzMindlin.from_materials(pk, 1e6 * (1 + H), 0.0)
+    )
+    return [a, b], linear(a, b)
+
+
 CHECKS = {
     name[len("check_") :]: fn for name, fn in dict(globals()).items() if name.startswith("check_")
 }
@@ -326,6 +347,7 @@ def transform_checks() -> dict:
     )
     out["energy_value"] = float(jaxgran.strain_energy(tri, law, u0, w0))
     out["C00"] = float(jaxgran.constitutive_matrix(tri, law)[0, 0])
+    out["u10"] = float(jaxgran.solve_discrete(tri, law, forces=F0, fixed=[0]).u[1, 0])
     with jax.enable_x64(True):
         # W is linear in the constants: dW/ds at s = 1 is W; C likewise in kn
         out["grad_energy_x64_on"] = outcome(lambda: jax.grad(W)(1.0))

@@ -58,6 +58,10 @@ CHECKED = {
     "periodic": "periodic",
     "homogenize": "homogenize",
     "calibrate": "calibrate",
+    "ContactLaw": "contact_law",
+    "Prestressed": "contact_law",
+    "operators": "contact_law",
+    "laws": "laws",
 }
 # names that compute no arrays of their own
 NOT_ARRAYS = {"conventions", "errors"}
@@ -132,12 +136,16 @@ def test_transform_with_x64_off_is_a_clear_error(report, case, function):
     assert function in msg and "jax_enable_x64" in msg and "jax.enable_x64(True)" in msg
 
 
-@pytest.mark.parametrize("case", ["solve_discrete_traced_x64_off", "solve_discrete_traced_x64_on"])
-def test_tracer_into_a_non_transformable_function_names_the_one_that_is(report, case):
-    res = report["transforms"][case]
-    assert res.get("error") == "TransformError", res
-    assert "not transformable" in res["message"]
-    assert "jaxgran.discrete.solve_displacements" in res["message"]
+def test_solve_discrete_is_transformable_with_x64_on(report):
+    # solve_discrete is differentiable (issue 11): with x64 off the trace would be float32, so
+    # it refuses with the x64 message; with x64 on, d u / d s of the loads s F0 is u (linear)
+    off = report["transforms"]["solve_discrete_traced_x64_off"]
+    assert off.get("error") == "TransformError", off
+    assert "jax_enable_x64" in off["message"] and "jax.enable_x64(True)" in off["message"]
+    on = report["transforms"]["solve_discrete_traced_x64_on"]
+    assert on.get("dtype") == "float64", on
+    u10 = report["transforms"]["u10"]
+    assert abs(on["value"] - u10) <= 1e-10 * abs(u10)
 
 
 def test_transforms_with_x64_on_are_float64(report):
