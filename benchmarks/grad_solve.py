@@ -170,7 +170,8 @@ def cg_compare(n: int, repeats: int) -> dict:
                 _, gmed, _ = _timed(lambda vg=vg: jax.block_until_ready(vg(*LAW)), repeats)
                 row[f"{name}_grad_s"] = gmed
             except Exception as exc:  # lineax's adjoint solve may not converge (report)
-                row[f"{name}_grad_error"] = str(exc).strip().splitlines()[-1][:300]
+                lines = [ln for ln in str(exc).splitlines() if "Error:" in ln] or [str(exc)]
+                row[f"{name}_grad_error"] = lines[-1].strip()[:300]
     return row
 
 
