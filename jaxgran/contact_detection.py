@@ -22,7 +22,13 @@ from scipy.spatial import cKDTree
 
 from .conventions import check_dim
 from .errors import PackingError
-from .packing_checks import _check_gap_tolerance, _normalised, contact_gaps_np, vector_norms
+from .packing_checks import (
+    _check_gap_tolerance,
+    _normalised,
+    contact_gaps_np,
+    row_keys,
+    vector_norms,
+)
 
 ContactPointRule = Literal["center_line", "gap_middle"]
 
@@ -364,7 +370,7 @@ def detect_periodic_contacts(
     # image relative to the given positions: X_w = X - s @ cell
     img = img_w + shift[con[:, 0]] - shift[con[:, 1]]
     key = np.concatenate([con, img], axis=1)
-    key = np.unique(key, axis=0)
+    key = key[np.unique(row_keys(key), return_index=True)[1]]  # = np.unique(key, axis=0)
     con, img = key[:, :2], key[:, 2:]
     l = pos[con[:, 1]] + img @ given_cell - pos[con[:, 0]]
     gap = vector_norms(l) - rad[con[:, 0]] - rad[con[:, 1]]

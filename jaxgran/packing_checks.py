@@ -108,6 +108,23 @@ def contact_gaps_np(pos: np.ndarray, rad: np.ndarray, con: np.ndarray) -> np.nda
     return branch_lengths_np(pos, con) - rad[con[:, 0]] - rad[con[:, 1]]
 
 
+def row_keys(a: np.ndarray) -> np.ndarray:
+    """(M,) int64 keys of the rows of an integer array a (M, k): equal exactly where the rows
+    are equal, and ordered as the rows are lexicographically (a mixed-radix packing of the
+    columns; ``np.unique(a, axis=0)``'s inverse when the packed range would not fit)."""
+    a = np.asarray(a, dtype=np.int64)
+    if a.size == 0:
+        return np.zeros(len(a), np.int64)
+    lo = a.min(axis=0)
+    span = a.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
+        return np.unique(a, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+    key = np.zeros(len(a), np.int64)
+    for j in range(a.shape[1]):
+        key = key * span[j] + (a[:, j] - lo[j])
+    return key
+
+
 def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
     if con.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -144,9 +161,9 @@ def _check_contacts(con: np.ndarray, n: int) -> np.ndarray:
             f"(e.g. {con[rows[0]].tolist()}); sort each pair with np.sort(contacts, axis=1)",
             contacts=rows,
         )
-    _, first, counts = np.unique(con, axis=0, return_index=True, return_counts=True)
+    _, first, counts = np.unique(row_keys(con), return_index=True, return_counts=True)
     if (counts > 1).any():
-        dup_pairs = np.unique(con, axis=0)[counts > 1]
+        dup_pairs = con[first[counts > 1]]
         rows = [int(i) for p in dup_pairs[:10] for i in np.nonzero((con == p).all(1))[0]]
         raise PackingError(
             f"duplicate contacts: pair(s) {dup_pairs[:10].tolist()} appear more than once "

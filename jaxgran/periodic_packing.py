@@ -34,6 +34,7 @@ from .packing_checks import (
     coincident,
     given_contact_points,
     positions_and_radii,
+    row_keys,
     vector_norms,
 )
 
@@ -421,7 +422,7 @@ def _check_structure(
             contacts=neg,
         )
     key = np.concatenate([con, img], axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    _, inv, counts = np.unique(row_keys(key), return_inverse=True, return_counts=True)
     dup = np.nonzero(counts[inv.ravel()] > 1)[0]
     if len(dup):
         raise PackingError(

@@ -209,3 +209,19 @@ def test_bad_volume_is_a_packing_error(volume):
     pos, r = three_disks()
     with pytest.raises(PackingError, match="volume must be"):
         Packing.from_arrays(pos, r, volume=volume)
+
+
+def test_row_keys_order_and_equality_match_numpy_unique_rows():
+    from jaxgran.packing_checks import row_keys
+
+    rng = np.random.default_rng(3)
+    rows = np.c_[rng.integers(0, 50, 400), rng.integers(0, 50, 400), rng.integers(-2, 3, (400, 3))]
+    rows = np.r_[rows, rows[:37]]  # duplicates
+    for a in (rows, np.c_[rng.integers(0, 2**40, 300), rng.integers(-(2**40), 0, 300)]):
+        keys = row_keys(a)
+        np.testing.assert_array_equal(
+            a[np.unique(keys, return_index=True)[1]], np.unique(a, axis=0)
+        )
+        _, inv = np.unique(a, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        assert np.array_equal(keys[:, None] == keys[None, :], inv[:, None] == inv[None, :])
