@@ -10,6 +10,7 @@ functions) is keyed by content or by structure, not by the objects passed in.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Hashable
 from typing import Any
 
@@ -49,8 +50,6 @@ class Unkeyed:
 
 def digest(*arrays) -> str:
     """A SHA-1 of the arrays' shapes, dtypes and bytes: a key by content."""
-    import hashlib
-
     h = hashlib.sha1()
     for a in arrays:
         a = np.ascontiguousarray(np.asarray(a))

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import connected_components
 
 from ..conventions import dof_labels, dofs_per_particle, levi_civita, rotation_dim
@@ -214,7 +215,6 @@ def _null_space_particles(A, free, k: int, order=None) -> np.ndarray:
     """The particles that move most in a near-null vector of the Jacobi-scaled ``A``
     (unit diagonal on the free dofs; ``order[i]`` the natural dof of row i): one solve of
     ``(A + 1e-8 I) y = w`` for the random probe ``w`` (only when A failed to factor)."""
-    import scipy.sparse.linalg as spla
 
     n = A.shape[0]
     try:

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..conventions import pytree_dataclass, rotation_dim
 from ..errors import ContactLawError
-from ..law import ContactLaw
+from ..law import ContactLaw, LinearContactLaw
 
 __all__ = [
     "ContactState",
@@ -114,7 +114,6 @@ class FrictionalLaw(ContactLaw):
 
     def linear(self):
         """The linear law with the same springs (:class:`jaxgran.law.LinearContactLaw`)."""
-        from ..law import LinearContactLaw
 
         return LinearContactLaw(self.kn, self.ks, self.G)
 

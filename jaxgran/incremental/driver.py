@@ -28,7 +28,7 @@ from ..progress import reporter
 from .contact import FrictionalLaw, initial_state, stored_energy
 from .newton import LinearSolver, _frozen, solve_increment
 from .outputs import Recorder
-from .paths import initial_controls, to_segment
+from .paths import initial_controls, isotropic, to_segment
 from .sensitivity import Sensitivity
 from .system import build_system, evaluate
 
@@ -153,7 +153,6 @@ def load_path(
 def prestress(packing, law: FrictionalLaw, pressure: float, *, steps: int = 5, **kwargs):
     """The state after isotropic compression of a periodic cell to ``pressure`` (a reference
     carrying forces, computed here): the :class:`~.contact.ContactState` at the end."""
-    from .paths import isotropic
 
     res = load_path(packing, law, [isotropic(pressure, d=packing.dim, steps=steps)], **kwargs)
     return res.final_state
