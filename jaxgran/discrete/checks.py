@@ -17,7 +17,7 @@ from scipy.sparse.csgraph import connected_components
 from ..conventions import dof_labels, dofs_per_particle, levi_civita, rotation_dim
 from ..errors import ConvergenceError, SingularSystemError, fmt_ids
 from ..packing import Packing
-from .solvers import largest_entries
+from .stats import largest_entries
 
 __all__ = ["FLOPPY", "MAX_GAIN", "MAX_RESIDUAL", "ZERO_STIFFNESS", "probe_tolerance"]
 

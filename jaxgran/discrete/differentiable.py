@@ -35,7 +35,8 @@ from ..packing import Packing
 from .assembly import _blocks_impl, _check_law, _law_arrays, contact_blocks, stiffness_diagonal
 from .checks import _certify_iterative, _check_stiffness, _check_supports
 from .routes import HostSetup, _hvp, _scaled_masked_hvp, host_solve, pair_dofs
-from .solvers import differentiable_cg, largest_entries
+from .solvers import differentiable_cg
+from .stats import largest_entries
 
 __all__ = ["host_dofs", "solve_displacements"]
 

@@ -33,9 +33,9 @@ import numpy as np
 
 from ..conventions import float64
 from ..energy import strain_energy
-from ..errors import ConvergenceError, OptionError, SingularSystemError, fmt_ids
+from ..errors import OptionError
 from ..kinematics import split_dofs
-from .stats import SolveStats, _rel, largest_entries
+from .stats import SolveStats, _rel, cg_outcome, cg_reason
 
 __all__ = ["BREAKDOWN", "BlockCGSolver", "PairBlockOperator", "block_jacobi_inverse"]
 
@@ -237,48 +237,12 @@ class BlockCGSolver:
             if bad or big or res <= self.tol or k >= maxiter or not np.isfinite(res):
                 break
         x = np.asarray(x)
-        ok = not (bad or big) and np.isfinite(res) and res <= 10 * self.tol
-        why = ""
-        if bad:
-            why = (
-                f"block-Jacobi CG broke down after {k} iterations: a search direction "
-                f"without stiffness (p.Ap <= {BREAKDOWN:g} p.p), a mechanism"
-            )
-        elif big:
-            why = (
-                f"block-Jacobi CG stopped after {k} iterations: the iterate passed {cap:.3g} "
-                "(a mechanism takes up the load)"
-            )
-        elif not ok:
-            why = (
-                f"block-Jacobi CG did not reach tol={self.tol:g} in {k} iterations "
-                f"(relative residual {res:.3g})"
-            )
-        stats = SolveStats(
-            solver=self.name,
-            status="converged" if ok else "failed",
-            iterations=k,
-            residual=res,
-            wall_time=time.perf_counter() - t0,
-            info=why or f"block-Jacobi CG on {jax.default_backend()}",
+        ok = not (bad or big) and bool(np.isfinite(res)) and res <= 10 * self.tol
+        why = cg_reason(
+            "block-Jacobi CG", k, self.tol, res, ok, bad, big, cap, f"p.Ap <= {BREAKDOWN:g} p.p"
         )
-        if not ok and self.raise_on_failure:
-            kk = self.dofs_per_node
-            what = "particle(s)" if kk > 1 else "dof(s)"
-            if bad or big:
-                parts = largest_entries(np.asarray(p) if bad else x, kk)
-                raise SingularSystemError(
-                    f"{why}, moving mostly {what} {fmt_ids(parts)}. Check the springs (ks, G) "
-                    "and the supports.",
-                    particles=parts,
-                    kind="mechanism",
-                )
-            parts = largest_entries(np.asarray(r), kk)
-            raise ConvergenceError(
-                f"{why}, largest residuals at {what} {fmt_ids(parts)}; raise maxiter, loosen "
-                "tol or use solver='direct'",
-                iterations=k,
-                residual=res,
-                particles=parts if kk > 1 else (),
-            )
+        info = f"block-Jacobi CG on {jax.default_backend()}"
+        stats = cg_outcome(self.name, info, ok=ok, why=why, bad=bad, big=big, k=k, res=res,
+                           t0=t0, x=x, p=p, r=r, dofs_per_node=self.dofs_per_node,
+                           raise_on_failure=self.raise_on_failure)  # fmt: skip
         return x, stats

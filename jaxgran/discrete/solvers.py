@@ -42,10 +42,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..conventions import float64
-from ..errors import ConvergenceError, OptionError, SingularSystemError, fmt_ids
+from ..errors import ConvergenceError, OptionError, SingularSystemError
 from .amg import AMGSolver, _pyamg
 from .cholmod import CholmodSolver, _cholespy
-from .stats import SolveStats, SolveStatus, _rel, largest_entries
+from .stats import SolveStats, SolveStatus, _rel, cg_outcome, cg_reason
 
 __all__ = [
     "CGSolver",
@@ -385,51 +385,12 @@ class CGSolver:
             r = b - fn(args, x)  # the true residual, for the diagnostics
         x = np.asarray(x)
         # the true residual may sit a little above the recursive one: accept up to 10 tol
-        ok = not (bad or big) and np.isfinite(res) and res <= 10 * self.tol
-        why = ""
-        if not ok:
-            if bad:
-                why = (
-                    f"CG broke down after {k} iterations: a search direction without "
-                    f"stiffness (p.Ap <= {BREAKDOWN:g} p.D.p), a mechanism"
-                )
-            elif big:
-                why = (
-                    f"CG stopped after {k} iterations: the iterate passed {cap:.3g} (a "
-                    "mechanism takes up the load)"
-                )
-            else:
-                why = (
-                    f"CG did not reach tol={self.tol:g} in {k} iterations "
-                    f"(relative residual {res:.3g})"
-                )
-        stats = SolveStats(
-            solver=self.name,
-            status="converged" if ok else "failed",
-            iterations=k,
-            residual=res,
-            wall_time=time.perf_counter() - t0,
-            info=why or ("Jacobi-preconditioned CG" if self.jacobi else "CG"),
-        )
-        if not ok and self.raise_on_failure:
-            kk = self.dofs_per_node
-            what = "particle(s)" if kk > 1 else "dof(s)"
-            if bad or big:
-                parts = largest_entries(np.asarray(p) if bad else x, kk)
-                raise SingularSystemError(
-                    f"{why}, moving mostly {what} {fmt_ids(parts)}. Check the springs (ks, G) "
-                    "and the supports.",
-                    particles=parts,
-                    kind="mechanism",
-                )
-            parts = largest_entries(np.asarray(r), kk)
-            raise ConvergenceError(
-                f"{why}, largest residuals at {what} {fmt_ids(parts)}; raise maxiter, loosen "
-                "tol or use solver='direct'",
-                iterations=k,
-                residual=res,
-                particles=parts if kk > 1 else (),
-            )
+        ok = not (bad or big) and bool(np.isfinite(res)) and res <= 10 * self.tol
+        why = cg_reason("CG", k, self.tol, res, ok, bad, big, cap, f"p.Ap <= {BREAKDOWN:g} p.D.p")
+        info = "Jacobi-preconditioned CG" if self.jacobi else "CG"
+        stats = cg_outcome(self.name, info, ok=ok, why=why, bad=bad, big=big, k=k, res=res,
+                           t0=t0, x=x, p=p, r=r, dofs_per_node=self.dofs_per_node,
+                           raise_on_failure=self.raise_on_failure)  # fmt: skip
         return x, stats
 
 

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import time
 
 import numpy as np
 
-__all__ = ["SolveStats", "SolveStatus", "largest_entries"]
+from ..errors import ConvergenceError, SingularSystemError, fmt_ids
+
+__all__ = ["SolveStats", "SolveStatus", "cg_outcome", "cg_reason", "largest_entries"]
 
 
 class SolveStatus(enum.StrEnum):
@@ -73,3 +76,59 @@ def largest_entries(v: np.ndarray, k: int, frac: float = 0.1) -> np.ndarray:
     top = float(v[~bad].max()) if (~bad).any() else 0.0
     sel = bad | ((v >= frac * top) & (v > 0))
     return np.unique(np.nonzero(sel)[0] // max(int(k), 1))
+
+
+def cg_reason(label: str, k: int, tol: float, res: float, ok: bool, bad: bool, big: bool,
+              cap: float, breakdown: str) -> str:  # fmt: skip
+    """Why a CG run (``label``: "CG", "block-Jacobi CG") stopped short, or "" if it did not:
+    a breakdown (``p.Ap <= breakdown``), an iterate past ``cap``, or too many iterations."""
+    if bad:
+        return (
+            f"{label} broke down after {k} iterations: a search direction without stiffness "
+            f"({breakdown}), a mechanism"
+        )
+    if big:
+        return (
+            f"{label} stopped after {k} iterations: the iterate passed {cap:.3g} (a "
+            "mechanism takes up the load)"
+        )
+    if not ok:
+        return f"{label} did not reach tol={tol:g} in {k} iterations (relative residual {res:.3g})"
+    return ""
+
+
+def cg_outcome(name: str, info: str, *, ok: bool, why: str, bad: bool, big: bool, k: int,
+               res: float, t0: float, x, p, r, dofs_per_node: int,
+               raise_on_failure: bool) -> SolveStats:  # fmt: skip
+    """The :class:`SolveStats` of a CG run, or the error it ends in when it failed and
+    ``raise_on_failure``: :class:`SingularSystemError` for a breakdown or a runaway iterate
+    (naming the particles that move most), :class:`ConvergenceError` otherwise (naming the
+    largest residuals). x, p, r: the last iterate, search direction and residual (n,)."""
+    stats = SolveStats(
+        solver=name,
+        status="converged" if ok else "failed",
+        iterations=k,
+        residual=res,
+        wall_time=time.perf_counter() - t0,
+        info=why or info,
+    )
+    if ok or not raise_on_failure:
+        return stats
+    kk = dofs_per_node
+    what = "particle(s)" if kk > 1 else "dof(s)"
+    if bad or big:
+        parts = largest_entries(np.asarray(p) if bad else np.asarray(x), kk)
+        raise SingularSystemError(
+            f"{why}, moving mostly {what} {fmt_ids(parts)}. Check the springs (ks, G) "
+            "and the supports.",
+            particles=parts,
+            kind="mechanism",
+        )
+    parts = largest_entries(np.asarray(r), kk)
+    raise ConvergenceError(
+        f"{why}, largest residuals at {what} {fmt_ids(parts)}; raise maxiter, loosen "
+        "tol or use solver='direct'",
+        iterations=k,
+        residual=res,
+        particles=parts if kk > 1 else (),
+    )
