@@ -230,12 +230,11 @@ def _null_space_particles(A, free, k: int, order=None) -> np.ndarray:
     return largest_entries(y, k)
 
 
-def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
-    """The spectral check of an iterative solve: solve the probe ``w`` (:func:`_probe_load`)
-    to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe that
-    breaks down, blows up or stagnates, or whose answer is more than ``MAX_GAIN`` times
-    load / stiffness, raises SingularSystemError naming the particles."""
-    tp = time.perf_counter()
+def _probe_gain(solve, diag, free, d: int) -> float:
+    """The spectral probe of an iterative solve: the random load ``w`` (:func:`_probe_load`)
+    solved to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe
+    that breaks down, blows up or stagnates, or whose answer is more than ``MAX_GAIN`` times
+    load / stiffness, raises SingularSystemError naming the particles; else its gain."""
     w = _probe_load(diag, free)
     tol = probe_tolerance(int(free.sum()))
     try:
@@ -254,7 +253,14 @@ def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
             particles=exc.particles,
             kind="mechanism",
         ) from exc
-    phases["probe"] = time.perf_counter() - tp
     gain = _gain(y, w, diag, free)
     if not np.isfinite(gain) or gain > MAX_GAIN:
         raise _probe_error(np.where(free, y, 0.0), d, gain, "the system is nearly singular")
+    return gain
+
+
+def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
+    """:func:`_probe_gain` of an iterative solve, its time recorded as ``phases["probe"]``."""
+    tp = time.perf_counter()
+    _probe_gain(solve, diag, free, d)
+    phases["probe"] = time.perf_counter() - tp

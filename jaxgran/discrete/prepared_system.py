@@ -39,9 +39,8 @@ from .checks import (
     _gain,
     _null_space_particles,
     _probe_error,
+    _probe_gain,
     _probe_load,
-    _xcap,
-    probe_tolerance,
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
 from .routes import _cached_block_pattern, _cached_pattern, _with
@@ -127,32 +126,10 @@ def law_spread(old: ContactLaw, new: ContactLaw, packing: Packing) -> tuple[floa
 
 
 def _probe_iterative(solve, free: np.ndarray, d: int) -> float:
-    """The spectral probe of an iterative route, as :func:`..solve._certify_iterative`
-    (the random load ``w`` solved to :func:`..solve.probe_tolerance` by ``solve(w, tol,
-    xcap)``), returning its gain (which certifies later updates)."""
-    ones = np.ones(len(free))
-    w = _probe_load(ones, free)
-    tol = probe_tolerance(int(free.sum()))
-    try:
-        y, _ = solve(w, tol, _xcap(w, ones, free))
-    except SingularSystemError as exc:
-        raise SingularSystemError(
-            f"the stiffness matrix is singular: a random load could not be solved: {exc}",
-            particles=exc.particles,
-            kind="mechanism",
-        ) from exc
-    except ConvergenceError as exc:
-        raise SingularSystemError(
-            "the stiffness matrix is singular or nearly so: a random load could not be solved "
-            f"to {tol:.2g} ({exc}); a mechanism, with residual left mostly at particle(s) "
-            f"{fmt_ids(exc.particles)}. Check ks and G, and the supports.",
-            particles=exc.particles,
-            kind="mechanism",
-        ) from exc
-    gain = _gain(y, w, ones, free)
-    if not np.isfinite(gain) or gain > MAX_GAIN:
-        raise _probe_error(np.where(free, y, 0.0), d, gain, "the system is nearly singular")
-    return gain
+    """The spectral probe of an iterative route (:func:`.checks._probe_gain` with a unit
+    diagonal: the system is Jacobi-scaled), returning its gain (which certifies later
+    updates)."""
+    return _probe_gain(solve, np.ones(len(free)), free, d)
 
 
 def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, name: str):
