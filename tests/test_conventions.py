@@ -177,10 +177,12 @@ TRANSFORMABLE = (
     "constitutive_tensors stress_vector kinematics.contact_deformation "
     "kinematics.contact_deformation_from_strain kinematics.evaluate_fields "
     "kinematics.strain_from_fields kinematics.fields_from_strain law.stiffness_tensors "
-    "discrete.solve_displacements fit.fit_fields homogenize.effective_stiffness"
+    "discrete.solve_displacements fit.fit_fields homogenize.effective_stiffness solve_discrete "
+    "law.contact_stiffness law.geometric_stiffness law.force_and_couple operators.tangent "
+    "operators.pair_blocks operators.constitutive_from_blocks"
 ).split()
 NOT_TRANSFORMABLE = (
-    "solve_discrete solve_continuum fit_polynomial_fields loads_for_stress stress_from_table "
+    "solve_continuum fit_polynomial_fields loads_for_stress stress_from_table "
     "calibrate.calibrate sweep.sweep_constitutive sweep.sweep_moduli sweep.sweep_discrete "
     "sweep.sweep_packings homogenize.uniform_strain_tensor "
     "homogenize.cell_constitutive_matrix homogenize.homogenize_report "
