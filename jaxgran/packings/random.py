@@ -295,23 +295,9 @@ def _bidisperse(n: int, size_ratio, rng: np.random.Generator) -> np.ndarray:
     return np.where(big, q * small, small)
 
 
-def _generate(
-    d: int,
-    n: int,
-    radius: float,
-    shape: np.ndarray | None,
-    *,
-    target_coordination,
-    gap_tolerance,
-    packing_fraction,
-    seed: int,
-    polydispersity: float,
-    box,
-    size_ratio: float | None = None,
-    remove_rattlers: bool,
-    contact_point_rule: ContactPointRule,
-    max_steps: int = 50_000,
-) -> GeneratedPacking:
+def _scalar_options(n, radius, polydispersity, target_coordination, gap_tolerance,
+                    packing_fraction):  # fmt: skip
+    """The generator's scalar options, checked (PackingError naming the bad one)."""
     if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
         raise PackingError(f"n must be an integer >= 2, got {n!r}")
     n = int(n)
@@ -336,6 +322,13 @@ def _generate(
         if not math.isfinite(gap_tolerance) or gap_tolerance < 0:
             raise PackingError(f"gap_tolerance must be >= 0 and finite, got {gap_tolerance!r}")
     packing_fraction = _check_positive("packing_fraction", packing_fraction, allow_none=True)
+    return n, radius, poly, target_coordination, gap_tolerance, packing_fraction
+
+
+def _box_and_shape(d, n, radius, poly, size_ratio, box, shape, packing_fraction):
+    """``(lo, hi, shape)``: the box corners (``hi`` None without a box) and the edge ratios
+    (largest 1), checked; refuses a box that cannot hold equal spheres at any fraction."""
+    hi = None
     if box is not None and packing_fraction is not None:
         raise PackingError(
             "give box or packing_fraction, not both (n, radius and a box fix the fraction)"
@@ -367,6 +360,32 @@ def _generate(
                 f"than the densest packing ({_PHI_MAX[d]:.4f}); use a larger box, or box=None "
                 "to let the generator choose it"
             )
+    return lo, hi, shape
+
+
+def _generate(
+    d: int,
+    n: int,
+    radius: float,
+    shape: np.ndarray | None,
+    *,
+    target_coordination,
+    gap_tolerance,
+    packing_fraction,
+    seed: int,
+    polydispersity: float,
+    box,
+    size_ratio: float | None = None,
+    remove_rattlers: bool,
+    contact_point_rule: ContactPointRule,
+    max_steps: int = 50_000,
+) -> GeneratedPacking:
+    n, radius, poly, target_coordination, gap_tolerance, packing_fraction = _scalar_options(
+        n, radius, polydispersity, target_coordination, gap_tolerance, packing_fraction
+    )
+    lo, hi, shape = _box_and_shape(d, n, radius, poly, size_ratio, box, shape, packing_fraction)
+    unit = math.pi if d == 2 else 4.0 / 3.0 * math.pi
+    kind = "disks" if d == 2 else "spheres"
 
     rng = np.random.default_rng(seed)
     rr = 1.0 + poly * rng.uniform(-1.0, 1.0, size=n) if poly > 0 else np.ones(n)
