@@ -130,8 +130,8 @@ class LUFactorization:
         A: sp.spmatrix,
         *,
         permc_spec: str,
-        relax: int,
-        panel_size: int,
+        relax: int | None,
+        panel_size: int | None,
     ):
         self.A = sp.csc_matrix(A)
         self.permc_spec = permc_spec
@@ -168,14 +168,15 @@ class DirectSolver:
         refine: at most this many steps of iterative refinement, taken while the relative
             residual is above ``tol``.
         tol: the residual below which refinement stops (it does not make the solve fail).
-        relax, panel_size: SuperLU's supernode relaxation and panel size.
+        relax, panel_size: SuperLU's supernode relaxation and panel size (``None``: SuperLU's
+            own).
     """
 
     permc_spec: str = "auto"
     refine: int = 2
     tol: float = 1e-12
-    relax: int = 20
-    panel_size: int = 20
+    relax: int | None = 20
+    panel_size: int | None = 20
     name: str = "direct"
 
     def factor(self, A: sp.spmatrix, *, preordered: bool = False) -> LUFactorization:

@@ -32,7 +32,7 @@ import scipy.sparse.linalg as spla
 from ..caching import ByKey, digest
 from ..conventions import dofs_per_particle, rotation_dim
 from ..discrete.assembly import StiffnessPattern, assemble, stiffness_pattern
-from ..discrete.solvers import get_solver
+from ..discrete.solvers import DirectSolver
 from ..errors import ContactLawError, SingularSystemError, fmt_ids
 from ..law import ContactLaw
 from ..operators import (
@@ -368,7 +368,10 @@ def _backward_error(A, Z, rhs, anorm: float) -> float:
 
 @functools.lru_cache(maxsize=8)
 def _solver():
-    return get_solver("direct")
+    """The discrete method's direct solver with SuperLU's own supernode settings: on the cell
+    problem of 1e5 disks they factor faster than the discrete solve's relax = panel = 20
+    (benchmarks/homogenize.py, same run: free rotations 8.1 s vs 9.5 s, held 3.1 s vs 4.3 s)."""
+    return DirectSolver(relax=None, panel_size=None)
 
 
 def _block_order(packing, keep: np.ndarray, k: int) -> np.ndarray:
