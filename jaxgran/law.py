@@ -194,6 +194,11 @@ class ContactLaw:
 
     def __init_subclass__(cls, register: bool = True, **kwargs):
         super().__init_subclass__(**kwargs)
+        if cls.energy is ContactLaw.energy:
+            raise ContactLawError(
+                f"{cls.__name__} must define energy(self, delta, theta, geometry, reference): "
+                "the energy of one contact, from which everything else is derived"
+            )
         if register:
             pytree_dataclass(cls)
         device_resident(cls)
@@ -202,8 +207,9 @@ class ContactLaw:
 
     def energy(self, delta, theta, geometry: ContactGeometry, reference: ContactReference):
         """One contact's energy (a scalar). delta (d,), theta (r,); ``geometry``,
-        ``reference`` and the parameters are those of this one contact."""
-        raise NotImplementedError(f"{type(self).__name__} does not define energy()")
+        ``reference`` and the parameters are those of this one contact. Every subclass defines
+        it (checked when the class is created)."""
+        raise ContactLawError(f"{type(self).__name__} does not define energy()")
 
     def geometric_energy(self, dl, geometry: ContactGeometry, reference: ContactReference):
         """The second-order energy of the carried force turning with the branch vector,

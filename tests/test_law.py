@@ -57,3 +57,15 @@ def test_bad_constants():
         LinearContactLaw(1.0, np.array([1.0, np.nan]), 1.0)
     law = LinearContactLaw(1.0, -0.2, 0.0, allow_negative=True)
     assert float(law.ks) == -0.2
+
+
+def test_a_law_without_an_energy_is_refused_when_its_class_is_made():
+    import pytest
+
+    from jaxgran.errors import ContactLawError
+    from jaxgran.law import ContactLaw
+
+    with pytest.raises(ContactLawError, match="must define energy"):
+
+        class NoEnergy(ContactLaw):
+            kn: float = 1.0
