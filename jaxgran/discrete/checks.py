@@ -42,11 +42,27 @@ def probe_tolerance(nfree: int) -> float:
     return min(1e-6, 1e-4 / np.sqrt(max(int(nfree), 1)))
 
 
-def _probe_load(diag: np.ndarray, free: np.ndarray) -> np.ndarray:
+def _probe_load(diag: np.ndarray, free: np.ndarray, modes: np.ndarray | None = None) -> np.ndarray:
     """(n,) the probe ``w = D^(1/2) g`` on the free dofs (g standard normal, seed 0; D the
-    diagonal of K), 0 on the constrained ones: every dof loaded in its own scale."""
+    diagonal of K), 0 on the constrained ones: every dof loaded in its own scale.
+
+    ``modes`` (n, m): the rigid-body modes of the unsupported packing in the system's own
+    dofs and scaling (e.g. :func:`.amg.rigid_body_modes`, or the near-null space of a
+    Jacobi-scaled system). The probe is then made self-equilibrated (orthogonal to the
+    modes on the free dofs): the supports carry no net force or moment, so the answer stays
+    local and its attainable residual ``~ eps ||K|| ||y|| / ||w||`` stays far below
+    :func:`probe_tolerance` at any size (an unbalanced probe with one held particle stalled
+    at 4.5e-7 against 5.8e-8 at 1e6 disks). The rigid motions themselves are checked exactly
+    by :func:`_check_supports`; a mechanism ``v`` still leaves ``v^T w``, a Gaussian of
+    variance ``|D^(1/2) (I - Q Q^T) v|^2``, in the residual."""
     g = np.random.default_rng(0).standard_normal(len(diag))
-    return np.where(free, np.sqrt(np.where(free, np.abs(diag), 0.0)) * g, 0.0)
+    w = np.where(free, np.sqrt(np.where(free, np.abs(diag), 0.0)) * g, 0.0)
+    if modes is None:
+        return w
+    B = np.where(free[:, None], np.asarray(modes, dtype=np.float64), 0.0)
+    U, s, _ = np.linalg.svd(B, full_matrices=False)
+    U = U[:, s > 1e-10 * s.max(initial=0.0)]
+    return np.where(free, w - U @ (U.T @ w), 0.0)
 
 
 def _gain(y: np.ndarray, w: np.ndarray, diag: np.ndarray, free: np.ndarray) -> float:
@@ -230,12 +246,13 @@ def _null_space_particles(A, free, k: int, order=None) -> np.ndarray:
     return largest_entries(y, k)
 
 
-def _probe_gain(solve, diag, free, d: int) -> float:
+def _probe_gain(solve, diag, free, d: int, modes=None) -> float:
     """The spectral probe of an iterative solve: the random load ``w`` (:func:`_probe_load`)
     solved to :func:`probe_tolerance` with ``solve(w, tol, xcap) -> (y, stats)``. A probe
     that breaks down, blows up or stagnates, or whose answer is more than ``MAX_GAIN`` times
-    load / stiffness, raises SingularSystemError naming the particles; else its gain."""
-    w = _probe_load(diag, free)
+    load / stiffness, raises SingularSystemError naming the particles; else its gain.
+    ``modes``: see :func:`_probe_load`."""
+    w = _probe_load(diag, free, modes)
     tol = probe_tolerance(int(free.sum()))
     try:
         y, _ = solve(w, tol, _xcap(w, diag, free))
@@ -259,8 +276,8 @@ def _probe_gain(solve, diag, free, d: int) -> float:
     return gain
 
 
-def _certify_iterative(solve, diag, free, d: int, phases: dict) -> None:
+def _certify_iterative(solve, diag, free, d: int, phases: dict, modes=None) -> None:
     """:func:`_probe_gain` of an iterative solve, its time recorded as ``phases["probe"]``."""
     tp = time.perf_counter()
-    _probe_gain(solve, diag, free, d)
+    _probe_gain(solve, diag, free, d, modes)
     phases["probe"] = time.perf_counter() - tp
