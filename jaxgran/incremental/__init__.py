@@ -12,9 +12,13 @@ resistance (issue 13): small displacements about a reference state that carries 
 * :mod:`.driver`: :func:`load_path`, increment control;
 * :mod:`.outputs`: stresses, fractions, fabric, energy balance, tangents and stability;
 * :mod:`.sensitivity`: derivatives with respect to mu, kn, ks, G by implicit differentiation
-  through every converged increment.
+  through every converged increment;
+* :mod:`.calibration`: :func:`calibrate_path`, mu and the springs from a measured
+  stress-strain curve (Levenberg-Marquardt of :mod:`jaxgran.calibrate` on the forward
+  sensitivities).
 """
 
+from .calibration import PathCalibrationResult, StressStrainCurve, calibrate_path
 from .contact import ContactState, FrictionalLaw, initial_state
 from .driver import load_path, prestress
 from .outputs import PathResult
@@ -32,8 +36,11 @@ __all__ = [
     "ContactState",
     "FrictionalLaw",
     "ParticleTarget",
+    "PathCalibrationResult",
     "PathResult",
+    "StressStrainCurve",
     "biaxial",
+    "calibrate_path",
     "initial_state",
     "isotropic",
     "load_path",
