@@ -18,7 +18,12 @@ resistance (issue 13): small displacements about a reference state that carries 
   sensitivities).
 """
 
-from .calibration import PathCalibrationResult, StressStrainCurve, calibrate_path
+from .calibration import (
+    PathCalibrationResult,
+    StressStrainCurve,
+    calibrate_path,
+    path_residuals,
+)
 from .contact import ContactState, FrictionalLaw, initial_state
 from .driver import load_path, prestress
 from .outputs import PathResult
@@ -44,6 +49,7 @@ __all__ = [
     "initial_state",
     "isotropic",
     "load_path",
+    "path_residuals",
     "prestress",
     "simple_shear",
     "triaxial",

@@ -54,7 +54,14 @@ from .contact import FrictionalLaw
 from .driver import load_path
 from .paths import CellTarget, ParticleTarget
 
-__all__ = ["FIT", "PathCalibrationResult", "StressStrainCurve", "calibrate_path", "components"]
+__all__ = [
+    "FIT",
+    "PathCalibrationResult",
+    "StressStrainCurve",
+    "calibrate_path",
+    "components",
+    "path_residuals",
+]
 
 FIT = ("mu", "kn", "ks", "G", "mu_r")
 """The parameters of a :class:`~.contact.FrictionalLaw` a path calibration can fit."""
@@ -127,7 +134,13 @@ class StressStrainCurve:
         self._check_finite(eps[:, None], ("strain",), "strain")
         self._check_finite(sig, comps, "stress")
         if self.std is not None:
-            std = np.broadcast_to(np.asarray(self.std, dtype=float), sig.shape).copy()
+            std = np.asarray(self.std, dtype=float)
+            std = std.reshape(sig.shape) if std.size == sig.size else std
+            try:
+                std = np.broadcast_to(std, sig.shape).copy()
+            except ValueError:
+                raise LoadError(f"curve {self.name!r}: std has shape {std.shape}, the stress "
+                                f"{sig.shape}") from None  # fmt: skip
             self._check_finite(std, comps, "std", positive=True)
             object.__setattr__(self, "std", std)
         dif = np.diff(eps)
@@ -425,6 +438,65 @@ def _step_indices(res, ends: np.ndarray) -> np.ndarray:
     return np.asarray(out, dtype=int)
 
 
+_PATH_OPTIONS = ("force", "couple", "state", "gaps", "tol", "maxiter", "max_cuts")
+
+
+def _setup(packing, law, path, curve, fit, init, loading, strain_entry, gauge_length, substeps,
+           path_options):  # fmt: skip
+    """The evaluator (its first run done) and theta0 of a path calibration."""
+    if not isinstance(law, FrictionalLaw):
+        raise ContactLawError(f"calibrate_path needs a FrictionalLaw, got {type(law).__name__}")
+    if not isinstance(curve, StressStrainCurve):
+        raise OptionError(f"curve must be a StressStrainCurve, got {type(curve).__name__}")
+    bad = sorted(set(path_options) - set(_PATH_OPTIONS))
+    if bad:
+        raise OptionError(f"unknown option(s) {bad}; load_path options are {_PATH_OPTIONS}")
+    if substeps is not None and (count(substeps, "substeps") == 0):
+        raise OptionError("substeps must be a positive integer")
+    finite_number(gauge_length, "gauge_length", positive=True)
+    path = list(path)
+    if not path:
+        raise OptionError("the path has no target")
+    if not -len(path) <= loading < len(path):
+        raise OptionError(f"loading={loading} is not a target index of a {len(path)}-target path")
+    loading %= len(path)
+    W = components(curve.components, packing.dim)
+    fit = (fit,) if isinstance(fit, str) else tuple(fit)
+    for k, v in dict(init or {}).items():
+        if k not in fit:
+            raise OptionError(f"init names {k!r}, which is not fitted (fit={fit})")
+        law = law.replace(**{k: finite_number(v, f"init[{k!r}]", positive=True)})
+    spec = _spec(law, fit, packing.dim, packing.num_contacts)
+    key, total = _abscissa(path[loading], strain_entry, gauge_length)
+    split, ends = _split_target(path, loading, key, _fractions(curve, total), substeps)
+
+    def run(lw):
+        return load_path(packing, lw, split, sensitivities=spec.names, tangent_steps=(),
+                         **path_options)  # fmt: skip
+
+    theta0 = spec.to_theta({n: float(getattr(law, n)) for n in spec.names})
+    ev = _PathEvaluator(run, spec, law, W, ends, _curve_problem(curve))
+    ev.normals = np.asarray(contact_geometry(packing).normal)
+    ev.full(theta0)  # the start must run (its errors are the caller's)
+    return ev, theta0
+
+
+@float64(transformable=False)
+def path_residuals(packing, law: FrictionalLaw, path, curve: StressStrainCurve, *,
+                   fit: Sequence[str] = ("mu", "kn"), loading: int = -1, strain_entry=None,
+                   gauge_length: float = 1.0, substeps: int | None = None,
+                   **path_options):  # fmt: skip
+    """``(e (n c,), J (n c, p))`` at ``law``: the weighted residuals of :func:`calibrate_path`
+    (rows in row-major order of ``curve.stress``) and their Jacobian over ``theta = log``
+    of the ``fit`` parameters, from the forward sensitivities of one :func:`load_path` run:
+    what each Levenberg-Marquardt iteration of :func:`calibrate_path` computes. Arguments as
+    :func:`calibrate_path`."""
+    ev, theta0 = _setup(packing, law, path, curve, fit, None, loading, strain_entry,
+                        gauge_length, substeps, path_options)  # fmt: skip
+    r, J, _ = ev.full(theta0)
+    return r, J
+
+
 @float64(transformable=False)
 def calibrate_path(
     packing,
@@ -471,48 +543,10 @@ def calibrate_path(
     parameter), LoadError (a curve row beyond the path or against its direction, naming
     the row), ConvergenceError (the path fails at the start)."""
     t0 = time.perf_counter()
-    if not isinstance(law, FrictionalLaw):
-        raise ContactLawError(f"calibrate_path needs a FrictionalLaw, got {type(law).__name__}")
-    if not isinstance(curve, StressStrainCurve):
-        raise OptionError(f"curve must be a StressStrainCurve, got {type(curve).__name__}")
-    bad = sorted(set(path_options) - {"force", "couple", "state", "gaps", "tol", "maxiter",
-                                      "max_cuts"})  # fmt: skip
-    if bad:
-        raise OptionError(f"unknown option(s) {bad} of calibrate_path")
     count(max_iter, "max_iter")
     finite_number(xtol, "xtol", positive=True)
-    if substeps is not None and (count(substeps, "substeps") == 0):
-        raise OptionError("substeps must be a positive integer")
-    finite_number(gauge_length, "gauge_length", positive=True)
-    path = list(path)
-    if not path:
-        raise OptionError("the path has no target")
-    if not -len(path) <= loading < len(path):
-        raise OptionError(f"loading={loading} is not a target index of a {len(path)}-target path")
-    loading %= len(path)
-    d = packing.dim
-    W = components(curve.components, d)
-    if init:
-        for k in init:
-            if k not in tuple(fit):
-                raise OptionError(f"init names {k!r}, which is not fitted (fit={tuple(fit)})")
-        law = law.replace(**{k: float(finite_number(v, f"init[{k!r}]", positive=True))
-                             for k, v in init.items()})  # fmt: skip
-    spec = _spec(law, fit, d, packing.num_contacts)
-    key, total = _abscissa(path[loading], strain_entry, gauge_length)
-    t = _fractions(curve, total)
-    split, ends = _split_target(path, loading, key, t, substeps)
-    problem = _curve_problem(curve)
-    names = spec.names
-
-    def run(lw):
-        return load_path(packing, lw, split, sensitivities=names, tangent_steps=(),
-                         **path_options)  # fmt: skip
-
-    theta0 = spec.to_theta({n: float(getattr(law, n)) for n in names})
-    ev = _PathEvaluator(run, spec, law, W, ends, problem)
-    ev.normals = np.asarray(contact_geometry(packing).normal)
-    ev.full(theta0)  # the start must run (its errors are the caller's)
+    ev, theta0 = _setup(packing, law, path, curve, fit, init, loading, strain_entry,
+                        gauge_length, substeps, path_options)  # fmt: skip
     rep = reporter(progress, "calibrate_path", max_iter, unit="iteration")
     history: list[float] = []
     theta, conv, iters, msg = levenberg_marquardt(
