@@ -209,3 +209,24 @@ def test_curve_csv_round_trip_and_errors(tmp_path, truth):
     (tmp_path / "hdr.csv").write_text("eps, sigma_01\n0.1, 2\n")
     with pytest.raises(ParseError, match="line 1: the first column must be 'strain'"):
         read_curve(tmp_path / "hdr.csv")
+
+
+def test_split_target_follows_the_unsplit_ramp_of_a_changing_stress(packing, truth):
+    law = truth[0]
+    path = [isotropic(P, steps=1), biaxial(STRAIN, -2 * P, steps=4)]  # lateral -P -> -2P
+    run = load_path(packing, law, path, tangent_steps=())
+    steps = np.array([1, 3, 5])  # strain 0 (the consolidated state), half way, the end
+    eps = run.E[steps, 1, 1] - run.E[1, 1, 1]
+    comps = ("sigma_11-sigma_00", "sigma_00")
+    stress = np.stack([run.sigma[steps, 1, 1] - run.sigma[steps, 0, 0],
+                       run.sigma[steps, 0, 0]], axis=1)  # fmt: skip
+    curve = StressStrainCurve(eps, stress, comps)
+    r, J = path_residuals(packing, law, path, curve, fit=("kn",))
+    assert np.abs(r).max() <= 1e-8  # residuals are relative to each column's RMS
+    assert stress[1, 1] == pytest.approx(-1.5 * P, rel=1e-9)  # the ramp, half way
+    # sigma_00 is prescribed: no sensitivity (to round-off of the equilibrium solves)
+    assert np.abs(J[1::2, 0]).max() <= 1e-10 * np.abs(J).max()
+    # a stress entry the loading target takes over from strain control: start unknown
+    moved_first = [isotropic(strain=-0.004, steps=1), biaxial(STRAIN, -P, steps=4)]
+    with pytest.raises(OptionError, match=r"stress entry \(0, 0\) is not set"):
+        path_residuals(packing, law, moved_first, curve, fit=("kn",))
