@@ -179,7 +179,7 @@ class PathCalibrationResult(CalibrationResult):
     components: tuple[str, ...] = ()
 
 
-def _split_target(path, loading: int, entry, t: np.ndarray, substeps):
+def _split_target(path, loading: int, t: np.ndarray, substeps):
     """The path with its loading target split at the fractions ``t`` (n,) in (0, 1] of the
     target (0 allowed: the start), and ``ends`` (n,): the index of the target whose last
     step is each measured point (for t = 0 the target before the loading one; -1: step 0)."""
@@ -217,12 +217,13 @@ def _held_values(before, held: Mapping, moved: str, held_name: str) -> dict:
     for key, v in held.items():
         # a free packing starts unloaded; a periodic cell's stresses start strain-controlled
         start = 0.0 if held_name == "loads" else "unknown"
-        alt = (key[1], key[0]) if held_name == "stress" else key
+        # the entry it controls: stress (i, j) is conjugate to E_ji; a load to its own dof
+        own = (key[1], key[0]) if held_name == "stress" else key
         for tg in reversed(before):
             if key in getattr(tg, held_name):
                 start = float(getattr(tg, held_name)[key])
                 break
-            if key in getattr(tg, moved) or alt in getattr(tg, moved):
+            if own in getattr(tg, moved):
                 start = "unknown"
                 break
         if start == "unknown":
@@ -467,8 +468,8 @@ def _setup(packing, law, path, curve, fit, init, loading, strain_entry, gauge_le
             raise OptionError(f"init names {k!r}, which is not fitted (fit={fit})")
         law = law.replace(**{k: finite_number(v, f"init[{k!r}]", positive=True)})
     spec = _spec(law, fit, packing.dim, packing.num_contacts)
-    key, total = _abscissa(path[loading], strain_entry, gauge_length)
-    split, ends = _split_target(path, loading, key, _fractions(curve, total), substeps)
+    _, total = _abscissa(path[loading], strain_entry, gauge_length)
+    split, ends = _split_target(path, loading, _fractions(curve, total), substeps)
 
     def run(lw):
         return load_path(packing, lw, split, sensitivities=spec.names, tangent_steps=(),
