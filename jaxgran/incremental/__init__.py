@@ -12,9 +12,13 @@ resistance (issue 13): small displacements about a reference state that carries 
 * :mod:`.driver`: :func:`load_path`, increment control;
 * :mod:`.outputs`: stresses, fractions, fabric, energy balance, tangents and stability;
 * :mod:`.sensitivity`: derivatives with respect to mu, kn, ks, G by implicit differentiation
-  through every converged increment.
+  through every converged increment (the forward sweep: one solve per parameter);
+* :mod:`.adjoint`: gradients of a scalar objective (a stress at a step, a weighted sum over
+  steps, the peak stress) with respect to every parameter, per contact too, by the adjoint
+  sweep backward along the path (one transposed solve per increment).
 """
 
+from .adjoint import Objective, PathTape, path_gradient
 from .contact import ContactState, FrictionalLaw, initial_state
 from .driver import load_path, prestress
 from .outputs import PathResult
@@ -31,12 +35,15 @@ __all__ = [
     "CellTarget",
     "ContactState",
     "FrictionalLaw",
+    "Objective",
     "ParticleTarget",
     "PathResult",
+    "PathTape",
     "biaxial",
     "initial_state",
     "isotropic",
     "load_path",
+    "path_gradient",
     "prestress",
     "simple_shear",
     "triaxial",

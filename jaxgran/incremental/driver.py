@@ -53,6 +53,7 @@ def load_path(
     max_cuts: int = 6,
     tangent_steps="all",
     sensitivities=(),
+    tape=None,
     gaps: str = "packing",
     progress=None,
 ):
@@ -76,6 +77,8 @@ def load_path(
         sensitivities: names of scalar law parameters (``"mu"``, ``"kn"``, ``"ks"``, ``"G"``)
             whose derivatives of every output stress are carried along the path
             (:mod:`.sensitivity`).
+        tape: a :class:`.adjoint.PathTape` that records what the adjoint sweep
+            (:func:`.adjoint.path_gradient`) needs: gradients of any stress objective.
         progress: ``progress=`` as :mod:`jaxgran.progress`.
 
     Raises :class:`~jaxgran.errors.ConvergenceError` naming the increment, the unbalanced
@@ -98,6 +101,9 @@ def load_path(
     loads = out["F"].copy()  # the reference is in equilibrium under its own forces
     linear = LinearSolver(system)
     sens = Sensitivity(system, law, sensitivities) if sensitivities else None
+    if tape is not None:
+        tape.bind(system, law, state, linear)
+    trackers = [t for t in (sens, tape) if t is not None]
     rec = Recorder(system, law, tangent_steps)
     rec.record(x, out, state, prescribed, loads, None, linear, sens)
     segments, controls = [], prescribed
@@ -111,8 +117,8 @@ def load_path(
         start_loads = np.where(new_free & prescribed, out["F"], loads)
         end_loads = np.where(np.isnan(seg.load), start_loads, seg.load)
         x_start = x.copy()
-        if sens is not None:
-            sens.start_segment(new_free & prescribed, np.isnan(seg.load))
+        for t in trackers:
+            t.start_segment(new_free & prescribed, np.isnan(seg.load))
         prescribed = seg.prescribed
         lam, nominal = 0.0, 1.0 / seg.steps
         dlam, cuts, last = nominal, 0, None
@@ -135,9 +141,10 @@ def load_path(
                 dlam *= 0.5
                 last = None
                 continue
-            if sens is not None:
+            if trackers:
                 free = ~prescribed & ~_frozen(inc.out, system, prescribed)
-                sens.advance(state, x, inc, prescribed, lam_n, free, linear)
+                for t in trackers:
+                    t.advance(state, x, inc, prescribed, lam_n, free, linear)
             rec.record(inc.x, inc.out, inc.state, prescribed, F_t, (x, state, loads), linear, sens,
                        segment=si, lam=lam_n, iterations=inc.iterations)  # fmt: skip
             last = (x, lam_n - lam)

@@ -132,6 +132,72 @@ class LinearSolver:
             raise SingularSystemError("the tangent solve gave non-finite values: a mechanism")
         return dx
 
+    @property
+    def factorization(self):
+        """The factorization kept now: an opaque handle for :meth:`solve_transposed`."""
+        return self._key
+
+    def solve_transposed(self, out, free, rhs, factorization=None):
+        """``(dy, handle)``: ``K_ff^T dy_f = rhs_f`` (the adjoint solve; ``K`` is not symmetric
+        where contacts slide), dy (size,) zero elsewhere. The ``factorization`` handle (a
+        :attr:`factorization` kept from an earlier solve; default the one kept now) is
+        applied transposed (SuperLU ``trans='T'``, the Schur complement transposed) and, when
+        the tangent has changed since it was made, preconditions GMRES on ``K_ff^T``; a new
+        one is made when its free set differs or GMRES does not reach 1e-10. ``handle``: the
+        factorization used (for the next call)."""
+        key = self._key if factorization is None else factorization
+        if key is None or not np.array_equal(key[1], free):
+            key = (None, free.copy(), self._factor(out, free))
+        qf, ef = key[2][:2]
+        nq = self.system.N * self.system.k
+        b = np.concatenate([rhs[qf], rhs[nq + ef]])
+        bn = max(float(np.linalg.norm(b)), 1e-300)
+        y = _apply_transposed(key[2], b)
+        At = _transposed_operator(out, qf, ef)
+        if np.linalg.norm(b - At @ y) > 1e-12 * bn:
+            P = spla.LinearOperator(At.shape, matvec=lambda v: _apply_transposed(key[2], v))
+            y, _ = spla.gmres(At, b, x0=y, M=P, rtol=1e-12, atol=0.0,
+                              restart=self.gmres_iterations, maxiter=1)  # fmt: skip
+            if np.linalg.norm(b - At @ y) > 1e-10 * bn:
+                key = (None, free.copy(), self._factor(out, free))
+                y = _apply_transposed(key[2], b)
+        dy = np.zeros(self.system.size)
+        dy[qf] = y[: len(qf)]
+        dy[nq + ef] = y[len(qf) :]
+        if not np.all(np.isfinite(dy)):
+            raise SingularSystemError("the transposed tangent solve gave non-finite values")
+        return dy, key
+
+
+def _apply_transposed(fact, b):
+    """``K0_ff^{-T} b`` for a factorization ``(qf, ef, lu, Z, S, KEq)`` of
+    ``K0 = [[Kqq, KqE], [KEq, KEE]]`` (``Z = Kqq^-1 KqE``, ``S = KEE - KEq Z``):
+    ``y_E = S^-T (b_E - Z^T b_q)``, ``y_q = Kqq^-T (b_q - KEq^T y_E)``."""
+    qf, ef, lu, Z, S, KEq = fact
+    nq = len(qf)
+    solve_t = (lambda v: np.zeros_like(v)) if isinstance(lu, _Empty) else (
+        lambda v: lu.lu.solve(v, trans="T"))  # fmt: skip
+    if not len(ef):
+        return solve_t(b[:nq])
+    ye = np.linalg.solve(S.T, b[nq:] - Z.T @ b[:nq])
+    return np.concatenate([solve_t(b[:nq] - KEq.T @ ye), ye])
+
+
+def _transposed_operator(out, qf, ef):
+    Kqq = out["K"][qf][:, qf].T.tocsr()
+    KqE = out["KqE"][qf][:, ef]
+    KEq = out["KEq"][np.ix_(ef, qf)]
+    KEE = out["KEE"][np.ix_(ef, ef)]
+    nq = len(qf)
+
+    def mv(v):
+        v = np.ravel(v)
+        top = Kqq @ v[:nq] + KEq.T @ v[nq:]
+        return np.concatenate([top, KqE.T @ v[:nq] + KEE.T @ v[nq:]]) if len(ef) else top
+
+    n = nq + len(ef)
+    return spla.LinearOperator((n, n), matvec=mv, dtype=float)
+
 
 @dataclasses.dataclass
 class IncrementResult:
