@@ -168,8 +168,6 @@ def test_per_contact_gradient_sums_to_scalar_and_matches_differences(cell, cell_
 def test_per_contact_law_gradient_and_no_kept_factorizations(cell):
     law = _cell_law(cell)
     r, tape = _run(cell, law, CELL_PATH)
-    r2, tape2 = _run(cell, law, CELL_PATH)
-    tape2.keep_factorizations = False
     obj = Objective.at(-2, sigma=np.eye(2))
     got = path_gradient(tape, obj, ("kn", "mu"))
     assert got["kn"].shape == (cell.num_contacts,) and isinstance(got["mu"], float)

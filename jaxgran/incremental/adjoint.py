@@ -56,8 +56,8 @@ from ..packing import Packing
 from ..progress import reporter
 from ..stress import stress_measures
 from .contact import _per
-from .sensitivity import PARAMETERS, _fm_state
-from .system import deformation, evaluate, internal_force
+from .sensitivity import PARAMETERS, _fm_state, deformation
+from .system import evaluate, internal_force
 
 __all__ = ["Objective", "PathTape", "path_gradient"]
 

@@ -11,9 +11,11 @@ where the right side carries the explicit dependence of the return mapping on ``
 comes from the increment before). The new state's derivative follows by one more
 Jacobian-vector product of the return mapping (:func:`jax.jvp`). The sweep runs forward
 along the path with the factorization of each increment's tangent (a few parameters: one
-solve each per increment; the backward adjoint sweep would need the same solves with the
-transposed tangents and stores every state). Valid where the contact statuses are locally
-constant (away from the kinks of the piecewise-linear law, where the derivative jumps).
+solve each per increment) and gives the derivative of every recorded stress. For one scalar
+objective and many parameters (per contact too) the adjoint sweep of :mod:`.adjoint` is
+its transpose: one solve with the transposed tangent per increment, backward along the
+path, for all parameters together. Valid where the contact statuses are locally constant
+(away from the kinks of the piecewise-linear law, where the derivative jumps).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 
 from ..errors import OptionError
 from .contact import ContactState, _one, _per
-from .system import System, deformation, internal_force
+from .system import System, _z, internal_force
 
 __all__ = ["Sensitivity", "PARAMETERS"]
 
@@ -36,6 +38,17 @@ PARAMETERS = ("mu", "kn", "ks", "G", "mu_r")
 def _fm_state(law, state, dz, normals, rstar):
     f, m, *_ = jax.vmap(_one)(_per(law, dz.shape[0]), dz, state, normals, rstar)
     return jnp.concatenate([f, m], axis=1)
+
+
+_z_jit = jax.jit(_z, static_argnames=("N", "k"))
+
+
+def deformation(system: System, dx) -> np.ndarray:
+    """(M, k) ``A_c dx``: :func:`.system.deformation` in one jitted call (the eager one
+    dispatches every gather on its own: ~50 ms at 1e4 contacts)."""
+    s = system
+    args = (s.D, s.B, jnp.asarray(s.a), jnp.asarray(s.b), jnp.asarray(dx))
+    return np.asarray(_z_jit(*args, N=s.N, k=s.k))
 
 
 _jvp = jax.jit(
