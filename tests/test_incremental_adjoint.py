@@ -178,6 +178,16 @@ def test_per_contact_law_gradient_and_no_kept_factorizations(cell):
     assert _rel(nf["mu"], got["mu"]) < 1e-10
 
 
+def test_no_sliding_limit_mu_infinite_gives_finite_gradients(cell):
+    """mu = mu_r = inf (the unused branch of the Coulomb cap must not give 0 * inf)."""
+    law = FrictionalLaw(kn=1.0, ks=0.5, G=0.05)
+    r, tape = _run(cell, law, CELL_PATH, sensitivities=("kn", "ks", "G"))
+    got = path_gradient(tape, Objective.at(-1, sigma=np.eye(2)), NAMES)
+    assert got["mu"] == 0.0 and got["mu_r"] == 0.0
+    for p in ("kn", "ks", "G"):
+        assert abs(got[p] - np.trace(r.dsigma[p][-1])) <= 1e-8 * np.abs(r.dsigma[p][-1]).max()
+
+
 # ------------------------------------------------------------------ free packing (T, M)
 
 

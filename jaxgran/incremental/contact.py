@@ -185,14 +185,18 @@ def _one(law, dz, state, normal, rstar):
     closed = (fn_el <= 0) | (law.no_tension <= 0)
     fn = jnp.where(closed, fn_el, 0.0)
     press = jnp.where(fn < 0, -fn, 0.0)
-    # mu = inf never slides, even without compression (no_tension=0 carries tension)
-    cap = jnp.where(jnp.isinf(law.mu), jnp.inf, jnp.where(press > 0, law.mu * press, 0.0))
+    # mu = inf never slides, even without compression (no_tension=0 carries tension); the
+    # finite stand-in keeps reverse-mode derivatives finite (0 * inf in the unused branch)
+    mu = jnp.where(jnp.isinf(law.mu), 0.0, law.mu)
+    cap = jnp.where(jnp.isinf(law.mu), jnp.inf, jnp.where(press > 0, mu * press, 0.0))
     ft_prev = P @ state.f
     ft, dg, t, slide = _radial(ft_prev + law.ks * (P @ dz[:d]), cap, law.ks)
     f = fn * n + ft
     # rotations: in 2D the one rolling component; in 3D rolling (perp to n) and twist (along n)
     capr = jnp.where(
-        jnp.isinf(law.mu_r), jnp.inf, jnp.where(press > 0, law.mu_r * rstar * press, 0.0)
+        jnp.isinf(law.mu_r),
+        jnp.inf,
+        jnp.where(press > 0, jnp.where(jnp.isinf(law.mu_r), 0.0, law.mu_r) * rstar * press, 0.0),
     )
     m_prev = state.m
     m_tr = m_prev + law.G * dz[d:]
