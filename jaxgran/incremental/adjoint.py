@@ -30,8 +30,9 @@ transposed solve per increment gives the gradient with respect to every paramete
 contact's, too (``per_contact=True``: ``dJ/dkn_c`` for each contact at the cost of the
 scalar gradient). The solve applies the factorization the increment's Newton iterations
 kept (:meth:`.newton.LinearSolver.solve_transposed`: SuperLU ``trans='T'``, GMRES on
-``K_ff^T`` where the tangent changed since), so the backward pass makes no factorization
-of its own; it re-evaluates each increment's tangent (one :func:`.system.evaluate`).
+``K_ff^T`` where the tangent changed since), so the backward pass factors only where that
+GMRES fails or the free set changed at the last iterate; it re-evaluates each increment's
+tangent (one :func:`.system.evaluate`).
 
 Use: record the path with a :class:`PathTape` (``load_path(..., tape=PathTape())``), then
 :func:`path_gradient`. The tape holds every step's contact state and unknowns and a handle
