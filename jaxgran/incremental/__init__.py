@@ -12,12 +12,16 @@ resistance (issue 13): small displacements about a reference state that carries 
 * :mod:`.driver`: :func:`load_path`, increment control;
 * :mod:`.outputs`: stresses, fractions, fabric, energy balance, tangents and stability;
 * :mod:`.sensitivity`: derivatives with respect to mu, kn, ks, G by implicit differentiation
-  through every converged increment;
+  through every converged increment (the forward sweep: one solve per parameter);
+* :mod:`.adjoint`: gradients of a scalar objective (a stress at a step, a weighted sum over
+  steps, the peak stress) with respect to every parameter, per contact too, by the adjoint
+  sweep backward along the path (one transposed solve per increment);
 * :mod:`.calibration`: :func:`calibrate_path`, mu and the springs from a measured
   stress-strain curve (Levenberg-Marquardt of :mod:`jaxgran.calibrate` on the forward
   sensitivities).
 """
 
+from .adjoint import Objective, PathTape, path_gradient
 from .calibration import (
     PathCalibrationResult,
     StressStrainCurve,
@@ -40,15 +44,18 @@ __all__ = [
     "CellTarget",
     "ContactState",
     "FrictionalLaw",
+    "Objective",
     "ParticleTarget",
     "PathCalibrationResult",
     "PathResult",
+    "PathTape",
     "StressStrainCurve",
     "biaxial",
     "calibrate_path",
     "initial_state",
     "isotropic",
     "load_path",
+    "path_gradient",
     "path_residuals",
     "prestress",
     "simple_shear",
