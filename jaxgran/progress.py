@@ -5,10 +5,14 @@ Every jaxgran function that can run long (``solve_discrete``, the sweeps, ``cali
 
 * ``None`` or ``False`` (the default): silent;
 * ``True``: a tqdm bar (steps with a known count) or phase line on ``sys.stderr``;
+  a task reported as numbered step lines (``jaxgran.reproduce``, calibration's log) prints
+  them with :class:`LinePrinter` instead;
 * a callable: called with a :class:`ProgressEvent` at every step and phase.
 
-The library never decides by itself whether output goes to a terminal: the command line
-does (:func:`terminal_progress`: a bar on a terminal, nothing on a pipe or with
+The terminal output of the library is written here and only here (the tqdm bar of
+:class:`Reporter` and :class:`LinePrinter`, the one line reporter); no other library module
+prints. The library never decides by itself whether output goes to a terminal: the command
+line does (:func:`terminal_progress`: a bar on a terminal, nothing on a pipe or with
 ``--quiet``).
 
 Example::
@@ -28,7 +32,7 @@ import time
 from collections.abc import Callable
 from typing import IO
 
-__all__ = ["ProgressEvent", "Reporter", "reporter", "terminal_progress"]
+__all__ = ["LinePrinter", "ProgressEvent", "Reporter", "reporter", "terminal_progress"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +41,8 @@ class ProgressEvent:
 
     Fields: ``task`` (e.g. ``"solve_discrete"``), ``message`` (the phase or step, e.g.
     ``"factor"``), ``done`` and ``total`` (steps done and expected; ``total`` None when
-    unknown), ``elapsed`` (seconds since the task began), ``finished`` (the last event)."""
+    unknown), ``elapsed`` (seconds since the task began), ``finished`` (the last event),
+    ``detail`` (more about the step, e.g. calibration's loss and parameters; may be empty)."""
 
     task: str
     message: str
@@ -45,6 +50,7 @@ class ProgressEvent:
     total: int | None
     elapsed: float
     finished: bool = False
+    detail: str = ""
 
 
 ProgressArg = bool | None | Callable[[ProgressEvent], object]
@@ -145,6 +151,40 @@ class Reporter:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close("done" if exc_type is None else f"failed ({exc_type.__name__})")
+
+
+class LinePrinter:
+    """The library's one line reporter: a callable for ``progress=`` that writes one line a
+    :class:`ProgressEvent` to ``stream`` (default: ``sys.stderr`` when the line is written),
+    flushed at once.
+
+    ``fmt`` is a :meth:`str.format` template over the event's fields (``task``, ``message``,
+    ``done``, ``total``, ``elapsed``, ``detail``); the default gives ``jaxgran reproduce``'s
+    step lines, ``[3/7]    1.2 s  case I: ...``. The finished event of a :class:`Reporter`
+    (``finished=True``) is written only with ``finished=True``.
+
+    Example::
+
+        log = LinePrinter("{task} [{message}] {done:>4d}/{total}  {detail}")
+        log(ProgressEvent("calibrate", "lm", 3, 100, 0.5, detail="loss 1e-3"))
+        # calibrate [lm]    3/100  loss 1e-3
+    """
+
+    def __init__(
+        self,
+        fmt: str = "[{done}/{total}] {elapsed:6.1f} s  {message}",
+        stream: IO[str] | None = None,
+        *,
+        finished: bool = False,
+    ):
+        self.fmt, self.stream, self.finished = fmt, stream, finished
+
+    def __call__(self, event: ProgressEvent) -> None:
+        if event.finished and not self.finished:
+            return
+        stream = self.stream if self.stream is not None else sys.stderr
+        stream.write(self.fmt.format(**dataclasses.asdict(event)) + "\n")
+        stream.flush()
 
 
 def _has_width(stream) -> bool:

@@ -11,8 +11,8 @@ closest to the paper (README, "The paper's example, and what differs").
 
 from __future__ import annotations
 
+import functools
 import json
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +33,7 @@ from .loads import loads_for_stress, stress_from_table, tributary_loads_for_stre
 from .packing import Packing
 from .packings import random_disks
 from .paper import EXAMPLE, paper_tables
+from .progress import LinePrinter, ProgressEvent, Reporter, reporter
 from .reproduce_tables import (
     CASES,
     TABLE2_GROUPS,
@@ -138,17 +139,12 @@ def solve_case(packing: Packing, law: LinearContactLaw, loads):
     return sol, fit, cont
 
 
-class _Progress:
-    def __init__(self, total: int, stream=None, enabled: bool = True):
-        self.total, self.step, self.t0 = total, 0, time.perf_counter()
-        self.stream = stream or sys.stderr
-        self.enabled = enabled
-
-    def __call__(self, msg: str) -> None:
-        self.step += 1
-        if self.enabled:
-            dt = time.perf_counter() - self.t0
-            print(f"[{self.step}/{self.total}] {dt:6.1f} s  {msg}", file=self.stream, flush=True)
+def _steps(progress, total: int) -> Reporter:
+    """The reporter of reproduce's ``total`` steps: ``progress=True`` writes the step lines
+    ``[3/7]    1.2 s  case I: ...`` (:class:`jaxgran.progress.LinePrinter`, on stderr); a
+    callable receives a :class:`jaxgran.progress.ProgressEvent` a step (task
+    ``"reproduce"``, ``message`` the step, ``done`` of ``total``)."""
+    return reporter(LinePrinter() if progress is True else progress, "reproduce", total)
 
 
 _FIGURE_STEMS = frozenset(
@@ -361,7 +357,7 @@ def reproduce(
     loads: str = DEFAULTS["loads"],
     overwrite: bool = False,
     figures: bool = True,
-    progress: bool | Callable[[str], None] = True,
+    progress: bool | None | Callable[[ProgressEvent], object] = False,
     figure_format: str = "png",
     dpi: int = 150,
     units=None,
@@ -377,7 +373,9 @@ def reproduce(
     ``radius`` (``polydispersity``, ``size_ratio`` as :func:`jaxgran.packings.random_disks`),
     contacts the closest pairs at the paper's z = 5.03, or (``gap_tolerance``, in radii) the
     pairs with a gap up to that. ``loads``: ``"least_norm"`` or ``"tributary"``
-    (:data:`LOAD_METHODS`).
+    (:data:`LOAD_METHODS`). ``progress``: False or None (default, silent), True (a line a
+    step on stderr, what ``jaxgran reproduce`` shows on a terminal) or a callable receiving
+    a :class:`jaxgran.progress.ProgressEvent` a step (``message``: the step's description).
 
     The folder is checked before the work (:func:`jaxgran.io.atomic.check_output_folder`);
     the files are staged beside it and swapped in at the end
@@ -391,9 +389,8 @@ def reproduce(
         figure_format = plot.figure_path(out, "figure", figure_format).suffix[1:]
     # before the work: a usable folder, and no earlier results replaced without `overwrite`
     check_output_folder(out, overwrite=overwrite)
-    tick = (
-        progress if callable(progress) else _Progress(7 if figures else 6, enabled=bool(progress))
-    )
+    steps = _steps(progress, 7 if figures else 6)
+    tick = functools.partial(steps.advance, 1)
     tables = paper_tables()
     timings: dict[str, float] = {}
     t = time.perf_counter()
@@ -422,4 +419,5 @@ def reproduce(
         out, results, figs, overwrite=overwrite, dpi=dpi, fmt=figure_format, tick=tick, t0=t
     )
     tick(f"wrote {out / 'results.json'} and {out / 'tables.txt'}")
+    steps.close()
     return results

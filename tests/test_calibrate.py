@@ -8,6 +8,7 @@ loading case I uses the paper's Table 1 stresses)."""
 import argparse
 import dataclasses
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -378,11 +379,15 @@ def test_progress_determinism_and_lbfgs(packing, stresses, capsys):
     seen = []
     a = calibrate(packing, cases, steps=30, progress=seen.append)
     assert len(seen) == len(a.loss_history) and {s["phase"] for s in seen} == {"adam", "lm"}
+    assert [s["loss"] for s in seen] == pytest.approx(list(a.loss_history), rel=1e-12)
+    assert capsys.readouterr() == ("", "")  # a callback: the library writes nothing
     b = calibrate(packing, cases, steps=30)
     assert np.array_equal(a.values, b.values) and np.array_equal(a.loss_history, b.loss_history)
     calibrate(packing, cases, steps=20, progress=True, progress_every=10)
-    err = capsys.readouterr().err
-    assert "calibrate [adam]   10/20" in err and "calibrate [lm]" in err
+    out, err = capsys.readouterr()
+    assert out == "" and "calibrate [adam]   10/20" in err and "calibrate [lm]" in err
+    line = r"calibrate \[(adam|lm)\] +\d+/\d+ +\d+\.\d\d s  loss \d\.\d{6}e[+-]\d\d  kn=\S+, ks="
+    assert all(re.match(line, ln) for ln in err.splitlines()), err
     c = calibrate(packing, cases, optimizer="lbfgs", steps=5, restarts=1, seed=3)
     assert rel_err(c.estimates) < 1e-6 and len(c.loss_history) >= 5
 

@@ -17,7 +17,7 @@ import pytest
 
 import jaxgran
 from jaxgran.packings import hexagonal_disks
-from jaxgran.progress import ProgressEvent, Reporter, reporter, terminal_progress
+from jaxgran.progress import LinePrinter, ProgressEvent, Reporter, reporter, terminal_progress
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,6 +45,23 @@ def test_reporter_events_and_bar():
     assert "solve" in text and "4/4" in text and "100%" in text and "done" in text
     with pytest.raises(TypeError, match="progress must be"):
         reporter("yes", "task")
+
+
+def test_line_printer_writes_one_line_a_step(capsys):
+    buf = io.StringIO()
+    with reporter(LinePrinter(stream=buf), "reproduce", 7) as rep:
+        rep.advance(1, "packing")
+        rep.advance(2, "case I")
+    lines = buf.getvalue().splitlines()  # two steps, the finished event not written
+    assert [ln[:5] + ln[12:] for ln in lines] == ["[1/7] s  packing", "[3/7] s  case I"]
+    assert all(float(ln[5:12]) >= 0 and ln[5:9] == "    " for ln in lines)
+    log = LinePrinter("{task} [{message}] {done:>4d}/{total} {elapsed:7.2f} s  {detail}")
+    log(ProgressEvent("calibrate", "lm", 3, 100, 0.5, detail="loss 1e-03"))
+    log(ProgressEvent("calibrate", "lm", 3, 100, 0.5, finished=True))
+    assert capsys.readouterr() == ("", "calibrate [lm]    3/100    0.50 s  loss 1e-03\n")
+    every = LinePrinter("{message}", buf, finished=True)
+    every(ProgressEvent("t", "end", 1, 1, 0.0, finished=True))
+    assert buf.getvalue().endswith("\nend\n")
 
 
 def test_terminal_progress_on_a_pty_a_pipe_and_quiet():

@@ -2,11 +2,13 @@
 numbers obey the identities they must, and an existing folder is not overwritten."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 
 from jaxgran.cli import main
+from jaxgran.cli import reproduce as cli_reproduce
 from jaxgran.conventions import strain_labels, stress_labels
 from jaxgran.paper import EXAMPLE
 from jaxgran.reproduce import DEFAULTS, paper_work_check, reproduce
@@ -107,6 +109,30 @@ def test_existing_output_is_not_overwritten(run, capsys):
     assert rc == 2
     assert "--overwrite" in capsys.readouterr().err
     assert (out / "results.json").read_bytes() == before
+
+
+def test_steps_reach_the_callback_and_nothing_is_printed(tmp_path, capsys):
+    events = []
+    res = reproduce(tmp_path / "out", n_particles=90, seed=3, figures=False, progress=events.append)
+    assert capsys.readouterr() == ("", "")  # the library writes nothing itself
+    steps = [e for e in events if not e.finished]
+    assert [e.done for e in steps] == list(range(1, 7)) and {e.total for e in events} == {6}
+    assert {e.task for e in events} == {"reproduce"} and events[-1].finished
+    assert steps[0].message == res["packing"]["generator"]
+    assert steps[-1].message.startswith("wrote ") and "results.json" in steps[-1].message
+    assert all(b.elapsed >= a.elapsed for a, b in zip(events, events[1:], strict=False))
+
+
+def test_cli_step_lines_on_a_terminal(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cli_reproduce, "progress", lambda args: True)  # as on a terminal
+    argv = ["reproduce", "--out", str(tmp_path / "o"), "--particles", "90", "--no-figures"]
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert len(lines) == 6, err
+    for i, ln in enumerate(lines, 1):  # `[3/6]    1.2 s  case I: ...`, as before issue 11
+        assert re.fullmatch(rf"\[{i}/6\] [ \d]{{3}}\d\.\d s  \S.*", ln), ln
+    assert lines[-1].endswith("tables.txt") and "Table 1" in out
 
 
 # --------------------------------------------------------------------------- the default run

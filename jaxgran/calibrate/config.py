@@ -174,8 +174,9 @@ class Thresholds:
 
 @dataclasses.dataclass(frozen=True)
 class Progress:
-    """``report``: ``False`` (silent), ``True`` (a line every ``every`` steps on stderr) or a
-    callable receiving ``{"phase", "step", "loss", "theta"}`` every step."""
+    """``report``: ``False`` (silent), ``True`` (a line every ``every`` steps on stderr, by
+    :class:`jaxgran.progress.LinePrinter`) or a callable receiving ``{"phase", "step",
+    "loss", "theta"}`` every step."""
 
     report: bool | Callable[[dict], None] = False
     every: int = 50

@@ -16,7 +16,6 @@ once).
 from __future__ import annotations
 
 import functools
-import sys
 import time
 from collections.abc import Callable
 
@@ -26,6 +25,7 @@ import numpy as np
 import optax
 
 from ..caching import Unkeyed
+from ..progress import LinePrinter, ProgressEvent
 from .parameters import ParameterSpec
 
 __all__ = ["Evaluator", "Printer", "evaluator", "levenberg_marquardt", "newton", "optax_phase"]
@@ -33,21 +33,23 @@ __all__ = ["Evaluator", "Printer", "evaluator", "levenberg_marquardt", "newton",
 
 class Printer:
     """Progress of the phases: a callable receives ``{"phase", "step", "loss", "theta"}``
-    every step; ``True`` prints a line every ``every`` steps to stderr."""
+    every step; ``True`` writes a line every ``every`` steps (and the last step of each
+    phase) to stderr through :class:`jaxgran.progress.LinePrinter`,
+    ``calibrate [lm]    3/100    0.52 s  loss 1.234567e-03  kn=1, ks=0.5, G=0.1``."""
 
     def __init__(self, progress, every: int, spec: ParameterSpec):
         self.cb = progress if callable(progress) else None
-        self.on = bool(progress) and not callable(progress)
+        self.lines = LinePrinter(_LINE) if progress and not callable(progress) else None
         self.every = max(int(every), 1)
         self.spec = spec
         self.t0 = time.perf_counter()
 
     def __call__(self, phase: str, step: int, total: int, loss: float, theta, force=False):
         if self.cb is not None:
-            if not force:  # a forced line repeats the last step for the stderr log only
+            if not force:  # a forced line repeats the last step for the log only
                 self.cb({"phase": phase, "step": step, "loss": loss, "theta": np.asarray(theta)})
             return
-        if not self.on or not (force or step % self.every == 0):
+        if self.lines is None or not (force or step % self.every == 0):
             return
         vals = self.spec.natural(np.asarray(theta))
         shown = ", ".join(
@@ -55,11 +57,13 @@ class Printer:
             for k, v in vals.items()
         )
         dt = time.perf_counter() - self.t0
-        print(
-            f"calibrate [{phase}] {step:>4d}/{total} {dt:7.2f} s  loss {loss:.6e}  {shown}",
-            file=sys.stderr,
-            flush=True,
+        self.lines(
+            ProgressEvent("calibrate", phase, step, total, dt, detail=f"loss {loss:.6e}  {shown}")
         )
+
+
+#: calibration's log line (:class:`Printer`)
+_LINE = "{task} [{message}] {done:>4d}/{total} {elapsed:7.2f} s  {detail}"
 
 
 class Evaluator:
