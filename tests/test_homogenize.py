@@ -10,6 +10,7 @@ import pytest
 
 from jaxgran.cli.homogenize import format_report
 from jaxgran.errors import ContactLawError, OptionError, SingularSystemError
+from jaxgran.homogenization import cell
 from jaxgran.homogenize import (
     cell_as_packing,
     cell_constitutive_matrix,
@@ -527,3 +528,21 @@ def test_zero_stiffness_threshold_is_unit_free(unit):
     e = effective_stiffness(p, law)
     assert e.moduli().bulk == pytest.approx(SQ3 * 2.0 / 2, rel=1e-12)
     assert e.moduli().shear == pytest.approx(SQ3 * 2.3 / 4, rel=1e-12)
+
+
+@pytest.mark.parametrize("units", [(1, 2), (3, 2)])
+def test_held_rotations_assemble_on_the_translation_pattern(units):
+    # the held-rotation K scattered on its own (d-dof) pattern equals the translation rows
+    # and columns of the free-rotation K (in a 1-unit-wide cell every particle also touches
+    # its own image)
+    p = jittered_hexagonal(*units, jitter=0.05, seed=1)
+    law = LinearContactLaw(1.0, 0.3, 0.1)
+    free, held = cell.assemble_cell(p, law, True), cell.assemble_cell(p, law, False)
+    n, d = p.num_particles, p.dim
+    t = (np.arange(n)[:, None] * (d + 1) + np.arange(d)).ravel()
+    Kt = free.K.toarray()[np.ix_(t, t)]
+    scale = abs(Kt).max()
+    assert scale > 0 and held.K.shape == (n * d, n * d) and held.K.has_sorted_indices
+    assert abs(held.K.toarray() - Kt).max() <= 1e-14 * scale
+    assert abs(held.Xi - free.Xi[t]).max() <= 1e-14 * abs(free.Xi).max()
+    assert abs(held.born - free.born).max() <= 1e-14 * abs(free.born).max()

@@ -156,16 +156,31 @@ def _pattern_key(packing) -> ByKey:
 # the patterns of the last few cells, reused when only the law changes (sweeps, repeats);
 # an entry holds its packing until it is evicted
 @functools.lru_cache(maxsize=4)
-def _cached_patterns(key: ByKey):
-    pattern = periodic_pattern(key.value)
-    return pattern, _translation_entries(pattern)
+def _cached_patterns(key: ByKey) -> StiffnessPattern:
+    return periodic_pattern(key.value)
 
 
-def _translation_entries(pattern: StiffnessPattern):
-    """``(entries, indices, indptr)``: the entries of the (d + r)-dof CSR ``pattern`` that
-    couple translations only, and the CSR structure they form on the N d translation dofs
-    (rotations held)."""
-    d, k = pattern.dim, pattern.dofs_per_particle
+@functools.lru_cache(maxsize=4)
+def _cached_translation_patterns(key: ByKey) -> StiffnessPattern:
+    return translation_pattern(_cached_patterns(key))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TranslationPattern(StiffnessPattern):
+    """A :class:`~jaxgran.discrete.assembly.StiffnessPattern` on the translations only
+    (k = d dofs a particle, rotations held): ``positions`` (M, 2d, 2d) over
+    ``[u_a, u_b]``, so :func:`jaxgran.discrete.assembly.assemble` scatters the (M, 2d, 2d)
+    blocks of held rotations straight into the N d x N d matrix."""
+
+    @property
+    def dofs_per_particle(self) -> int:
+        return self.dim
+
+
+def translation_pattern(pattern: StiffnessPattern) -> TranslationPattern:
+    """The entries of the (d + r)-dof CSR ``pattern`` that couple translations only, as a
+    pattern of its own (rows and columns ``i d + alpha``; columns stay sorted in each row)."""
+    d, k = pattern.dim, dofs_per_particle(pattern.dim)
     rows = pattern.row_indices()
     cols = pattern.indices
     keep = (rows % k < d) & (cols % k < d)
@@ -174,7 +189,22 @@ def _translation_entries(pattern: StiffnessPattern):
     indices = ((cols[entries] // k) * d + cols[entries] % k).astype(cols.dtype)
     indptr = np.zeros(pattern.num_particles * d + 1, dtype=pattern.indptr.dtype)
     np.cumsum(np.bincount(new_rows, minlength=pattern.num_particles * d), out=indptr[1:])
-    return entries, indices, indptr
+    where = np.full(pattern.nnz, -1, dtype=np.int64)
+    where[entries] = np.arange(len(entries))
+    t = np.concatenate([np.arange(d), k + np.arange(d)])
+    positions = where[pattern.positions[:, t[:, None], t[None, :]]].astype(indices.dtype)
+    diag = pattern.diagonal_positions.reshape(pattern.num_particles, k)[:, :d]
+    return TranslationPattern(
+        num_particles=pattern.num_particles,
+        dim=d,
+        num_contacts=pattern.num_contacts,
+        indptr=indptr,
+        indices=indices,
+        positions=positions,
+        diagonal_positions=where[diag].reshape(-1),
+        contacts=pattern.contacts,
+        particle_order=pattern.particle_order,
+    )
 
 
 def periodic_pattern(packing) -> StiffnessPattern:
@@ -224,23 +254,18 @@ def _assemble(packing, law, free: bool) -> _System:
 
 
 def system_from_geometry(packing, geom, free: bool, pattern=None) -> _System:
+    """The cell system from the contact geometry and tangent ``geom``
+    (:func:`cell_tangent`); ``pattern`` the (d + r)-dof pattern (:func:`periodic_pattern`;
+    default the cached one of the packing)."""
     d, n = packing.dim, packing.num_particles
     H, k = contact_blocks(geom, free)
     kk = 2 * k
-    kf = dofs_per_particle(d)
-    Hqq = H[:, :kk, :kk]
-    if not free:  # embed in the (d + r)-dof blocks of the pattern; rotations sliced off below
-        full = np.zeros((len(H), 2 * kf, 2 * kf))
-        t = np.concatenate([np.arange(d), kf + np.arange(d)])
-        full[:, t[:, None], t[None, :]] = Hqq
-        Hqq = full
     if pattern is None:
-        pattern, (entries, indices, indptr) = _cached_patterns(_pattern_key(packing))
-    else:
-        entries, indices, indptr = _translation_entries(pattern)
-    K = assemble(pattern, packing, None, blocks=Hqq)
-    if not free:  # the translation entries (rows sorted, as in the full pattern)
-        K = sp.csr_matrix((K.data[entries], indices, indptr), shape=(n * d, n * d))
+        key = _pattern_key(packing)
+        pattern = _cached_patterns(key) if free else _cached_translation_patterns(key)
+    elif not free:
+        pattern = translation_pattern(pattern)
+    K = assemble(pattern, packing, None, blocks=H[:, :kk, :kk])
     born = np.asarray(born_part(geom))
     _drop_roundoff(K, born, packing, k)
     con = np.asarray(packing.contacts)
@@ -381,7 +406,21 @@ def _block_order(packing, keep: np.ndarray, k: int) -> np.ndarray:
     a diagonally dominant stand-in with the graph's pattern) and expanded to each particle's
     dofs: less fill and a faster factorization than ordering the scalar matrix (2D, free
     rotations: 14.3 M instead of 16.1 M factor entries and 1.3 s instead of 2.0 s for 2e4
-    disks; 87 M instead of 91 M and 10 s instead of 13 s for 1e5 disks, ordering included)."""
+    disks; 87 M instead of 91 M and 10 s instead of 13 s for 1e5 disks, ordering included).
+    The particle order depends on the contacts only: it is cached with the cell's patterns
+    (a repeat or a sweep of the law orders once; 0.7 s at 1e5 disks)."""
+    porder = _cached_particle_order(_pattern_key(packing))
+    dof = (porder[:, None] * k + np.arange(k)).ravel()
+    pos = np.full(len(keep), -1, dtype=np.int64)
+    pos[np.nonzero(keep)[0]] = np.arange(int(keep.sum()))
+    o = pos[dof]
+    return o[o >= 0]
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_particle_order(key: ByKey) -> np.ndarray:
+    """(N,) the particles in SuperLU's minimum-degree order of the contact graph."""
+    packing = key.value
     n = packing.num_particles
     con = np.asarray(packing.contacts)
     con = con[con[:, 0] != con[:, 1]]
@@ -391,12 +430,9 @@ def _block_order(packing, keep: np.ndarray, k: int) -> np.ndarray:
     lu = spla.splu(
         G, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
     )
-    porder = np.argsort(lu.perm_c)
-    dof = (porder[:, None] * k + np.arange(k)).ravel()
-    pos = np.full(len(keep), -1, dtype=np.int64)
-    pos[np.nonzero(keep)[0]] = np.arange(int(keep.sum()))
-    o = pos[dof]
-    return o[o >= 0]
+    order = np.argsort(lu.perm_c)
+    order.flags.writeable = False
+    return order
 
 
 def _singular(exc=None) -> SingularSystemError:
