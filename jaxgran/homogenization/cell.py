@@ -217,7 +217,10 @@ def periodic_pattern(packing) -> StiffnessPattern:
     n, d, m = packing.num_particles, packing.dim, len(con)
     k = dofs_per_particle(d)
     other = con[:, 0] != con[:, 1]
-    pairs, inv = np.unique(con[other], axis=0, return_inverse=True)
+    # the distinct pairs, sorted as (a, b) rows; by their scalar keys a N + b (np.unique on
+    # rows sorts structured records: 0.2 s of CPU for 3e5 contacts against 0.02 s)
+    keys, inv = np.unique(con[other, 0] * n + con[other, 1], return_inverse=True)
+    pairs = np.stack([keys // n, keys % n], axis=1)
     proxy = SimpleNamespace(
         num_particles=n, num_contacts=len(pairs), dim=d, contacts=pairs, positions=None
     )
