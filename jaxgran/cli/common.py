@@ -135,8 +135,9 @@ def add_law_options(p: argparse.ArgumentParser, *, springs: bool = True) -> None
     )
 
 
-def read_state(args: argparse.Namespace, path=None):
-    """The DEM state a command's options name (:func:`jaxgran.io.read_dem`)."""
+def read_state(args: argparse.Namespace, path=None, dim=None):
+    """The DEM state a command's options name (:func:`jaxgran.io.read_dem`; ``dim`` its
+    dim=)."""
     from ..io import read_dem
 
     periodic = {"auto": "auto", "yes": True, "no": False}[getattr(args, "periodic", "auto")]
@@ -146,6 +147,7 @@ def read_state(args: argparse.Namespace, path=None):
         frame=getattr(args, "frame", None),
         timestep=getattr(args, "timestep", None),
         radius=getattr(args, "radius", None),
+        dim=dim,
         gap_tolerance=getattr(args, "gap_tolerance", 0.0),
         contact_point_rule=getattr(args, "contact_point", "gap_middle"),
         periodic=periodic,

@@ -10,12 +10,14 @@ resistance (issue 13): small displacements about a reference state that carries 
   simple shear;
 * :mod:`.newton`: one increment (Newton, status iterations, line search);
 * :mod:`.driver`: :func:`load_path`, increment control;
+* :mod:`.dem`: a DEM state (:func:`jaxgran.io.read_dem`) as the reference of a path;
 * :mod:`.outputs`: stresses, fractions, fabric, energy balance, tangents and stability;
 * :mod:`.sensitivity`: derivatives with respect to mu, kn, ks, G by implicit differentiation
   through every converged increment.
 """
 
 from .contact import ContactState, FrictionalLaw, initial_state
+from .dem import dem_reference, frictional_law_from_dem
 from .driver import load_path, prestress
 from .outputs import PathResult
 from .paths import (
@@ -34,6 +36,8 @@ __all__ = [
     "ParticleTarget",
     "PathResult",
     "biaxial",
+    "dem_reference",
+    "frictional_law_from_dem",
     "initial_state",
     "isotropic",
     "load_path",

@@ -24,8 +24,10 @@ import numpy as np
 
 from ..conventions import float64
 from ..errors import ContactLawError, ConvergenceError, OptionError, SingularSystemError
+from ..io.demstate import DEMState
 from ..progress import reporter
 from .contact import FrictionalLaw, initial_state, stored_energy
+from .dem import dem_reference
 from .newton import LinearSolver, _frozen, solve_increment
 from .outputs import Recorder
 from .paths import initial_controls, isotropic, to_segment
@@ -59,7 +61,9 @@ def load_path(
     """Run the load ``path`` (a list of targets) and return a :class:`.outputs.PathResult`.
 
     Args:
-        packing: :class:`~jaxgran.Packing` or :class:`~jaxgran.periodic.PeriodicPacking`.
+        packing: :class:`~jaxgran.Packing` or :class:`~jaxgran.periodic.PeriodicPacking`;
+            or a :class:`~jaxgran.io.DEMState` (:func:`jaxgran.io.read_dem`): its packing,
+            its contact forces as the reference and its overlaps as the gaps (:mod:`.dem`).
         law: :class:`~.contact.FrictionalLaw` (parameters scalar or per contact).
         path: list of :class:`.paths.CellTarget` (periodic) or :class:`.paths.ParticleTarget`.
         force, couple: (M, d), (M, r) forces/couples the reference carries (on a, tension
@@ -72,7 +76,7 @@ def load_path(
             consistent tangent, [C] and the stability measures are computed.
         gaps: ``"packing"`` (the packing's gaps: pairs apart are candidates that form when
             the gap closes) or ``"zero"`` (every listed pair touches at the reference, as the
-            linear methods of jaxgran take them).
+            linear methods of jaxgran take them), or an array (M,) of gaps (a DEM state's).
         sensitivities: names of scalar law parameters (``"mu"``, ``"kn"``, ``"ks"``, ``"G"``)
             whose derivatives of every output stress are carried along the path
             (:mod:`.sensitivity`).
@@ -82,12 +86,15 @@ def load_path(
     force and the contacts that keep flipping status."""
     if not isinstance(law, FrictionalLaw):
         raise ContactLawError(f"load_path needs a FrictionalLaw, got {type(law).__name__}")
+    if isinstance(packing, DEMState):
+        packing, force, couple, gaps = dem_reference(packing, force, couple, gaps)
     system = build_system(packing)
     law.check_size(system.M)
     if state is None:
-        if gaps not in ("packing", "zero"):
-            raise OptionError(f"gaps must be 'packing' or 'zero', got {gaps!r}")
-        gaps = np.asarray(packing.gaps) * (gaps == "packing")
+        if isinstance(gaps, str):
+            if gaps not in ("packing", "zero"):
+                raise OptionError(f"gaps must be 'packing' or 'zero', got {gaps!r}")
+            gaps = np.asarray(packing.gaps) * (gaps == "packing")
         # touching to round-off (a lattice) counts as touching: gaps below 1e-9 radii
         gaps = np.where(gaps > 1e-9 * float(np.mean(np.asarray(packing.radii))), gaps, 0.0)
         state = initial_state(system.normals, force, couple, gap=gaps)
