@@ -13,12 +13,17 @@ motion would compare a YADE set-up no one runs, so both codes run the 3D test --
 2. jaxgran reads that state (:func:`jaxgran.io.read_dem`): same positions, radii, contact
    forces; the law is built from the file's per-contact kn, ks
    (:func:`jaxgran.incremental.frictional_law_from_dem`, YADE's Ip2_FrictMat_FrictMat_
-   FrictPhys: ``kn = 2 E R1 R2 / (R1 + R2)``, ``ks = 0.5 kn``) with ``mu = 0.5`` and no
-   rotation springs (YADE's Law2_ScGeom_FrictPhys_CundallStrack has none);
+   FrictPhys: ``kn = 2 E R1 R2 / (R1 + R2)``, ``ks = 0.5 kn``) with ``mu = 0.5``; YADE's
+   Law2_ScGeom_FrictPhys_CundallStrack has no rotation springs, jaxgran takes a token
+   ``G = 1e-4 kn R^2`` (elastic, every rotation component): without it twisting about a
+   contact normal and rolling without slip are mechanisms of the static problem (YADE's
+   dynamics leave them to inertia and damping), and its couples are 1e-4 of ``f R``;
 3. YADE switches friction on (``tan(phi) = mu``) and compresses the cell along z at the
    strain rate ``rate`` (inertial number ``rate d sqrt(rho/p)`` ~ 1e-4: quasi-static)
    holding the lateral stresses at ``-p``; jaxgran runs ``triaxial(strain, -p)`` in
-   ``steps`` increments on the same state, to the same axial strain;
+   ``steps`` increments on the same state, to the same axial strain (Newton tolerance
+   1e-6 of the load scale, far below YADE's unbalanced force 1e-4: at the default 1e-11
+   two contacts of the 300-sphere cell kept flipping stick/slip at 0.68 % strain);
 4. both curves (axial and lateral stress, volumetric strain against axial strain), the
    agreement measures (:func:`compare`) and the wall times (YADE's triaxial phase, one
    thread; jaxgran's path, first call with JIT compilation and a second call) go to
@@ -66,7 +71,8 @@ BASE = {
     "r": 1e-3, "fuzz": 0.2, "seed": 1, "young": 5e7, "poisson": 0.5, "density": 2600.0,
     "p": 1e5, "mu": 0.5, "dyn_cell": True, "compaction_rate": 10.0, "unbalanced": 1e-4,
     "stress_tol": 1e-4, "damping": 0.7, "dt_factor": 0.5, "max_compaction_steps": 100000,
-    "lateral_rate": 1.0,
+    "lateral_rate": 1.0, "candidate_gap": 0.05, "newton_tol": 1e-6, "max_cuts": 10,
+    "rotation_spring": 1e-4,
 }  # fmt: skip
 SIZES = {
     "small": {"n": 64, "strain": -0.005, "rate": 0.6, "steps": 10, "record": 100},
@@ -110,12 +116,15 @@ def run_jaxgran(folder: Path, par: dict, repeats: int = 2) -> dict:
     """jaxgran's path on the state YADE wrote: the curve and the wall times of ``repeats``
     calls (the first includes JIT compilation)."""
     state = read_dem(folder / "spheres.txt", contacts=folder / "contacts.txt")
-    law = frictional_law_from_dem(state, mu=par["mu"])
+    R = float(np.mean(state.packing.radii))
+    G = par["rotation_spring"] * float(np.mean(state.kn)) * R**2
+    law = frictional_law_from_dem(state, mu=par["mu"], G=G)
     path = [triaxial(par["strain"], -par["p"], steps=par["steps"])]
     walls = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        res = load_path(state, law, path, tangent_steps=())
+        res = load_path(state, law, path, tangent_steps=(), tol=par["newton_tol"],
+                        max_cuts=par["max_cuts"])  # fmt: skip
         walls.append(time.perf_counter() - t0)
     resid = state.equilibrium_residuals()
     return {
@@ -208,13 +217,14 @@ def plot(yade: dict, jg: dict, par: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def run(size: str = "full", folder: Path | None = None, **override) -> dict:
-    """Both codes on one state; the report (curves, measures, wall times)."""
+def run(size: str = "full", folder: Path | None = None, repeats: int = 2, **override) -> dict:
+    """Both codes on one state; the report (curves, measures, wall times; ``repeats``
+    calls of jaxgran's path)."""
     par = parameters(size, **override)
     with tempfile.TemporaryDirectory(prefix="jaxgran_yade_") as tmp:
         work = Path(tmp) if folder is None else Path(folder)
         yade = run_yade(par, work)
-        jg = run_jaxgran(work, par)
+        jg = run_jaxgran(work, par, repeats=repeats)
     t_y = yade["wall_s"]
     version = subprocess.run([yade_executable() or "yade", "--version"], capture_output=True,
                              text=True).stdout.strip().splitlines()  # fmt: skip
@@ -246,12 +256,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", choices=sorted(SIZES), default="full")
     ap.add_argument("--n", type=int, help="spheres (default: the size's)")
+    ap.add_argument("--folder", help="keep YADE's files here (default: a temporary folder)")
     args = ap.parse_args(argv)
     if yade_executable() is None:
         print("yade is not on PATH: apt-get install yade (the comparison is optional)")
         return 2
     over = {} if args.n is None else {"n": args.n}
-    rep = run(args.size, **over)
+    rep = run(args.size, folder=args.folder, **over)
     RESULTS.mkdir(exist_ok=True)
     name = "yade_biaxial" if args.size == "full" and not over else f"yade_biaxial_{args.size}"
     (RESULTS / f"{name}.json").write_text(json.dumps(rep, indent=1))

@@ -10,7 +10,10 @@ Reads the parameters (JSON) and, in the folder ``out`` they name:
 2. writes the state in the layouts jaxgran reads (:mod:`jaxgran.io.yade`): ``spheres.txt``
    (``#format x_y_z_r``, wrapped centres, ``# PERIODIC::`` the nine numbers of
    ``O.cell.hSize`` row by row) and ``contacts.txt`` (ids, normal, contact point,
-   normalForce, shearForce, kn, ks, the penetration depth);
+   normalForce, shearForce, kn, ks, the penetration depth); with ``candidate_gap`` > 0 also
+   the pairs apart by less than ``candidate_gap`` mean radii (no force, a negative
+   overlap, YADE's kn and ks of a new contact): jaxgran's candidate contacts, which form
+   when the gap closes, as YADE's collider makes new contacts;
 3. switches friction on (``tan(phi) = mu``, on the materials and every interaction), resets
    the cell's transformation and compresses along z at the strain rate ``rate`` to the
    axial strain ``strain`` (negative: compression) holding the lateral stresses ``-p``
@@ -91,6 +94,31 @@ with open(f"{OUT}/spheres.txt", "w") as out:
     for b in O.bodies:  # noqa: F821
         x = O.cell.wrap(b.state.pos)  # noqa: F821
         out.write(" ".join(repr(float(v)) for v in (*x, b.shape.radius)) + "\n")
+
+
+def candidates(gap):
+    """Pairs not in contact with a gap below ``gap``: (id1, id2, normal, point, gap)."""
+    real_pairs = {(min(i.id1, i.id2), max(i.id1, i.id2)) for i in real()}
+    h = O.cell.hSize  # noqa: F821
+    size = [h[k, k] for k in range(3)]  # an orthogonal cell (PeriTriaxController's)
+    bodies = list(O.bodies)  # noqa: F821
+    pos = [O.cell.wrap(b.state.pos) for b in bodies]  # noqa: F821
+    out = []
+    for a in range(len(bodies)):
+        for b in range(a + 1, len(bodies)):
+            d = [pos[b][k] - pos[a][k] for k in range(3)]
+            d = [d[k] - size[k] * round(d[k] / size[k]) for k in range(3)]
+            dist = math.sqrt(sum(v * v for v in d))
+            ra, rb = bodies[a].shape.radius, bodies[b].shape.radius
+            g = dist - ra - rb
+            if (a, b) in real_pairs or g >= gap:
+                continue
+            n = [v / dist for v in d]
+            cp = [pos[a][k] + (ra + 0.5 * g) * n[k] for k in range(3)]
+            out.append((a, b, n, cp, g, ra, rb))
+    return out
+
+
 with open(f"{OUT}/contacts.txt", "w") as out:
     out.write("#format id1 id2 nx ny nz cpx cpy cpz fnx fny fnz fsx fsy fsz kn ks delta\n")
     for i in real():
@@ -98,6 +126,11 @@ with open(f"{OUT}/contacts.txt", "w") as out:
         vals = (*g.normal, *g.contactPoint, *p.normalForce, *p.shearForce, p.kn, p.ks,
                 g.penetrationDepth)  # fmt: skip
         out.write(f"{i.id1} {i.id2} " + " ".join(repr(float(v)) for v in vals) + "\n")
+    E = P["young"]
+    for a, b, n, cp, g, ra, rb in candidates(P.get("candidate_gap", 0.0) * P["r"]):
+        kn = 2 * E * ra * E * rb / (E * ra + E * rb)  # Ip2_FrictMat_FrictMat_FrictPhys
+        vals = (*n, *cp, 0, 0, 0, 0, 0, 0, kn, P["poisson"] * kn, -g)
+        out.write(f"{a} {b} " + " ".join(repr(float(v)) for v in vals) + "\n")
 
 # --- triaxial compression at constant lateral stress, with friction
 phi = math.atan(P["mu"])

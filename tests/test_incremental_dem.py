@@ -128,6 +128,17 @@ def test_first_tangent_equals_homogenization_of_the_prestressed_state(dem, path_
     assert isinstance(dem.prestress(law.linear()), Prestressed)
 
 
+def test_file_overlaps_are_the_gaps(dem):
+    ov = dem.overlap.copy()
+    ov[0], ov[1] = -1e-3, -2e-3  # the file lists pairs 0 and 1 apart
+    free = dataclasses.replace(dem, overlap=ov, force=None)
+    gaps = dem_reference(free)[3]
+    assert gaps[0] == 1e-3 and gaps[1] == 2e-3 and np.all(gaps[2:] == 0.0)
+    assert dem_reference(free, gaps="zero")[3] == "zero"
+    # a contact that carries a compressive force touches, whatever the overlap column says
+    assert np.all(dem_reference(dataclasses.replace(dem, overlap=ov))[3] == 0.0)
+
+
 def test_force_given_twice_and_tensile_file_forces_raise(dem):
     law = frictional_law_from_dem(dem, mu=MU)
     with pytest.raises(OptionError, match="not both"):

@@ -11,7 +11,8 @@ in place of a packing; :func:`dem_reference` turns it into what the driver needs
   and default to zero (``couple=`` gives them);
 * the file's overlaps as the normal gaps: a pair with overlap >= 0 touches (gap 0, its
   force carried), one with a negative overlap (a pair the DEM code lists apart) is a
-  candidate with gap ``-overlap`` that forms when the gap closes.
+  candidate with gap ``-overlap`` that forms when the gap closes (a contact carrying a
+  compressive force touches: gap 0).
 
 :func:`frictional_law_from_dem` builds the :class:`~.contact.FrictionalLaw` from the file's
 per-contact ``kn``, ``ks`` (and rolling ``kr`` as ``G`` where written), with a friction
@@ -62,7 +63,11 @@ def dem_reference(state: DEMState, force=None, couple=None, gaps="packing"):
     overlap = np.asarray(overlap, dtype=np.float64).reshape(-1)
     if overlap.shape[0] != m:
         raise ContactLawError(f"the DEM state has {overlap.shape[0]} overlaps for {m} contacts")
-    return packing, f, couple, np.maximum(-overlap, 0.0)
+    gap = np.maximum(-overlap, 0.0)
+    if f is not None:  # a contact carrying a compressive force touches, whatever the overlap
+        fn = np.einsum("ci,ci->c", np.asarray(f, np.float64), np.asarray(packing.normals))
+        gap = np.where(fn < 0.0, 0.0, gap)
+    return packing, f, couple, gap
 
 
 def frictional_law_from_dem(
