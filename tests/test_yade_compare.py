@@ -22,7 +22,8 @@ what one run showed (it showed ~1e-12, 5e-6, 0.5 %, 1.3 %, 1 %).
   O(strain) geometry, YADE rotates shear forces with the contact frame, rearranges and
   makes contacts beyond the candidates exported (pairs within 0.05 radii);
 * the volumetric strain within 6 % of the axial strain (the same reasons);
-* jaxgran's energy balance closes to 1e-8 and YADE's export is in equilibrium (median
+* jaxgran's energy balance closes to 10x its Newton tolerance (1e-6 of the load scale,
+  the benchmark's: far below YADE's unbalanced force) and YADE's export is in equilibrium (median
   relative unbalance below 1e-2: YADE stopped at an unbalanced force of 1e-4).
 """
 
@@ -57,7 +58,8 @@ def test_same_initial_state_and_lateral_stress(report):
         report["parameters"]["strain"]
     )
     j = report["jaxgran"]
-    assert j["balance_max"] < 1e-8
+    # the energy balance closes up to the force Newton leaves (tolerance newton_tol = 1e-6)
+    assert j["balance_max"] < 10 * report["parameters"]["newton_tol"]
     assert j["equilibrium_residual_median"] < 1e-2
 
 
