@@ -116,7 +116,7 @@ def run_jaxgran(folder: Path, par: dict, repeats: int = 2) -> dict:
     """jaxgran's path on the state YADE wrote: the curve and the wall times of ``repeats``
     calls (the first includes JIT compilation)."""
     state = read_dem(folder / "spheres.txt", contacts=folder / "contacts.txt")
-    R = float(np.mean(state.packing.radii))
+    R = float(np.mean(np.asarray(state.packing.radii)))
     G = par["rotation_spring"] * float(np.mean(state.kn)) * R**2
     law = frictional_law_from_dem(state, mu=par["mu"], G=G)
     path = [triaxial(par["strain"], -par["p"], steps=par["steps"])]

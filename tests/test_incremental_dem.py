@@ -11,7 +11,12 @@ Checked: the path starts in equilibrium (the particles' unbalanced forces relati
 contact force scale), step 0 carries the file's stress ``(1/V) sum l f`` (eqn 45), the
 first tangent equals the periodic homogenization of the same state, the law built from the
 file is the file's springs, the ``jaxgran load FILE`` command reads the files, and bad
-combinations raise the errors family."""
+combinations raise the errors family.
+
+A second fixture is real DEM output: ``fixtures/dem/yade_iso_*.txt``, 64 spheres compacted by
+YADE 2023.02a without friction to 100 kPa until its unbalanced force was below 1e-4
+(``benchmarks/yade_triax_script.py`` with ``yade_biaxial.parameters("small",
+candidate_gap=0.0)``), in the layouts of :mod:`jaxgran.io.yade`."""
 
 import dataclasses
 import json
@@ -24,7 +29,7 @@ import pytest
 from jaxgran.cli import main
 from jaxgran.errors import ContactLawError, OptionError
 from jaxgran.homogenize import effective_stiffness
-from jaxgran.incremental import FrictionalLaw, biaxial, load_path
+from jaxgran.incremental import FrictionalLaw, biaxial, load_path, triaxial
 from jaxgran.incremental.contact import initial_state
 from jaxgran.incremental.dem import dem_reference, frictional_law_from_dem
 from jaxgran.incremental.system import build_system, evaluate
@@ -36,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).parent / "fixtures"))
 import dem_formats as W  # noqa: E402
 
 MU = 0.3
+FIXTURES = Path(__file__).parent / "fixtures" / "dem"
 
 
 def _rel(a, b):
@@ -165,3 +171,20 @@ def test_load_command_reads_a_dem_file(files, dem, path_result, tmp_path, capsys
     # the same path as the library call: the file's springs and forces
     assert _rel(summary["final_sigma"], path_result.sigma[-1]) < 1e-10
     assert summary["law"]["stiffness"] == "file"
+
+
+def test_a_yade_state_starts_in_equilibrium_with_its_homogenized_tangent():
+    dem = read_dem(FIXTURES / "yade_iso_spheres.txt", contacts=FIXTURES / "yade_iso_contacts.txt")
+    assert dem.periodic and dem.packing.dim == 3 and dem.kn is not None
+    # YADE stopped at an unbalanced force 1e-4 (mean unbalance over mean contact force)
+    res = dem.equilibrium_residuals()
+    assert np.median(res.relative[res.scale > 0]) < 1e-3
+    # a token rotation spring: YADE's law has none (twisting is a mechanism of the statics)
+    G = 1e-4 * float(np.mean(dem.kn)) * float(np.mean(np.asarray(dem.packing.radii))) ** 2
+    law = frictional_law_from_dem(dem, mu=0.5, G=G)
+    p = -float(np.trace(_file_stress(dem))) / 3
+    r = load_path(dem, law, [triaxial(-1e-6, -p, steps=1)], tangent_steps=(0,))
+    assert _rel(r.sigma[0], _file_stress(dem)) < 1e-12
+    assert abs(p - 1e5) < 1e-3 * 1e5  # YADE's goal, within its stress tolerance 1e-4
+    Ce = effective_stiffness(dem.packing, law.linear()).C
+    assert _rel(r.C[0], Ce) < 1e-8

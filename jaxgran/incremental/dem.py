@@ -18,6 +18,10 @@ in place of a packing; :func:`dem_reference` turns it into what the driver needs
 per-contact ``kn``, ``ks`` (and rolling ``kr`` as ``G`` where written), with a friction
 coefficient given here (DEM contact files do not carry it).
 
+Both functions are NumPy at the edge (file data in, arrays out), float64, and not
+transformable (nothing here is differentiated: the law's parameters are, through
+:mod:`.sensitivity`).
+
 The reference is taken to be in equilibrium under the loads its internal forces define (as
 for ``force=``): a DEM state near static equilibrium starts the path with the unbalance it
 had; :meth:`jaxgran.io.DEMState.equilibrium_residuals` measures it.
