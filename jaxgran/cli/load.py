@@ -48,7 +48,9 @@ def add_command(sub) -> argparse.ArgumentParser:
     h.add_argument("--mu-r", type=float, default=float("inf"), help="rolling resistance")
     h.add_argument("--kn", type=float, default=1.0)
     h.add_argument("--ks", type=float, default=0.5)
-    h.add_argument("--G", type=float, default=0.1)
+    h.add_argument("--G", type=float,
+                   help="rotation spring (default 0.1 with --law linear; with --law file the "
+                   "file's kr, else 0)")  # fmt: skip
     h.add_argument("--law", choices=("linear", "file"),
                    help="springs: linear (--kn --ks --G) or file (the kn, ks of --contacts); "
                    "default file when --contacts carries them")  # fmt: skip
@@ -109,12 +111,12 @@ def _law(args, state) -> tuple[FrictionalLaw, dict]:
     if name == "file":
         if state is None or state.kn is None or state.ks is None:
             raise OptionError("--law file needs --contacts FILE with kn and ks columns")
-        law = frictional_law_from_dem(state, G=None if state.kr is not None else args.G,
-                                      **friction)  # fmt: skip
-        return law, {"stiffness": "file", "G": None if state.kr is not None else args.G,
-                     **friction}  # fmt: skip
-    law = FrictionalLaw(kn=args.kn, ks=args.ks, G=args.G, **friction)
-    return law, {"stiffness": "linear", "kn": args.kn, "ks": args.ks, "G": args.G, **friction}
+        G = None if state.kr is not None else args.G
+        law = frictional_law_from_dem(state, G=G, **friction)
+        return law, {"stiffness": "file", "G": "file" if G is None else G, **friction}
+    G = 0.1 if args.G is None else args.G
+    law = FrictionalLaw(kn=args.kn, ks=args.ks, G=G, **friction)
+    return law, {"stiffness": "linear", "kn": args.kn, "ks": args.ks, "G": G, **friction}
 
 
 def run(args: argparse.Namespace) -> int:
