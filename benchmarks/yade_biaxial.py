@@ -23,7 +23,9 @@ motion would compare a YADE set-up no one runs, so both codes run the 3D test --
    holding the lateral stresses at ``-p``; jaxgran runs ``triaxial(strain, -p)`` in
    ``steps`` increments on the same state, to the same axial strain (Newton tolerance
    1e-6 of the load scale, far below YADE's unbalanced force 1e-4: at the default 1e-11
-   two contacts of the 300-sphere cell kept flipping stick/slip at 0.68 % strain);
+   two contacts of the 300-sphere cell kept flipping stick/slip at 0.68 % strain; to 1 %
+   one run passed and one, with G changed by 1e-7 relative, diverged at 0.90 % with a
+   thousand contacts flipping -- near the cell's limit state -- so the size stops at 0.8 %);
 4. both curves (axial and lateral stress, volumetric strain against axial strain), the
    agreement measures (:func:`compare`) and the wall times (YADE's triaxial phase, one
    thread; jaxgran's path, first call with JIT compilation and a second call) go to
@@ -37,7 +39,7 @@ dynamics at a finite strain rate. Both differ by O(strain) relative, so a few pe
 
 Usage::
 
-    python benchmarks/yade_biaxial.py            # 300 spheres to 1 % axial strain
+    python benchmarks/yade_biaxial.py            # 300 spheres to 0.8 % axial strain
     python benchmarks/yade_biaxial.py --size small   # the test's: 64 spheres to 0.5 %
 
 Needs ``yade`` on PATH (``apt-get install yade``); without it the script says so and exits
@@ -76,7 +78,7 @@ BASE = {
 }  # fmt: skip
 SIZES = {
     "small": {"n": 64, "strain": -0.005, "rate": 0.6, "steps": 10, "record": 100},
-    "full": {"n": 300, "strain": -0.01, "rate": 0.3, "steps": 40, "record": 200},
+    "full": {"n": 300, "strain": -0.008, "rate": 0.3, "steps": 32, "record": 200},
 }
 
 
