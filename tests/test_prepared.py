@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from jaxgran.discrete import solve_discrete
+from jaxgran.discrete import dense_stiffness, solve_discrete
 from jaxgran.discrete.amg import AMGSolver
 from jaxgran.discrete.prepared import REUSE_SPREAD, law_spread, prepare, stiffness_spread
 from jaxgran.errors import LoadError, OptionError, PackingError, SingularSystemError
@@ -243,3 +243,89 @@ def test_law_spread_of_linear_laws_equals_the_eigenvalue_bound(d):
     lo2, hi2 = stiffness_spread(np.asarray(S0), np.asarray(S1))
     assert abs(lo - lo2) <= 1e-10 * hi2 and abs(hi - hi2) <= 1e-10 * hi2
     assert np.isnan(law_spread(LinearContactLaw(1.0, 0.0, 0.1), new, p)[0])  # ks = 0: none
+
+
+# --------------------------------------------------------------------------- solve_discrete
+
+
+def _dense_dofs(p, law, f, m, constrained):
+    """q (N, k) of K_ff q_f = F_f, q_c = 0, by a dense solve of the energy's Hessian
+    (jax.hessian of the strain energy: independent of the sparse assembly and the routes)."""
+    K = dense_stiffness(p, law)
+    F = np.concatenate([f, m], axis=1).reshape(-1)
+    free = ~np.asarray(constrained).reshape(-1)
+    q = np.zeros_like(F)
+    q[free] = np.linalg.solve(K[np.ix_(free, free)], F[free])
+    return q.reshape(p.num_particles, -1)
+
+
+def _rel_to_norm(sol, q_ref) -> float:
+    """Largest dof difference relative to the norm of the reference solution."""
+    return float(np.abs(sol.q - q_ref).max() / np.linalg.norm(q_ref))
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("route", ["direct", "cholmod", AMG, "cg"], ids=_name)
+def test_solve_discrete_equals_the_handle_and_a_dense_solve(d, route):
+    """solve_discrete runs through the reuse handle: the same solution as
+    prepare().solve on every route, both equal to a dense solve, to the solver's
+    tolerance relative to the solution's norm; its stats name the same phases."""
+    p, law, f, m = _case(d)
+    sol = solve_discrete(p, law, forces=f, moments=m, solver=route, tol=TOL, warn_imbalance=False)
+    prep = prepare(p, law, solver=route, tol=TOL)
+    via = prep.solve(f, m, warn_imbalance=False)
+    q_ref = _dense_dofs(p, law, f, m, sol.constrained)
+    assert _rel_to_norm(sol, via.q) <= 1e3 * TOL
+    assert _rel_to_norm(sol, q_ref) <= 1e3 * TOL
+    assert _rel_to_norm(via, q_ref) <= 1e3 * TOL
+    ph = [k for k, _ in sol.stats.phases]
+    assert ph[:2] == ["checks", "blocks"] and ph[-1] == "post"
+    assert ph == [k for k, _ in via.stats.phases]
+    assert sol.stats.reused == via.stats.reused
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_a_changed_packing_invalidates_the_reuse(d):
+    """After a solve of packing p, a packing with other contacts, or the same contacts at
+    moved positions, is not solved with p's cached pattern, ordering or factor: the answers
+    of solve_discrete and of the handle's update are a fresh dense solve's."""
+    p, law, f, m = _case(d)
+    prep = prepare(p, law, solver="direct", tol=TOL)
+    first = solve_discrete(p, law, forces=f, moments=m, solver="direct", warn_imbalance=False)
+    con = np.asarray(p.contacts)
+    deg = np.bincount(con.reshape(-1), minlength=p.num_particles)
+    drop = [c for c in range(len(con)) if (deg[con[c]] > 5).all()][:10]
+    keep = np.setdiff1d(np.arange(len(con)), drop)
+    fewer = p.replace(contacts=p.contacts[keep], contact_points=p.contact_points[keep])
+    R = float(np.mean(np.asarray(p.radii)))
+    shift = 0.05 * R * np.random.default_rng(2).standard_normal(np.shape(p.positions))
+    moved = p.replace(
+        positions=np.asarray(p.positions) + shift,
+        contact_points=np.asarray(p.contact_points) + 0.5 * (shift[con[:, 0]] + shift[con[:, 1]]),
+    )
+    for name, q in (("other contacts", fewer), ("moved", moved)):
+        assert not prep.matches(q)
+        q_ref = _dense_dofs(q, law, f, m, first.constrained)
+        assert np.abs(first.q - q_ref).max() > 1e-6 * np.abs(q_ref).max()  # it matters
+        sol = solve_discrete(q, law, forces=f, moments=m, solver="direct", warn_imbalance=False)
+        assert _rel_to_norm(sol, q_ref) <= 1e3 * TOL, name
+        up = prep.update(law, packing=q)
+        assert up.reused == ()
+        assert _rel_to_norm(up.solve(f, m, packing=q, warn_imbalance=False), q_ref) <= 1e3 * TOL, (
+            name
+        )
+
+
+def test_progress_runs_through_the_handle():
+    """prepare(progress=...) reports the preparation's and the first solve's phases and
+    ends the report; a later solve reports nothing."""
+    p, law, f, m = _case(2)
+    seen = []
+    prep = prepare(p, law, solver="direct", progress=seen.append)
+    prep.solve(f, m, warn_imbalance=False)
+    msgs = [e.message for e in seen]
+    assert msgs[0] == "checks" and msgs[-1] == "done" and seen[-1].finished
+    assert {"blocks", "factor / solve", "solve", "post"} <= set(msgs)
+    n = len(seen)
+    prep.solve(-f, m, warn_imbalance=False)
+    assert len(seen) == n

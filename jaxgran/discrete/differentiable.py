@@ -1,9 +1,10 @@
 """The differentiable discrete solve.
 
 * :func:`host_dofs`: the dofs ``q`` of :func:`jaxgran.discrete.solve_discrete` as a
-  ``jax.custom_vjp`` around the host solve (:func:`.routes.host_solve`: SuperLU, CHOLMOD,
-  AMG or the CG, every singularity check included). Its forward keeps the factorization (the
-  AMG hierarchy, the CG set-up); its backward solves ``K_ff lambda_f = g_f`` with it (K is
+  ``jax.custom_vjp`` around the host solve (a :class:`.prepared.PreparedSolver`: SuperLU,
+  CHOLMOD, AMG or the CG, every singularity check included). Its forward keeps the
+  preparation (the factorization, the AMG hierarchy, the CG set-up); its backward solves
+  ``K_ff lambda_f = g_f`` with it (:meth:`.prepared.PreparedSolver.resolve`; K is
   symmetric: one extra solve, no refactorization) and returns the cotangents
 
   - of the law's parameters: ``-d/dp (lambda^T K(p) q)``, the VJP of the bilinear form of
@@ -34,7 +35,8 @@ from ..law import ContactLaw
 from ..packing import Packing
 from .assembly import _blocks_impl, _check_law, _law_arrays, contact_blocks, stiffness_diagonal
 from .checks import _certify_iterative, _check_stiffness, _check_supports
-from .routes import HostSetup, _hvp, _scaled_masked_hvp, host_solve, pair_dofs
+from .prepared import PreparedSolver, _prepared
+from .routes import HostSetup, _hvp, _scaled_masked_hvp, pair_dofs
 from .solvers import differentiable_cg
 from .stats import largest_entries
 
@@ -67,13 +69,17 @@ class _Factors:
     def law(self, leaves):
         return jax.tree_util.tree_unflatten(self.treedef, [np.asarray(v) for v in leaves])
 
-    def solve(self, leaves, F, qc):
-        res = host_solve(self.setup, self.law(leaves), F, qc)
+    def solve(self, leaves, F, qc) -> tuple[PreparedSolver, np.ndarray, int]:
+        """Prepare the law of ``leaves`` (checks, assembly, factor, probe) and solve for F
+        and qc (n,): (the preparation, kept by token for the backward solve, q, token)."""
+        s = self.setup
+        prep = _prepared(s.packing, self.law(leaves), s.constrained, s.slv, s.tol, s.phases)
+        q, _ = prep._dofs(np.asarray(F), np.asarray(qc), s.phases)
         tok = next(self.tokens)
-        self.resolvents[tok] = res
+        self.resolvents[tok] = prep
         while len(self.resolvents) > KEEP_FACTORS:
             self.resolvents.pop(min(self.resolvents))
-        return res, tok
+        return prep, q, tok
 
     def _batched(self, arrays):
         """(batch shape, [each array broadcast to (B,) + its own shape])."""
@@ -97,15 +103,13 @@ class _Factors:
         tok = np.empty(B, dtype=np.int64)
         if law_batched:
             for j in range(B):
-                res, tok[j] = self.solve([v[j] for v in leaves], F[j], qc[j])
-                q[j] = res.q
+                _, q[j], tok[j] = self.solve([v[j] for v in leaves], F[j], qc[j])
         else:  # one factorization, every right-hand side
-            res, tok[:] = self.solve([v[0] for v in leaves], F[0], qc[0])
-            q[0] = res.q
+            prep, q[0], tok[:] = self.solve([v[0] for v in leaves], F[0], qc[0])
             if B > 1:
                 free = self.setup.free
-                rhs = np.stack([F[j] - res.matvec(qc[j]) for j in range(1, B)], 1)
-                q[1:] = np.where(free, res.resolve(rhs).T, qc[1:])
+                rhs = np.stack([F[j] - prep.Kmul(qc[j]) for j in range(1, B)], 1)
+                q[1:] = np.where(free, prep.resolve(rhs).T, qc[1:])
         return q.reshape(*batch, -1), tok.reshape(batch)
 
     def backward(self, tok, g, *leaves):
@@ -117,11 +121,11 @@ class _Factors:
         lam = np.empty_like(G)
         for t in np.unique(T):
             sel = np.nonzero(T == t)[0]
-            res = self.resolvents.get(int(t))
-            if res is None:  # dropped: factor again
+            prep = self.resolvents.get(int(t))
+            if prep is None:  # dropped: factor again
                 zero = np.zeros(G.shape[1])
-                res, _ = self.solve([v[sel[0]] for v in lv], zero, zero)
-            lam[sel] = res.resolve(G[sel].T).T
+                prep, _, _ = self.solve([v[sel[0]] for v in lv], zero, zero)
+            lam[sel] = prep.resolve(G[sel].T).T
         return lam.reshape(*batch, -1)
 
 

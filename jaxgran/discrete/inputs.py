@@ -4,6 +4,7 @@ load of the applied forces and moments."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 
 import jax
@@ -13,6 +14,7 @@ import numpy as np
 from ..conventions import dof_labels, dofs_per_particle
 from ..errors import LoadError
 from ..packing import Packing
+from .solution import LoadImbalance, LoadImbalanceWarning
 
 
 def _index(value, what: str) -> int:
@@ -259,3 +261,20 @@ def net_load(packing: Packing, F_u, F_w):
         np.all(np.abs(net_f) <= 1e-9 * scale_f) and np.all(np.abs(net_m) <= 1e-9 * scale_m)
     )
     return net_f, net_m, balanced
+
+
+def load_imbalance(packing: Packing, F_u, F_w, warn: bool, stacklevel: int):
+    """The :class:`~jaxgran.discrete.solution.LoadImbalance` of the applied loads
+    (:func:`net_load`); with ``warn`` a :class:`LoadImbalanceWarning` when they are not
+    self-equilibrated (``stacklevel`` as for :func:`warnings.warn`, counted from the
+    caller)."""
+    net_f, net_m, balanced = net_load(packing, F_u, F_w)
+    if warn and balanced is False:
+        warnings.warn(
+            f"the applied loads are not self-equilibrated (net force {net_f.tolist()}, net "
+            f"moment {net_m.tolist()}): the fixed particle nearest the centroid carries the "
+            "difference as a reaction (see solution.reactions, solution.load_imbalance)",
+            LoadImbalanceWarning,
+            stacklevel=stacklevel + 1,
+        )
+    return LoadImbalance(force=net_f, moment=net_m, balanced=balanced)

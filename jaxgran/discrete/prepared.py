@@ -25,35 +25,24 @@ Results are :class:`jaxgran.discrete.DiscreteSolution` s, equal to those of
 ``solve_discrete`` on the same input to the solver's tolerance; ``solution.stats.reused``
 names what was reused. Not traced by JAX (NumPy in, NumPy out).
 
-For ``solve_discrete`` the hook is one line (see the report of issue 15):
-``return prepare(packing, law, fixed=fixed, prescribed=prescribed, solver=solver, tol=tol,
-pattern=pattern, progress=progress).solve(forces, moments, prescribed=prescribed,
-warn_imbalance=warn_imbalance)``.
+:func:`~jaxgran.discrete.solve_discrete` is one preparation and one solve of this module
+(its differentiable route keeps the preparation for the backward solve): assembly ->
+factor / hierarchy -> solve -> solution happens here only.
 """
 
 from __future__ import annotations
 
 import time
-import warnings
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..conventions import dofs_per_particle, float64
-from ..errors import (
-    LoadError,
-    OptionError,
-    PackingError,
-    SingularSystemError,
-    fmt_ids,
-)
+from ..errors import LoadError, OptionError, PackingError, SingularSystemError, fmt_ids
 from ..law import ContactLaw
 from ..packing import Packing
-from .assembly import (
-    _law_arrays,
-)
+from ..progress import reporter
 from .checks import MAX_GAIN, MAX_RESIDUAL, _check_supports, _xcap
-from .inputs import _parse_constraints, _parse_loads
+from .inputs import _parse_constraints, _parse_loads, load_imbalance
 from .prepared_system import (
     _build,
     _factor,
@@ -62,11 +51,10 @@ from .prepared_system import (
     _solver,
     _System,
     law_spread,
+    resolve,
     stiffness_spread,
 )
-from .routes import _post_jit
-from .solution import DiscreteSolution, LoadImbalance, LoadImbalanceWarning
-from .stats import SolveStats
+from .solution import DiscreteSolution, host_solution
 
 __all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]
 
@@ -74,6 +62,31 @@ __all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness
 #: stiffnesses are within this factor of the old ones (``rho_max / rho_min``): PCG then
 #: needs at most ~``sqrt(spread) ln(2 / tol) / 2`` iterations (~25 at 1e-10)
 REUSE_SPREAD = 4.0
+
+#: the phase a finished one is followed by, reported to ``progress=``
+_NEXT_PHASE = {
+    "checks": "blocks",
+    "blocks": "pattern / assembly",
+    "pattern": "assembly",
+    "assembly": "factor / solve",
+    "factor": "probe",
+    "setup": "solve",
+    "probe": "solve",
+    "solve": "post",
+}
+
+
+class _Phases(dict):
+    """Phase timings (s); recording one reports the next to the reporter ``rep``."""
+
+    def __init__(self, rep, items=()):
+        super().__init__(items)
+        self.rep = rep
+
+    def __setitem__(self, key, value):
+        super().__setitem__(key, value)
+        if self.rep is not None and key in _NEXT_PHASE:
+            self.rep.phase(_NEXT_PHASE[key])
 
 
 # --------------------------------------------------------------------------- the handle
@@ -113,7 +126,9 @@ class PreparedSolver:
         self.tol = tol
         self._system = system
         self.phases = dict(phases)
-        self._solves = 0  # the first solve reports the preparation's phases too
+        # the first solve reports the preparation's phases (and its progress) too
+        self._rep = getattr(phases, "rep", None)
+        self._solves = 0
         self.spread = spread
 
     @property
@@ -168,10 +183,9 @@ class PreparedSolver:
         Returns a :class:`DiscreteSolution`; ``stats.reused`` lists what was reused."""
         self._check_packing(packing)
         t0 = time.perf_counter()
-        p, sysm = self.packing, self._system
+        p = self.packing
         N, d = p.num_particles, p.dim
-        k = dofs_per_particle(d)
-        r = k - d
+        r = dofs_per_particle(d) - d
         F_u = _parse_loads(forces, "forces", N, d, d)
         F_w = _parse_loads(moments, "moments", N, r, d)
         values = self.values
@@ -185,62 +199,78 @@ class PreparedSolver:
                     "with these prescribed dofs",
                     particles=diff,
                 )
-        imbalance = _imbalance(p, F_u, F_w)
-        if (
-            warn_imbalance
-            and not imbalance.balanced
-            and isinstance(self.fixed, str)
-            and (self.prescribed is None)
-        ):
-            warnings.warn(
-                f"the applied loads are not self-equilibrated (net force "
-                f"{imbalance.force.tolist()}, net moment {imbalance.moment.tolist()}): the "
-                "fixed particle nearest the centroid carries the difference as a reaction",
-                LoadImbalanceWarning,
-                stacklevel=2,
-            )
-        free = sysm.free
+        warn = warn_imbalance and isinstance(self.fixed, str) and self.prescribed is None
+        imbalance = load_imbalance(p, F_u, F_w, warn, stacklevel=2)
         F = np.concatenate([F_u, F_w], axis=1).reshape(-1)
         qc = np.where(self.constrained, values, 0.0).reshape(-1)
+        return self._solution(F, qc, imbalance, t0)
+
+    def _dofs(self, F: np.ndarray, qc: np.ndarray, phases: dict):
+        """The dofs q (n,) of loads F (n,) and prescribed values qc (n,) (natural order) and
+        the :class:`SolveStats`; an iterative route's first solve also probes."""
+        sysm = self._system
+        free = sysm.free
         b = np.where(free, F - sysm.Kmul(qc), 0.0)
         ts = time.perf_counter()
         rhs = sysm.sc * b
         x, st = sysm.linear(rhs, self.tol, _xcap(rhs, np.ones(len(free)), free))
-        t_solve = time.perf_counter() - ts
-        own = [("solve", t_solve)]
+        phases["solve"] = time.perf_counter() - ts
         if not np.isfinite(sysm.gain):  # an iterative route's spectral probe, once
             tp = time.perf_counter()
-            sysm.gain = _probe(sysm, d, self.tol)
-            own.append(("probe", time.perf_counter() - tp))
+            sysm.gain = _probe(sysm, self.packing.dim, self.tol)
+            phases["probe"] = time.perf_counter() - tp
         if st.converged and st.residual > MAX_RESIDUAL:  # failed: the caller asked for it
             raise SingularSystemError(
                 f"the {st.solver} solve left a relative residual of {st.residual:.3g} (> "
                 f"{MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
                 kind="mechanism",
             )
-        q = np.where(free, sysm.sc * x, qc)
-        Kq = sysm.Kmul(q)
-        # the first solve reports what preparing cost (as one solve_discrete call would),
-        # later ones only their own work and "prepared" among what they reused
+        return np.where(free, sysm.sc * x, qc), st
+
+    def _solution(self, F, qc, imbalance, t0: float, *, started=None) -> DiscreteSolution:
+        """Solve and build the solution (:func:`.solution.host_solution`). The first solve
+        reports what preparing cost (as one solve_discrete call would; its wall time counts
+        from ``started``, by default ``t0`` less the preparation's phases) and ends the
+        progress report; later ones only their own work since ``t0``, ``"prepared"`` among
+        what they reused."""
         first = self._solves == 0
         self._solves += 1
-        phases = tuple(self.phases.items()) if first else ()
-        reused = sysm.reused if first else sysm.reused + ("prepared",)
-        extra = sum(self.phases.values()) if first else 0.0
-        return _solution(
-            p,
-            self.law,
-            q,
-            Kq,
-            F,
-            free,
-            self.constrained,
-            imbalance,
-            st,
-            phases + tuple(own),
-            reused,
-            t0 - extra,
-        )
+        phases = _Phases(self._rep if first else None, self.phases.items() if first else ())
+        try:
+            q, st = self._dofs(F, qc, phases)
+            reused = self.reused if first else self.reused + ("prepared",)
+            start = t0 - sum(self.phases.values()) if first else t0
+            start = start if started is None else started
+            sol = host_solution(
+                self.packing,
+                self.law,
+                q,
+                self._system.Kmul(q),
+                F,
+                self.constrained,
+                imbalance,
+                st,
+                phases,
+                reused,
+                start,
+            )
+        except BaseException as exc:
+            if first and self._rep is not None:
+                self._rep.close(f"failed ({type(exc).__name__})")
+            raise
+        if first and self._rep is not None:
+            self._rep.close()
+        return sol
+
+    def resolve(self, G: np.ndarray) -> np.ndarray:
+        """``x`` with ``K_ff x_f = g_f``, 0 on the constrained dofs (G (n,) or (n, m)), by
+        the prepared factor, hierarchy or iteration (the backward solve of
+        :func:`jaxgran.discrete.solve_discrete` under ``jax.grad``)."""
+        return resolve(self._system, G, self.tol)
+
+    def Kmul(self, q: np.ndarray) -> np.ndarray:
+        """``K q`` (n,), natural dof order."""
+        return self._system.Kmul(q)
 
     def update(
         self,
@@ -259,7 +289,7 @@ class PreparedSolver:
         preconditioner while :func:`stiffness_spread` of the contact stiffnesses is within
         :data:`REUSE_SPREAD` (and the old probe then certifies the new system), else
         refactors (and probes); ``True`` always refactors; ``False`` always keeps the
-        factor."""
+        factor. progress: as for :func:`prepare` (reported at the first solve's end)."""
         if refactor not in ("auto", True, False):
             raise OptionError(f"refactor must be 'auto', True or False, got {refactor!r}")
         law = self.law if law is None else law
@@ -276,7 +306,7 @@ class PreparedSolver:
         p, old = self.packing, self._system
         law.check_size(p.num_contacts)
         t0 = time.perf_counter()
-        phases: dict = {}
+        phases = _Phases(reporter(progress, f"update ({p.num_particles} particles)"))
         lo, hi = law_spread(self.law, law, p)
         ok = np.isfinite(lo) and lo > 0 and hi > 0
         certified = bool(ok and old.gain * hi / lo <= MAX_GAIN)
@@ -327,69 +357,41 @@ class PreparedSolver:
         return self._system.base if self._system.base is not None else self._system.slv
 
 
-def _imbalance(p: Packing, F_u: np.ndarray, F_w: np.ndarray) -> LoadImbalance:
-    """Net force and moment about the origin of the applied loads (as solve_discrete)."""
-    X = np.asarray(p.X)
-    net_f = F_u.sum(axis=0)
-    if p.dim == 2:
-        mom = (X[:, 0] * F_u[:, 1] - X[:, 1] * F_u[:, 0])[:, None]
-    else:
-        mom = np.cross(X, F_u)
-    net_m = (F_w + mom).sum(axis=0)
-    scale_f = np.abs(F_u).sum()
-    scale_m = np.abs(F_w).sum() + np.abs(mom).sum()
-    balanced = bool(
-        np.all(np.abs(net_f) <= 1e-9 * scale_f) and np.all(np.abs(net_m) <= 1e-9 * scale_m)
-    )
-    return LoadImbalance(force=net_f, moment=net_m, balanced=balanced)
-
-
-@float64
-def _solution(p, law, q, Kq, F, free, constrained, imbalance, st, phases, reused, t0):
-    """The DiscreteSolution of a solved state q (natural order), as solve_discrete's."""
-    N, d = p.num_particles, p.dim
-    k = dofs_per_particle(d)
-    R = np.where(free, 0.0, Kq - F)
-    Ftot = F + R
-    fn = float(np.linalg.norm(Ftot))
-    rn = float(np.linalg.norm(np.where(free, Kq - F, 0.0)))
-    residual = 0.0 if rn == 0.0 else (rn / fn if fn > 0 else float("inf"))
-    qq = q.reshape(N, k)
-    u, omega = qq[:, :d], qq[:, d:]
+def _prepared(
+    packing,
+    law,
+    constrained,
+    slv,
+    tol,
+    phases,
+    *,
+    pattern=None,
+    fixed=None,
+    prescribed=None,
+    solver=None,
+):
+    """The :class:`PreparedSolver` of a checked set-up (constrained (N, k), the solver
+    instance ``slv``, made from the user's ``solver``): blocks, pattern, assembly, factor or
+    AMG setup, and a factor's probe. ``prescribed``: (the user's argument, values (N, k)).
+    Shared by :func:`prepare`, :func:`jaxgran.discrete.solve_discrete` and its
+    differentiable route."""
+    route = _route(slv)
+    system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern)
     tp = time.perf_counter()
-    f, m, ws, wr = _post_jit(
-        p, _law_arrays(law, p.num_contacts), jnp.asarray(u), jnp.asarray(omega)
-    )
-    ws, wr = float(ws), float(wr)
-    Ft = Ftot.reshape(N, k)
-    stats = SolveStats(
-        solver=st.solver,
-        status=st.status,
-        iterations=st.iterations,
-        residual=st.residual,
-        wall_time=time.perf_counter() - t0,
-        info=st.info,
-        phases=tuple(phases) + (("post", time.perf_counter() - tp),),
-        reused=tuple(reused),
-    )
-    return DiscreteSolution(
-        packing=p,
-        law=law,
-        u=u.copy(),
-        omega=omega.copy(),
-        contact_forces=np.asarray(f),
-        contact_couples=np.asarray(m),
-        reactions=R.reshape(N, k),
-        constrained=constrained,
-        external_forces=Ft[:, :d].copy(),
-        external_moments=Ft[:, d:].copy(),
-        residual=np.asarray(residual),
-        energy_stretch=np.asarray(ws),
-        energy_rotation=np.asarray(wr),
-        energy_total=np.asarray(ws + wr),
-        external_work=np.asarray(0.5 * float(Ftot @ q)),
-        load_imbalance=imbalance,
-        stats=stats,
+    if route not in ("cg", "block_cg"):
+        _factor(system, packing)
+        phases["setup" if route == "amg" else "factor"] = time.perf_counter() - tp
+    if system.fact is not None:  # a factor: the probe is one more right-hand side, now
+        tp = time.perf_counter()
+        system.gain = _probe(system, packing.dim, tol)
+        phases["probe"] = time.perf_counter() - tp
+    # iterative routes probe after their first load solve, as solve_discrete does (a solve
+    # that cannot converge then raises ConvergenceError, not a singular-system error)
+    values = np.zeros(constrained.shape) if prescribed is None else prescribed[1]
+    user = None if prescribed is None else prescribed[0]
+    solver = slv if solver is None else solver
+    return PreparedSolver(
+        packing, law, fixed, user, constrained, values, solver, tol, system, phases
     )
 
 
@@ -421,7 +423,9 @@ def prepare(
         pattern: a pattern of this packing to use, as for solve_discrete (a
             StiffnessPattern for SuperLU / a natural one for CHOLMOD, a BlockPattern for
             AMG); by default the route's own, cached by content as solve_discrete's.
-        progress: accepted for symmetry with solve_discrete (phases are in ``.phases``).
+        progress: as for solve_discrete: None, True or a callable receiving
+            :class:`jaxgran.progress.ProgressEvent` at every phase of the preparation and
+            of the first solve (which ends the report); ``.phases`` holds the timings.
 
     Raises what solve_discrete raises before and during its factorization: LoadError,
     ContactLawError, SingularSystemError (rattlers, unsupported clusters, mechanisms: the
@@ -431,24 +435,12 @@ def prepare(
         raise TypeError(f"packing must be a Packing, got {type(packing).__name__}")
     t0 = time.perf_counter()
     N, M, d = packing.num_particles, packing.num_contacts, packing.dim
-    k = dofs_per_particle(d)
+    phases = _Phases(reporter(progress, f"prepare ({N} particles)"))
+    phases.rep.phase("checks")
     law.check_size(M)
     constrained, values = _parse_constraints(packing, fixed, prescribed)
     _check_supports(packing, constrained)
-    phases = {"checks": time.perf_counter() - t0}
-    slv = _solver(solver, tol, N * k, d)
-    route = _route(slv)
-    system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern)
-    tp = time.perf_counter()
-    if route not in ("cg", "block_cg"):
-        _factor(system, packing)
-        phases["setup" if route == "amg" else "factor"] = time.perf_counter() - tp
-    if system.fact is not None:  # a factor: the probe is one more right-hand side, now
-        tp = time.perf_counter()
-        system.gain = _probe(system, d, tol)
-        phases["probe"] = time.perf_counter() - tp
-    # iterative routes probe after their first load solve, as solve_discrete does (a solve
-    # that cannot converge then raises ConvergenceError, not a singular-system error)
-    return PreparedSolver(
-        packing, law, fixed, prescribed, constrained, values, solver, tol, system, phases
-    )
+    phases["checks"] = time.perf_counter() - t0
+    slv = _solver(solver, tol, N * dofs_per_particle(d), d)
+    opts = dict(pattern=pattern, fixed=fixed, prescribed=(prescribed, values), solver=solver)
+    return _prepared(packing, law, constrained, slv, tol, phases, **opts)

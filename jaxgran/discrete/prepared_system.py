@@ -44,10 +44,10 @@ from .checks import (
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
 from .routes import _cached_block_pattern, _cached_pattern, _with
-from .solvers import DirectSolver, SparseOperator, get_solver
+from .solvers import DirectSolver, SparseOperator, available, get_solver, on_accelerator
 from .stats import SolveStats, _rel, largest_entries
 
-__all__ = ["ROUTES", "law_spread", "stiffness_spread"]
+__all__ = ["ROUTES", "law_spread", "resolve", "stiffness_spread"]
 
 ROUTES = ("direct", "cholmod", "amg", "cg", "block_cg")
 
@@ -55,15 +55,19 @@ ROUTES = ("direct", "cholmod", "amg", "cg", "block_cg")
 # --------------------------------------------------------------------------- helpers
 
 
-def _solver(solver, tol: float, n: int, d: int):
+def _solver(solver, tol: float, n: int, d: int, traced: bool = False):
     """The solver instance of a route name (``"block_cg"``: the block-Jacobi GPU route;
-    ``"auto"`` and the others: :func:`get_solver`'s choice, as solve_discrete makes it) or a
-    solver instance."""
+    ``"auto"`` and the others: :func:`get_solver`'s choice) or a solver instance. Under a
+    JAX transformation (``traced``) ``"auto"`` on a CPU is a factorization (CHOLMOD if
+    installed, else SuperLU), whose factor the backward pass reuses."""
     if solver == "block_cg":
         return BlockCGSolver(tol=tol)
     if isinstance(solver, str) and solver not in ROUTES + ("auto",):
         raise OptionError(f"unknown solver {solver!r}: use one of {', '.join(ROUTES)} or 'auto'")
-    return get_solver(solver, tol=tol, size=n, dim=d)
+    slv = get_solver(solver, tol=tol, size=n, dim=d)
+    if traced and solver == "auto" and not on_accelerator() and hasattr(slv, "setup"):
+        slv = get_solver("cholmod" if available("cholmod") else "direct", tol=tol)
+    return slv
 
 
 def _route(slv) -> str:
@@ -335,6 +339,31 @@ def _probe(system: _System, d: int, tol: float) -> float:
             raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         return gain
     return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d)
+
+
+def resolve(system: _System, G: np.ndarray, tol: float) -> np.ndarray:
+    """``x`` with ``K_ff x_f = g_f`` and ``x = 0`` on the constrained dofs, G (n,) or (n, m)
+    (natural order), by the system's factor (all columns at once, one step of iterative
+    refinement), hierarchy or iteration (column by column, to ``tol``): the backward solve of
+    the differentiable route, no refactorization."""
+    G = np.asarray(G, dtype=np.float64)
+    B = G[:, None] if G.ndim == 1 else G
+    free, sc = system.free[:, None], system.sc[:, None]
+    R = np.where(free, sc * B, 0.0)
+    if system.fact is not None and system.prec is None:
+        o = system.order
+        Ro = np.ascontiguousarray(R if o is None else R[o])
+        X = system.fact.solve(Ro)
+        X = X + system.fact.solve(np.ascontiguousarray(Ro - system.A @ X))
+        if o is not None:
+            Xn = np.empty_like(X)
+            Xn[o] = X
+            X = Xn
+    else:
+        cols = [system.linear(np.ascontiguousarray(R[:, j]), tol)[0] for j in range(R.shape[1])]
+        X = np.stack(cols, 1)
+    X = np.where(free, sc * X, 0.0)
+    return X[:, 0] if G.ndim == 1 else X
 
 
 def _usable_pattern(pattern, route: str, packing: Packing):

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
+import time
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..conventions import float64, pytree_dataclass
+from ..conventions import dofs_per_particle, float64, pytree_dataclass
 from ..law import ContactLaw
 from ..packing import Packing
 from ..stress import StressMeasures, stress_from_loads, stress_measures
+from .assembly import _law_arrays
+from .routes import _post_jit
 from .solvers import SolveStats
 
-__all__ = ["DiscreteSolution", "LoadImbalance", "LoadImbalanceWarning"]
+__all__ = ["DiscreteSolution", "LoadImbalance", "LoadImbalanceWarning", "host_solution"]
 
 _stress_contacts_jit = jax.jit(stress_measures)
 _stress_loads_jit = jax.jit(stress_from_loads)
@@ -98,3 +103,67 @@ class DiscreteSolution:
         return _stress_loads_jit(
             self.packing, jnp.asarray(self.external_forces), jnp.asarray(self.external_moments)
         )
+
+
+@float64
+def host_solution(
+    packing: Packing,
+    law: ContactLaw,
+    q: np.ndarray,
+    Kq: np.ndarray,
+    F: np.ndarray,
+    constrained: np.ndarray,
+    imbalance: LoadImbalance,
+    stats: SolveStats,
+    phases: dict,
+    reused: tuple[str, ...],
+    t0: float,
+) -> DiscreteSolution:
+    """The :class:`DiscreteSolution` (numpy) of a host solve: the dofs q (n,) (natural
+    order, prescribed values included), ``K q`` (n,) and the loads F (n,) give the reactions
+    ``R = K q - F`` at the constrained dofs, the residual, the contact forces and couples
+    (eqns 3-6) and the energies; ``stats`` (of the linear solve) gets the wall time since
+    ``t0``, the phase timings (``phases``, to which ``"post"`` is added) and ``reused``.
+    The one builder of :func:`~jaxgran.discrete.solve_discrete` and
+    :meth:`~jaxgran.discrete.PreparedSolver.solve`."""
+    N, d = packing.num_particles, packing.dim
+    k = dofs_per_particle(d)
+    free = ~np.asarray(constrained).reshape(-1)
+    R = np.where(free, 0.0, Kq - F)
+    Ftot = F + R
+    fn = float(np.linalg.norm(Ftot))
+    rn = float(np.linalg.norm(np.where(free, Kq - F, 0.0)))
+    residual = 0.0 if rn == 0.0 else (rn / fn if fn > 0 else float("inf"))
+    qq = q.reshape(N, k)
+    u, omega = qq[:, :d], qq[:, d:]
+    tp = time.perf_counter()
+    law_a = _law_arrays(law, packing.num_contacts)
+    f, m, ws, wr = _post_jit(packing, law_a, jnp.asarray(u), jnp.asarray(omega))
+    ws, wr = float(ws), float(wr)
+    phases["post"] = time.perf_counter() - tp
+    Ft = Ftot.reshape(N, k)
+    stats = dataclasses.replace(
+        stats,
+        wall_time=time.perf_counter() - t0,
+        phases=tuple((name, float(v)) for name, v in phases.items()),
+        reused=tuple(reused),
+    )
+    return DiscreteSolution(
+        packing=packing,
+        law=law,
+        u=u.copy(),
+        omega=omega.copy(),
+        contact_forces=np.asarray(f),
+        contact_couples=np.asarray(m),
+        reactions=R.reshape(N, k),
+        constrained=constrained,
+        external_forces=Ft[:, :d].copy(),
+        external_moments=Ft[:, d:].copy(),
+        residual=np.asarray(residual),
+        energy_stretch=np.asarray(ws),
+        energy_rotation=np.asarray(wr),
+        energy_total=np.asarray(ws + wr),
+        external_work=np.asarray(0.5 * float(Ftot @ q)),
+        load_imbalance=imbalance,
+        stats=stats,
+    )

@@ -14,9 +14,7 @@ Singular systems are detected and explained before any solve (:mod:`.checks`). T
 
 from __future__ import annotations
 
-import dataclasses
 import time
-import warnings
 from collections.abc import Mapping
 
 import jax
@@ -43,13 +41,15 @@ from .differentiable import host_dofs, solve_displacements
 from .inputs import (  # noqa: F401  (re-exported for callers of the old module)
     _parse_constraints,
     _parse_loads,
+    load_imbalance,
     net_load,
     traced_constraints,
     traced_loads,
 )
-from .routes import HostSetup, _fields_jit, _post_jit, host_solve
+from .prepared import _Phases, _prepared
+from .prepared_system import _solver
+from .routes import HostSetup, _fields_jit
 from .solution import DiscreteSolution, LoadImbalance, LoadImbalanceWarning
-from .solvers import available, get_solver, on_accelerator
 
 __all__ = [
     "DiscreteSolution",
@@ -58,30 +58,6 @@ __all__ = [
     "solve_discrete",
     "solve_displacements",
 ]
-
-
-_NEXT_PHASE = {
-    "checks": "blocks",
-    "blocks": "pattern / assembly",
-    "pattern": "assembly",
-    "assembly": "factor / solve",
-    "factor": "probe",
-    "probe": "solve",
-    "solve": "post",
-}
-
-
-class _PhaseDict(dict):
-    """solve_discrete's phase timings; recording one reports the next to ``progress``."""
-
-    def __init__(self, rep):
-        super().__init__()
-        self.rep = rep
-
-    def __setitem__(self, key, value):
-        super().__setitem__(key, value)
-        if key in _NEXT_PHASE:
-            self.rep.phase(_NEXT_PHASE[key])
 
 
 def _has_tracer(tree) -> bool:
@@ -104,79 +80,6 @@ def _loads(packing: Packing, forces, moments):
     if _has_tracer((forces, moments)):
         return traced_loads(forces, "forces", N, d, d), traced_loads(moments, "moments", N, r, d)
     return _parse_loads(forces, "forces", N, d, d), _parse_loads(moments, "moments", N, r, d)
-
-
-def _imbalance(packing, F_u, F_w, warn: bool) -> LoadImbalance:
-    net_f, net_m, balanced = net_load(packing, F_u, F_w)
-    if warn and balanced is False:
-        warnings.warn(
-            f"the applied loads are not self-equilibrated (net force {net_f.tolist()}, net "
-            f"moment {net_m.tolist()}): the fixed particle nearest the centroid carries the "
-            "difference as a reaction (see solution.reactions, solution.load_imbalance)",
-            LoadImbalanceWarning,
-            stacklevel=5,
-        )
-    return LoadImbalance(force=net_f, moment=net_m, balanced=balanced)
-
-
-def _solver(solver, tol: float, packing: Packing, traced: bool):
-    """The solver instance; under a transformation ``"auto"`` on a CPU is a factorization
-    (CHOLMOD if installed and the system is large, else SuperLU), whose factor the backward
-    pass reuses."""
-    d = packing.dim
-    n = packing.num_particles * (d + rotation_dim(d))
-    slv = get_solver(solver, tol=tol, size=n, dim=d)
-    if traced and solver == "auto" and not on_accelerator() and hasattr(slv, "setup"):
-        slv = get_solver("cholmod" if available("cholmod") else "direct", tol=tol)
-    if getattr(slv, "name", "") == "amg" and getattr(slv, "near_null_space", 0) is None:
-        slv = slv.with_packing(np.asarray(packing.X), d)  # block size k, rigid-body modes
-    return slv
-
-
-def _host_solution(packing, law, res, F, constrained, imbalance, t_start, phases):
-    """The :class:`DiscreteSolution` (numpy) of a host solve ``res``: reactions, residual,
-    contact forces, energies, the stats with the phase timings."""
-    N, d = packing.num_particles, packing.dim
-    k = d + rotation_dim(d)
-    free = ~constrained.reshape(-1)
-    q, Kq = res.q, res.Kq
-    R = np.where(free, 0.0, Kq - F)
-    Ftot = F + R
-    fn = float(np.linalg.norm(Ftot))
-    rn = float(np.linalg.norm(np.where(free, Kq - F, 0.0)))
-    residual = 0.0 if rn == 0.0 else (rn / fn if fn > 0 else float("inf"))
-    qq = q.reshape(N, k)
-    u, omega = qq[:, :d], qq[:, d:]
-    tp = time.perf_counter()
-    f, m, ws, wr = _post_jit(packing, _law_arrays(law, packing.num_contacts), u, omega)
-    ws, wr = float(ws), float(wr)
-    phases["post"] = time.perf_counter() - tp
-    Ft = Ftot.reshape(N, k)
-    phases.rep.close()
-    stats = dataclasses.replace(
-        res.stats,
-        wall_time=time.perf_counter() - t_start,
-        phases=tuple((k_, float(v)) for k_, v in phases.items()),
-    )
-    return DiscreteSolution(
-        packing=packing,
-        law=law,
-        u=u.copy(),
-        omega=omega.copy(),
-        contact_forces=np.asarray(f),
-        contact_couples=np.asarray(m),
-        reactions=R.reshape(N, k),
-        constrained=constrained,
-        external_forces=Ft[:, :d].copy(),
-        external_moments=Ft[:, d:].copy(),
-        residual=np.asarray(residual),
-        energy_stretch=np.asarray(ws),
-        energy_rotation=np.asarray(wr),
-        energy_total=np.asarray(ws + wr),
-        external_work=np.asarray(0.5 * float(Ftot @ q)),
-        load_imbalance=imbalance,
-        stats=stats,
-    )
 
 
 def _traced_solution(packing, law, q, F, constrained, imbalance, phases):
@@ -221,13 +124,13 @@ def _prepare(packing, law, forces, moments, prescribed, fixed, solver, tol, patt
             constrained, values = traced_constraints(packing, fixed, prescribed)
         else:
             constrained, values = _parse_constraints(packing, fixed, prescribed)
-        imbalance = _imbalance(
-            packing, F_u, F_w, warn and isinstance(fixed, str) and prescribed is None
-        )
+        warn = warn and isinstance(fixed, str) and prescribed is None
+        imbalance = load_imbalance(packing, F_u, F_w, warn, stacklevel=4)
         _check_supports(packing, constrained)  # rattlers and unsupported clusters (numpy only)
         phases["checks"] = time.perf_counter() - t_start
-        slv = _solver(solver, tol, packing, traced)
-        setup = HostSetup(packing, constrained, slv, pattern, phases)
+        n = packing.num_particles * (packing.dim + rotation_dim(packing.dim))
+        slv = _solver(solver, tol, n, packing.dim, traced)
+        setup = HostSetup(packing, constrained, slv, pattern, phases, tol)
         xp = jnp if traced else np
         F = xp.concatenate([F_u, F_w], axis=1).reshape(-1)
         qc = xp.where(constrained, values, 0.0).reshape(-1)
@@ -337,7 +240,7 @@ def solve_discrete(
             "derivatives with respect to the positions use jaxgran.discrete.solve_displacements"
         )
     N = packing.num_particles
-    phases = _PhaseDict(reporter(progress, f"solve_discrete ({N} particles)"))
+    phases = _Phases(reporter(progress, f"solve_discrete ({N} particles)"))
     phases.rep.phase("checks")
     setup, F, qc, imbalance, traced = _prepare(
         packing,
@@ -356,5 +259,5 @@ def solve_discrete(
     if traced:
         q = host_dofs(setup, law, F, qc)
         return _traced_solution(packing, law, q, F, constrained, imbalance, phases)
-    res = host_solve(setup, law, F, qc)
-    return _host_solution(packing, law, res, F, constrained, imbalance, t_start, phases)
+    prep = _prepared(packing, law, constrained, setup.slv, tol, phases, pattern=pattern)
+    return prep._solution(F, qc, imbalance, t_start, started=t_start)
