@@ -7,9 +7,11 @@ disks; ``amg``), in one process, after a warm-up run that compiles the JAX kerne
 * ``first``: ``prepare(packing, law)`` + one ``solve`` (what one ``solve_discrete`` does),
   and ``solve_discrete`` itself in the same run as the baseline;
 * ``loads``: later ``solve`` s with new random self-equilibrated loads (median of 3);
-* ``springs``: ``update(new_law)`` + ``solve`` for new spring magnitudes (median of 3
-  laws: per-contact kn within +-20 %, ks and G scaled; spread < 4, the old factor stays as
-  CG's preconditioner), and the same with ``refactor=True``;
+* ``springs``: ``update(new_law)`` + ``solve`` of the first loads for new spring magnitudes
+  (median of 3 laws: per-contact kn within +-20 %, ks and G scaled; spread < 4: the old
+  factor, or the old AMG hierarchy, stays as CG's preconditioner, and CG starts from the last
+  solution), ``springs_cold`` the same from a zero start, and ``springs_refactor`` with
+  ``refactor=True`` (a new SuperLU factor; AMG: the aggregates kept, P re-smoothed);
 
 each checked against a fresh ``solve_discrete`` (largest dof difference relative to the
 largest dof). Targets: loads <= 20 % and springs <= 50 % of first.
@@ -91,12 +93,18 @@ def run_route(p, route: str, reps: int) -> dict:
             errs.append(_err(s, solve_discrete(p, law, forces=f, solver="direct")))
     out |= {"loads_s": loads, "loads_median_s": float(np.median(loads)), "loads_err": errs}
     M = p.num_contacts
-    for refactor in ("auto", True):
+    variants = (
+        ("springs", "auto", True),
+        ("springs_cold", "auto", False),
+        ("springs_refactor", True, False),
+    )
+    for key, refactor, warm in variants:
         times, errs, info = [], [], []
         for i in range(reps):
             kn = rng.uniform(0.8, 1.2, M) * (1.0 + 0.1 * i)
             new = LinearContactLaw(kn=kn, ks=0.5 * (0.9 + 0.1 * i), G=0.05 * (1.1 + 0.1 * i))
-            (up, s), t = _timed(lambda new=new, r=refactor: _update_solve(prep, new, f0, r))
+            run = lambda new=new, r=refactor, w=warm: _update_solve(prep, new, f0, r, w)  # noqa: E731
+            (up, s), t = _timed(run)
             times.append(t)
             if not errs:
                 errs.append(_err(s, solve_discrete(p, new, forces=f0, solver="direct")))
@@ -105,24 +113,26 @@ def run_route(p, route: str, reps: int) -> dict:
                     "reused": up.reused,
                     "spread": up.spread,
                     "iterations": s.stats.iterations,
-                    "phases_s": up.phases,
+                    "phases_s": dict(s.stats.phases),
                 }
             )
-        key = "springs" if refactor == "auto" else "springs_refactor"
         out |= {
             f"{key}_s": times,
             f"{key}_median_s": float(np.median(times)),
             f"{key}_err": errs,
             f"{key}_info": info,
+            f"{key}_ratio": float(np.median(times)) / first,
         }
     out["loads_ratio"] = out["loads_median_s"] / first
-    out["springs_ratio"] = out["springs_median_s"] / first
-    out["springs_refactor_ratio"] = out["springs_refactor_median_s"] / first
     return out
 
 
-def _update_solve(prep, law, f, refactor):
+def _update_solve(prep, law, f, refactor, warm: bool):
+    """update + solve; ``warm=False`` drops the last solution, so the iterations start
+    from zero (what the springs-only solve cost before the warm start)."""
     up = prep.update(law, refactor=refactor)
+    if not warm:
+        up._last = None
     return up, up.solve(f)
 
 
@@ -144,19 +154,22 @@ def main(argv=None) -> None:
     )
     print(
         "| route | solve_discrete s | first s | loads s (ratio) | springs s (ratio) | "
-        "springs refactor s (ratio) | max err |"
+        "springs, cold start s (ratio) | springs, refactor s (ratio) | max err |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for route in a.routes.split(","):
         r = run_route(p, route, a.reps)
         rows.append(r)
-        err = max(r["loads_err"] + r["springs_err"] + r["springs_refactor_err"])
+        err = max(r["loads_err"] + r["springs_err"] + r["springs_cold_err"])
+        err = max(err, *r["springs_refactor_err"])
+        cells = [
+            f"{r[k + '_median_s']:.2f} ({r[k + '_ratio']:.2f})"
+            for k in ("loads", "springs", "springs_cold", "springs_refactor")
+        ]
         print(
             f"| {route} | {r['solve_discrete_s']:.2f} | {r['first_s']:.2f} | "
-            f"{r['loads_median_s']:.2f} ({r['loads_ratio']:.2f}) | "
-            f"{r['springs_median_s']:.2f} ({r['springs_ratio']:.2f}) | "
-            f"{r['springs_refactor_median_s']:.2f} ({r['springs_refactor_ratio']:.2f}) | "
-            f"{err:.1e} |",
+            + " | ".join(cells)
+            + f" | {err:.1e} |",
             flush=True,
         )
     meta = {

@@ -111,8 +111,8 @@ def test_law_update_equals_a_fresh_solve(d, route):
         assert "pattern" in reused or _name(route) in ("cg", "block_cg")
         if _name(route) in ("direct", "cholmod"):
             assert ("factor" in reused) == keeps
-        if _name(route) == "amg":
-            assert "aggregation" in reused
+        if _name(route) == "amg":  # the whole hierarchy preconditions CG, or P re-smoothed
+            assert ("hierarchy" in reused) == keeps and ("aggregation" in reused) != keeps
         # a certified update skips the probe: the Loewner bound K_new >= rho_min K_old
         assert "probe" in reused
         sol = up.solve(f, m, warn_imbalance=False)

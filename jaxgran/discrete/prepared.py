@@ -13,11 +13,18 @@ once; an iterative route's after its first load solve, as ``solve_discrete`` ord
   same contacts): the pattern, the ordering and the AMG aggregates are kept; the matrix is
   reassembled into the same pattern. When the new contact stiffnesses ``S_c`` lie within a
   factor ``spread <= REUSE_SPREAD`` of the old ones (generalized eigenvalues of each
-  contact's ``(S_new, S_old)`` in ``[rho_min, rho_max]``), the old factor stays as the
-  preconditioner of CG (``K_new`` and ``K_old`` are then spectrally equivalent, with
-  condition number at most ``rho_max / rho_min``), and the old probe certifies the new
-  system (``K_new >= rho_min K_old`` in the Loewner order, contact by contact); otherwise
-  it refactors and probes again;
+  contact's ``(S_new, S_old)`` in ``[rho_min, rho_max]``), the old factor (or the whole
+  old AMG hierarchy, one V-cycle of it) stays as the preconditioner of CG (``K_new`` and
+  ``K_old`` are then spectrally equivalent, with condition number at most
+  ``rho_max / rho_min``), and the old probe certifies the new system
+  (``K_new >= rho_min K_old`` in the Loewner order, contact by contact); otherwise it
+  refactors (AMG: the aggregates kept, the prolongators re-smoothed) and probes again.
+  SuperLU has no separate numeric refactorization and cholespy none at all, so a
+  refactorization costs a whole factor: 10 preconditioned CG iterations (two triangular
+  solves each) are several times cheaper at 1e5 disks (``benchmarks/README.md``);
+* the iterative solves (CG preconditioned by a kept factor or hierarchy, AMG) start from
+  the last solution, scaled to its best multiple in the energy norm (never worse than a
+  zero start): a springs-only update that solves the same loads again starts near;
 * refuses (:class:`jaxgran.errors.PackingError`) a packing whose contacts or positions are
   not those it was prepared for; ``update(packing=...)`` prepares the new packing afresh.
 
@@ -45,6 +52,7 @@ from .checks import MAX_GAIN, MAX_RESIDUAL, _check_supports, _xcap
 from .inputs import _parse_constraints, _parse_loads, load_imbalance
 from .prepared_system import (
     _build,
+    _Cycle,
     _factor,
     _probe,
     _route,
@@ -129,6 +137,7 @@ class PreparedSolver:
         # the first solve reports the preparation's phases (and its progress) too
         self._rep = getattr(phases, "rep", None)
         self._solves = 0
+        self._last = None  # the last solution q (n,)
         self.spread = spread
 
     @property
@@ -213,7 +222,10 @@ class PreparedSolver:
         b = np.where(free, F - sysm.Kmul(qc), 0.0)
         ts = time.perf_counter()
         rhs = sysm.sc * b
-        x, st = sysm.linear(rhs, self.tol, _xcap(rhs, np.ones(len(free)), free))
+        # the last solution (of this preparation or the one it updated) as the start of
+        # the iterations: a springs-only update solving the same loads starts near
+        guess = None if self._last is None else np.where(free, self._last / sysm.sc, 0.0)
+        x, st = sysm.linear(rhs, self.tol, _xcap(rhs, np.ones(len(free)), free), guess=guess)
         phases["solve"] = time.perf_counter() - ts
         if not np.isfinite(sysm.gain):  # an iterative route's spectral probe, once
             tp = time.perf_counter()
@@ -225,7 +237,9 @@ class PreparedSolver:
                 f"{MAX_RESIDUAL:g}): the system is singular or nearly so (a mechanism).",
                 kind="mechanism",
             )
-        return np.where(free, sysm.sc * x, qc), st
+        q = np.where(free, sysm.sc * x, qc)
+        self._last = q
+        return q, st
 
     def _solution(self, F, qc, imbalance, t0: float, *, started=None) -> DiscreteSolution:
         """Solve and build the solution (:func:`.solution.host_solution`). The first solve
@@ -285,8 +299,8 @@ class PreparedSolver:
 
         A packing whose contacts or positions differ is prepared afresh (nothing is
         reused). Otherwise the pattern, the ordering and the AMG aggregates are kept and K
-        is reassembled into them. refactor: ``"auto"`` keeps the old factor as CG's
-        preconditioner while :func:`stiffness_spread` of the contact stiffnesses is within
+        is reassembled into them. refactor: ``"auto"`` keeps the old factor (AMG: the old
+        hierarchy) as CG's preconditioner while :func:`stiffness_spread` of the contact stiffnesses is within
         :data:`REUSE_SPREAD` (and the old probe then certifies the new system), else
         refactors (and probes); ``True`` always refactors; ``False`` always keeps the
         factor. progress: as for :func:`prepare` (reported at the first solve's end)."""
@@ -314,16 +328,12 @@ class PreparedSolver:
         system = _build(
             p, law, self.constrained, self.solver_instance, old.route, self.tol, phases, prev=old
         )
-        keep = old.fact is not None and (
+        keep = (old.fact is not None or old.ml is not None) and (
             refactor is False or (refactor == "auto" and certified and hi / lo <= REUSE_SPREAD)
         )
         tp = time.perf_counter()
         if keep:
-            fact, Dr0 = (old.fact, np.ones(len(old.sc))) if old.prec is None else old.prec
-            o = system.order
-            ratio = old.sc / system.sc if o is None else (old.sc / system.sc)[o]
-            system.fact, system.prec = fact, (fact, Dr0 * ratio)
-            system.reused += ("factor",)
+            _keep_preconditioner(system, old)
         else:
             if system.route == "amg":
                 system.ml = old.ml
@@ -338,7 +348,7 @@ class PreparedSolver:
         elif system.fact is not None:
             system.gain = _probe(system, p.dim, self.tol)
         phases["probe"] = time.perf_counter() - tp
-        return PreparedSolver(
+        up = PreparedSolver(
             p,
             law,
             self.fixed,
@@ -351,10 +361,31 @@ class PreparedSolver:
             phases,
             (lo, hi),
         )
+        up._last = self._last
+        return up
 
     @property
     def solver_instance(self):
         return self._system.base if self._system.base is not None else self._system.slv
+
+
+def _keep_preconditioner(system: _System, old: _System) -> None:
+    """The old factor (or one V-cycle of the old AMG hierarchy) as the preconditioner of CG
+    on the new system, rescaled from the old Jacobi scaling to the new one."""
+    if old.prec is not None:
+        prec, Dr0 = old.prec
+    else:
+        prec = old.fact if old.fact is not None else _Cycle(old.ml)
+        Dr0 = np.ones(len(old.sc))
+    o = system.order
+    ratio = old.sc / system.sc if o is None else (old.sc / system.sc)[o]
+    system.prec = (prec, Dr0 * ratio)
+    if old.fact is not None:
+        system.fact = old.fact
+        system.reused += ("factor",)
+    else:
+        system.ml = old.ml
+        system.reused += ("hierarchy",)
 
 
 def _prepared(

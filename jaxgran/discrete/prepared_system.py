@@ -23,6 +23,7 @@ from ..errors import (
 from ..law import _FIELDS, ContactLaw, LinearContactLaw
 from ..operators import tangent
 from ..packing import Packing
+from .amg import v_cycle
 from .assembly import (
     BlockPattern,
     StiffnessPattern,
@@ -136,9 +137,10 @@ def _probe_iterative(solve, free: np.ndarray, d: int) -> float:
     return _probe_gain(solve, np.ones(len(free)), free, d)
 
 
-def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, name: str):
-    """CG on ``A x = b`` (scipy) preconditioned by ``psolve``; (x, SolveStats); a blow-up
-    past ``xcap`` raises SingularSystemError, a miss of ``tol`` ConvergenceError."""
+def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, name: str, x0=None):
+    """CG on ``A x = b`` (scipy) preconditioned by ``psolve``, from ``x0`` (default 0); (x,
+    SolveStats); a blow-up past ``xcap`` raises SingularSystemError, a miss of ``tol``
+    ConvergenceError."""
     t0 = time.perf_counter()
     bn = float(np.linalg.norm(b))
     count = [0]
@@ -146,7 +148,7 @@ def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, nam
     if bn == 0.0:
         return np.zeros_like(b), SolveStats(name, "converged", 0, 0.0, 0.0, "b = 0")
     M = spla.LinearOperator(A.shape, matvec=psolve, dtype=np.float64)
-    x = np.zeros_like(b)
+    x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=np.float64)
 
     def cb(xk):
         count[0] += 1
@@ -160,7 +162,7 @@ def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, nam
         except _Blowup as stop:
             parts = largest_entries(stop.x, k)
             raise SingularSystemError(
-                f"CG preconditioned by the previous factor stopped after {count[0]} "
+                f"CG preconditioned by the previous factor (hierarchy) stopped after {count[0]} "
                 f"iterations: the iterate passed {cap:.3g} (a mechanism), moving mostly "
                 f"particle(s) {fmt_ids(parts)}",
                 particles=parts,
@@ -171,13 +173,35 @@ def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, nam
             break
     if not res <= tol:
         raise ConvergenceError(
-            f"CG preconditioned by the previous factor did not reach tol={tol:g} in "
+            f"CG preconditioned by the previous factor (hierarchy) did not reach tol={tol:g} in "
             f"{count[0]} iterations (relative residual {res:.3g}); update(law, refactor=True)",
             iterations=count[0],
             residual=res,
         )
-    info = "CG preconditioned by the previous factorization"
+    info = "CG preconditioned by the previous factorization (AMG hierarchy)"
     return x, SolveStats(name, "converged", count[0], res, time.perf_counter() - t0, info)
+
+
+def _energy_scaled(A, b: np.ndarray, g: np.ndarray) -> np.ndarray | None:
+    """``alpha g`` with ``alpha = g.b / g.A g``, the multiple of the guess g nearest to the
+    solution of ``A x = b`` in A's energy norm (so never farther than the zero start);
+    ``None`` when g is 0."""
+    Ag = A @ g
+    gAg = float(g @ Ag)
+    if not gAg > 0.0:
+        return None
+    return (float(g @ b) / gAg) * g
+
+
+class _Cycle:
+    """One V-cycle of a kept AMG hierarchy (:func:`.amg.v_cycle`) with a factor's
+    ``solve``: the preconditioner of CG on an updated matrix of the same pattern."""
+
+    def __init__(self, ml):
+        self.op = v_cycle(ml)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self.op.matvec(b)
 
 
 class _Blowup(Exception):
@@ -236,11 +260,17 @@ class _System:
         y[o] = self.K @ q[o]
         return y
 
-    def linear(self, rhs: np.ndarray, tol: float, xcap=None, *, probe=False):
-        """Solve ``A y = rhs`` (natural order) on this route; (y, SolveStats)."""
+    def linear(self, rhs: np.ndarray, tol: float, xcap=None, *, guess=None):
+        """Solve ``A y = rhs`` (natural order) on this route; (y, SolveStats). guess: a
+        starting point (natural order) for the iterations of CG preconditioned by a kept
+        factor or hierarchy and of AMG (:func:`_energy_scaled`; ignored by the other
+        routes)."""
         k = self.blocks.shape[1] // 2
         o = self.order
         r = rhs if o is None else rhs[o]
+        x0 = None
+        if guess is not None and self.A is not None and (self.prec or self.route == "amg"):
+            x0 = _energy_scaled(self.A, r, guess if o is None else guess[o])
         if self.prec is not None:
             fact, Dr = self.prec
             y, st = _pcg(
@@ -252,6 +282,7 @@ class _System:
                 xcap,
                 k,
                 self.route,
+                x0,
             )
         elif self.route == "direct":
             y, st = self.slv.solve_factored(self.fact, r)
@@ -259,7 +290,7 @@ class _System:
             y, st = self.slv.solve(SparseOperator(self.A), r, factorization=self.fact)
         elif self.route == "amg":
             s = _with(self.slv, tol=tol, xcap=xcap, dofs_per_node=k)
-            y, st = s.solve(SparseOperator(self.A), r, hierarchy=self.ml)
+            y, st = s.solve(SparseOperator(self.A), r, x0, hierarchy=self.ml)
         else:
             s = _with(self.slv, tol=tol, xcap=xcap, dofs_per_node=k)
             y, st = s.solve(self.op, r)
