@@ -18,7 +18,9 @@ largest dof). Targets: loads <= 20 % and springs <= 50 % of first.
 
 Usage::
 
-    python benchmarks/reuse.py                 # 1e5 disks, direct and amg
+    OPENBLAS_NUM_THREADS=1 python benchmarks/reuse.py   # 1e5 disks, direct and amg
+    (one BLAS thread: pyamg's dense coarse-level pinv is pathologically slow with two
+    threads on a loaded machine; benchmarks/README.md)
     python benchmarks/reuse.py --n 1e4 --routes direct
 
 Writes ``benchmarks/results/reuse.json``.
@@ -93,6 +95,7 @@ def run_route(p, route: str, reps: int) -> dict:
             errs.append(_err(s, solve_discrete(p, law, forces=f, solver="direct")))
     out |= {"loads_s": loads, "loads_median_s": float(np.median(loads)), "loads_err": errs}
     M = p.num_contacts
+    prep.solve(f0)  # the springs-only updates solve the first loads again (a calibration)
     variants = (
         ("springs", "auto", True),
         ("springs_cold", "auto", False),
@@ -122,6 +125,7 @@ def run_route(p, route: str, reps: int) -> dict:
             f"{key}_err": errs,
             f"{key}_info": info,
             f"{key}_ratio": float(np.median(times)) / first,
+            f"{key}_iterations": [x["iterations"] for x in info],
         }
     out["loads_ratio"] = out["loads_median_s"] / first
     return out
@@ -132,7 +136,7 @@ def _update_solve(prep, law, f, refactor, warm: bool):
     from zero (what the springs-only solve cost before the warm start)."""
     up = prep.update(law, refactor=refactor)
     if not warm:
-        up._last = None
+        up._last = None  # private: what the handle keeps of the last solve
     return up, up.solve(f)
 
 
@@ -172,6 +176,8 @@ def main(argv=None) -> None:
             + f" | {err:.1e} |",
             flush=True,
         )
+        its = {k: r[k + "_iterations"] for k in ("springs", "springs_cold", "springs_refactor")}
+        print(f"  {route} CG iterations: {its}", flush=True)
     meta = {
         "machine": platform.platform(),
         "cpus": os.cpu_count(),
