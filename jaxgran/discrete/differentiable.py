@@ -33,6 +33,7 @@ from ..errors import ConvergenceError, LoadError
 from ..kinematics import split_dofs
 from ..law import ContactLaw
 from ..packing import Packing
+from .amg import rigid_body_modes
 from .assembly import _blocks_impl, _check_law, _law_arrays, contact_blocks, stiffness_diagonal
 from .checks import _certify_iterative, _check_stiffness, _check_supports
 from .prepared import PreparedSolver, _prepared
@@ -308,7 +309,7 @@ def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) ->
             )
         return y, None
 
-    _certify_iterative(probe, diag, free, d, {})
+    _certify_iterative(probe, diag, free, d, {}, rigid_body_modes(np.asarray(packing.X)))
 
 
 def _diag_jax(packing: Packing, law: ContactLaw) -> jax.Array:

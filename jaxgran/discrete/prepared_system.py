@@ -23,7 +23,7 @@ from ..errors import (
 from ..law import _FIELDS, ContactLaw, LinearContactLaw
 from ..operators import tangent
 from ..packing import Packing
-from .amg import v_cycle
+from .amg import rigid_body_modes, v_cycle
 from .assembly import (
     BlockPattern,
     StiffnessPattern,
@@ -130,11 +130,11 @@ def law_spread(old: ContactLaw, new: ContactLaw, packing: Packing) -> tuple[floa
     return stiffness_spread(np.asarray(S0), np.asarray(S1))
 
 
-def _probe_iterative(solve, free: np.ndarray, d: int) -> float:
+def _probe_iterative(solve, free: np.ndarray, d: int, modes=None) -> float:
     """The spectral probe of an iterative route (:func:`.checks._probe_gain` with a unit
-    diagonal: the system is Jacobi-scaled), returning its gain (which certifies later
-    updates)."""
-    return _probe_gain(solve, np.ones(len(free)), free, d)
+    diagonal: the system is Jacobi-scaled; ``modes`` make it self-equilibrated), returning
+    its gain (which certifies later updates)."""
+    return _probe_gain(solve, np.ones(len(free)), free, d, modes)
 
 
 def _pcg(A, b, psolve, tol: float, maxiter: int, xcap: float | None, k: int, name: str, x0=None):
@@ -234,6 +234,14 @@ class _System:
     reused: tuple[str, ...] = ()
     contacts: np.ndarray | None = None
     base: object = None  # amg: the solver with the unscaled rigid-body modes
+    positions: np.ndarray | None = None  # (N, d): the probe's rigid-body modes
+
+    @property
+    def modes(self) -> np.ndarray | None:
+        """(n, m) the rigid-body modes of the scaled system (``r / sc``), or None."""
+        if self.positions is None:
+            return None
+        return rigid_body_modes(self.positions) / self.sc[:, None]
 
     @property
     def order(self) -> np.ndarray | None:
@@ -358,7 +366,7 @@ def _probe(system: _System, d: int, tol: float) -> float:
     free = system.free
     if system.fact is not None and system.prec is None:
         ones = np.ones(len(free))
-        w = _probe_load(ones, free)
+        w = _probe_load(ones, free, system.modes)
         o = system.order
         if o is None:
             y = system.fact.solve(np.ascontiguousarray(w))
@@ -369,7 +377,7 @@ def _probe(system: _System, d: int, tol: float) -> float:
         if not np.isfinite(gain) or gain > MAX_GAIN:
             raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         return gain
-    return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d)
+    return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d, system.modes)
 
 
 def resolve(system: _System, G: np.ndarray, tol: float) -> np.ndarray:
@@ -433,6 +441,7 @@ def _build(
         slv = _with(base, near_null_space=base.near_null_space / sc[:, None])
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
     system.base = base
+    system.positions = np.asarray(packing.X, dtype=np.float64)
     tp = time.perf_counter()
     if route in ("cg", "block_cg"):
         system.op = pair_block_operator(blocks, packing.contacts, free, sc)
