@@ -61,8 +61,10 @@ def _solver(solver, tol: float, n: int, d: int):
     solver instance."""
     if solver == "block_cg":
         return BlockCGSolver(tol=tol)
-    if isinstance(solver, str) and solver not in ROUTES + ("auto",):
-        raise OptionError(f"unknown solver {solver!r}: use one of {', '.join(ROUTES)} or 'auto'")
+    if isinstance(solver, str) and solver not in ROUTES + ("pardiso", "auto"):
+        raise OptionError(
+            f"unknown solver {solver!r}: use one of {', '.join(ROUTES)}, pardiso or 'auto'"
+        )
     return get_solver(solver, tol=tol, size=n, dim=d)
 
 

@@ -18,6 +18,8 @@ Solvers
     Jacobi preconditioner), matrix-free: the accelerator route.
     :class:`jaxgran.discrete.cholmod.CholmodSolver` — CHOLMOD sparse Cholesky (cholespy,
     optional ``jaxgran[cholmod]``).
+    :class:`jaxgran.discrete.pardiso.PardisoSolver` — Intel MKL PARDISO sparse Cholesky,
+    threaded (pypardiso, optional ``jaxgran[pardiso]``).
     :class:`jaxgran.discrete.amg.AMGSolver` — pyamg smoothed-aggregation AMG preconditioned
     CG (optional ``jaxgran[amg]``), for large CPU solves.
 
@@ -45,6 +47,7 @@ from ..conventions import float64
 from ..errors import ConvergenceError, OptionError, SingularSystemError
 from .amg import AMGSolver, _pyamg
 from .cholmod import CholmodSolver, _cholespy
+from .pardiso import PardisoSolver, _pypardiso
 from .stats import SolveStats, SolveStatus, _rel, cg_outcome, cg_reason
 
 __all__ = [
@@ -414,7 +417,7 @@ def available(name: str) -> bool:
     """Whether the optional package behind solver ``name`` is installed."""
     import importlib.util
 
-    mod = {"cholmod": "cholespy", "amg": "pyamg"}.get(name)
+    mod = {"cholmod": "cholespy", "amg": "pyamg", "pardiso": "pypardiso"}.get(name)
     return mod is None or importlib.util.find_spec(mod) is not None
 
 
@@ -429,7 +432,8 @@ def get_solver(
     """A solver from a name, or a solver instance (returned as is).
 
     Names: ``"direct"`` (SuperLU), ``"cholmod"`` (CHOLMOD sparse Cholesky, needs
-    ``jaxgran[cholmod]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
+    ``jaxgran[cholmod]``), ``"pardiso"`` (MKL PARDISO sparse Cholesky, threaded, needs
+    ``jaxgran[pardiso]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
     ``"cg"`` (matrix-free Jacobi CG in JAX) and ``"auto"``: on an accelerator ``"cg"``; on a
     CPU, for ``size`` (unknowns) above :data:`AUTO_LARGE` ``[dim]`` ``"amg"`` if installed,
     else ``"cholmod"`` if installed, else ``"direct"``; below it ``"direct"`` (SuperLU with
@@ -439,8 +443,8 @@ def get_solver(
     if not isinstance(solver, str):
         if not hasattr(solver, "solve"):
             raise OptionError(
-                f"solver must be 'direct', 'cholmod', 'amg', 'cg', 'auto' or a solver, "
-                f"got {solver!r}"
+                "solver must be 'direct', 'cholmod', 'pardiso', 'amg', 'cg', 'auto' or a "
+                f"solver, got {solver!r}"
             )
         return solver
     if solver == "auto":
@@ -460,10 +464,15 @@ def get_solver(
     if solver == "cholmod":
         _cholespy()  # MissingDependencyError now, not at the solve
         return CholmodSolver()
+    if solver == "pardiso":
+        _pypardiso()
+        return PardisoSolver()
     if solver == "amg":
         _pyamg()
         return AMGSolver(tol=tol) if maxiter is None else AMGSolver(tol=tol, maxiter=maxiter)
-    raise OptionError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")
+    raise OptionError(
+        f"unknown solver {solver!r}: use 'direct', 'cholmod', 'pardiso', 'amg', 'cg' or 'auto'"
+    )
 
 
 def solve_operator(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:

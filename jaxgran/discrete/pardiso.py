@@ -1,0 +1,254 @@
+"""Sparse Cholesky with Intel MKL PARDISO (optional: ``jaxgran[pardiso]``, i.e. ``pypardiso``).
+
+:class:`PardisoSolver` factors a symmetric positive definite matrix with PARDISO's
+``mtype=2`` (real SPD: the upper triangle in CSR, METIS nested-dissection ordering, a
+supernodal Cholesky factorization threaded with OpenMP on MKL's BLAS) and solves, with
+iterative refinement while the relative residual is above ``tol`` (as
+:class:`jaxgran.discrete.cholmod.CholmodSolver`). ``pypardiso`` is used only to find and
+load MKL's ``mkl_rt`` library and its ``pardiso`` entry point; the analysis (phase 11),
+numerical factorization (22), solves (33) and the release of the factor (-1) are called
+here directly, with zero-based indices (``iparm[34] = 1``) so that the matrix is not copied.
+
+Singular systems: for ``mtype=2`` PARDISO stops with error -4 (a zero or negative pivot)
+when the matrix is not positive definite; that raises
+:class:`jaxgran.errors.SingularSystemError`. A nearly singular SPD matrix factors; the
+spectral probe of :func:`jaxgran.discrete.solve_discrete` (one more right-hand side of the
+same factor) catches it, as for CHOLMOD and SuperLU.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import time
+import weakref
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import MissingDependencyError, SingularSystemError
+from .stats import SolveStats, _rel
+
+__all__ = ["PardisoFactorization", "PardisoSolver"]
+
+#: PARDISO's error codes (MKL reference, ``pardiso`` "error" output)
+ERRORS = {
+    -1: "input inconsistent",
+    -2: "not enough memory",
+    -3: "reordering problem",
+    -4: "zero pivot, numerical factorization or iterative refinement problem",
+    -5: "unclassified (internal) error",
+    -6: "reordering failed",
+    -7: "diagonal matrix is singular",
+    -8: "32-bit integer overflow problem",
+    -9: "not enough memory for OOC",
+    -10: "error opening OOC files",
+    -11: "read/write error with OOC files",
+    -12: "pardiso_64 called from 32-bit library",
+    -13: "interrupted by the mkl_progress function",
+    -15: "reordering, symbolic factorization or Schur complement failed",
+}
+#: real symmetric positive definite
+MTYPE_SPD = 2
+
+
+def _pypardiso():
+    try:
+        import pypardiso
+    except ImportError as exc:
+        raise MissingDependencyError(
+            "solver='pardiso' needs pypardiso (Intel MKL PARDISO): pip install "
+            "jaxgran[pardiso] (or pip install pypardiso)"
+        ) from exc
+    return pypardiso
+
+
+def _entry():
+    """MKL's ``pardiso`` function with its argument types (as pypardiso declares them)."""
+    return _pypardiso().PyPardisoSolver()._mkl_pardiso
+
+
+def _iparm(ordering: int, threads_nd: bool, vbsr: int) -> np.ndarray:
+    """PARDISO's control array (zero-based here, iparm[i] = the manual's iparm(i+1))."""
+    ip = np.zeros(64, dtype=np.int32)
+    ip[0] = 1  # no solver defaults: every value below is ours
+    ip[1] = 3 if threads_nd else ordering  # 2: METIS nested dissection, 3: its OpenMP version
+    ip[7] = 0  # no iterative refinement inside PARDISO (ours, in numpy)
+    ip[9] = 13  # pivot perturbation 1e-13 (not used for mtype=2)
+    ip[17] = -1  # report the nonzeros of the factor in iparm[17]
+    ip[20] = 1  # Bunch-Kaufman pivoting (not used for mtype=2)
+    ip[23] = 1  # two-level factorization (better threading)
+    ip[34] = 1  # zero-based indices
+    ip[36] = -vbsr  # -t: convert to variable-block storage (threshold t %); 0: plain CSR
+    return ip
+
+
+def _release(entry, pt, iparm, n):
+    """Phase -1: free every internal memory of the factor ``pt``."""
+    err = ctypes.c_int32(0)
+    dummy = np.zeros(1)
+    idx = np.zeros(1, dtype=np.int32)
+    _call(entry, pt, iparm, -1, n, dummy, idx, idx, dummy, dummy, 1, err)
+
+
+def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err):
+    i32 = ctypes.POINTER(ctypes.c_int32)
+    f64 = ctypes.POINTER(ctypes.c_double)
+    one = ctypes.c_int32(1)
+    entry(
+        pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+        ctypes.byref(one),  # maxfct
+        ctypes.byref(ctypes.c_int32(1)),  # mnum
+        ctypes.byref(ctypes.c_int32(MTYPE_SPD)),
+        ctypes.byref(ctypes.c_int32(phase)),
+        ctypes.byref(ctypes.c_int32(n)),
+        data.ctypes.data_as(f64),
+        indptr.ctypes.data_as(i32),
+        indices.ctypes.data_as(i32),
+        None,  # perm
+        ctypes.byref(ctypes.c_int32(nrhs)),
+        iparm.ctypes.data_as(i32),
+        ctypes.byref(ctypes.c_int32(0)),  # msglvl
+        b.ctypes.data_as(f64),
+        x.ctypes.data_as(f64),
+        ctypes.byref(err),
+    )
+
+
+def _upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The upper triangle (diagonal included) of a CSR matrix with sorted indices, as
+    ``(data, indptr, indices)`` (float64, int32, int32): what ``mtype=2`` reads."""
+    n = A.shape[0]
+    rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(A.indptr))
+    keep = A.indices >= rows
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(rows[keep], minlength=n), out=indptr[1:])
+    data = np.ascontiguousarray(A.data[keep], dtype=np.float64)
+    return data, indptr, np.ascontiguousarray(A.indices[keep], dtype=np.int32)
+
+
+class PardisoFactorization:
+    """``A = L L^T`` of a sparse SPD matrix A (n, n) by MKL PARDISO (``mtype=2``).
+
+    Attributes: ``A`` (the full matrix, CSR, for residuals), ``nnz`` (nonzeros of L),
+    ``perturbed`` (PARDISO's count of perturbed pivots, 0 for an SPD factor), ``phases``
+    (``(("analysis", s), ("factor", s))``), ``memory_kib`` (PARDISO's peak memory of the
+    analysis and the factor's, ``iparm[14]`` and ``iparm[16]``).
+    """
+
+    def __init__(
+        self, A: sp.spmatrix, *, ordering: int = 2, threads_nd: bool = False, vbsr: int = 80
+    ):
+        entry = _entry()
+        A = sp.csr_matrix(A)
+        A.sort_indices()
+        self.A = A
+        self.n = int(A.shape[0])
+        self._data, self._indptr, self._indices = _upper(A)
+        if len(self._data) and (np.diff(self._indptr) == 0).any():
+            row = int(np.nonzero(np.diff(self._indptr) == 0)[0][0])
+            raise SingularSystemError(
+                f"row {row} of the matrix is empty: it is singular", kind="mechanism"
+            )
+        self._entry = entry
+        self._pt = np.zeros(64, dtype=np.int64)
+        self.iparm = _iparm(ordering, threads_nd, vbsr)
+        self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
+        t0, c0 = time.perf_counter(), time.process_time()
+        self._phase(11)
+        t1, c1 = time.perf_counter(), time.process_time()
+        self._phase(22)
+        t2, c2 = time.perf_counter(), time.process_time()
+        self.phases = (("analysis", t1 - t0), ("factor", t2 - t1))
+        self.cpu_times = (("analysis", c1 - c0), ("factor", c2 - c1))
+        self.nnz = int(self.iparm[17])
+        self.perturbed = int(self.iparm[13])
+        self.memory_kib = (int(self.iparm[14]), int(self.iparm[16]))
+
+    def _phase(self, phase: int, b: np.ndarray | None = None) -> np.ndarray:
+        nrhs = 1 if b is None or b.ndim == 1 else b.shape[1]
+        bb = np.zeros(1) if b is None else b
+        x = np.zeros(1) if b is None else np.zeros_like(b)
+        err = ctypes.c_int32(0)
+        _call(self._entry, self._pt, self.iparm, phase, self.n, self._data, self._indptr,
+              self._indices, bb, x, nrhs, err)  # fmt: skip
+        if err.value != 0:
+            what = ERRORS.get(err.value, "unknown error")
+            if err.value in (-4, -7):
+                raise SingularSystemError(
+                    f"PARDISO could not factor the matrix (error {err.value}: {what}): it is "
+                    "not positive definite (a mechanism or missing supports?)",
+                    kind="mechanism",
+                )
+            raise RuntimeError(f"PARDISO failed in phase {phase}: error {err.value} ({what})")
+        return x
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """Solve ``A x = b``, b (n,) or (n, m)."""
+        b = np.asarray(b, dtype=np.float64)
+        if b.ndim == 2:  # PARDISO reads the right-hand sides column by column
+            return np.ascontiguousarray(self._phase(33, np.asfortranarray(b)))
+        return self._phase(33, np.ascontiguousarray(b))
+
+    def free(self) -> None:
+        """Release PARDISO's memory now (also done when the factorization is collected)."""
+        self._finalizer()
+
+
+@dataclasses.dataclass(frozen=True)
+class PardisoSolver:
+    """Sparse Cholesky (Intel MKL PARDISO via pypardiso) for SPD matrices, CPU, threaded.
+
+    Args:
+        refine: at most this many steps of iterative refinement while the relative
+            residual is above ``tol`` (refinement does not make the solve fail).
+        tol: the residual below which refinement stops.
+        ordering: PARDISO's fill-reducing ordering ``iparm(2)``: 2 METIS nested dissection
+            (default), 0 minimum degree.
+        threads_nd: use the OpenMP version of METIS (``iparm(2) = 3``).
+        vbsr: PARDISO converts the matrix to its variable-block storage, rows whose
+            patterns agree to this percentage forming a block (``iparm(37) = -vbsr``; 0:
+            plain CSR). The particles' (k, k) blocks make these matrices blocky.
+    """
+
+    refine: int = 2
+    tol: float = 1e-12
+    ordering: int = 2
+    threads_nd: bool = False
+    vbsr: int = 80
+    name: str = "pardiso"
+    needs_matrix = True
+
+    def factor(self, A: sp.spmatrix) -> PardisoFactorization:
+        return PardisoFactorization(
+            A, ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr
+        )
+
+    def solve(self, op, b: np.ndarray, *, factorization: PardisoFactorization | None = None):
+        """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``
+        (op: a :class:`jaxgran.discrete.SparseOperator`)."""
+        t0 = time.perf_counter()
+        fact = self.factor(op.matrix) if factorization is None else factorization
+        t_factor = time.perf_counter() - t0
+        b = np.asarray(b, dtype=np.float64)
+        bn = float(np.linalg.norm(b))
+        x = fact.solve(b)
+        A = fact.A
+        res = _rel(float(np.linalg.norm(A @ x - b)), bn)
+        steps = 1
+        while res > self.tol and steps <= self.refine and np.isfinite(res):
+            x2 = x + fact.solve(b - A @ x)
+            res2 = _rel(float(np.linalg.norm(A @ x2 - b)), bn)
+            steps += 1
+            if not res2 < res:
+                break
+            x, res = x2, res2
+        return x, SolveStats(
+            solver=self.name,
+            status="converged" if np.isfinite(res) else "failed",
+            iterations=steps,
+            residual=res,
+            wall_time=time.perf_counter() - t0,
+            info=f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}",
+            phases=(("factor", t_factor), ("solve", time.perf_counter() - t0 - t_factor)),
+        )

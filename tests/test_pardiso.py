@@ -1,0 +1,129 @@
+"""The MKL PARDISO route (issue 15, item 1): ``solver="pardiso"``, optional ``jaxgran[pardiso]``.
+
+Checked against SuperLU (an independent factorization) in 2D and 3D, on a bare matrix and
+through ``solve_discrete`` / ``prepare``; a singular system raises SingularSystemError."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from jaxgran.discrete import (
+    SparseOperator,
+    assemble,
+    get_solver,
+    prepare,
+    solve_discrete,
+    solve_operator,
+    stiffness_pattern,
+)
+from jaxgran.errors import MissingDependencyError, SingularSystemError
+from jaxgran.law import LinearContactLaw
+from jaxgran.packing import Packing
+from jaxgran.packings.large import large_random_disks, large_random_spheres
+
+HAVE = importlib.util.find_spec("pypardiso") is not None
+needs_pardiso = pytest.mark.skipif(
+    not HAVE, reason="pypardiso (Intel MKL PARDISO) is not installed: pip install jaxgran[pardiso]"
+)
+
+
+def _case(d: int):
+    p = large_random_disks(150, seed=3) if d == 2 else large_random_spheres(120, seed=3)
+    law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    k = 3 if d == 2 else 6
+    loads = np.random.default_rng(0).standard_normal((p.num_particles, k))
+    return p, law, loads
+
+
+def _q(sol):
+    return np.concatenate([sol.u, sol.omega], axis=1).reshape(-1)
+
+
+@needs_pardiso
+@pytest.mark.parametrize("d", [2, 3])
+def test_pardiso_matches_superlu_through_solve_discrete(d):
+    p, law, loads = _case(d)
+    kw = dict(forces=loads[:, :d], moments=loads[:, d:], warn_imbalance=False)
+    ref = solve_discrete(p, law, solver="direct", **kw)
+    sol = solve_discrete(p, law, solver="pardiso", **kw)
+    q, q_ref = _q(sol), _q(ref)
+    assert sol.stats.solver == "pardiso"
+    assert "PARDISO" in sol.stats.info and "perturbed pivots=0" in sol.stats.info
+    assert q.dtype == np.float64 and sol.contact_forces.dtype == np.float64
+    assert np.linalg.norm(q - q_ref) / np.linalg.norm(q_ref) < 1e-9
+    assert sol.stats.residual < 1e-11
+    scale = np.abs(sol.contact_forces).max()
+    assert np.abs(sol.contact_forces - ref.contact_forces).max() < 1e-9 * scale
+
+
+@needs_pardiso
+def test_pardiso_on_a_bare_matrix_and_several_right_hand_sides():
+    from jaxgran.discrete.pardiso import PardisoSolver
+
+    p, law, loads = _case(3)
+    A = assemble(stiffness_pattern(p), p, law) + 1e-3 * sp.eye(6 * p.num_particles)
+    b = loads.reshape(-1)
+    x1, _ = solve_operator(SparseOperator(A), b, "direct")
+    x2, s2 = solve_operator(SparseOperator(A), b, "pardiso")
+    assert s2.solver == "pardiso" and s2.residual < 1e-11 and x2.dtype == np.float64
+    assert np.linalg.norm(x1 - x2) / np.linalg.norm(x1) < 1e-10
+    fact = PardisoSolver().factor(A)
+    B = np.stack([b, 2.0 * b + 1.0], axis=1)
+    X = fact.solve(B)
+    assert X.shape == B.shape and X.flags.c_contiguous
+    assert np.linalg.norm(A @ X - B) / np.linalg.norm(B) < 1e-10
+    assert fact.nnz >= sp.triu(A).nnz and fact.perturbed == 0
+    fact.free()
+
+
+@needs_pardiso
+def test_pardiso_prepared_solver_reuses_its_factor():
+    p, law, loads = _case(2)
+    ps = prepare(p, law, solver="pardiso")
+    a = ps.solve(loads[:, :2], loads[:, 2:])
+    ref = solve_discrete(
+        p, law, forces=loads[:, :2], moments=loads[:, 2:], solver="direct", warn_imbalance=False
+    )
+    assert np.linalg.norm(_q(a) - _q(ref)) / np.linalg.norm(_q(ref)) < 1e-9
+
+
+@needs_pardiso
+def test_pardiso_raises_singular_system_error():
+    from jaxgran.discrete.pardiso import PardisoSolver
+
+    # a matrix that is not positive definite: zero pivot (a rank-one block) -> PARDISO error -4
+    A = sp.csr_matrix(np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 2.0]]))
+    with pytest.raises(SingularSystemError, match="not positive definite"):
+        PardisoSolver().factor(A)
+    # a square of four disks with normal springs and rolling springs but no shear springs,
+    # one disk held: each disk is held on its own (two orthogonal normals and G), but the
+    # square turns rigidly about the held disk without stretching a spring (a mechanism
+    # only the factor or its probe can see)
+    X = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    square = Packing.from_arrays(X, 0.5, np.array([[0, 1], [1, 2], [2, 3], [0, 3]]))
+    law = LinearContactLaw(kn=1.0, ks=0.0, G=0.05)
+    loads = np.random.default_rng(1).standard_normal((4, 2))
+    with pytest.raises(SingularSystemError):
+        solve_discrete(square, law, forces=loads, fixed=[0], solver="pardiso",
+                       warn_imbalance=False)  # fmt: skip
+    with pytest.raises(SingularSystemError):
+        prepare(square, law, fixed=[0], solver="pardiso")
+
+
+def test_pardiso_missing_package_names_the_extra(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def fake(name, *args, **kwargs):
+        if name == "pypardiso":
+            raise ImportError("No module named 'pypardiso'")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake)
+    with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[pardiso\]"):
+        get_solver("pardiso")
