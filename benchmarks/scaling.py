@@ -16,6 +16,14 @@ Usage::
 
     python benchmarks/scaling.py                       # full run
     python benchmarks/scaling.py --max-2d 1e5 --max-3d 1e4 --solvers direct,cholmod
+    # issue 15 item 1: 1e6 disks and 1e5 spheres, the routes beside the plain pyamg baseline
+    python benchmarks/scaling.py --sizes 2:1e6,3:1e5 --no-assembly \
+        --solvers pyamg,amg,pardiso --out benchmarks/results/scaling_item1.json
+
+``pyamg`` is the plain pyamg route (the baseline): the same scaled matrix, pyamg's
+``smoothed_aggregation_solver`` defaults with the rigid-body modes, ``accel="cg"``. Every task
+records its wall and CPU (``process_time``, all threads) seconds and the load average; each
+row the ratios of every route to ``pyamg`` and to ``amg`` (``ratios``).
 
 Writes ``benchmarks/results/scaling.json`` and ``benchmarks/results/scaling.png``.
 """
@@ -208,9 +216,10 @@ def task_solver(d: int, n: int, solver: str) -> dict:
     law = _law(d)
     rng = np.random.default_rng(1)
     f, m = balanced_loads(p, rng)
-    t = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    t, c = time.perf_counter(), time.process_time()
     sol = solve_discrete(p, law, forces=f, moments=m, solver=solver, tol=TOL, warn_imbalance=False)
-    wall = time.perf_counter() - t
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     st = sol.stats
     ph = st.phase_times()
     return dict(
@@ -218,6 +227,8 @@ def task_solver(d: int, n: int, solver: str) -> dict:
         particles=p.num_particles,
         generate_s=t_gen,
         solve_discrete_s=wall,
+        solve_discrete_cpu_s=cpu,
+        load_average=(load0, os.getloadavg()[0]),
         assembly_s=ph.get("blocks", 0.0) + ph.get("pattern", 0.0) + ph.get("assembly", 0.0),
         linear_solve_s=ph.get("factor", 0.0) + ph.get("probe", 0.0) + ph.get("solve", 0.0),
         phases_s=ph,
@@ -228,6 +239,102 @@ def task_solver(d: int, n: int, solver: str) -> dict:
         info=st.info,
         peak_rss_gib=_peak_rss_gib(),
     )
+
+
+def scaled_system(p, law):
+    """The system ``solve_discrete``'s matrix routes solve: K (natural order) with the
+    particle nearest the centroid held, Jacobi-scaled ``A = S K_ff S`` (1 on the held dofs),
+    and the right-hand side ``S F`` of :func:`balanced_loads`. Returns ``(A, b, sc)``."""
+    from jaxgran.discrete import assemble, stiffness_pattern
+
+    k = 3 if p.dim == 2 else 6
+    K = assemble(stiffness_pattern(p), p, law).tocsr()
+    X = np.asarray(p.positions)
+    c = int(np.argmin(np.linalg.norm(X - X.mean(axis=0), axis=1)))
+    free = np.ones(K.shape[0], bool)
+    free[c * k : (c + 1) * k] = False
+    dg = K.diagonal()
+    sc = np.where(free, 1.0 / np.sqrt(np.where(free, dg, 1.0)), 1.0)
+    S = sp.diags(sc * free)
+    A = sp.csr_matrix(S @ K @ S + sp.diags((~free).astype(float)))
+    A.sort_indices()
+    f, m = balanced_loads(p, np.random.default_rng(1))
+    F = np.concatenate([f, m], axis=1).reshape(-1)
+    return A, sc * np.where(free, F, 0.0), sc
+
+
+def task_pyamg(d: int, n: int) -> dict:
+    """The plain pyamg route (the baseline of issue 15): the same scaled matrix as
+    ``solve_discrete``'s matrix routes, ``pyamg.smoothed_aggregation_solver`` with its
+    defaults and the rigid-body modes as ``B``, then ``ml.solve(b, tol, accel="cg")``."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import pyamg
+
+    from jaxgran.discrete.amg import rigid_body_modes
+
+    p, t_gen = _generate(d, n)
+    law = _law(d)
+    load0 = os.getloadavg()[0]
+    t, c = time.perf_counter(), time.process_time()
+    A, b, sc = scaled_system(p, law)
+    t_asm, c_asm = time.perf_counter() - t, time.process_time() - c
+    B = rigid_body_modes(np.asarray(p.positions)) / sc[:, None]
+    t1, c1 = time.perf_counter(), time.process_time()
+    ml = pyamg.smoothed_aggregation_solver(A, B=B)
+    t_setup, c_setup = time.perf_counter() - t1, time.process_time() - c1
+    t1, c1 = time.perf_counter(), time.process_time()
+    res: list[float] = []
+    x = ml.solve(b, tol=TOL, accel="cg", maxiter=1000, residuals=res)
+    t_solve, c_solve = time.perf_counter() - t1, time.process_time() - c1
+    return dict(
+        solver="pyamg (plain)",
+        particles=p.num_particles,
+        generate_s=t_gen,
+        solve_discrete_s=t_asm + t_setup + t_solve,
+        solve_discrete_cpu_s=c_asm + c_setup + c_solve,
+        load_average=(load0, os.getloadavg()[0]),
+        assembly_s=t_asm,
+        linear_solve_s=t_setup + t_solve,
+        phases_s=dict(assembly=t_asm, setup=t_setup, solve=t_solve),
+        cpu_s=dict(assembly=c_asm, setup=c_setup, solve=c_solve),
+        iterations=len(res) - 1,
+        residual=float(np.linalg.norm(A @ x - b) / np.linalg.norm(b)),
+        status="converged" if np.linalg.norm(A @ x - b) <= TOL * np.linalg.norm(b) else "failed",
+        info=str(ml).splitlines()[0] if str(ml) else "",
+        operator_complexity=float(ml.operator_complexity()),
+        peak_rss_gib=_peak_rss_gib(),
+    )
+
+
+def _ratios(row: dict) -> None:
+    """Each route's wall and CPU seconds over the plain pyamg route's and over
+    ``solver="amg"``'s, measured in the same run (``row["ratios"]``)."""
+    sv = row["solvers"]
+    out = {}
+    for base in ("pyamg", "amg"):
+        ref = sv.get(base, {})
+        if "solve_discrete_s" not in ref:
+            continue
+        for name, v in sv.items():
+            if "solve_discrete_s" in v and name != base:
+                out[f"{name}/{base}"] = dict(
+                    wall=v["solve_discrete_s"] / ref["solve_discrete_s"],
+                    cpu=v.get("solve_discrete_cpu_s", float("nan"))
+                    / ref.get("solve_discrete_cpu_s", float("nan")),
+                )
+    row["ratios"] = out
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 # --------------------------------------------------------------------------- driver
@@ -302,7 +409,18 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--max-2d", type=float, default=1e6)
     ap.add_argument("--max-3d", type=float, default=1e5)
-    ap.add_argument("--solvers", default="direct,cholmod,amg,cg")
+    ap.add_argument(
+        "--solvers",
+        default="direct,cholmod,amg,cg",
+        help="comma-separated: direct, cholmod, pardiso, amg, cg, and pyamg (the plain "
+        "pyamg baseline on the same matrix)",
+    )
+    ap.add_argument(
+        "--sizes",
+        default=None,
+        help="only these cases, e.g. 2:1e6,3:1e5 (dim:particles); overrides --max-2d/--max-3d",
+    )
+    ap.add_argument("--no-assembly", action="store_true", help="skip the assembly task")
     ap.add_argument("--cg-max", type=float, default=1e5, help="largest N for CPU cg")
     ap.add_argument("--timeout", type=float, default=600.0, help="per task, seconds")
     ap.add_argument("--out", default=str(RESULTS / "scaling.json"))
@@ -310,20 +428,29 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     if a.task:
         kind, d, n = a.task[0], int(a.task[1]), int(a.task[2])
-        out = task_assembly(d, n) if kind == "assembly" else task_solver(d, n, a.task[3])
+        if kind == "assembly":
+            out = task_assembly(d, n)
+        elif a.task[3] == "pyamg":
+            out = task_pyamg(d, n)
+        else:
+            out = task_solver(d, n, a.task[3])
         print(json.dumps(out))
         return
     solvers = [s for s in a.solvers.split(",") if s]
     rows = []
     plan = [(2, n) for n in SIZES_2D if n <= a.max_2d] + [(3, n) for n in SIZES_3D if n <= a.max_3d]
+    if a.sizes:
+        plan = [(int(c.split(":")[0]), int(float(c.split(":")[1]))) for c in a.sizes.split(",")]
     for d, n in plan:
-        row = dict(dim=d, n=n, assembly=_run_sub(["assembly", str(d), str(n)], a.timeout))
+        asm = {} if a.no_assembly else _run_sub(["assembly", str(d), str(n)], a.timeout)
+        row = dict(dim=d, n=n, assembly=asm)
         row["solvers"] = {}
         for s in solvers:
             if s == "cg" and n > a.cg_max:
                 row["solvers"][s] = dict(status="skipped", why=f"N > --cg-max {a.cg_max:g}")
                 continue
             row["solvers"][s] = _run_sub(["solver", str(d), str(n), s], a.timeout)
+        _ratios(row)
         rows.append(row)
         _print_row(row)
     import jax
@@ -332,12 +459,18 @@ def main(argv=None) -> None:
         meta=dict(
             machine=platform.platform(),
             processor=platform.processor(),
+            cpu_model=_cpu_model(),
+            affinity=len(os.sched_getaffinity(0)),
+            argv=sys.argv[1:],
             cpu_count=os.cpu_count(),
             mem_total_gib=os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30,
             load_average_at_end=os.getloadavg(),
             jax=jax.__version__,
             backend=jax.default_backend(),
             tol=TOL,
+            pypardiso=_version("pypardiso"),
+            mkl=_version("mkl"),
+            pyamg=_version("pyamg"),
             note="seconds; peak_rss_gib per subprocess (ru_maxrss); assemble_s is a warm "
             "call (assemble_first_s includes JIT); solve_discrete_s includes JIT of blocks "
             "and post-processing (one call per fresh process)",
@@ -352,8 +485,24 @@ def main(argv=None) -> None:
         print("plot failed:", exc)
 
 
+def _version(dist: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return None
+
+
 def _print_row(row: dict) -> None:
     a = row["assembly"]
+    print(
+        f"  load {os.getloadavg()[0]:.1f}; ratios: "
+        + ", ".join(
+            f"{k} wall {v['wall']:.2f} cpu {v['cpu']:.2f}" for k, v in row["ratios"].items()
+        ),
+        flush=True,
+    )
     print(
         f"{row['dim']}D n={row['n']:>8}: N={a.get('particles')} M={a.get('contacts')} "
         f"gen {a.get('generate_s', float('nan')):.2f}s pattern+assemble "
@@ -367,7 +516,8 @@ def _print_row(row: dict) -> None:
             print(
                 f"    {s:8s} total {v['solve_discrete_s']:7.2f}s asm {v['assembly_s']:6.2f}s "
                 f"solve {v['linear_solve_s']:7.2f}s it {v['iterations']:5d} res "
-                f"{v['residual']:.2e} rss {v['peak_rss_gib']:.2f}GiB {v['status']}",
+                f"{v['residual']:.2e} rss {v['peak_rss_gib']:.2f}GiB {v['status']} cpu "
+                f"{v.get('solve_discrete_cpu_s', float('nan')):.1f}s",
                 flush=True,
             )
         else:

@@ -14,13 +14,12 @@ import scipy.sparse as sp
 from jaxgran.discrete import (
     SparseOperator,
     assemble,
-    get_solver,
     prepare,
     solve_discrete,
     solve_operator,
     stiffness_pattern,
 )
-from jaxgran.errors import MissingDependencyError, SingularSystemError
+from jaxgran.errors import SingularSystemError
 from jaxgran.law import LinearContactLaw
 from jaxgran.packing import Packing
 from jaxgran.packings.large import large_random_disks, large_random_spheres
@@ -84,7 +83,7 @@ def test_pardiso_on_a_bare_matrix_and_several_right_hand_sides():
 def test_pardiso_prepared_solver_reuses_its_factor():
     p, law, loads = _case(2)
     ps = prepare(p, law, solver="pardiso")
-    a = ps.solve(loads[:, :2], loads[:, 2:])
+    a = ps.solve(loads[:, :2], loads[:, 2:], warn_imbalance=False)
     ref = solve_discrete(
         p, law, forces=loads[:, :2], moments=loads[:, 2:], solver="direct", warn_imbalance=False
     )
@@ -112,18 +111,3 @@ def test_pardiso_raises_singular_system_error():
                        warn_imbalance=False)  # fmt: skip
     with pytest.raises(SingularSystemError):
         prepare(square, law, fixed=[0], solver="pardiso")
-
-
-def test_pardiso_missing_package_names_the_extra(monkeypatch):
-    import builtins
-
-    real = builtins.__import__
-
-    def fake(name, *args, **kwargs):
-        if name == "pypardiso":
-            raise ImportError("No module named 'pypardiso'")
-        return real(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", fake)
-    with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[pardiso\]"):
-        get_solver("pardiso")

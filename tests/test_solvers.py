@@ -216,7 +216,9 @@ def test_get_solver_names_and_auto():
     assert get_solver("cholmod").name == "cholmod"
     assert get_solver("amg", tol=1e-9, maxiter=7).maxiter == 7
     assert get_solver("cg").name == "cg"
-    with pytest.raises(ValueError, match="unknown solver"):
+    if importlib.util.find_spec("pypardiso") is not None:
+        assert get_solver("pardiso").name == "pardiso"
+    with pytest.raises(ValueError, match="unknown solver.*'pardiso'"):
         get_solver("lu")
 
 
@@ -230,18 +232,24 @@ def test_get_solver_names_and_auto():
         ("cpu", {"amg", "cholmod"}, 10**5, 3, "amg"),
         ("cpu", {"amg", "cholmod"}, 20_000, 3, "direct"),
         ("cpu", {"cholmod"}, 10**7, 2, "cholmod"),
+        ("cpu", {"amg", "cholmod", "pardiso"}, 300_001, 2, "pardiso"),
+        ("cpu", {"amg", "cholmod", "pardiso"}, 300_000, 2, "direct"),
+        ("cpu", {"amg", "cholmod", "pardiso"}, 10**5, 3, "amg"),
+        ("cpu", {"pardiso"}, 10**5, 3, "direct"),
         ("cpu", set(), 10**7, 2, "direct"),
         ("gpu", {"amg", "cholmod"}, 100, 2, "cg"),
         ("gpu", set(), 10**7, 3, "cg"),
     ],
 )
 def test_auto_solver_choice(monkeypatch, backend, installed, size, dim, expected):
-    """The documented rule of "auto": cg on an accelerator; on a CPU amg, else cholmod, else
-    direct above AUTO_LARGE[dim] unknowns (2e4 in 3D, 3e5 in 2D), direct below."""
+    """The documented rule of "auto": cg on an accelerator; on a CPU (2D) pardiso, then amg,
+    else cholmod, else direct above AUTO_LARGE[dim] unknowns (2e4 in 3D, 3e5 in 2D), direct
+    below."""
     import jaxgran.discrete.solvers as solvers
 
     monkeypatch.setattr(solvers, "available", lambda name: name in installed)
     monkeypatch.setattr(solvers.jax, "default_backend", lambda: backend)
+    monkeypatch.setattr(solvers, "_pypardiso", lambda: None)  # "installed" without the wheel
     assert get_solver("auto", size=size, dim=dim).name == expected
 
 
@@ -251,7 +259,7 @@ def test_missing_optional_package_raises_missing_dependency(monkeypatch):
     real = builtins.__import__
 
     def fake(name, *args, **kwargs):
-        if name in ("pyamg", "cholespy"):
+        if name in ("pyamg", "cholespy", "pypardiso"):
             raise ImportError(f"No module named {name!r}")
         return real(name, *args, **kwargs)
 
@@ -260,6 +268,8 @@ def test_missing_optional_package_raises_missing_dependency(monkeypatch):
         get_solver("amg")
     with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[cholmod\]"):
         get_solver("cholmod")
+    with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[pardiso\]"):
+        get_solver("pardiso")
 
 
 @pytest.mark.parametrize("d", [2, 3])
