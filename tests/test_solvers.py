@@ -233,7 +233,8 @@ def test_get_solver_names_and_auto():
         ("cpu", {"amg", "cholmod"}, 20_000, 3, "direct"),
         ("cpu", {"cholmod"}, 10**7, 2, "cholmod"),
         ("cpu", {"amg", "cholmod", "pardiso"}, 300_001, 2, "pardiso"),
-        ("cpu", {"amg", "cholmod", "pardiso"}, 300_000, 2, "direct"),
+        ("cpu", {"amg", "cholmod", "pardiso"}, 100_001, 2, "pardiso"),
+        ("cpu", {"amg", "cholmod", "pardiso"}, 100_000, 2, "direct"),
         ("cpu", {"amg", "cholmod", "pardiso"}, 10**5, 3, "amg"),
         ("cpu", {"pardiso"}, 10**5, 3, "direct"),
         ("cpu", set(), 10**7, 2, "direct"),
@@ -242,9 +243,9 @@ def test_get_solver_names_and_auto():
     ],
 )
 def test_auto_solver_choice(monkeypatch, backend, installed, size, dim, expected):
-    """The documented rule of "auto": cg on an accelerator; on a CPU (2D) pardiso, then amg,
-    else cholmod, else direct above AUTO_LARGE[dim] unknowns (2e4 in 3D, 3e5 in 2D), direct
-    below."""
+    """The documented rule of "auto": cg on an accelerator; on a CPU in 2D pardiso above
+    AUTO_PARDISO (1e5) unknowns when installed; else amg, else cholmod, else direct above
+    AUTO_LARGE[dim] unknowns (2e4 in 3D, 3e5 in 2D), direct below."""
     import jaxgran.discrete.solvers as solvers
 
     monkeypatch.setattr(solvers, "available", lambda name: name in installed)

@@ -405,11 +405,16 @@ class CGSolver:
 #: (measured in benchmarks/scaling.py: 2D 1e5 disks AMG 4.2 s, SuperLU 4.6 s, CHOLMOD
 #: 4.4 s; 1e6 disks AMG 42.7 s, SuperLU 123.6 s, CHOLMOD 120.1 s; 3D 1e3 spheres AMG 1.2 s,
 #: SuperLU 1.2 s; 1e4 spheres AMG 2.3 s, SuperLU 8.3 s, CHOLMOD 7.9 s); keyed by dimension
-#: With pypardiso installed, 2D systems above it go to PARDISO (1e6 disks, load 15-19:
-#: 37.8 CPU s for the whole solve_discrete vs 64.5 for the plain pyamg route, while
-#: solver="amg"'s probe stagnated; benchmarks/README.md, issue 15 item 1); not in 3D, where
-#: its fill is too heavy (1e5 spheres: nnz(L) 4.0e8, factor 88 CPU s).
+#: With pypardiso installed, 2D systems above :data:`AUTO_PARDISO` go to PARDISO (1e6 disks,
+#: load 15-19: 37.8 CPU s for the whole solve_discrete vs 64.5 for the plain pyamg route,
+#: while solver="amg"'s probe stagnated; benchmarks/README.md, issue 15 item 1); not in 3D,
+#: where its fill is too heavy (1e5 spheres: nnz(L) 4.0e8, factor 88 CPU s).
 AUTO_LARGE = {2: 300_000, 3: 20_000}
+
+#: above this many unknowns "auto" on a CPU prefers PARDISO (when installed) in 2D: at 1e5
+#: disks (3.0e5 unknowns) the whole solve took 4.0 CPU s vs SuperLU's 6.4 (load 16); at 1e4
+#: disks 1.9 vs 1.5 (loading MKL costs ~0.5 s)
+AUTO_PARDISO = 100_000
 
 
 def on_accelerator() -> bool:
@@ -439,9 +444,9 @@ def get_solver(
     ``jaxgran[cholmod]``), ``"pardiso"`` (MKL PARDISO sparse Cholesky, threaded, needs
     ``jaxgran[pardiso]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
     ``"cg"`` (matrix-free Jacobi CG in JAX) and ``"auto"``: on an accelerator ``"cg"``; on a
-    CPU, for ``size`` (unknowns) above :data:`AUTO_LARGE` ``[dim]`` in 2D ``"pardiso"`` if
-    installed, then (2D and 3D) ``"amg"`` if installed, else ``"cholmod"`` if installed, else
-    ``"direct"``; below it ``"direct"`` (SuperLU with
+    CPU, in 2D above :data:`AUTO_PARDISO` unknowns ``"pardiso"`` if installed; else for
+    ``size`` (unknowns) above :data:`AUTO_LARGE` ``[dim]`` ``"amg"`` if installed, else
+    ``"cholmod"`` if installed, else ``"direct"``; below it ``"direct"`` (SuperLU with
     its near-singularity probe; CHOLMOD is about as fast there). "auto" only picks what is installed; a named solver whose package is
     missing raises :class:`jaxgran.errors.MissingDependencyError`.
     """
@@ -456,7 +461,7 @@ def get_solver(
         large = size is not None and size > AUTO_LARGE.get(dim, AUTO_LARGE[3])
         if on_accelerator():
             solver = "cg"
-        elif large and dim == 2 and available("pardiso"):
+        elif dim == 2 and size is not None and size > AUTO_PARDISO and available("pardiso"):
             solver = "pardiso"
         elif large and available("amg"):
             solver = "amg"
