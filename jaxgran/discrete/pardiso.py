@@ -209,6 +209,9 @@ class PardisoSolver:
         vbsr: PARDISO converts the matrix to its variable-block storage, rows whose
             patterns agree to this percentage forming a block (``iparm(37) = -vbsr``; 0:
             plain CSR). The particles' (k, k) blocks make these matrices blocky.
+        block_size: dofs per particle ``k``: :func:`jaxgran.discrete.solve_discrete` then
+            assembles the (faster) block matrix, as for AMG, converted to CSR here
+            (``get_solver("pardiso", dim=d)`` sets it).
     """
 
     refine: int = 2
@@ -216,6 +219,7 @@ class PardisoSolver:
     ordering: int = 2
     threads_nd: bool = False
     vbsr: int = 80
+    block_size: int | None = None
     name: str = "pardiso"
     needs_matrix = True
 
@@ -249,6 +253,10 @@ class PardisoSolver:
             iterations=steps,
             residual=res,
             wall_time=time.perf_counter() - t0,
-            info=f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}",
+            info=f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}, "
+            + ", ".join(
+                f"{a} {w:.2f} s ({c:.2f} CPU s)"
+                for (a, w), (_, c) in zip(fact.phases, fact.cpu_times, strict=True)
+            ),  # fmt: skip
             phases=(("factor", t_factor), ("solve", time.perf_counter() - t0 - t_factor)),
         )

@@ -478,7 +478,7 @@ def get_solver(
         return CholmodSolver()
     if solver == "pardiso":
         _pypardiso()
-        return PardisoSolver()
+        return PardisoSolver(block_size=3 if dim == 2 else 6)
     if solver == "amg":
         _pyamg()
         return AMGSolver(tol=tol) if maxiter is None else AMGSolver(tol=tol, maxiter=maxiter)
