@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
 import time
 import weakref
 
@@ -63,8 +64,10 @@ def _pypardiso():
     return pypardiso
 
 
+@functools.lru_cache(maxsize=1)
 def _entry():
-    """MKL's ``pardiso`` function with its argument types (as pypardiso declares them)."""
+    """MKL's ``pardiso`` function with its argument types (as pypardiso declares them;
+    loaded once)."""
     return _pypardiso().PyPardisoSolver()._mkl_pardiso
 
 
