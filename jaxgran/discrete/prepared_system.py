@@ -63,8 +63,10 @@ def _solver(solver, tol: float, n: int, d: int, traced: bool = False):
     installed, else SuperLU), whose factor the backward pass reuses."""
     if solver == "block_cg":
         return BlockCGSolver(tol=tol)
-    if isinstance(solver, str) and solver not in ROUTES + ("auto",):
-        raise OptionError(f"unknown solver {solver!r}: use one of {', '.join(ROUTES)} or 'auto'")
+    if isinstance(solver, str) and solver not in ROUTES + ("pardiso", "auto"):
+        raise OptionError(
+            f"unknown solver {solver!r}: use one of {', '.join(ROUTES)}, pardiso or 'auto'"
+        )
     slv = get_solver(solver, tol=tol, size=n, dim=d)
     if traced and solver == "auto" and not on_accelerator() and hasattr(slv, "setup"):
         slv = get_solver("cholmod" if available("cholmod") else "direct", tol=tol)

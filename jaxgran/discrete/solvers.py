@@ -18,6 +18,8 @@ Solvers
     Jacobi preconditioner), matrix-free: the accelerator route.
     :class:`jaxgran.discrete.cholmod.CholmodSolver` — CHOLMOD sparse Cholesky (cholespy,
     optional ``jaxgran[cholmod]``).
+    :class:`jaxgran.discrete.pardiso.PardisoSolver` — Intel MKL PARDISO sparse Cholesky,
+    threaded (pypardiso, optional ``jaxgran[pardiso]``).
     :class:`jaxgran.discrete.amg.AMGSolver` — pyamg smoothed-aggregation AMG preconditioned
     CG (optional ``jaxgran[amg]``), for large CPU solves.
 
@@ -45,6 +47,7 @@ from ..conventions import float64
 from ..errors import ConvergenceError, OptionError, SingularSystemError
 from .amg import AMGSolver, _pyamg
 from .cholmod import CholmodSolver, _cholespy
+from .pardiso import PardisoSolver, _pypardiso
 from .stats import SolveStats, SolveStatus, _rel, cg_outcome, cg_reason
 
 __all__ = [
@@ -402,7 +405,16 @@ class CGSolver:
 #: (measured in benchmarks/scaling.py: 2D 1e5 disks AMG 4.2 s, SuperLU 4.6 s, CHOLMOD
 #: 4.4 s; 1e6 disks AMG 42.7 s, SuperLU 123.6 s, CHOLMOD 120.1 s; 3D 1e3 spheres AMG 1.2 s,
 #: SuperLU 1.2 s; 1e4 spheres AMG 2.3 s, SuperLU 8.3 s, CHOLMOD 7.9 s); keyed by dimension
+#: With pypardiso installed, 2D systems above :data:`AUTO_PARDISO` go to PARDISO (1e6 disks,
+#: load 15-19: 37.8 CPU s for the whole solve_discrete vs 64.5 for the plain pyamg route,
+#: while solver="amg"'s probe stagnated; benchmarks/README.md, issue 15 item 1); not in 3D,
+#: where its fill is too heavy (1e5 spheres: nnz(L) 4.0e8, factor 88 CPU s).
 AUTO_LARGE = {2: 300_000, 3: 20_000}
+
+#: above this many unknowns "auto" on a CPU prefers PARDISO (when installed) in 2D: at 1e5
+#: disks (3.0e5 unknowns) the whole solve took 4.0 CPU s vs SuperLU's 6.4 (load 16); at 1e4
+#: disks 1.9 vs 1.5 (loading MKL costs ~0.5 s)
+AUTO_PARDISO = 100_000
 
 
 def on_accelerator() -> bool:
@@ -414,7 +426,7 @@ def available(name: str) -> bool:
     """Whether the optional package behind solver ``name`` is installed."""
     import importlib.util
 
-    mod = {"cholmod": "cholespy", "amg": "pyamg"}.get(name)
+    mod = {"cholmod": "cholespy", "amg": "pyamg", "pardiso": "pypardiso"}.get(name)
     return mod is None or importlib.util.find_spec(mod) is not None
 
 
@@ -429,24 +441,28 @@ def get_solver(
     """A solver from a name, or a solver instance (returned as is).
 
     Names: ``"direct"`` (SuperLU), ``"cholmod"`` (CHOLMOD sparse Cholesky, needs
-    ``jaxgran[cholmod]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
+    ``jaxgran[cholmod]``), ``"pardiso"`` (MKL PARDISO sparse Cholesky, threaded, needs
+    ``jaxgran[pardiso]``), ``"amg"`` (pyamg smoothed-aggregation CG, needs ``jaxgran[amg]``),
     ``"cg"`` (matrix-free Jacobi CG in JAX) and ``"auto"``: on an accelerator ``"cg"``; on a
-    CPU, for ``size`` (unknowns) above :data:`AUTO_LARGE` ``[dim]`` ``"amg"`` if installed,
-    else ``"cholmod"`` if installed, else ``"direct"``; below it ``"direct"`` (SuperLU with
+    CPU, in 2D above :data:`AUTO_PARDISO` unknowns ``"pardiso"`` if installed; else for
+    ``size`` (unknowns) above :data:`AUTO_LARGE` ``[dim]`` ``"amg"`` if installed, else
+    ``"cholmod"`` if installed, else ``"direct"``; below it ``"direct"`` (SuperLU with
     its near-singularity probe; CHOLMOD is about as fast there). "auto" only picks what is installed; a named solver whose package is
     missing raises :class:`jaxgran.errors.MissingDependencyError`.
     """
     if not isinstance(solver, str):
         if not hasattr(solver, "solve"):
             raise OptionError(
-                f"solver must be 'direct', 'cholmod', 'amg', 'cg', 'auto' or a solver, "
-                f"got {solver!r}"
+                "solver must be 'direct', 'cholmod', 'pardiso', 'amg', 'cg', 'auto' or a "
+                f"solver, got {solver!r}"
             )
         return solver
     if solver == "auto":
         large = size is not None and size > AUTO_LARGE.get(dim, AUTO_LARGE[3])
         if on_accelerator():
             solver = "cg"
+        elif dim == 2 and size is not None and size > AUTO_PARDISO and available("pardiso"):
+            solver = "pardiso"
         elif large and available("amg"):
             solver = "amg"
         elif large and available("cholmod"):
@@ -460,10 +476,15 @@ def get_solver(
     if solver == "cholmod":
         _cholespy()  # MissingDependencyError now, not at the solve
         return CholmodSolver()
+    if solver == "pardiso":
+        _pypardiso()
+        return PardisoSolver(block_size=3 if dim == 2 else 6)
     if solver == "amg":
         _pyamg()
         return AMGSolver(tol=tol) if maxiter is None else AMGSolver(tol=tol, maxiter=maxiter)
-    raise OptionError(f"unknown solver {solver!r}: use 'direct', 'cholmod', 'amg', 'cg' or 'auto'")
+    raise OptionError(
+        f"unknown solver {solver!r}: use 'direct', 'cholmod', 'pardiso', 'amg', 'cg' or 'auto'"
+    )
 
 
 def solve_operator(op, b, solver="auto", **kwargs) -> tuple[np.ndarray, SolveStats]:
