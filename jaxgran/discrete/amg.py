@@ -18,6 +18,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -97,6 +98,28 @@ class RowSplit:
         for (r0, r1), f in zip(self.rows, futs, strict=True):
             out[r0:r1] = f.result()
         return out
+
+
+class CoarseCholesky:
+    """The coarsest level's solve ``(A, b) -> x`` of a hierarchy: a dense Cholesky factor,
+    made at the first call and kept. pyamg's default is a pseudo-inverse (an SVD): at the
+    ~1300 unknowns of a 1e5-disk hierarchy's coarsest level it took 14.8 s at one BLAS
+    thread and 131 s at two on the loaded machine, against 0.26 s for ``cho_factor``. A level
+    that is not positive definite (the probe of a singular system) falls back to the
+    pseudo-inverse, as before."""
+
+    def __init__(self) -> None:
+        self._factor = None
+
+    def __call__(self, A, b: np.ndarray) -> np.ndarray:
+        if self._factor is None:
+            M = A.toarray() if sp.issparse(A) else np.asarray(A)
+            try:
+                self._factor = ("cholesky", sla.cho_factor(M))
+            except np.linalg.LinAlgError:
+                self._factor = ("pinv", sla.pinv(M))
+        kind, F = self._factor
+        return sla.cho_solve(F, b) if kind == "cholesky" else F @ b
 
 
 def _product(M: sp.spmatrix, executor, parts: int):
@@ -229,7 +252,7 @@ class AMGSolver:
                 raise ValueError("reuse= needs a hierarchy built with keep=True")
             strength = [("predefined", {"C": L.C}) for L in lv]
             aggregate = [("predefined", {"AggOp": L.AggOp}) for L in lv]
-        return pyamg.smoothed_aggregation_solver(
+        ml = pyamg.smoothed_aggregation_solver(
             self._matrix(A),
             B=self.near_null_space,
             symmetry="hermitian",
@@ -242,6 +265,8 @@ class AMGSolver:
             postsmoother=self.postsmoother,
             keep=keep or reuse is not None,
         )
+        ml.coarse_solver = CoarseCholesky()
+        return ml
 
     def _cg(self, A, b, x0, ml, ex, cb, count):
         """CG preconditioned by one V-cycle, restarted from the current x while the true
