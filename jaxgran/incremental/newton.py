@@ -39,34 +39,89 @@ class _Empty:
         return np.zeros_like(b)
 
 
+class _Restriction:
+    """The free-set restriction of the tangent in the factor's dof order, kept for a free
+    set: the particle block's CSR structure once, then its values by one gather from the
+    data array of :func:`jaxgran.discrete.assembly.assemble`'s pattern (values only)."""
+
+    def __init__(self, system: System, order: np.ndarray, free: np.ndarray):
+        nq = system.N * system.k
+        self.free = free.copy()
+        self.qf = order[free[order]]
+        self.ef = np.nonzero(free[nq:])[0]
+        p = system.pattern
+        # entry numbers (1-based: no entry is a zero to drop) through the same slicing
+        tmpl = sp.csr_matrix((np.arange(1.0, p.nnz + 1.0), p.indices, p.indptr), shape=(nq, nq))
+        sub = tmpl[self.qf][:, self.qf]
+        self.nnz = p.nnz
+        self.pos = sub.data.astype(np.int64) - 1
+        self.indices, self.indptr = sub.indices, sub.indptr
+
+    def blocks(self, out):
+        """(Kqq CSR, KqE, KEq, KEE) on the free unknowns."""
+        K, qf, ef = out["K"], self.qf, self.ef
+        n = len(qf)
+        if K.nnz == self.nnz:
+            Kqq = sp.csr_matrix((K.data[self.pos], self.indices, self.indptr), shape=(n, n))
+        else:  # not the kept pattern (a matrix from elsewhere): slice it
+            Kqq = K[qf][:, qf].tocsr()
+        return Kqq, out["KqE"][qf][:, ef], out["KEq"][np.ix_(ef, qf)], out["KEE"][np.ix_(ef, ef)]
+
+
 class LinearSolver:
     """Solves ``K_ff dx_f = r_f`` on the free unknowns: the particle block by SuperLU in a
     nested-dissection order (:func:`jaxgran.discrete.assembly.stiffness_pattern`), the E
     block by a Schur complement. The factorization is kept while the free set holds; when
     the tangent has changed since (statuses flipped at some contacts: a low-rank change),
-    the old factorization preconditions GMRES on the current tangent, and a new one is made
-    only when GMRES does not reach ``1e-12`` in ``gmres_iterations``."""
+    the old factorization preconditions GMRES on the current tangent (restart
+    ``gmres_iterations``), and a new one is made when GMRES does not reach the tolerance,
+    or once the GMRES time since the last factorization exceeds ``refactor`` times the time
+    of a factorization (the next solve then starts from a new one).
 
-    def __init__(self, system: System, gmres_iterations: int = 40):
+    Counters: ``factorizations``, ``solves``, ``gmres_calls``, ``gmres_steps``."""
+
+    def __init__(self, system: System, gmres_iterations: int = 40, refactor: float = 3.0):
         self.system = system
-        self._key = None
-        self.factorizations = 0
         self.gmres_iterations = gmres_iterations
+        self.refactor = refactor
         nd = stiffness_pattern(system.packing, ordering="nested_dissection")
         self.order = nd.dof_order
-        self._refresh, self._factor_s = False, 0.0
+        self._restrictions = []
+        self._fact = None  # (restriction, factor tuple)
+        self._refresh, self._factor_s, self._gmres_s = False, 0.0, 0.0
+        self._cache = (None, None, None)  # (out, restriction, blocks)
+        self.factorizations = self.solves = self.gmres_calls = self.gmres_steps = 0
+
+    def _restrict(self, free):
+        """The kept restriction for this free set (the last few are kept: the stability
+        output of :mod:`.outputs` factors on its own free set between solves)."""
+        for r in self._restrictions:
+            if np.array_equal(r.free, free):
+                return r
+        r = _Restriction(self.system, self.order, free)
+        self._restrictions = [r] + self._restrictions[:2]
+        return r
+
+    def _blocks(self, out, free):
+        red = self._restrict(free)
+        c_out, c_red, blocks = self._cache
+        if c_out is not out or c_red is not red:
+            blocks = red.blocks(out)
+            self._cache = (out, red, blocks)
+        return red, blocks
 
     def _factor(self, out, free):
-        s = self.system
-        nq = s.N * s.k
-        qf = self.order[free[self.order]]
-        ef = np.nonzero(free[nq:])[0]
-        A = out["K"][qf][:, qf].tocsc()
+        """(qf, ef, lu, Z, S, KEq): the factor of the particle block and the Schur
+        complement ``S = K_EE - K_Eq K_qq^-1 K_qE`` (e_f, e_f) of the tangent in ``out``."""
+        red, (Kqq, KqE, KEq, KEE) = self._blocks(out, free)
+        qf, ef = red.qf, red.ef
         if len(qf) == 0:
             lu = _Empty()
         else:
             try:
-                lu = get_solver(DirectSolver(permc_spec="NATURAL")).factor(A, preordered=True)
+                lu = get_solver(DirectSolver(permc_spec="NATURAL")).factor(
+                    Kqq.tocsc(), preordered=True
+                )
             except RuntimeError as exc:
                 raise SingularSystemError(
                     f"the tangent stiffness is singular ({exc}): a mechanism (too few supports, "
@@ -74,9 +129,9 @@ class LinearSolver:
                     kind="mechanism",
                 ) from exc
         self.factorizations += 1
-        Z = lu.solve(out["KqE"][qf][:, ef]) if len(ef) else np.zeros((len(qf), 0))
-        S = out["KEE"][np.ix_(ef, ef)] - out["KEq"][np.ix_(ef, qf)] @ Z if len(ef) else None
-        return qf, ef, lu, Z, S, out["KEq"][np.ix_(ef, qf)]
+        Z = lu.solve(KqE) if len(ef) else np.zeros((len(qf), 0))
+        S = KEE - KEq @ Z if len(ef) else None
+        return qf, ef, lu, Z, S, KEq
 
     def _apply(self, fact, b):
         qf, ef, lu, Z, S, KEq = fact
@@ -87,44 +142,53 @@ class LinearSolver:
         xe = np.linalg.solve(S, b[nq:] - KEq @ yq)
         return np.concatenate([yq - Z @ xe, xe])
 
-    def _operator(self, out, qf, ef):
-        Kqq = out["K"][qf][:, qf]
-        KqE = out["KqE"][qf][:, ef]
-        KEq = out["KEq"][np.ix_(ef, qf)]
-        KEE = out["KEE"][np.ix_(ef, ef)]
-        nq = len(qf)
+    def _operator(self, blocks, nq, ne):
+        Kqq, KqE, KEq, KEE = blocks
 
         def mv(v):
             v = np.ravel(v)
+            if not ne:
+                return Kqq @ v
             top = Kqq @ v[:nq] + KqE @ v[nq:]
-            return np.concatenate([top, KEq @ v[:nq] + KEE @ v[nq:]]) if len(ef) else top
+            return np.concatenate([top, KEq @ v[:nq] + KEE @ v[nq:]])
 
-        n = nq + len(ef)
-        return spla.LinearOperator((n, n), matvec=mv, dtype=float)
+        return spla.LinearOperator((nq + ne, nq + ne), matvec=mv, dtype=float)
 
-    def solve(self, out, free, rhs):
-        """dx (size,) with ``K_ff dx_f = rhs_f``, zero elsewhere."""
-        if self._key is None or self._refresh or not np.array_equal(self._key[1], free):
-            t0 = time.perf_counter()
-            self._key = (out["T"].copy(), free.copy(), self._factor(out, free))
-            self._factor_s, self._refresh = time.perf_counter() - t0, False
-        qf, ef = self._key[2][:2]
+    def _new_factor(self, out, free, red):
+        t0 = time.perf_counter()
+        self._fact = (red, self._factor(out, free))
+        self._factor_s, self._gmres_s, self._refresh = time.perf_counter() - t0, 0.0, False
+
+    def solve(self, out, free, rhs, atol=None):
+        """dx (size,) with ``K_ff dx_f = rhs_f``, zero elsewhere; the residual of the free
+        rows at most ``atol`` (default, and at least: ``1e-12 |rhs_f|``)."""
+        red, blocks = self._blocks(out, free)
+        if self._fact is None or self._refresh or self._fact[0] is not red:
+            self._new_factor(out, free, red)
+        qf, ef = red.qf, red.ef
         nq = self.system.N * self.system.k
         b = np.concatenate([rhs[qf], rhs[nq + ef]])
         bn = max(float(np.linalg.norm(b)), 1e-300)
-        y = self._apply(self._key[2], b)
-        A = self._operator(out, qf, ef)
-        if np.linalg.norm(b - A @ y) > 1e-12 * bn:
-            P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(self._key[2], v))
+        target = 1e-12 * bn if atol is None else max(float(atol), 1e-12 * bn)
+        fact = self._fact[1]
+        y = self._apply(fact, b)
+        A = self._operator(blocks, len(qf), len(ef))
+        self.solves += 1
+        if np.linalg.norm(b - A @ y) > target:
+            P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(fact, v))
             its = [0]
             t0 = time.perf_counter()
-            y, info = spla.gmres(A, b, x0=y, M=P, rtol=1e-12, atol=0.0, callback=lambda _: its.__setitem__(0, its[0] + 1),
+            y, info = spla.gmres(A, b, x0=y, M=P, rtol=0.0, atol=target, callback=lambda _: its.__setitem__(0, its[0] + 1),
                                  callback_type="pr_norm", restart=self.gmres_iterations, maxiter=1)  # fmt: skip
-            # refactor for the next solve once GMRES costs more than half a factorization
-            self._refresh = time.perf_counter() - t0 > 0.5 * self._factor_s
-            if np.linalg.norm(b - A @ y) > 1e-10 * bn:
-                self._key = (out["T"].copy(), free.copy(), self._factor(out, free))
-                y = self._apply(self._key[2], b)
+            self._gmres_s += time.perf_counter() - t0
+            self.gmres_calls += 1
+            self.gmres_steps += its[0]
+            # refactor for the next solve once GMRES has cost more than a share of a factor
+            self._refresh = self._gmres_s > self.refactor * self._factor_s
+            slack = 100.0 if atol is None else 1.0
+            if np.linalg.norm(b - A @ y) > slack * target:
+                self._new_factor(out, free, red)
+                y = self._apply(self._fact[1], b)
         dx = np.zeros(self.system.size)
         dx[qf] = y[: len(qf)]
         dx[nq + ef] = y[len(qf) :]
@@ -157,10 +221,13 @@ def _frozen(out, system: System, prescribed):
 
 
 def _unbalance(out, system, prescribed, F_target, w):
+    """The unbalanced force r (size,), its weighted norm relative to the load scale, and
+    the load scale."""
     r = F_target - out["F"]
     r[prescribed] = 0.0
     scale = max(np.linalg.norm(w * out["F"]), np.linalg.norm(w * np.where(prescribed, 0, F_target)))
-    return r, np.linalg.norm(w * r) / max(scale, 1e-300)
+    scale = max(scale, 1e-300)
+    return r, np.linalg.norm(w * r) / scale, scale
 
 
 def _flipping(history):
@@ -198,7 +265,8 @@ def solve_increment(
     x = np.where(prescribed, x_target, x_prev if guess is None else guess)
     out = evaluate(system, law, state, x - x_prev)
     history = [out["status"]]
-    r, rel = _unbalance(out, system, prescribed, F_target, w)
+    r, rel, scale = _unbalance(out, system, prescribed, F_target, w)
+    wmax = float(np.max(w))
     for it in range(maxiter):
         if rel <= tol:
             new = ContactState(
@@ -210,20 +278,22 @@ def solve_increment(
             )
             return IncrementResult(x=x, out=out, state=new, iterations=it, unbalance=rel)
         free = ~prescribed & ~_frozen(out, system, prescribed)
-        dx = linear.solve(out, free, np.where(free, r, 0.0))
+        # the step only needs the accuracy of the Newton test: with unchanged statuses the
+        # next unbalance is the linear residual, here a tenth of the tolerance
+        dx = linear.solve(out, free, np.where(free, r, 0.0), atol=0.1 * tol * scale / wmax)
         phi0 = rel
         best = None
         alpha = 1.0
         for _ in range(8):
             xt = x + alpha * dx
             ot = evaluate(system, law, state, xt - x_prev)
-            rt, relt = _unbalance(ot, system, prescribed, F_target, w)
+            rt, relt, st = _unbalance(ot, system, prescribed, F_target, w)
             if best is None or relt < best[3]:
-                best = (xt, ot, rt, relt)
+                best = (xt, ot, rt, relt, st)
             if relt <= (1.0 - 1e-4 * alpha) * phi0:
                 break
             alpha *= 0.5
-        x, out, r, rel = best
+        x, out, r, rel, scale = best
         history.append(out["status"])
     flips = _flipping(history)
     worst = np.argsort(-np.abs(w * r))[:5]

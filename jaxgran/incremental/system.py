@@ -170,12 +170,12 @@ def evaluate(system: System, law: FrictionalLaw, state, dx) -> dict:
     out["F"] = np.concatenate([Fq, out["FE"]])
     out["K"] = assemble(s.pattern, s.packing, None, blocks=out["Kqq"])
     if s.e:
-        flat = dof.reshape(-1)
-        qe = out["KqE"].reshape(-1, s.e)
-        eq = np.swapaxes(out["KEq"], 1, 2).reshape(-1, s.e)
-        cols = range(s.e)
-        out["KqE"] = np.stack([np.bincount(flat, qe[:, j], N * k) for j in cols], axis=1)
-        out["KEq"] = np.stack([np.bincount(flat, eq[:, j], N * k) for j in cols], axis=0)
+        # one bincount over (dof, E column) pairs for each of the two coupling blocks
+        flat = (dof.reshape(-1, 1) * s.e + np.arange(s.e)).reshape(-1)
+        qe = out["KqE"].reshape(-1)
+        eq = np.swapaxes(out["KEq"], 1, 2).reshape(-1)
+        out["KqE"] = np.bincount(flat, qe, N * k * s.e).reshape(N * k, s.e)
+        out["KEq"] = np.bincount(flat, eq, N * k * s.e).reshape(N * k, s.e).T.copy()
     else:
         out["KqE"] = np.zeros((N * k, 0))
         out["KEq"] = np.zeros((0, N * k))
