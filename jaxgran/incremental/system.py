@@ -144,10 +144,14 @@ def _evaluate(law, state, D, B, a, b, normals, rstar, dx, N, k):
     fm = jnp.concatenate([f, m], axis=1)
     Fpair = jnp.einsum("cij,ci->cj", D, fm)  # (M, 2k)
     FE = jnp.einsum("cie,ci->e", B, fm)
-    Kqq = jnp.einsum("cai,cab,cbj->cij", D, T, D)
-    KqE = jnp.einsum("cai,cab,cbe->cie", D, T, B)
-    KEq = jnp.einsum("cae,cab,cbi->cei", B, T, D)
-    KEE = jnp.einsum("cae,cab,cbg->eg", B, T, B)
+    # two-stage contractions (T A first): XLA's CPU dot for the three-operand einsums was
+    # ~1.6x slower for the whole evaluation (benchmarks/README.md, issue 13)
+    TD = jnp.einsum("cab,cbj->caj", T, D)
+    TB = jnp.einsum("cab,cbe->cae", T, B)
+    Kqq = jnp.einsum("cai,caj->cij", D, TD)
+    KqE = jnp.einsum("cai,cae->cie", D, TB)
+    KEq = jnp.einsum("cae,cai->cei", B, TD)
+    KEE = jnp.einsum("cae,cag->eg", B, TB)
     return dict(
         dz=dz, f=f, m=m, diss=diss, trans=trans, status=status, T=T, Fpair=Fpair, FE=FE,
         Kqq=Kqq, KqE=KqE, KEq=KEq, KEE=KEE,
