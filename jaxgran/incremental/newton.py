@@ -10,10 +10,13 @@ the weighted unbalanced force is below ``tol`` times the load scale (the larger 
 applied loads and the internal forces, reactions included); the status is then consistent
 with the forces by construction.
 
-The factorization of ``K_ff`` is reused while the tangent is unchanged entry for entry
-(same statuses and, in 2D, the same slip directions: the tangent is then piecewise
-constant) and the free set is the same. Dofs without stiffness (a particle whose contacts
-all opened, rotations without rotational stiffness) are held for the iteration.
+The factorization of ``K_ff`` is reused while the free set is the same: exact while the
+tangent is unchanged entry for entry (same statuses and, in 2D, the same slip directions:
+the tangent is then piecewise constant), else as the GMRES preconditioner on the current
+tangent (:class:`LinearSolver`). A Newton step is solved only to a tenth of the Newton
+tolerance (with unchanged statuses the next unbalance is the linear residual). Dofs without
+stiffness (a particle whose contacts all opened, rotations without rotational stiffness)
+are held for the iteration.
 """
 
 from __future__ import annotations
