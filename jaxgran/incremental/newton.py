@@ -83,7 +83,7 @@ class LinearSolver:
 
     Counters: ``factorizations``, ``solves``, ``gmres_calls``, ``gmres_steps``."""
 
-    def __init__(self, system: System, gmres_iterations: int = 40, refactor: float = 3.0):
+    def __init__(self, system: System, gmres_iterations: int = 40, refactor: float = 8.0):
         self.system = system
         self.gmres_iterations = gmres_iterations
         self.refactor = refactor
