@@ -144,10 +144,14 @@ def _evaluate(law, state, D, B, a, b, normals, rstar, dx, N, k):
     fm = jnp.concatenate([f, m], axis=1)
     Fpair = jnp.einsum("cij,ci->cj", D, fm)  # (M, 2k)
     FE = jnp.einsum("cie,ci->e", B, fm)
-    Kqq = jnp.einsum("cai,cab,cbj->cij", D, T, D)
-    KqE = jnp.einsum("cai,cab,cbe->cie", D, T, B)
-    KEq = jnp.einsum("cae,cab,cbi->cei", B, T, D)
-    KEE = jnp.einsum("cae,cab,cbg->eg", B, T, B)
+    # two-stage contractions (T A first): XLA's CPU dot for the three-operand einsums was
+    # ~1.6x slower for the whole evaluation (benchmarks/README.md, issue 13)
+    TD = jnp.einsum("cab,cbj->caj", T, D)
+    TB = jnp.einsum("cab,cbe->cae", T, B)
+    Kqq = jnp.einsum("cai,caj->cij", D, TD)
+    KqE = jnp.einsum("cai,cae->cie", D, TB)
+    KEq = jnp.einsum("cae,cai->cei", B, TD)
+    KEE = jnp.einsum("cae,cag->eg", B, TB)
     return dict(
         dz=dz, f=f, m=m, diss=diss, trans=trans, status=status, T=T, Fpair=Fpair, FE=FE,
         Kqq=Kqq, KqE=KqE, KEq=KEq, KEE=KEE,
@@ -170,12 +174,12 @@ def evaluate(system: System, law: FrictionalLaw, state, dx) -> dict:
     out["F"] = np.concatenate([Fq, out["FE"]])
     out["K"] = assemble(s.pattern, s.packing, None, blocks=out["Kqq"])
     if s.e:
-        flat = dof.reshape(-1)
-        qe = out["KqE"].reshape(-1, s.e)
-        eq = np.swapaxes(out["KEq"], 1, 2).reshape(-1, s.e)
-        cols = range(s.e)
-        out["KqE"] = np.stack([np.bincount(flat, qe[:, j], N * k) for j in cols], axis=1)
-        out["KEq"] = np.stack([np.bincount(flat, eq[:, j], N * k) for j in cols], axis=0)
+        # one bincount over (dof, E column) pairs for each of the two coupling blocks
+        flat = (dof.reshape(-1, 1) * s.e + np.arange(s.e)).reshape(-1)
+        qe = out["KqE"].reshape(-1)
+        eq = np.swapaxes(out["KEq"], 1, 2).reshape(-1)
+        out["KqE"] = np.bincount(flat, qe, N * k * s.e).reshape(N * k, s.e)
+        out["KEq"] = np.bincount(flat, eq, N * k * s.e).reshape(N * k, s.e).T.copy()
     else:
         out["KqE"] = np.zeros((N * k, 0))
         out["KEq"] = np.zeros((0, N * k))
