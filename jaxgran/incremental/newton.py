@@ -202,7 +202,10 @@ class LinearSolver:
     @property
     def factorization(self):
         """The factorization kept now: an opaque handle for :meth:`solve_transposed`."""
-        return self._key
+        if self._fact is None:
+            return None
+        red, fact = self._fact
+        return (None, red.free, fact)
 
     def solve_transposed(self, out, free, rhs, factorization=None):
         """``(dy, handle)``: ``K_ff^T dy_f = rhs_f`` (the adjoint solve; ``K`` is not symmetric
