@@ -41,6 +41,29 @@ def _pinned(system) -> int:
     return int(np.argmax(np.bincount(np.concatenate([system.a, system.b]), minlength=system.N)))
 
 
+def _attempt(max_cuts: int, cuts: int, *args, **kwargs):
+    """``(increment, cuts)``: :func:`.newton.solve_increment`, or ``(None, cuts + 1)`` when it
+    fails and the increment may still be halved; past ``max_cuts`` halvings its error."""
+    try:
+        return solve_increment(*args, **kwargs), cuts
+    except (ConvergenceError, SingularSystemError) as exc:
+        if cuts + 1 > max_cuts:
+            raise type(exc)(f"{exc} (after {max_cuts} halvings of the increment)") from exc
+        return None, cuts + 1
+
+
+def _reference_state(packing, system, force, couple, gaps):
+    """The reference :class:`~.contact.ContactState`: the carried forces and couples, and
+    the gaps (``"packing"``, ``"zero"`` or an array (M,)); touching to round-off (a lattice)
+    counts as touching: gaps below 1e-9 radii."""
+    if isinstance(gaps, str):
+        if gaps not in ("packing", "zero"):
+            raise OptionError(f"gaps must be 'packing' or 'zero', got {gaps!r}")
+        gaps = np.asarray(packing.gaps) * (gaps == "packing")
+    gaps = np.where(gaps > 1e-9 * float(np.mean(np.asarray(packing.radii))), gaps, 0.0)
+    return initial_state(system.normals, force, couple, gap=gaps)
+
+
 @float64(transformable=False)
 def load_path(
     packing,
@@ -94,13 +117,7 @@ def load_path(
     system = build_system(packing)
     law.check_size(system.M)
     if state is None:
-        if isinstance(gaps, str):
-            if gaps not in ("packing", "zero"):
-                raise OptionError(f"gaps must be 'packing' or 'zero', got {gaps!r}")
-            gaps = np.asarray(packing.gaps) * (gaps == "packing")
-        # touching to round-off (a lattice) counts as touching: gaps below 1e-9 radii
-        gaps = np.where(gaps > 1e-9 * float(np.mean(np.asarray(packing.radii))), gaps, 0.0)
-        state = initial_state(system.normals, force, couple, gap=gaps)
+        state = _reference_state(packing, system, force, couple, gaps)
     pinned = _pinned(system) if system.periodic else None
     prescribed, _ = initial_controls(system, pinned)
     x = np.zeros(system.size)
@@ -136,15 +153,11 @@ def load_path(
             label = f"increment {rec.count} (target {si} {seg.name!r}, load factor {lam_n:.4g})"
             # predictor: the free unknowns continue the last increment of this target
             guess = None if last is None else x + (x - last[0]) * ((lam_n - lam) / last[1])
-            try:
-                inc = solve_increment(
-                    system, law, state, x, prescribed, x_t, F_t,
-                    tol=tol, maxiter=maxiter, linear=linear, label=label, guess=guess,
-                )  # fmt: skip
-            except (ConvergenceError, SingularSystemError) as exc:
-                cuts += 1
-                if cuts > max_cuts:
-                    raise type(exc)(f"{exc} (after {max_cuts} halvings of the increment)") from exc
+            inc, cuts = _attempt(
+                max_cuts, cuts, system, law, state, x, prescribed, x_t, F_t,
+                tol=tol, maxiter=maxiter, linear=linear, label=label, guess=guess,
+            )  # fmt: skip
+            if inc is None:  # cut the increment in half
                 dlam *= 0.5
                 last = None
                 continue

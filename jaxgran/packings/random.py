@@ -363,37 +363,13 @@ def _box_and_shape(d, n, radius, poly, size_ratio, box, shape, packing_fraction)
     return lo, hi, shape
 
 
-def _generate(
-    d: int,
-    n: int,
-    radius: float,
-    shape: np.ndarray | None,
-    *,
-    target_coordination,
-    gap_tolerance,
-    packing_fraction,
-    seed: int,
-    polydispersity: float,
-    box,
-    size_ratio: float | None = None,
-    remove_rattlers: bool,
-    contact_point_rule: ContactPointRule,
-    max_steps: int = 50_000,
-) -> GeneratedPacking:
-    n, radius, poly, target_coordination, gap_tolerance, packing_fraction = _scalar_options(
-        n, radius, polydispersity, target_coordination, gap_tolerance, packing_fraction
-    )
-    lo, hi, shape = _box_and_shape(d, n, radius, poly, size_ratio, box, shape, packing_fraction)
+def _scale(d, n, radius, rr, L, k_min, shape, box, lo, hi, packing_fraction, seed):
+    """``(k, phi_jammed)``: the factor from the jammed unit-radius configuration (box ``L``,
+    touching at ``k_min``) to the result (the box given, the packing fraction asked for, or
+    jammed), and the jammed packing fraction; PackingError when the box or fraction asked
+    for is denser than the jammed packing."""
     unit = math.pi if d == 2 else 4.0 / 3.0 * math.pi
     kind = "disks" if d == 2 else "spheres"
-
-    rng = np.random.default_rng(seed)
-    rr = 1.0 + poly * rng.uniform(-1.0, 1.0, size=n) if poly > 0 else np.ones(n)
-    if size_ratio is not None:
-        rr = rr * _bidisperse(n, size_ratio, rng)
-    P, L, info = _jam(rr, shape, rng, max_steps=max_steps)
-    k_min = _touching_scale(P, rr, L, info["inflation"])
-
     solid = unit * float(np.sum(rr**d))  # in units of radius**d
     phi_jammed = solid / float(np.prod(k_min * L))
     if box is not None:
@@ -415,7 +391,38 @@ def _generate(
         k = k_min * (phi_jammed / packing_fraction) ** (1.0 / d)
     else:
         k = k_min
+    return k, phi_jammed
 
+
+def _generate(
+    d: int,
+    n: int,
+    radius: float,
+    shape: np.ndarray | None,
+    *,
+    target_coordination,
+    gap_tolerance,
+    packing_fraction,
+    seed: int,
+    polydispersity: float,
+    box,
+    size_ratio: float | None = None,
+    remove_rattlers: bool,
+    contact_point_rule: ContactPointRule,
+    max_steps: int = 50_000,
+) -> GeneratedPacking:
+    n, radius, poly, target_coordination, gap_tolerance, packing_fraction = _scalar_options(
+        n, radius, polydispersity, target_coordination, gap_tolerance, packing_fraction
+    )
+    lo, hi, shape = _box_and_shape(d, n, radius, poly, size_ratio, box, shape, packing_fraction)
+    rng = np.random.default_rng(seed)
+    rr = 1.0 + poly * rng.uniform(-1.0, 1.0, size=n) if poly > 0 else np.ones(n)
+    if size_ratio is not None:
+        rr = rr * _bidisperse(n, size_ratio, rng)
+    P, L, info = _jam(rr, shape, rng, max_steps=max_steps)
+    k_min = _touching_scale(P, rr, L, info["inflation"])
+
+    k, phi_jammed = _scale(d, n, radius, rr, L, k_min, shape, box, lo, hi, packing_fraction, seed)
     pos = lo + (radius * k) * P
     rad = radius * rr
     hi_out = hi.copy() if box is not None else lo + (radius * k) * L
