@@ -10,6 +10,13 @@ threads) are both reported: the machine is shared.
   all-pairs JAX energy (O(N^2) a step); run only up to ``--old-max`` particles.
 * ``new``: :func:`jaxgran.periodic.random_jammed` (:mod:`jaxgran.packings.jam`: FIRE over a
   KD-tree neighbour list with ``boxsize``, numpy, O(N) a step).
+* ``fast``: ``random_jammed(..., method="fast")`` (:mod:`jaxgran.packings.periodic_fire`: the
+  same FIRE and energy, positions by components, ``np.bincount`` scatter, lighter rebuilds).
+
+Each row records FIRE steps, force evaluations (steps + 1), the largest residual force and
+it relative to the mean contact force, z, phi, rattlers, wall and CPU seconds and the CPU
+milliseconds a step (the robust comparison: step counts of two routes differ by chance,
+FIRE trajectories being chaotic at round-off).
 
 Every case runs in its own subprocess with a wall-clock limit (``--timeout``, default
 120 s, for the old jammer; ``--new-timeout``, default 1200 s, for the new); a case over it
@@ -17,6 +24,7 @@ is reported as such. Usage::
 
     python benchmarks/jamming.py                        # 512, 2048 (old and new), 1e4, 1e5
     python benchmarks/jamming.py --sizes 512 --old-max 512
+    python benchmarks/jamming.py --sizes 100000 --seeds 0   # the lead's 1e5 check
 
 Writes ``benchmarks/results/jamming.json`` and prints a table.
 """
@@ -99,12 +107,20 @@ def _old_jam(n: int, seed: int) -> dict:
     return {"steps": int(steps), "max_force": float(np.abs(f).max()), "x": x}
 
 
-def _new_jam(n: int, seed: int) -> dict:
-    res = random_jammed(n, seed=seed)
+def _new_jam(n: int, seed: int, method: str = "fire") -> dict:
+    res = random_jammed(n, seed=seed, method=method)
     p = res.packing
+    a, b = np.asarray(p.contacts).T
+    x, rad, cell = np.asarray(p.positions), np.asarray(p.radii), np.asarray(p.cell)
+    r = np.linalg.norm(x[b] + np.asarray(p.image) @ cell - x[a], axis=1)
+    sig = rad[a] + rad[b]
+    typical = float(np.mean(res.energy_scale / sig * (1.0 - r / sig)))  # mean contact force
     return {
         "steps": res.steps,
+        "evaluations": res.steps + 1,
         "max_force": res.max_force,
+        "max_relative_force": res.max_force / typical,
+        "mean_contact_force": typical,
         "x": np.asarray(p.positions),
         "z": float(p.coordination_number()),
         "phi": float(p.packing_fraction()),
@@ -115,29 +131,33 @@ def _new_jam(n: int, seed: int) -> dict:
 def _case(kind: str, n: int, seed: int, out: str) -> None:
     """One timed case (in a subprocess); writes its JSON (and positions) to ``out``."""
     t0, c0 = time.perf_counter(), time.process_time()
-    r = (_old_jam if kind == "old" else _new_jam)(n, seed)
+    if kind == "old":
+        r = _old_jam(n, seed)
+    else:
+        r = _new_jam(n, seed, "fast" if kind == "fast" else "fire")
     r["seconds"] = time.perf_counter() - t0
     r["cpu_seconds"] = time.process_time() - c0  # all threads: the machine is shared
+    r["cpu_ms_per_step"] = 1e3 * r["cpu_seconds"] / max(r["steps"], 1)
     np.save(out + ".npy", r.pop("x"))
     Path(out).write_text(json.dumps(r))
 
 
 def _run(kind: str, n: int, seed: int, timeout: float, tmp: Path) -> dict:
-    out = str(tmp / f"{kind}_{n}.json")
+    out = str(tmp / f"{kind}_{n}_{seed}.json")
     cmd = [sys.executable, __file__, "--case", kind, str(n), str(seed), out]
     try:
         subprocess.run(cmd, check=True, timeout=timeout)
     except subprocess.TimeoutExpired:
-        return {"kind": kind, "n": n, "seconds": None, "timed_out_after_s": timeout}
+        return {"kind": kind, "n": n, "seed": seed, "seconds": None, "timed_out_after_s": timeout}
     r = json.loads(Path(out).read_text())
-    return {"kind": kind, "n": n, **r}
+    return {"kind": kind, "n": n, "seed": seed, **r}
 
 
 def _agreement(tmp: Path, n: int, rad_max: float = 0.7) -> float | None:
     """Largest distance (in diameters of the large disks) between the old and new jammed
     positions, the common translation removed (the minima may differ: FIRE variants)."""
     try:
-        a, b = (np.load(tmp / f"{k}_{n}.json.npy") for k in ("old", "new"))
+        a, b = (np.load(tmp / f"{k}_{n}_0.json.npy") for k in ("old", "new"))
     except FileNotFoundError:
         return None
     _, _, L = _start(n, 0)
@@ -194,7 +214,8 @@ def main() -> None:
     ap.add_argument("--old-max", type=int, default=2048)
     ap.add_argument("--timeout", type=float, default=120.0, help="old jammer's limit, s")
     ap.add_argument("--new-timeout", type=float, default=1200.0, help="new jammer's limit, s")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="0", help="comma-separated seeds of the new routes")
+    ap.add_argument("--kinds", default="old,new,fast", help="which jammers to run")
     ap.add_argument("--steps-only", action="store_true", help="only the force-step timings")
     ap.add_argument("--case", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -204,12 +225,17 @@ def main() -> None:
     tmp = RESULTS.parent / "_jamming_tmp"
     tmp.mkdir(parents=True, exist_ok=True)
     rows = []
+    seeds = [int(s) for s in args.seeds.split(",")]
+    kinds = args.kinds.split(",")
     for n in (int(float(s)) for s in args.sizes.split(",")) if not args.steps_only else ():
-        for kind in ("old", "new") if n <= args.old_max else ("new",):
-            limit = args.timeout if kind == "old" else args.new_timeout
-            rows.append(_run(kind, n, args.seed, limit, tmp))
+        if "old" in kinds and n <= args.old_max:
+            rows.append(_run("old", n, 0, args.timeout, tmp))
             print(rows[-1], flush=True)
-        if n <= args.old_max:
+        for seed in seeds:
+            for kind in [k for k in kinds if k != "old"]:
+                rows.append(_run(kind, n, seed, args.new_timeout, tmp))
+                print(rows[-1], flush=True)
+        if "old" in kinds and n <= args.old_max:
             rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
     if args.steps_only and RESULTS.exists():  # keep the jamming rows of the last full run
         rows = [r for r in json.loads(RESULTS.read_text())["rows"] if r["kind"] != "force_step"]
@@ -226,21 +252,26 @@ def main() -> None:
             "jax": jax.__version__,
             "numpy": np.__version__,
         },
-        "seed": args.seed,
+        "seeds": seeds,
         "timeout_s": {"old": args.timeout, "new": args.new_timeout},
         "rows": rows,
     }
     RESULTS.write_text(json.dumps(result, indent=2))
-    print("\n| N | jammer | wall s | CPU s | FIRE steps | max force | z | phi | rattlers |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(
+        "\n| N | seed | jammer | wall s | CPU s | FIRE steps | CPU ms/step | max force | "
+        "max force / mean contact force | z | phi | rattlers |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if r["kind"] in ("agreement", "force_step"):
             continue
         s = f"{r['seconds']:.1f}" if r["seconds"] is not None else f"> {r['timed_out_after_s']:g}"
-        keys = ("cpu_seconds", "steps", "max_force", "z", "phi", "rattlers")
+        keys = ("cpu_seconds", "steps", "cpu_ms_per_step", "max_force", "max_relative_force")
+        keys += ("z", "phi", "rattlers")
         cells = [r.get(k) for k in keys]
         cells = ["–" if c is None else (f"{c:.3g}" if isinstance(c, float) else c) for c in cells]
-        print(f"| {r['n']} | {r['kind']} | {s} | " + " | ".join(map(str, cells)) + " |")
+        head = f"| {r['n']} | {r.get('seed', 0)} | {r['kind']} | {s} | "
+        print(head + " | ".join(map(str, cells)) + " |")
     for r in rows:
         if r["kind"] == "force_step":
             print(

@@ -12,7 +12,8 @@ import numpy as np
 
 from .contact_detection import ContactPointRule, _check_cell, detect_periodic_contacts
 from .conventions import check_dim, float64
-from .errors import ConvergenceError, PackingError
+from .errors import ConvergenceError, OptionError, PackingError
+from .packings import periodic_fire
 from .packings.jam import SoftSpheres, fire
 from .packings.lattices import fcc, hexagonal_disks, simple_cubic, square_disks
 from .packings.rattlers import remove_rattlers as _remove_rattlers
@@ -137,6 +138,7 @@ def jittered_hexagonal(
 
 
 _JAM_SKIN = 0.8
+_JAM_METHODS = ("fire", "fast")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,6 +189,7 @@ def jam(
     contact_point_rule: ContactPointRule = "gap_middle",
     max_steps: int = 50000,
     force_tolerance: float = 1e-12,
+    method: str = "fire",
 ) -> JamResult:
     """Relax soft harmonic particles ``U(r) = eps/2 (1 - r/sigma)^2`` (``sigma = r_a + r_b``,
     ``r < sigma``) in an orthogonal periodic box by FIRE, from the given positions.
@@ -201,7 +204,17 @@ def jam(
     eps/sigma).
     The contact points default to the middle of each overlap (``"gap_middle"``), which keeps
     the moment arms of the two particles equal (``"center_line"`` puts the point at
-    ``r_a`` from a, off-centre when particles overlap)."""
+    ``r_a`` from a, off-centre when particles overlap).
+
+    ``method``: ``"fire"`` (default) :func:`jaxgran.packings.jam.fire` on its
+    :class:`~jaxgran.packings.jam.SoftSpheres`; ``"fast"`` the same FIRE and energy laid out
+    by components (:mod:`jaxgran.packings.periodic_fire`: ``np.bincount`` scatter, lighter
+    list rebuilds), faster at large N (``benchmarks/README.md``, jamming) but, since its sums
+    differ at round-off, reaching a different (equally relaxed) minimum from the same start."""
+    if method not in _JAM_METHODS:
+        raise OptionError(
+            f"jam's method must be one of {', '.join(map(repr, _JAM_METHODS))}, got {method!r}"
+        )
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2:
         raise PackingError(f"positions must have shape (N, d), got {pos.shape}")
@@ -222,9 +235,9 @@ def jam(
             f"the box {L.tolist()} is too small for jam(): every edge must exceed twice the "
             f"largest diameter ({4.0 * float(rad.max()):.4g})"
         )
-    system = SoftSpheres(rad, L, skin, periodic=True, energy_scale=float(energy_scale))
-    x, f, steps = fire(system, pos, ftol=float(force_tolerance), max_steps=int(max_steps))
-    e_final, _ = system.overlaps(x)
+    x, f, steps, e_final = _relax(
+        method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps
+    )
     x = np.mod(x, L)
     x[x >= L] = 0.0
     fmax = float(np.abs(f).max())
@@ -257,6 +270,20 @@ def jam(
     )
 
 
+def _relax(method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps):
+    """FIRE by ``method`` from pos (N, d): final positions (N, d), forces (N, d), steps and
+    the final energy."""
+    if method == "fast":
+        system = periodic_fire.PeriodicHarmonic(rad, L, skin, float(energy_scale))
+        X, F, steps = periodic_fire.fire(
+            system, pos.T.copy(), ftol=float(force_tolerance), max_steps=int(max_steps)
+        )
+        return X.T.copy(), F.T.copy(), steps, system.energy(X)
+    system = SoftSpheres(rad, L, skin, periodic=True, energy_scale=float(energy_scale))
+    x, f, steps = fire(system, pos, ftol=float(force_tolerance), max_steps=int(max_steps))
+    return x, f, steps, system.overlaps(x)[0]
+
+
 def _pressure(pk: PeriodicPacking, x, rad, cell, energy_scale: float) -> float:
     """``-(1/(d V)) sum_c l . f`` from the pair forces of the contacts kept (rattlers carry
     ~no force), positive in compression."""
@@ -282,13 +309,14 @@ def random_jammed(
     max_steps: int = 50000,
     force_tolerance: float = 1e-12,
     contact_point_rule: ContactPointRule = "gap_middle",
+    method: str = "fire",
 ) -> JamResult:
     """A random jammed periodic packing of soft harmonic disks/spheres, by seed.
 
     A 50:50 bidisperse mixture (radii ``radius`` and ``size_ratio * radius``) is placed
     uniformly at random in a square/cubic box sized for ``packing_fraction`` (default 0.88
     in 2D, 0.70 in 3D: above jamming, phi_J ~ 0.84 / 0.64) and relaxed by FIRE (:func:`jam`);
-    rattlers' contacts are removed."""
+    rattlers' contacts are removed. ``method``: :func:`jam`'s (``"fire"`` or ``"fast"``)."""
     check_dim(dim)
     if n < 2:
         raise PackingError(f"random_jammed needs at least 2 particles, got {n}")
@@ -308,4 +336,5 @@ def random_jammed(
         contact_point_rule=contact_point_rule,
         max_steps=max_steps,
         force_tolerance=force_tolerance,
+        method=method,
     )

@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgran.errors import ConvergenceError, PackingError
+from jaxgran.errors import ConvergenceError, OptionError, PackingError
 from jaxgran.packings.jam import SoftSpheres, fire, neighbour_pairs
+from jaxgran.packings.periodic_fire import PeriodicHarmonic
 from jaxgran.periodic import jam, jittered_hexagonal, random_jammed
 
 
@@ -160,3 +161,63 @@ def test_jam_raises_when_fire_runs_out_of_steps():
     with pytest.raises(ConvergenceError, match="after 10 steps") as e:
         jam(rng.uniform(0.0, 5.0, (40, 2)), 0.5, [5.0, 5.0], max_steps=10)
     assert e.value.iterations == 10 and e.value.residual > 1e-12
+
+
+def test_fast_route_has_the_energy_and_forces_of_soft_spheres():
+    """periodic_fire's component layout against SoftSpheres' (N, d) one, and the forces
+    against the central difference of its own energy."""
+    rng = np.random.default_rng(5)
+    L = np.array([6.0, 5.0])
+    x = rng.uniform(-1.0, 2.0, (30, 2)) * L  # outside the box too: the list wraps them
+    rad = rng.uniform(0.4, 0.7, 30)
+    ref = SoftSpheres(rad, L, 0.3, periodic=True, energy_scale=2.5)
+    fast = PeriodicHarmonic(rad, L, 0.3, 2.5)
+    F_ref, F = ref.forces(x), fast.forces(x.T.copy()).T
+    scale = np.abs(F_ref).max()
+    assert scale > 0.1
+    np.testing.assert_allclose(F, F_ref, atol=1e-13 * scale)
+    assert fast.energy(x.T.copy()) == pytest.approx(ref.overlaps(x)[0], rel=1e-13)
+    num = _numeric_forces(ref, x)  # the same energy, so the same central difference
+    np.testing.assert_allclose(F, num, atol=1e-7 * scale)
+    assert fast.evaluations == 1 and fast.rebuilds == 1
+
+
+def _mean_contact_force(res):
+    p = res.packing
+    a, b = np.asarray(p.contacts).T
+    x, rad, cell = np.asarray(p.positions), np.asarray(p.radii), np.asarray(p.cell)
+    r = np.linalg.norm(x[b] + np.asarray(p.image) @ cell - x[a], axis=1)
+    sig = rad[a] + rad[b]
+    return float(np.mean(res.energy_scale / sig * (1.0 - r / sig)))
+
+
+def test_fast_route_gives_a_force_balanced_packing_like_fire():
+    """method="fast": every particle in force balance (dense check, every pair) to the
+    tolerance relative to the mean contact force, at the requested phi; z and the
+    pressure within the spread of FIRE's over a few seeds."""
+    stats = {"fire": [], "fast": []}
+    for seed in range(3):
+        for method in stats:
+            res = random_jammed(300, seed=seed, method=method)
+            p = res.packing
+            x, rad = np.asarray(p.positions), np.asarray(p.radii)
+            F, _ = _pair_forces(x, rad, np.diag(np.asarray(p.cell)))
+            typical = _mean_contact_force(res)
+            assert typical > 1e-3
+            assert np.abs(F).max() <= 1e-12 + 1e-13 * typical
+            assert res.max_force / typical < 1e-9
+            assert p.packing_fraction() == pytest.approx(0.88, rel=1e-12)
+            stats[method].append((p.coordination_number(), res.pressure, len(res.rattlers)))
+    fire_z, fire_p, _ = np.array(stats["fire"]).T
+    fast_z, fast_p, _ = np.array(stats["fast"]).T
+    # z of a packing of 300 disks spreads by ~0.03 between seeds; the means agree well inside
+    assert abs(fast_z.mean() - fire_z.mean()) < 0.05 * fire_z.mean() / 4.0
+    assert abs(fast_p.mean() - fire_p.mean()) < 0.1 * fire_p.mean()
+    assert fast_z.min() > 4.0  # isostatic 2d(N - rattlers)/N ~ 4 is the floor of jamming
+
+
+def test_jam_refuses_an_unknown_method():
+    with pytest.raises(OptionError, match="'fire', 'fast'"):
+        jam(np.zeros((4, 2)), 0.5, [5.0, 5.0], method="lbfgs")
+    with pytest.raises(OptionError, match="method"):
+        random_jammed(8, method="FIRE")

@@ -1,0 +1,158 @@
+"""FIRE for soft harmonic disks/spheres in an orthogonal periodic box, the fast route of
+:func:`jaxgran.periodic.jam` (``method="fast"``).
+
+Shapes: N particles, M listed pairs, d dimensions (2 or 3). numpy/scipy only (an edge of
+the library, like :mod:`jaxgran.packings.jam`, whose FIRE and energy it repeats).
+
+The energy is that of :class:`jaxgran.packings.jam.SoftSpheres` with ``periodic=True``::
+
+    E = 1/2 sum_pairs k_ij h^2 (h = sigma - r > 0),  k_ij = eps / sigma^2
+
+(``U(r) = eps/2 (1 - r/sigma)^2``, the nearest image). What differs is the layout, not the
+mathematics: positions are held component by component, (d, N) contiguous; a step gathers
+with ``np.take`` and scatters with ``np.bincount`` (no sparse incidence matrix), and a
+rebuild of the neighbour list (one cKDTree with ``boxsize``) neither sorts the pairs nor
+builds a matrix. ``benchmarks/jamming.py`` measures it beside the original. The step
+order of :func:`fire` is :func:`jaxgran.packings.jam.fire`'s; the sums differ at round-off,
+so the packing a seed gives differs from the original route's (equally relaxed).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import PackingError
+
+__all__ = ["PeriodicHarmonic", "fire"]
+
+
+class PeriodicHarmonic:
+    """The periodic harmonic energy over a neighbour list held by components.
+
+    rad (N,) radii, L (d,) box edges, skin the list's reach beyond contact (the list is
+    rebuilt when some particle moved more than skin / 2 since the last build), eps the
+    energy scale. Counts ``evaluations`` (force evaluations) and ``rebuilds``."""
+
+    def __init__(self, rad: np.ndarray, L: np.ndarray, skin: float, eps: float):
+        self.rad = np.ascontiguousarray(rad, dtype=np.float64)
+        self.L = np.asarray(L, dtype=np.float64)
+        self.skin = float(skin)
+        self.eps = float(eps)
+        self.cutoff = 2.0 * float(self.rad.max()) + self.skin
+        if not self.cutoff < 0.5 * float(self.L.min()):
+            raise PackingError(
+                f"the periodic box {self.L.tolist()} is too small for the neighbour list: its "
+                f"cut-off {self.cutoff:.4g} (largest diameter plus skin) must be below half "
+                "the smallest edge"
+            )
+        self.n = len(self.rad)
+        self.X_ref: np.ndarray | None = None
+        self.rebuilds = 0
+        self.evaluations = 0
+
+    def _rebuild(self, X: np.ndarray) -> None:
+        """The pairs with a surface gap below the skin, at positions X (d, N)."""
+        L = self.L[:, None]
+        W = np.mod(X, L)
+        W[W >= L] = 0.0
+        tree = cKDTree(W.T, boxsize=self.L)
+        pairs = tree.query_pairs(self.cutoff, output_type="ndarray")
+        i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
+        D = np.take(X, j, axis=1) - np.take(X, i, axis=1)
+        shift = L * np.round(D / L)  # the image each pair is seen through until rebuilt
+        D -= shift
+        sig = self.rad[i] + self.rad[j]
+        keep = np.sqrt(np.einsum("an,an->n", D, D)) - sig < self.skin
+        self.i, self.j = np.ascontiguousarray(i[keep]), np.ascontiguousarray(j[keep])
+        self.shift = np.ascontiguousarray(shift[:, keep])
+        self.sig = np.ascontiguousarray(sig[keep])
+        self.k = self.eps / self.sig**2
+        self.X_ref = X.copy()
+        self.rebuilds += 1
+
+    def _geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Separations (d, M) from i to j, distances (M,), overlaps h >= 0 (M,)."""
+        if self.X_ref is None:
+            self._rebuild(X)
+        else:
+            moved = X - self.X_ref
+            if np.einsum("an,an->n", moved, moved).max() > (0.5 * self.skin) ** 2:
+                self._rebuild(X)
+        D = np.take(X, self.j, axis=1)
+        D -= np.take(X, self.i, axis=1)
+        D -= self.shift
+        dist = np.sqrt(np.einsum("an,an->n", D, D))
+        h = self.sig - dist
+        np.maximum(h, 0.0, out=h)
+        return D, dist, h
+
+    def forces(self, X: np.ndarray) -> np.ndarray:
+        """Forces (d, N), minus the gradient of the energy, at positions X (d, N)."""
+        self.evaluations += 1
+        D, dist, h = self._geometry(X)
+        h *= self.k
+        h /= np.maximum(dist, 1e-300)  # (k h / r): the force on j is +k h n
+        F = np.empty_like(X)
+        for a in range(X.shape[0]):
+            fa = D[a] * h
+            F[a] = np.bincount(self.j, fa, self.n) - np.bincount(self.i, fa, self.n)
+        return F
+
+    def energy(self, X: np.ndarray) -> float:
+        """The energy at positions X (d, N)."""
+        _, _, h = self._geometry(X)
+        return 0.5 * float(np.einsum("m,m->", h * self.k, h))
+
+
+def fire(
+    system: PeriodicHarmonic,
+    X: np.ndarray,
+    *,
+    ftol: float,
+    max_steps: int,
+    dt_start: float = 0.05,
+    dt_max: float = 0.6,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """FIRE (Bitzek et al. 2006, the FIRE 2.0 back-step of Guenole et al. 2020,
+    semi-implicit Euler), as :func:`jaxgran.packings.jam.fire`, on X (d, N) until every
+    particle's force is below ``ftol`` (Euclidean norm) or ``max_steps``.
+    Returns (X, forces (d, N), steps)."""
+    n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
+    X = X.copy()
+    V = np.zeros_like(X)
+    tmp = np.empty_like(X)
+    dt, alpha, n_pos = dt_start, a0, 0
+    F = system.forces(X)
+    ftol2 = ftol * ftol
+    step = 0
+    for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
+        if np.einsum("an,an->n", F, F).max() < ftol2:
+            break
+        power = float(np.vdot(F, V))
+        if power > 0:
+            n_pos += 1
+            if n_pos > n_min:
+                dt = min(dt * f_inc, dt_max)
+                alpha *= f_a
+        else:
+            n_pos = 0
+            np.multiply(V, 0.5 * dt, out=tmp)
+            X -= tmp
+            V[:] = 0.0
+            dt *= f_dec
+            alpha = a0
+        np.multiply(F, dt, out=tmp)
+        V += tmp
+        vn = math.sqrt(float(np.vdot(V, V)))
+        fn = math.sqrt(float(np.vdot(F, F)))
+        if fn > 0:
+            V *= 1.0 - alpha
+            np.multiply(F, alpha * vn / fn, out=tmp)
+            V += tmp
+        np.multiply(V, dt, out=tmp)
+        X += tmp
+        F = system.forces(X)
+    return X, F, step
