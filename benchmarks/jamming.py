@@ -146,9 +146,12 @@ def _run(kind: str, n: int, seed: int, timeout: float, tmp: Path) -> dict:
     out = str(tmp / f"{kind}_{n}_{seed}.json")
     cmd = [sys.executable, __file__, "--case", kind, str(n), str(seed), out]
     try:
-        subprocess.run(cmd, check=True, timeout=timeout)
+        proc = subprocess.run(cmd, timeout=timeout, capture_output=True, text=True)
     except subprocess.TimeoutExpired:
         return {"kind": kind, "n": n, "seed": seed, "seconds": None, "timed_out_after_s": timeout}
+    if proc.returncode:  # e.g. ConvergenceError: FIRE ran out of steps
+        err = (proc.stderr.strip().splitlines() or ["?"])[-1]
+        return {"kind": kind, "n": n, "seed": seed, "seconds": None, "failed": err}
     r = json.loads(Path(out).read_text())
     return {"kind": kind, "n": n, "seed": seed, **r}
 
@@ -265,7 +268,10 @@ def main() -> None:
     for r in rows:
         if r["kind"] in ("agreement", "force_step"):
             continue
-        s = f"{r['seconds']:.1f}" if r["seconds"] is not None else f"> {r['timed_out_after_s']:g}"
+        if r["seconds"] is not None:
+            s = f"{r['seconds']:.1f}"
+        else:
+            s = f"> {r['timed_out_after_s']:g}" if "failed" not in r else f"failed: {r['failed']}"
         keys = ("cpu_seconds", "steps", "cpu_ms_per_step", "max_force", "max_relative_force")
         keys += ("z", "phi", "rattlers")
         cells = [r.get(k) for k in keys]
