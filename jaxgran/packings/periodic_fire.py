@@ -131,7 +131,7 @@ def fire(
     for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
         if np.einsum("an,an->n", F, F).max() < ftol2:
             break
-        power = float(np.vdot(F, V))
+        power = float(np.einsum("an,an->", F, V))
         if power > 0:
             n_pos += 1
             if n_pos > n_min:
@@ -146,8 +146,8 @@ def fire(
             alpha = a0
         np.multiply(F, dt, out=tmp)
         V += tmp
-        vn = math.sqrt(float(np.vdot(V, V)))
-        fn = math.sqrt(float(np.vdot(F, F)))
+        vn = math.sqrt(float(np.einsum("an,an->", V, V)))
+        fn = math.sqrt(float(np.einsum("an,an->", F, F)))
         if fn > 0:
             V *= 1.0 - alpha
             np.multiply(F, alpha * vn / fn, out=tmp)
