@@ -211,10 +211,7 @@ def jam(
     by components (:mod:`jaxgran.packings.periodic_fire`: ``np.bincount`` scatter, lighter
     list rebuilds), faster at large N (``benchmarks/README.md``, jamming) but, since its sums
     differ at round-off, reaching a different (equally relaxed) minimum from the same start."""
-    if method not in _JAM_METHODS:
-        raise OptionError(
-            f"jam's method must be one of {', '.join(map(repr, _JAM_METHODS))}, got {method!r}"
-        )
+    _check_method(method)
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2:
         raise PackingError(f"positions must have shape (N, d), got {pos.shape}")
@@ -249,11 +246,7 @@ def jam(
             iterations=int(steps),
             residual=fnorm,
         )
-    con, img = detect_periodic_contacts(x, rad, cell, 0.0)
-    l = x[con[:, 1]] + img @ cell - x[con[:, 0]]
-    gap = np.linalg.norm(l, axis=1) - rad[con[:, 0]] - rad[con[:, 1]]
-    over = gap < 0
-    con, img = con[over], img[over]
+    con, img = _overlapping(x, rad, cell)
     pk = PeriodicPacking.from_arrays(
         x, rad, cell, con, img, contact_point_rule=contact_point_rule, wrap=False
     )
@@ -268,6 +261,21 @@ def jam(
         pressure=_pressure(pk, x, rad, cell, energy_scale),
         energy_scale=energy_scale,
     )
+
+
+def _check_method(method) -> None:
+    if method not in _JAM_METHODS:
+        raise OptionError(
+            f"jam's method must be one of {', '.join(map(repr, _JAM_METHODS))}, got {method!r}"
+        )
+
+
+def _overlapping(x, rad, cell) -> tuple[np.ndarray, np.ndarray]:
+    """Contacts (M, 2) and images (M, d) of the overlapping pairs."""
+    con, img = detect_periodic_contacts(x, rad, cell, 0.0)
+    l = x[con[:, 1]] + img @ cell - x[con[:, 0]]
+    over = np.linalg.norm(l, axis=1) - rad[con[:, 0]] - rad[con[:, 1]] < 0
+    return con[over], img[over]
 
 
 def _relax(method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps):
