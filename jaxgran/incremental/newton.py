@@ -22,7 +22,6 @@ are held for the iteration.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -78,20 +77,23 @@ class LinearSolver:
     the tangent has changed since (statuses flipped at some contacts: a low-rank change),
     the old factorization preconditions GMRES on the current tangent (restart
     ``gmres_iterations``), and a new one is made when GMRES does not reach the tolerance,
-    or once the GMRES time since the last factorization exceeds ``refactor`` times the time
-    of a factorization (the next solve then starts from a new one).
+    or once the GMRES iterations since the last factorization exceed ``refactor_steps``
+    (about 8 factorizations' worth: one costs 7-23 GMRES iterations on the benchmark cells;
+    the next solve then starts from a new one). The rule counts iterations, not seconds: a
+    clock-driven choice made two identical calls follow different solve paths, which a
+    frictional increment with several equilibria amplified into different answers.
 
     Counters: ``factorizations``, ``solves``, ``gmres_calls``, ``gmres_steps``."""
 
-    def __init__(self, system: System, gmres_iterations: int = 40, refactor: float = 8.0):
+    def __init__(self, system: System, gmres_iterations: int = 40, refactor_steps: int = 120):
         self.system = system
         self.gmres_iterations = gmres_iterations
-        self.refactor = refactor
+        self.refactor_steps = refactor_steps
         nd = stiffness_pattern(system.packing, ordering="nested_dissection")
         self.order = nd.dof_order
         self._restrictions = []
         self._fact = None  # (restriction, factor tuple)
-        self._refresh, self._factor_s, self._gmres_s = False, 0.0, 0.0
+        self._refresh, self._gmres_its = False, 0
         self._cache = (None, None, None)  # (out, restriction, blocks)
         self.factorizations = self.solves = self.gmres_calls = self.gmres_steps = 0
 
@@ -158,9 +160,8 @@ class LinearSolver:
         return spla.LinearOperator((nq + ne, nq + ne), matvec=mv, dtype=float)
 
     def _new_factor(self, out, free, red):
-        t0 = time.perf_counter()
         self._fact = (red, self._factor(out, free))
-        self._factor_s, self._gmres_s, self._refresh = time.perf_counter() - t0, 0.0, False
+        self._gmres_its, self._refresh = 0, False
 
     def solve(self, out, free, rhs, atol=None):
         """dx (size,) with ``K_ff dx_f = rhs_f``, zero elsewhere; the residual of the free
@@ -180,14 +181,13 @@ class LinearSolver:
         if np.linalg.norm(b - A @ y) > target:
             P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(fact, v))
             its = [0]
-            t0 = time.perf_counter()
             y, info = spla.gmres(A, b, x0=y, M=P, rtol=0.0, atol=target, callback=lambda _: its.__setitem__(0, its[0] + 1),
                                  callback_type="pr_norm", restart=self.gmres_iterations, maxiter=1)  # fmt: skip
-            self._gmres_s += time.perf_counter() - t0
+            self._gmres_its += its[0]
             self.gmres_calls += 1
             self.gmres_steps += its[0]
-            # refactor for the next solve once GMRES has cost more than a share of a factor
-            self._refresh = self._gmres_s > self.refactor * self._factor_s
+            # refactor for the next solve once GMRES has cost about 8 factorizations
+            self._refresh = self._gmres_its > self.refactor_steps
             slack = 100.0 if atol is None else 1.0
             if np.linalg.norm(b - A @ y) > slack * target:
                 self._new_factor(out, free, red)
