@@ -30,7 +30,7 @@ from .parameters import ParameterSpec, law_fields, make_spec
 from .phases import Evaluator, Printer, evaluator, levenberg_marquardt, newton, optax_phase
 from .problem import Problem, scale_init
 from .result import CalibrationResult
-from .uncertainty import LOADING, diverged, uncertainty
+from .uncertainty import diverged, thresholds_report, uncertainty
 
 __all__ = ["calibrate"]
 
@@ -214,12 +214,7 @@ def _result(problem, spec, ev, theta0, best, thresholds: Thresholds, seconds) ->
         routes=tuple(sorted({g.route for g in problem.segments})),
         energy_fraction=fractions,
         seconds=seconds,
-        thresholds={
-            "relative_standard_error": thresholds.relative_standard_error,
-            "error_amplification": thresholds.error_amplification,
-            "fisher_condition_number": thresholds.condition_number,
-            "eigenvector_loading": LOADING,
-        },
+        thresholds=thresholds_report(thresholds),
         diverged=tuple(ran_off),
         **report,
     )

@@ -25,6 +25,7 @@ __all__ = [
     "COND_THRESHOLD",
     "DIVERGENCE_DECADES",
     "LOADING",
+    "thresholds_report",
     "RSE_THRESHOLD",
     "diverged",
     "scaled_pinv",
@@ -41,6 +42,19 @@ worst-determined direction, about the squared ratio of their sensitivities), the
 on which the smallest eigenvector loads are flagged."""
 LOADING = 0.5
 """The squared eigenvector component that counts as "loads on"."""
+
+
+def thresholds_report(thresholds) -> dict:
+    """The flags' thresholds as a calibration result reports them (a :class:`.config.Thresholds`
+    and the eigenvector loading)."""
+    return {
+        "relative_standard_error": thresholds.relative_standard_error,
+        "error_amplification": thresholds.error_amplification,
+        "fisher_condition_number": thresholds.condition_number,
+        "eigenvector_loading": LOADING,
+    }
+
+
 DIVERGENCE_DECADES = 10.0
 """An estimate that ends more than this many decades from its starting value has run off
 (the data do not bound it): it is reported in ``CalibrationResult.diverged``, flagged as

@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import MissingDependencyError, SingularSystemError
-from .stats import SolveStats, _rel
+from .stats import SolveStats, refined_solve
 
 __all__ = ["PardisoFactorization", "PardisoSolver"]
 
@@ -237,19 +237,7 @@ class PardisoSolver:
         t0 = time.perf_counter()
         fact = self.factor(op.matrix) if factorization is None else factorization
         t_factor = time.perf_counter() - t0
-        b = np.asarray(b, dtype=np.float64)
-        bn = float(np.linalg.norm(b))
-        x = fact.solve(b)
-        A = fact.A
-        res = _rel(float(np.linalg.norm(A @ x - b)), bn)
-        steps = 1
-        while res > self.tol and steps <= self.refine and np.isfinite(res):
-            x2 = x + fact.solve(b - A @ x)
-            res2 = _rel(float(np.linalg.norm(A @ x2 - b)), bn)
-            steps += 1
-            if not res2 < res:
-                break
-            x, res = x2, res2
+        x, res, steps = refined_solve(fact, b, self.tol, self.refine)
         return x, SolveStats(
             solver=self.name,
             status="converged" if np.isfinite(res) else "failed",

@@ -68,6 +68,26 @@ def _rel(res_norm: float, b_norm: float) -> float:
     return float(res_norm / b_norm)
 
 
+def refined_solve(fact, b: np.ndarray, tol: float, refine: int):
+    """``(x, relative residual, steps)``: ``fact.solve(b)`` (``fact.A`` the factored matrix)
+    followed by up to ``refine`` steps of iterative refinement while the residual is above
+    ``tol`` and still falls (the direct routes' common solve)."""
+    b = np.asarray(b, dtype=np.float64)
+    bn = float(np.linalg.norm(b))
+    A = fact.A
+    x = fact.solve(b)
+    res = _rel(float(np.linalg.norm(A @ x - b)), bn)
+    steps = 1
+    while res > tol and steps <= refine and np.isfinite(res):
+        x2 = x + fact.solve(b - A @ x)
+        res2 = _rel(float(np.linalg.norm(A @ x2 - b)), bn)
+        steps += 1
+        if not res2 < res:
+            break
+        x, res = x2, res2
+    return x, res, steps
+
+
 def largest_entries(v: np.ndarray, k: int, frac: float = 0.1) -> np.ndarray:
     """The particles (dof // k) whose dofs carry the largest entries of ``v`` (at least
     ``frac`` of the largest; all non-finite ones), sorted: who moves in a near-null vector."""

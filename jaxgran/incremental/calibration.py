@@ -45,7 +45,7 @@ from ..calibrate.config import Thresholds, count, finite_number
 from ..calibrate.parameters import ParameterSpec, make_spec
 from ..calibrate.phases import levenberg_marquardt
 from ..calibrate.result import CalibrationResult
-from ..calibrate.uncertainty import LOADING, diverged, uncertainty
+from ..calibrate.uncertainty import diverged, thresholds_report, uncertainty
 from ..conventions import float64
 from ..errors import ContactLawError, ConvergenceError, LoadError, OptionError, SingularSystemError
 from ..law import contact_geometry
@@ -418,12 +418,7 @@ def _result(ev: _PathEvaluator, theta0, theta, lm, history, thresholds, curve, t
         routes=("load_path",),
         energy_fraction=[shares],
         seconds=time.perf_counter() - t0,
-        thresholds={
-            "relative_standard_error": thresholds.relative_standard_error,
-            "error_amplification": thresholds.error_amplification,
-            "fisher_condition_number": thresholds.condition_number,
-            "eigenvector_loading": LOADING,
-        },
+        thresholds=thresholds_report(thresholds),
         diverged=tuple(ran_off),
         path_result=res,
         steps=ev.steps,
