@@ -26,7 +26,10 @@ is reported as such. Usage::
     python benchmarks/jamming.py --sizes 512 --old-max 512
     python benchmarks/jamming.py --sizes 100000 --seeds 0   # the lead's 1e5 check
 
-Writes ``benchmarks/results/jamming.json`` and prints a table.
+Writes ``benchmarks/results/jamming.json`` (rows of earlier runs that this one does not
+measure again are kept) and prints a table. The force-step rows also time the fast route's
+step on one thread and on two (the pair list in two halves, ``PeriodicHarmonic.forces``'s
+``workers``).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import platform
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -46,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.packings.jam import SoftSpheres
+from jaxgran.packings.periodic_fire import PeriodicHarmonic
 from jaxgran.periodic import random_jammed
 
 RESULTS = Path(__file__).resolve().parent / "results" / "jamming.json"
@@ -208,6 +213,31 @@ def _force_step(n: int, repeats: int = 15) -> dict:
         "jax_ms": 1e3 * med_jax,
         "numpy_over_jax": med_np / med_jax,
         "max_rel_diff": float(np.abs(F_jax - F_np).max() / np.abs(F_np).max()),
+        **_fast_step(pos, rad, L, repeats),
+    }
+
+
+def _fast_step(pos, rad, L, repeats: int) -> dict:
+    """The fast route's force step (:class:`PeriodicHarmonic`) on one thread and with the
+    pair list cut in two halves on two threads (``workers``), interleaved; medians (ms) and
+    the largest difference of the two, relative to the largest force."""
+    system = PeriodicHarmonic(rad, np.array([L, L]), 0.48, 1.0)
+    X = pos.T.copy()
+    t = {"one": [], "two": []}
+    with ThreadPoolExecutor(1) as workers:
+        F1, F2 = system.forces(X), system.forces(X, workers)
+        for _ in range(repeats):
+            for key, w in (("one", None), ("two", workers)):
+                t0 = time.perf_counter()
+                system.forces(X, w)
+                t[key].append(time.perf_counter() - t0)
+    one, two = float(np.median(t["one"])), float(np.median(t["two"]))
+    return {
+        "fast_one_thread_ms": 1e3 * one,
+        "fast_two_threads_ms": 1e3 * two,
+        "one_over_two_threads": one / two,
+        "two_threads_max_rel_diff": float(np.abs(F2 - F1).max() / np.abs(F1).max()),
+        "loadavg": os.getloadavg()[0],
     }
 
 
@@ -240,8 +270,11 @@ def main() -> None:
                 print(rows[-1], flush=True)
         if "old" in kinds and n <= args.old_max:
             rows.append({"kind": "agreement", "n": n, "max_shift_diameters": _agreement(tmp, n)})
-    if args.steps_only and RESULTS.exists():  # keep the jamming rows of the last full run
-        rows = [r for r in json.loads(RESULTS.read_text())["rows"] if r["kind"] != "force_step"]
+    if RESULTS.exists():  # keep the rows of earlier runs not measured again
+        done = {(r["kind"], r["n"], r.get("seed")) for r in rows}
+        old = json.loads(RESULTS.read_text())["rows"]
+        keep = [r for r in old if (r["kind"], r["n"], r.get("seed")) not in done]
+        rows = [r for r in keep if r["kind"] != "force_step"] + rows
     rows += [_force_step(n) for n in (10_000, 100_000)]
     print(rows[-2:], flush=True)
     for f in tmp.iterdir():
@@ -282,7 +315,10 @@ def main() -> None:
         if r["kind"] == "force_step":
             print(
                 f"force step, {r['n']} disks ({r['pairs']} pairs): numpy {r['numpy_ms']:.1f} ms, "
-                f"jitted JAX {r['jax_ms']:.1f} ms (numpy / JAX {r['numpy_over_jax']:.2f})"
+                f"jitted JAX {r['jax_ms']:.1f} ms (numpy / JAX {r['numpy_over_jax']:.2f}); "
+                f"fast route one thread {r['fast_one_thread_ms']:.2f} ms, two threads "
+                f"{r['fast_two_threads_ms']:.2f} ms (x{r['one_over_two_threads']:.2f}, "
+                f"load {r['loadavg']:.1f})"
             )
         elif r["kind"] == "agreement":
             print(f"old vs new, {r['n']} disks: largest shift {r['max_shift_diameters']} diameters")

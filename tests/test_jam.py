@@ -1,6 +1,7 @@
 """The FIRE jammer of jaxgran.packings.jam: its neighbour list, its forces, its minima."""
 
 import importlib.util
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -11,6 +12,7 @@ import pytest
 from jaxgran.errors import ConvergenceError, OptionError, PackingError
 from jaxgran.packings.jam import SoftSpheres, fire, neighbour_pairs
 from jaxgran.packings.periodic_fire import PeriodicHarmonic
+from jaxgran.packings.periodic_fire import fire as fast_fire
 from jaxgran.periodic import jam, jittered_hexagonal, random_jammed
 
 
@@ -180,6 +182,36 @@ def test_fast_route_has_the_energy_and_forces_of_soft_spheres():
     num = _numeric_forces(ref, x)  # the same energy, so the same central difference
     np.testing.assert_allclose(F, num, atol=1e-7 * scale)
     assert fast.evaluations == 1 and fast.rebuilds == 1
+
+
+def test_fast_forces_on_two_threads_equal_the_one_thread_forces():
+    """PeriodicHarmonic.forces with workers (the pair list in two halves on two threads,
+    summed in a fixed order): the one-thread forces to 1e-13 of the largest, the same bits
+    on every call (deterministic); FIRE with it reaches a force-balanced state."""
+    rng = np.random.default_rng(7)
+    n = 1500
+    rad = np.where(np.arange(n) % 2, 0.7, 0.5)  # a 50:50 mixture in every prefix
+    L = np.full(2, np.sqrt(np.sum(np.pi * rad**2) / 0.88))
+    X = rng.uniform(0.0, L[0], (2, n))
+    one, two = PeriodicHarmonic(rad, L, 0.4, 1.0), PeriodicHarmonic(rad, L, 0.4, 1.0)
+    with ThreadPoolExecutor(1) as workers:
+        F1, F2 = one.forces(X), two.forces(X, workers)
+        assert len(two.i) > 2000
+        scale = np.abs(F1).max()
+        assert scale > 0.1
+        np.testing.assert_allclose(F2, F1, rtol=0, atol=1e-13 * scale)
+        assert np.array_equal(two.forces(X, workers), F2)
+        m = 200
+        small = PeriodicHarmonic(rad[:m], L * np.sqrt(m / n), 0.4, 1.0)
+        Y, F, steps = fast_fire(
+            small, X[:, :m] * np.sqrt(m / n), ftol=1e-12, max_steps=50000, workers=workers
+        )
+    D = np.take(Y, small.j, axis=1) - np.take(Y, small.i, axis=1) - small.shift
+    h = small.sig - np.sqrt(np.einsum("an,an->n", D, D))
+    typical = float(np.mean((small.k * small.sig * h)[h > 0]))  # mean contact force
+    assert typical > 1e-3 and 0 < steps < 50000
+    assert np.sqrt(np.einsum("an,an->n", F, F)).max() < 1e-12
+    np.testing.assert_allclose(F, small.forces(Y), rtol=0, atol=1e-13 * typical)
 
 
 def _mean_contact_force(res):

@@ -20,6 +20,7 @@ so the packing a seed gives differs from the original route's (equally relaxed).
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -73,14 +74,18 @@ class PeriodicHarmonic:
         self.X_ref = X.copy()
         self.rebuilds += 1
 
-    def _geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Separations (d, M) from i to j, distances (M,), overlaps h >= 0 (M,)."""
+    def _check_list(self, X: np.ndarray) -> None:
+        """Rebuild the list if some particle moved more than skin / 2 since the last build."""
         if self.X_ref is None:
             self._rebuild(X)
         else:
             moved = X - self.X_ref
             if np.einsum("an,an->n", moved, moved).max() > (0.5 * self.skin) ** 2:
                 self._rebuild(X)
+
+    def _geometry(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Separations (d, M) from i to j, distances (M,), overlaps h >= 0 (M,)."""
+        self._check_list(X)
         D = np.take(X, self.j, axis=1)
         D -= np.take(X, self.i, axis=1)
         D -= self.shift
@@ -89,16 +94,38 @@ class PeriodicHarmonic:
         np.maximum(h, 0.0, out=h)
         return D, dist, h
 
-    def forces(self, X: np.ndarray) -> np.ndarray:
-        """Forces (d, N), minus the gradient of the energy, at positions X (d, N)."""
-        self.evaluations += 1
-        D, dist, h = self._geometry(X)
-        h *= self.k
+    def _pair_forces(self, X: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        """Forces (d, N) of the listed pairs lo:hi alone, at positions X (d, N)."""
+        i, j = self.i[lo:hi], self.j[lo:hi]
+        D = np.take(X, j, axis=1)
+        D -= np.take(X, i, axis=1)
+        D -= self.shift[:, lo:hi]
+        dist = np.sqrt(np.einsum("an,an->n", D, D))
+        h = self.sig[lo:hi] - dist
+        np.maximum(h, 0.0, out=h)
+        h *= self.k[lo:hi]
         h /= np.maximum(dist, 1e-300)  # (k h / r): the force on j is +k h n
         F = np.empty_like(X)
         for a in range(X.shape[0]):
             fa = D[a] * h
-            F[a] = np.bincount(self.j, fa, self.n) - np.bincount(self.i, fa, self.n)
+            F[a] = np.bincount(j, fa, self.n) - np.bincount(i, fa, self.n)
+        return F
+
+    def forces(self, X: np.ndarray, workers: ThreadPoolExecutor | None = None) -> np.ndarray:
+        """Forces (d, N), minus the gradient of the energy, at positions X (d, N).
+
+        With ``workers`` (a pool of two threads; numpy's gathers, ufuncs and bincount
+        release the GIL) the pair list is cut in two contiguous halves, each half's forces
+        found on its own thread, and the two summed in that order: deterministic, equal
+        to the one-thread forces to round-off (the sums are grouped differently)."""
+        self.evaluations += 1
+        self._check_list(X)
+        m = len(self.i)
+        if workers is None:
+            return self._pair_forces(X, 0, m)
+        half = workers.submit(self._pair_forces, X, m // 2, m)
+        F = self._pair_forces(X, 0, m // 2)
+        F += half.result()
         return F
 
     def energy(self, X: np.ndarray) -> float:
@@ -115,17 +142,19 @@ def fire(
     max_steps: int,
     dt_start: float = 0.05,
     dt_max: float = 0.6,
+    workers: ThreadPoolExecutor | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """FIRE (Bitzek et al. 2006, the FIRE 2.0 back-step of Guenole et al. 2020,
     semi-implicit Euler), as :func:`jaxgran.packings.jam.fire`, on X (d, N) until every
-    particle's force is below ``ftol`` (Euclidean norm) or ``max_steps``.
+    particle's force is below ``ftol`` (Euclidean norm) or ``max_steps``; ``workers`` as
+    :meth:`PeriodicHarmonic.forces`.
     Returns (X, forces (d, N), steps)."""
     n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
     X = X.copy()
     V = np.zeros_like(X)
     tmp = np.empty_like(X)
     dt, alpha, n_pos = dt_start, a0, 0
-    F = system.forces(X)
+    F = system.forces(X, workers)
     ftol2 = ftol * ftol
     step = 0
     for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
@@ -154,5 +183,5 @@ def fire(
             V += tmp
         np.multiply(V, dt, out=tmp)
         X += tmp
-        F = system.forces(X)
+        F = system.forces(X, workers)
     return X, F, step
