@@ -11,7 +11,10 @@ threads) are both reported: the machine is shared.
 * ``new``: :func:`jaxgran.periodic.random_jammed` (:mod:`jaxgran.packings.jam`: FIRE over a
   KD-tree neighbour list with ``boxsize``, numpy, O(N) a step).
 * ``fast``: ``random_jammed(..., method="fast")`` (:mod:`jaxgran.packings.periodic_fire`: the
-  same FIRE and energy, positions by components, ``np.bincount`` scatter, lighter rebuilds).
+  same FIRE and energy, positions by components, ``np.bincount`` scatter, lighter rebuilds,
+  the particles sorted by cells for the cache).
+* ``fast_unsorted``: ``fast`` with the particles in the order given (``spatial_order``
+  replaced by the identity in its subprocess): the baseline of that sorting.
 
 Each row records FIRE steps, force evaluations (steps + 1), the largest residual force and
 it relative to the mean contact force, z, phi, rattlers, wall and CPU seconds and the CPU
@@ -49,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.packings import periodic_fire
 from jaxgran.packings.jam import SoftSpheres
 from jaxgran.packings.periodic_fire import PeriodicHarmonic
 from jaxgran.periodic import random_jammed
@@ -138,6 +142,9 @@ def _case(kind: str, n: int, seed: int, out: str) -> None:
     t0, c0 = time.perf_counter(), time.process_time()
     if kind == "old":
         r = _old_jam(n, seed)
+    elif kind == "fast_unsorted":  # the fast route in the given particle order (as before)
+        periodic_fire.spatial_order = lambda x, L, cell: np.arange(len(x))
+        r = _new_jam(n, seed, "fast")
     else:
         r = _new_jam(n, seed, "fast" if kind == "fast" else "fire")
     r["seconds"] = time.perf_counter() - t0

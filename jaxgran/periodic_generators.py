@@ -209,8 +209,10 @@ def jam(
     ``method``: ``"fire"`` (default) :func:`jaxgran.packings.jam.fire` on its
     :class:`~jaxgran.packings.jam.SoftSpheres`; ``"fast"`` the same FIRE and energy laid out
     by components (:mod:`jaxgran.packings.periodic_fire`: ``np.bincount`` scatter, lighter
-    list rebuilds), faster at large N (``benchmarks/README.md``, jamming) but, since its sums
-    differ at round-off, reaching a different (equally relaxed) minimum from the same start."""
+    list rebuilds, the particles sorted by cells of four mean radii during the relaxation
+    and numbered back after), faster at large N (``benchmarks/README.md``, jamming) but,
+    since its sums differ at round-off, reaching a different (equally relaxed) minimum
+    from the same start."""
     _check_method(method)
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2:
@@ -281,12 +283,15 @@ def _overlapping(x, rad, cell) -> tuple[np.ndarray, np.ndarray]:
 def _relax(method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps):
     """FIRE by ``method`` from pos (N, d): final positions (N, d), forces (N, d), steps and
     the final energy."""
-    if method == "fast":
-        system = periodic_fire.PeriodicHarmonic(rad, L, skin, float(energy_scale))
+    if method == "fast":  # particles sorted by cells for the cache, numbered back after
+        order = periodic_fire.spatial_order(pos, L, 4.0 * float(rad.mean()))
+        system = periodic_fire.PeriodicHarmonic(rad[order], L, skin, float(energy_scale))
         X, F, steps = periodic_fire.fire(
-            system, pos.T.copy(), ftol=float(force_tolerance), max_steps=int(max_steps)
+            system, pos[order].T.copy(), ftol=float(force_tolerance), max_steps=int(max_steps)
         )
-        return X.T.copy(), F.T.copy(), steps, system.energy(X)
+        x, f = np.empty_like(pos), np.empty_like(pos)
+        x[order], f[order] = X.T, F.T
+        return x, f, steps, system.energy(X)
     system = SoftSpheres(rad, L, skin, periodic=True, energy_scale=float(energy_scale))
     x, f, steps = fire(system, pos, ftol=float(force_tolerance), max_steps=int(max_steps))
     return x, f, steps, system.overlaps(x)[0]

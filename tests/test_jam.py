@@ -11,7 +11,7 @@ import pytest
 
 from jaxgran.errors import ConvergenceError, OptionError, PackingError
 from jaxgran.packings.jam import SoftSpheres, fire, neighbour_pairs
-from jaxgran.packings.periodic_fire import PeriodicHarmonic
+from jaxgran.packings.periodic_fire import PeriodicHarmonic, spatial_order
 from jaxgran.packings.periodic_fire import fire as fast_fire
 from jaxgran.periodic import jam, jittered_hexagonal, random_jammed
 
@@ -212,6 +212,20 @@ def test_fast_forces_on_two_threads_equal_the_one_thread_forces():
     assert typical > 1e-3 and 0 < steps < 50000
     assert np.sqrt(np.einsum("an,an->n", F, F)).max() < 1e-12
     np.testing.assert_allclose(F, small.forces(Y), rtol=0, atol=1e-13 * typical)
+
+
+def test_spatial_order_is_a_permutation_sorted_by_cells():
+    """spatial_order: every particle once, cells (of edge >= cell) non-decreasing row-major,
+    positions outside the box wrapped into it."""
+    rng = np.random.default_rng(3)
+    L = np.array([10.0, 7.0])
+    x = rng.uniform(-1.0, 2.0, (500, 2)) * L
+    p = spatial_order(x, L, 2.4)
+    assert np.array_equal(np.sort(p), np.arange(500))
+    nc = np.array([4, 2])  # 10 // 2.4, 7 // 2.4
+    c = np.floor(np.mod(x[p], L) / (L / nc)).astype(int)
+    key = c[:, 0] * nc[1] + c[:, 1]
+    assert np.all(np.diff(key) >= 0) and key[0] == 0 and key[-1] == 7
 
 
 def _mean_contact_force(res):

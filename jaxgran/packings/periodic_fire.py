@@ -27,7 +27,19 @@ from scipy.spatial import cKDTree
 
 from ..errors import PackingError
 
-__all__ = ["PeriodicHarmonic", "fire"]
+__all__ = ["PeriodicHarmonic", "fire", "spatial_order"]
+
+
+def spatial_order(x: np.ndarray, L: np.ndarray, cell: float) -> np.ndarray:
+    """A permutation (N,) of the particles at x (N, d) in the periodic box of edges L (d,)
+    that sorts them by square cells of edge about ``cell`` (row-major, the last axis
+    fastest; within a cell by index: deterministic). Neighbours then sit close in memory,
+    so a step's gathers and bincount scatters hit the cache (1.2x a force step at 1e5
+    disks, ``benchmarks/README.md``, jamming)."""
+    nc = np.maximum((np.asarray(L, dtype=np.float64) // float(cell)).astype(np.intp), 1)
+    w = np.mod(np.asarray(x, dtype=np.float64), L)
+    idx = np.minimum((w / (L / nc)).astype(np.intp), nc - 1)
+    return np.argsort(np.ravel_multi_index(tuple(idx.T), tuple(nc)), kind="stable")
 
 
 class PeriodicHarmonic:
