@@ -12,9 +12,10 @@ The energy is that of :class:`jaxgran.packings.jam.SoftSpheres` with ``periodic=
 mathematics: positions are held component by component, (d, N) contiguous; a step gathers
 with ``np.take`` and scatters with ``np.bincount`` (no sparse incidence matrix), and a
 rebuild of the neighbour list (one cKDTree with ``boxsize``) neither sorts the pairs nor
-builds a matrix. ``benchmarks/jamming.py`` measures it beside the original. The step
-order of :func:`fire` is :func:`jaxgran.packings.jam.fire`'s; the sums differ at round-off,
-so the packing a seed gives differs from the original route's (equally relaxed).
+builds a matrix; :func:`spatial_order` gives the cell order ``jam`` relaxes the particles
+in (neighbours close in memory). ``benchmarks/jamming.py`` measures it beside the original.
+The step order of :func:`fire` is :func:`jaxgran.packings.jam.fire`'s; the sums differ at
+round-off, so the packing a seed gives differs from the original route's (equally relaxed).
 """
 
 from __future__ import annotations
