@@ -6,6 +6,7 @@ jamming (:func:`jam`, :func:`random_jammed`, :mod:`jaxgran.packings.jam`'s FIRE)
 from __future__ import annotations
 
 import dataclasses
+from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
 import numpy as np
@@ -210,7 +211,8 @@ def jam(
     :class:`~jaxgran.packings.jam.SoftSpheres`; ``"fast"`` the same FIRE and energy laid out
     by components (:mod:`jaxgran.packings.periodic_fire`: ``np.bincount`` scatter, lighter
     list rebuilds, the particles sorted by cells of four mean radii during the relaxation
-    and numbered back after), faster at large N (``benchmarks/README.md``, jamming) but,
+    and numbered back after; from 5e4 particles the force step's pair list in two halves on
+    two threads, deterministic), faster at large N (``benchmarks/README.md``, jamming) but,
     since its sums differ at round-off, reaching a different (equally relaxed) minimum
     from the same start."""
     _check_method(method)
@@ -280,15 +282,22 @@ def _overlapping(x, rad, cell) -> tuple[np.ndarray, np.ndarray]:
     return con[over], img[over]
 
 
+#: from this many particles the fast route splits the force step over two threads: on the
+#: quiet 2-core machine 7.39 -> 5.08 ms a step at 1e5 disks (x1.46), 0.65 -> 0.70 ms at 1e4
+_THREADS_MIN = 50_000
+
+
 def _relax(method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps):
     """FIRE by ``method`` from pos (N, d): final positions (N, d), forces (N, d), steps and
     the final energy."""
     if method == "fast":  # particles sorted by cells for the cache, numbered back after
         order = periodic_fire.spatial_order(pos, L, 4.0 * float(rad.mean()))
         system = periodic_fire.PeriodicHarmonic(rad[order], L, skin, float(energy_scale))
-        X, F, steps = periodic_fire.fire(
-            system, pos[order].T.copy(), ftol=float(force_tolerance), max_steps=int(max_steps)
-        )
+        with ThreadPoolExecutor(1) as pool:  # the other half of the pairs on a second core
+            X, F, steps = periodic_fire.fire(
+                system, pos[order].T.copy(), ftol=float(force_tolerance),
+                max_steps=int(max_steps), workers=pool if len(pos) >= _THREADS_MIN else None,
+            )  # fmt: skip
         x, f = np.empty_like(pos), np.empty_like(pos)
         x[order], f[order] = X.T, F.T
         return x, f, steps, system.energy(X)

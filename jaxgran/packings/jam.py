@@ -200,16 +200,21 @@ class SoftSpheres:
 
 
 def fire(
-    system: SoftSpheres,
+    system,
     x: np.ndarray,
     *,
     ftol: float,
     max_steps: int,
     dt_start: float = 0.05,
     dt_max: float = 0.6,
+    norms: str = "ij,ij->i",
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """FIRE minimization of ``system``'s energy from x (N, d), until every particle's force
-    is below ``ftol`` (Euclidean norm) or ``max_steps``. Returns (x, forces (N, d), steps)."""
+    """FIRE minimization (Bitzek et al. 2006, the back-step of Guenole et al. 2020,
+    semi-implicit Euler) of ``system``'s energy (``system.forces(x)``: a
+    :class:`SoftSpheres`, or any object with that method) from x (N, d), until every
+    particle's force is below ``ftol`` (Euclidean norm) or ``max_steps``. ``norms``: the
+    einsum of the squared force of each particle (``"an,an->n"`` for x laid out (d, N)).
+    Returns (x, forces (N, d), steps)."""
     n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
     x = x.copy()
     v = np.zeros_like(x)
@@ -218,7 +223,7 @@ def fire(
     F = system.forces(x)
     step = 0
     for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
-        if np.einsum("ij,ij->i", F, F).max() < ftol * ftol:
+        if np.einsum(norms, F, F).max() < ftol * ftol:
             break
         power = float(np.einsum("ij,ij->", F, v))
         if power > 0:

@@ -20,13 +20,13 @@ round-off, so the packing a seed gives differs from the original route's (equall
 
 from __future__ import annotations
 
-import math
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import PackingError
+from .jam import fire as jam_fire
 
 __all__ = ["PeriodicHarmonic", "fire", "spatial_order"]
 
@@ -162,39 +162,17 @@ def fire(
     particle's force is below ``ftol`` (Euclidean norm) or ``max_steps``; ``workers`` as
     :meth:`PeriodicHarmonic.forces`.
     Returns (X, forces (d, N), steps)."""
-    n_min, f_inc, f_dec, a0, f_a = 5, 1.1, 0.5, 0.1, 0.99
-    X = X.copy()
-    V = np.zeros_like(X)
-    tmp = np.empty_like(X)
-    dt, alpha, n_pos = dt_start, a0, 0
-    F = system.forces(X, workers)
-    ftol2 = ftol * ftol
-    step = 0
-    for step in range(1, max_steps + 1):  # noqa: B007 (the count is returned)
-        if np.einsum("an,an->n", F, F).max() < ftol2:
-            break
-        power = float(np.einsum("an,an->", F, V))
-        if power > 0:
-            n_pos += 1
-            if n_pos > n_min:
-                dt = min(dt * f_inc, dt_max)
-                alpha *= f_a
-        else:
-            n_pos = 0
-            np.multiply(V, 0.5 * dt, out=tmp)
-            X -= tmp
-            V[:] = 0.0
-            dt *= f_dec
-            alpha = a0
-        np.multiply(F, dt, out=tmp)
-        V += tmp
-        vn = math.sqrt(float(np.einsum("an,an->", V, V)))
-        fn = math.sqrt(float(np.einsum("an,an->", F, F)))
-        if fn > 0:
-            V *= 1.0 - alpha
-            np.multiply(F, alpha * vn / fn, out=tmp)
-            V += tmp
-        np.multiply(V, dt, out=tmp)
-        X += tmp
-        F = system.forces(X, workers)
-    return X, F, step
+    return jam_fire(
+        _WithWorkers(system, workers), X, ftol=ftol, max_steps=max_steps,
+        dt_start=dt_start, dt_max=dt_max, norms="an,an->n",
+    )  # fmt: skip
+
+
+class _WithWorkers:
+    """``system.forces`` with the thread pool bound (the interface :func:`.jam.fire` calls)."""
+
+    def __init__(self, system: PeriodicHarmonic, workers: ThreadPoolExecutor | None):
+        self.system, self.workers = system, workers
+
+    def forces(self, X: np.ndarray) -> np.ndarray:
+        return self.system.forces(X, self.workers)
