@@ -34,6 +34,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import subprocess
 import sys
@@ -232,6 +233,7 @@ def task_solver(d: int, n: int, solver: str) -> dict:
         assembly_s=ph.get("blocks", 0.0) + ph.get("pattern", 0.0) + ph.get("assembly", 0.0),
         linear_solve_s=ph.get("factor", 0.0) + ph.get("probe", 0.0) + ph.get("solve", 0.0),
         phases_s=ph,
+        factor_split=_factor_split(st.info),
         iterations=st.iterations,
         residual=st.residual,
         equilibrium_residual=float(sol.residual),
@@ -239,6 +241,16 @@ def task_solver(d: int, n: int, solver: str) -> dict:
         info=st.info,
         peak_rss_gib=_peak_rss_gib(),
     )
+
+
+def _factor_split(info: str) -> dict:
+    """PARDISO's analysis (ordering + symbolic) and numerical factorization, wall and CPU
+    seconds, from its info line (``{}`` for the other routes): what the ``factor`` phase
+    holds."""
+    out = {}
+    for name, wall, cpu in re.findall(r"(analysis|factor) ([\d.]+) s \(([\d.]+) CPU s\)", info):
+        out[name] = dict(wall=float(wall), cpu=float(cpu))
+    return out
 
 
 def scaled_system(p, law):

@@ -16,7 +16,7 @@ import scipy.sparse as sp
 from ..errors import MissingDependencyError, SingularSystemError
 from .stats import SolveStats, refined_solve
 
-__all__ = ["CholmodFactorization", "CholmodSolver"]
+__all__ = ["CholmodFactorization", "CholmodSolver", "factored_solve"]
 
 
 def _cholespy():
@@ -82,16 +82,23 @@ class CholmodSolver:
     def solve(self, op, b: np.ndarray, *, factorization: CholmodFactorization | None = None):
         """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``
         (op: a :class:`SparseOperator`)."""
-        t0 = time.perf_counter()
-        fact = self.factor(op.matrix) if factorization is None else factorization
-        t_factor = time.perf_counter() - t0
-        x, res, steps = refined_solve(fact, b, self.tol, self.refine)
-        return x, SolveStats(
-            solver=self.name,
-            status="converged" if np.isfinite(res) else "failed",
-            iterations=steps,
-            residual=res,
-            wall_time=time.perf_counter() - t0,
-            info="CHOLMOD (cholespy)",
-            phases=(("factor", t_factor), ("solve", time.perf_counter() - t0 - t_factor)),
-        )
+        return factored_solve(self, op, b, factorization, lambda fact: "CHOLMOD (cholespy)")
+
+
+def factored_solve(solver, op, b: np.ndarray, factorization, info) -> tuple[np.ndarray, SolveStats]:
+    """The sparse Cholesky routes' ``solve``: ``solver.factor(op.matrix)`` (unless
+    ``factorization`` is given), :func:`refined_solve` to ``solver.tol`` in at most
+    ``solver.refine`` steps, and its :class:`SolveStats` (``info(fact)`` its info line)."""
+    t0 = time.perf_counter()
+    fact = solver.factor(op.matrix) if factorization is None else factorization
+    t_factor = time.perf_counter() - t0
+    x, res, steps = refined_solve(fact, b, solver.tol, solver.refine)
+    return x, SolveStats(
+        solver=solver.name,
+        status="converged" if np.isfinite(res) else "failed",
+        iterations=steps,
+        residual=res,
+        wall_time=time.perf_counter() - t0,
+        info=info(fact),
+        phases=(("factor", t_factor), ("solve", time.perf_counter() - t0 - t_factor)),
+    )

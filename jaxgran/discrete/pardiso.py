@@ -27,8 +27,9 @@ import weakref
 import numpy as np
 import scipy.sparse as sp
 
+from ..caching import ByKey, digest
 from ..errors import MissingDependencyError, SingularSystemError
-from .stats import SolveStats, refined_solve
+from .cholmod import factored_solve
 
 __all__ = ["PardisoFactorization", "PardisoSolver"]
 
@@ -94,7 +95,7 @@ def _release(entry, pt, iparm, n):
     _call(entry, pt, iparm, -1, n, dummy, idx, idx, dummy, dummy, 1, err)
 
 
-def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err):
+def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, perm=None):
     i32 = ctypes.POINTER(ctypes.c_int32)
     f64 = ctypes.POINTER(ctypes.c_double)
     one = ctypes.c_int32(1)
@@ -108,7 +109,7 @@ def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err):
         data.ctypes.data_as(f64),
         indptr.ctypes.data_as(i32),
         indices.ctypes.data_as(i32),
-        None,  # perm
+        None if perm is None else perm.ctypes.data_as(i32),  # perm (n,) int32 or none
         ctypes.byref(ctypes.c_int32(nrhs)),
         iparm.ctypes.data_as(i32),
         ctypes.byref(ctypes.c_int32(0)),  # msglvl
@@ -130,6 +131,67 @@ def _upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return data, indptr, np.ascontiguousarray(A.indices[keep], dtype=np.int32)
 
 
+def _bsr_upper_map(indptr: np.ndarray, indices: np.ndarray, k: int):
+    """The upper-triangular scalar CSR of a BSR structure with ``(k, k)`` blocks (block
+    columns sorted in each block row, one diagonal block in every block row), computed at
+    the block level: ``(gather, indptr, indices)``, ``gather`` (nnz,) the position in the
+    BSR's flat ``data`` of each upper entry (int32 when it fits), ``indptr`` (n + 1,) and ``indices``
+    (nnz,) int32. Scalar row ``I k + a`` holds the entries ``a..k-1`` of its diagonal
+    block, then for each block ``(I, J > I)`` in column order its ``k`` entries."""
+    N = len(indptr) - 1
+    brow = np.repeat(np.arange(N, dtype=np.int64), np.diff(indptr))
+    q = np.nonzero(indices >= brow)[0]  # kept blocks, by row then column: diagonal first
+    qrow, qcol = brow[q], indices[q].astype(np.int64)
+    up = np.bincount(qrow, minlength=N) - 1  # blocks right of the diagonal, per block row
+    ar = np.arange(k, dtype=np.int64)
+    row_len = (k - ar)[None, :] + k * up[:, None]  # (N, k)
+    uptr = np.zeros(N * k + 1, dtype=np.int64)
+    np.cumsum(row_len.reshape(-1), out=uptr[1:])
+    start = uptr[:-1].reshape(N, k)
+    first = np.zeros(N, dtype=np.int64)  # position in q of each row's diagonal block
+    np.cumsum(up[:-1] + 1, out=first[1:])
+    nnz = int(uptr[-1])
+    it = np.int32 if max(nnz, len(indices) * k * k) < np.iinfo(np.int32).max else np.int64
+    gather = np.empty(nnz, dtype=it)
+    uind = np.empty(nnz, dtype=np.int32)
+    # the diagonal blocks: entry (a, b >= a) at start[I, a] + (b - a)
+    ta, tb = np.triu_indices(k)
+    pos = start[:, ta] + (tb - ta)  # (N, k (k + 1) / 2)
+    gather[pos] = q[first][:, None] * (k * k) + (ta * k + tb)
+    uind[pos] = np.arange(N)[:, None] * k + tb
+    # the blocks right of the diagonal: entry (a, b) at start[I, a] + (k - a) + k (r - 1) + b
+    off = np.ones(len(q), dtype=bool)
+    off[first] = False
+    qo, ro, Io = q[off], (np.arange(len(q)) - first[qrow])[off] - 1, qrow[off]
+    base = (start[Io] + (k - ar)[None, :] + (k * ro)[:, None]).astype(it)  # (no, k)
+    pos = base[:, :, None] + ar.astype(it)[None, None, :]  # (no, k, k)
+    gather[pos] = (qo.astype(it) * (k * k))[:, None, None] + (ar[:, None] * k + ar).astype(it)
+    uind[pos] = (qcol[off].astype(np.int32) * k)[:, None, None] + ar.astype(np.int32)[None, None]
+    return gather, uptr.astype(np.int32), uind
+
+
+@functools.lru_cache(maxsize=2)
+def _bsr_upper_cached(key: ByKey):
+    return _bsr_upper_map(*key.value)
+
+
+def _bsr_upper(A: sp.bsr_matrix):
+    """``(data, indptr, indices)`` of the upper triangle of a BSR matrix with square blocks
+    (the structure's map cached by content, e.g. across the solves of one packing), or
+    None when a block row lacks its diagonal block."""
+    k = A.blocksize[0]
+    A.sort_indices()
+    indptr, indices = A.indptr, A.indices
+    N = len(indptr) - 1
+    brow = np.repeat(np.arange(N, dtype=indices.dtype), np.diff(indptr))
+    if np.bincount(brow[indices == brow], minlength=N).min(initial=1) != 1:
+        return None
+    key = ByKey((indptr, indices, k), (N, k, digest(indptr, indices)))
+    gather, uptr, uind = _bsr_upper_cached(key)
+    data = np.ascontiguousarray(A.data, dtype=np.float64).reshape(-1)[gather]
+    return data, uptr, uind
+
+
 class PardisoFactorization:
     """``A = L L^T`` of a sparse SPD matrix A (n, n) by MKL PARDISO (``mtype=2``).
 
@@ -140,14 +202,25 @@ class PardisoFactorization:
     """
 
     def __init__(
-        self, A: sp.spmatrix, *, ordering: int = 2, threads_nd: bool = False, vbsr: int = 80
+        self,
+        A: sp.spmatrix,
+        *,
+        ordering: int = 2,
+        threads_nd: bool = False,
+        vbsr: int = 80,
+        perm: np.ndarray | None = None,
     ):
         entry = _entry()
-        A = sp.csr_matrix(A)
-        A.sort_indices()
+        upper = None
+        if sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]:
+            upper = _bsr_upper(A)  # the BSR kept for residuals: no CSR copy
+        if upper is None:
+            A = sp.csr_matrix(A)
+            A.sort_indices()
+            upper = _upper(A)
         self.A = A
         self.n = int(A.shape[0])
-        self._data, self._indptr, self._indices = _upper(A)
+        self._data, self._indptr, self._indices = upper
         if len(self._data) and (np.diff(self._indptr) == 0).any():
             row = int(np.nonzero(np.diff(self._indptr) == 0)[0][0])
             raise SingularSystemError(
@@ -156,6 +229,12 @@ class PardisoFactorization:
         self._entry = entry
         self._pt = np.zeros(64, dtype=np.int64)
         self.iparm = _iparm(ordering, threads_nd, vbsr)
+        self._perm = None
+        if perm is not None:
+            self._perm = np.ascontiguousarray(perm, dtype=np.int32)
+            if self._perm.shape != (self.n,):
+                raise ValueError(f"perm must have shape ({self.n},), got {self._perm.shape}")
+            self.iparm[4] = 1  # the fill-reducing ordering is the user's (zero-based)
         self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
         t0, c0 = time.perf_counter(), time.process_time()
         self._phase(11)
@@ -174,7 +253,7 @@ class PardisoFactorization:
         x = np.zeros(1) if b is None else np.zeros_like(b)
         err = ctypes.c_int32(0)
         _call(self._entry, self._pt, self.iparm, phase, self.n, self._data, self._indptr,
-              self._indices, bb, x, nrhs, err)  # fmt: skip
+              self._indices, bb, x, nrhs, err, self._perm)  # fmt: skip
         if err.value != 0:
             what = ERRORS.get(err.value, "unknown error")
             if err.value in (-4, -7):
@@ -234,20 +313,14 @@ class PardisoSolver:
     def solve(self, op, b: np.ndarray, *, factorization: PardisoFactorization | None = None):
         """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``
         (op: a :class:`jaxgran.discrete.SparseOperator`)."""
-        t0 = time.perf_counter()
-        fact = self.factor(op.matrix) if factorization is None else factorization
-        t_factor = time.perf_counter() - t0
-        x, res, steps = refined_solve(fact, b, self.tol, self.refine)
-        return x, SolveStats(
-            solver=self.name,
-            status="converged" if np.isfinite(res) else "failed",
-            iterations=steps,
-            residual=res,
-            wall_time=time.perf_counter() - t0,
-            info=f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}, "
-            + ", ".join(
-                f"{a} {w:.2f} s ({c:.2f} CPU s)"
-                for (a, w), (_, c) in zip(fact.phases, fact.cpu_times, strict=True)
-            ),  # fmt: skip
-            phases=(("factor", t_factor), ("solve", time.perf_counter() - t0 - t_factor)),
+        return factored_solve(self, op, b, factorization, _info)
+
+
+def _info(fact: PardisoFactorization) -> str:
+    return (
+        f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}, "
+        + ", ".join(
+            f"{a} {w:.2f} s ({c:.2f} CPU s)"
+            for (a, w), (_, c) in zip(fact.phases, fact.cpu_times, strict=True)
         )
+    )

@@ -319,12 +319,11 @@ def _masked_scaled(system: _System, packing: Packing, law) -> None:
     pat = system.pattern
     if isinstance(pat, BlockPattern):
         K = assemble_bsr(pat, packing, law, blocks=system.blocks)
-        fr = free.reshape(N, k)
+        sb = np.where(free, sc, 0.0).reshape(N, k)  # the scaling, 0 on the held dofs
         brows = pat.block_rows()
-        data = K.data * (fr[brows][:, :, None] & fr[pat.indices][:, None, :])
-        sb = sc.reshape(N, k)
-        data *= sb[brows][:, :, None] * sb[pat.indices][:, None, :]
-        held_p, held_j = np.nonzero(~fr)
+        data = sb[brows][:, :, None] * sb[pat.indices][:, None, :]
+        data *= K.data
+        held_p, held_j = np.nonzero(~free.reshape(N, k))
         data[pat.diagonal[held_p], held_j, held_j] = 1.0
         system.K, system.A = K, sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
         return
@@ -457,7 +456,7 @@ def _build(
         system.pattern = given
     elif route == "direct":
         system.pattern = _cached_pattern(packing)  # shared with solve_discrete's cache
-    elif route == "amg":
+    elif route == "amg" or getattr(slv, "block_size", None):  # AMG, PARDISO: the BSR
         system.pattern = _cached_block_pattern(packing)
     else:
         system.pattern = stiffness_pattern(packing)
