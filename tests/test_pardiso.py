@@ -10,6 +10,7 @@ import importlib.util
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from jaxgran.discrete import (
     SparseOperator,
@@ -111,3 +112,33 @@ def test_pardiso_raises_singular_system_error():
                        warn_imbalance=False)  # fmt: skip
     with pytest.raises(SingularSystemError):
         prepare(square, law, fixed=[0], solver="pardiso")
+
+
+@needs_pardiso
+def test_pardiso_upper_triangle_of_the_block_matrix_and_a_user_permutation():
+    from jaxgran.discrete import assemble_bsr, block_pattern
+    from jaxgran.discrete.ordering import nested_dissection
+    from jaxgran.discrete.pardiso import PardisoFactorization, _bsr_upper
+
+    p, law, loads = _case(2)
+    pattern = block_pattern(p)
+    A = assemble_bsr(pattern, p, law)  # + a shift on the diagonal: positive definite
+    A.data[pattern.diagonal] += 1e-3 * np.abs(A.data).max() * np.eye(3)
+    # the block-level map gives scipy's upper triangle of the same matrix, entry for entry
+    data, indptr, indices = _bsr_upper(A)
+    U = sp.triu(sp.csr_matrix(A)).tocsr()
+    U.sort_indices()
+    assert np.array_equal(indptr, U.indptr) and np.array_equal(indices, U.indices)
+    assert np.array_equal(data, U.data)
+    b = loads.reshape(-1)
+    x_ref = spla.spsolve(sp.csc_matrix(A), b)
+    fact = PardisoFactorization(A)
+    assert np.linalg.norm(fact.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
+    # a geometric nested dissection as the user permutation (dofs of a particle together)
+    order = nested_dissection(np.asarray(p.positions), np.asarray(p.contacts))
+    perm = (order[:, None] * 3 + np.arange(3)).reshape(-1)
+    fp = PardisoFactorization(A, perm=perm)
+    assert fp.iparm[4] == 1 and fp.iparm[36] == 0
+    assert np.linalg.norm(fp.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
+    with pytest.raises(ValueError, match="perm must have shape"):
+        PardisoFactorization(A, perm=perm[:-1])

@@ -195,7 +195,15 @@ def _bsr_upper(A: sp.bsr_matrix):
 class PardisoFactorization:
     """``A = L L^T`` of a sparse SPD matrix A (n, n) by MKL PARDISO (``mtype=2``).
 
-    Attributes: ``A`` (the full matrix, CSR, for residuals), ``nnz`` (nonzeros of L),
+    A: CSR/CSC/COO, or BSR with square blocks (what the block assembly gives: its upper
+    triangle is gathered through a map computed at the block level and cached by structure,
+    and the BSR is kept for the residuals). perm: an (n,) fill-reducing permutation (the
+    row of A placed at each position, ``iparm(5) = 1``) instead of METIS; PARDISO then
+    works on plain CSR (MKL 2026.2 crashes with variable-block storage and a user
+    permutation). A geometric nested dissection of the particles given this way fills 50 %
+    more than METIS on 1e5 disks (``benchmarks/README.md``, issue 15).
+
+    Attributes: ``A`` (the full matrix, CSR or BSR, for residuals), ``nnz`` (nonzeros of L),
     ``perturbed`` (PARDISO's count of perturbed pivots, 0 for an SPD factor), ``phases``
     (``(("analysis", s), ("factor", s))``), ``memory_kib`` (PARDISO's peak memory of the
     analysis and the factor's, ``iparm[14]`` and ``iparm[16]``).
@@ -235,6 +243,7 @@ class PardisoFactorization:
             if self._perm.shape != (self.n,):
                 raise ValueError(f"perm must have shape ({self.n},), got {self._perm.shape}")
             self.iparm[4] = 1  # the fill-reducing ordering is the user's (zero-based)
+            self.iparm[36] = 0  # MKL (2026.2) crashes with VBSR and a user permutation
         self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
         t0, c0 = time.perf_counter(), time.process_time()
         self._phase(11)
@@ -292,8 +301,8 @@ class PardisoSolver:
             patterns agree to this percentage forming a block (``iparm(37) = -vbsr``; 0:
             plain CSR). The particles' (k, k) blocks make these matrices blocky.
         block_size: dofs per particle ``k``: :func:`jaxgran.discrete.solve_discrete` then
-            assembles the (faster) block matrix, as for AMG, converted to CSR here
-            (``get_solver("pardiso", dim=d)`` sets it).
+            assembles the (faster, cached) block matrix, as for AMG, whose upper triangle
+            is gathered here (``get_solver("pardiso", dim=d)`` sets it).
     """
 
     refine: int = 2
