@@ -21,6 +21,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
+import threading
 import time
 import weakref
 
@@ -31,7 +32,7 @@ from ..caching import ByKey, digest
 from ..errors import MissingDependencyError, SingularSystemError
 from .cholmod import factored_solve
 
-__all__ = ["PardisoFactorization", "PardisoSolver"]
+__all__ = ["PardisoAnalysis", "PardisoFactorization", "PardisoSolver"]
 
 #: PARDISO's error codes (MKL reference, ``pardiso`` "error" output)
 ERRORS = {
@@ -175,7 +176,13 @@ def _bsr_upper_cached(key: ByKey):
     return _bsr_upper_map(*key.value)
 
 
-def _bsr_upper(A: sp.bsr_matrix):
+def _structure(indptr: np.ndarray, indices: np.ndarray, k: int) -> ByKey:
+    """A BSR structure keyed by its content (whatever its index dtypes)."""
+    key = (len(indptr) - 1, k, digest(indptr.astype(np.int64), indices.astype(np.int64)))
+    return ByKey((indptr, indices, k), key)
+
+
+def _bsr_upper(A: sp.bsr_matrix, structure: ByKey | None = None):
     """``(data, indptr, indices)`` of the upper triangle of a BSR matrix with square blocks
     (the structure's map cached by content, e.g. across the solves of one packing), or
     None when a block row lacks its diagonal block."""
@@ -186,10 +193,60 @@ def _bsr_upper(A: sp.bsr_matrix):
     brow = np.repeat(np.arange(N, dtype=indices.dtype), np.diff(indptr))
     if np.bincount(brow[indices == brow], minlength=N).min(initial=1) != 1:
         return None
-    key = ByKey((indptr, indices, k), (N, k, digest(indptr, indices)))
-    gather, uptr, uind = _bsr_upper_cached(key)
+    gather, uptr, uind = _bsr_upper_cached(structure or _structure(indptr, indices, k))
     data = np.ascontiguousarray(A.data, dtype=np.float64).reshape(-1)[gather]
     return data, uptr, uind
+
+
+class PardisoAnalysis:
+    """PARDISO's analysis (phase 11: METIS ordering and symbolic factorization) of a BSR
+    structure ``(indptr, indices)`` with ``(k, k)`` blocks, run in a background thread.
+
+    It reads the structure only (the values come with the factorization, phase 22), so
+    :func:`jaxgran.discrete.prepare` starts it as soon as the packing's block pattern is
+    known and it overlaps the contact blocks and the assembly (JAX, numpy and METIS each
+    release the GIL). One :class:`PardisoFactorization` of a matrix with this structure
+    takes it over (``analysis=``); released with the object otherwise."""
+
+    def __init__(self, indptr, indices, k: int, *, ordering=2, threads_nd=False, vbsr=80):
+        self.structure = _structure(np.asarray(indptr), np.asarray(indices), int(k))
+        self.n = (len(indptr) - 1) * int(k)
+        self.iparm = _iparm(ordering, threads_nd, vbsr)
+        self._pt = np.zeros(64, dtype=np.int64)
+        self._entry = _entry()
+        self._finalizer = weakref.finalize(self, _release, self._entry, self._pt, self.iparm,
+                                           self.n)  # fmt: skip
+        self._out: tuple | BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            _, uptr, uind = _bsr_upper_cached(self.structure)
+            err = ctypes.c_int32(0)
+            zeros = np.zeros(len(uind))  # the structure only
+            _call(self._entry, self._pt, self.iparm, 11, self.n, zeros, uptr, uind,
+                  np.zeros(1), np.zeros(1), 1, err)  # fmt: skip
+            if err.value != 0:
+                raise RuntimeError(
+                    f"PARDISO failed in phase 11: error {err.value} "
+                    f"({ERRORS.get(err.value, 'unknown error')})"
+                )
+            self._out = (time.perf_counter() - t0, time.thread_time() - c0)
+        except BaseException as exc:  # noqa: BLE001 (re-raised in take())
+            self._out = exc
+
+    def take(self):
+        """Wait for the analysis; ``(pt, iparm, (wall s, CPU s))``, the handle now the
+        caller's to release (a second take raises)."""
+        self._thread.join()
+        if isinstance(self._out, BaseException):
+            raise self._out
+        if not self._finalizer.alive:
+            raise RuntimeError("this PARDISO analysis was taken already")
+        self._finalizer.detach()
+        return self._pt, self.iparm, self._out
 
 
 class PardisoFactorization:
@@ -217,12 +274,20 @@ class PardisoFactorization:
         threads_nd: bool = False,
         vbsr: int = 80,
         perm: np.ndarray | None = None,
+        analysis: PardisoAnalysis | None = None,
     ):
         entry = _entry()
         upper = None
+        taken = None
         if sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]:
-            upper = _bsr_upper(A)  # the BSR kept for residuals: no CSR copy
+            structure = _structure(A.indptr, A.indices, A.blocksize[0])
+            if analysis is not None and structure == analysis.structure and perm is None:
+                taken = analysis.take()  # waits for its thread (which made the map)
+            upper = _bsr_upper(A, structure)  # the BSR kept for the residuals
         if upper is None:
+            if taken is not None:  # (a block row without its diagonal block)
+                _release(entry, taken[0], taken[1], A.shape[0])
+                taken = None
             A = sp.csr_matrix(A)
             A.sort_indices()
             upper = _upper(A)
@@ -235,23 +300,27 @@ class PardisoFactorization:
                 f"row {row} of the matrix is empty: it is singular", kind="mechanism"
             )
         self._entry = entry
-        self._pt = np.zeros(64, dtype=np.int64)
-        self.iparm = _iparm(ordering, threads_nd, vbsr)
         self._perm = None
-        if perm is not None:
-            self._perm = np.ascontiguousarray(perm, dtype=np.int32)
-            if self._perm.shape != (self.n,):
-                raise ValueError(f"perm must have shape ({self.n},), got {self._perm.shape}")
-            self.iparm[4] = 1  # the fill-reducing ordering is the user's (zero-based)
-            self.iparm[36] = 0  # MKL (2026.2) crashes with VBSR and a user permutation
-        self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
-        t0, c0 = time.perf_counter(), time.process_time()
-        self._phase(11)
+        if taken is not None:  # phase 11 done in the background on the structure
+            self._pt, self.iparm, ana = taken
+            self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
+        else:
+            self._pt, self.iparm = np.zeros(64, dtype=np.int64), _iparm(ordering, threads_nd, vbsr)
+            if perm is not None:
+                self._perm = np.ascontiguousarray(perm, dtype=np.int32)
+                if self._perm.shape != (self.n,):
+                    raise ValueError(f"perm must have shape ({self.n},), got {self._perm.shape}")
+                self.iparm[4] = 1  # the fill-reducing ordering is the user's (zero-based)
+                self.iparm[36] = 0  # MKL (2026.2) crashes with VBSR and a user permutation
+            self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
+            t0, c0 = time.perf_counter(), time.process_time()
+            self._phase(11)
+            ana = (time.perf_counter() - t0, time.process_time() - c0)
         t1, c1 = time.perf_counter(), time.process_time()
         self._phase(22)
-        t2, c2 = time.perf_counter(), time.process_time()
-        self.phases = (("analysis", t1 - t0), ("factor", t2 - t1))
-        self.cpu_times = (("analysis", c1 - c0), ("factor", c2 - c1))
+        fac = (time.perf_counter() - t1, time.process_time() - c1)
+        self.phases = (("analysis", ana[0]), ("factor", fac[0]))
+        self.cpu_times = (("analysis", ana[1]), ("factor", fac[1]))
         self.nnz = int(self.iparm[17])
         self.perturbed = int(self.iparm[13])
         self.memory_kib = (int(self.iparm[14]), int(self.iparm[16]))
@@ -314,10 +383,22 @@ class PardisoSolver:
     name: str = "pardiso"
     needs_matrix = True
 
-    def factor(self, A: sp.spmatrix) -> PardisoFactorization:
+    def factor(
+        self, A: sp.spmatrix, *, analysis: PardisoAnalysis | None = None
+    ) -> PardisoFactorization:
+        """Factor A (``analysis``: a :meth:`analyse` of A's block structure, taken over)."""
         return PardisoFactorization(
-            A, ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr
-        )
+            A, ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr,
+            analysis=analysis,
+        )  # fmt: skip
+
+    def analyse(self, pattern) -> PardisoAnalysis:
+        """Start the analysis of a :class:`jaxgran.discrete.BlockPattern`'s structure in a
+        background thread (:class:`PardisoAnalysis`)."""
+        return PardisoAnalysis(
+            pattern.indptr, pattern.indices, pattern.dofs_per_particle,
+            ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr,
+        )  # fmt: skip
 
     def solve(self, op, b: np.ndarray, *, factorization: PardisoFactorization | None = None):
         """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``

@@ -237,6 +237,7 @@ class _System:
     contacts: np.ndarray | None = None
     base: object = None  # amg: the solver with the unscaled rigid-body modes
     positions: np.ndarray | None = None  # (N, d): the probe's rigid-body modes
+    analysis: object = None  # PARDISO: its analysis of the block structure, running ahead
 
     @property
     def modes(self) -> np.ndarray | None:
@@ -348,6 +349,9 @@ def _factor(system: _System, packing: Packing) -> None:
     try:
         if system.route == "direct":
             system.fact = system.slv.factor(system.A, preordered=o is not None)
+        elif system.analysis is not None:  # PARDISO, its analysis done ahead
+            ahead, system.analysis = system.analysis, None
+            system.fact = system.slv.factor(system.A, analysis=ahead)
         else:
             system.fact = system.slv.factor(system.A)
     except (RuntimeError, SingularSystemError) as exc:
@@ -427,6 +431,13 @@ def _build(
     """Blocks, checks, scaling, pattern (reused from ``prev``), assembly, factor/setup."""
     d = packing.dim
     tp = time.perf_counter()
+    ahead = None  # PARDISO's analysis reads the block structure only: it overlaps the blocks
+    if pattern is None and getattr(slv, "block_size", None) and hasattr(slv, "analyse"):
+        old = prev.pattern if prev is not None else None
+        ahead = slv.analyse(
+            old if isinstance(old, BlockPattern) else _cached_block_pattern(packing)
+        )
+    t_ahead, tp = time.perf_counter() - tp, time.perf_counter()
     blocks = contact_blocks(packing, law)
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
@@ -441,7 +452,7 @@ def _build(
             base = slv if has else slv.with_packing(np.asarray(packing.X), d)
         slv = _with(base, near_null_space=base.near_null_space / sc[:, None])
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
-    system.base = base
+    system.base, system.analysis = base, ahead
     system.positions = np.asarray(packing.X, dtype=np.float64)
     tp = time.perf_counter()
     if route in ("cg", "block_cg"):
@@ -460,7 +471,7 @@ def _build(
         system.pattern = _cached_block_pattern(packing)
     else:
         system.pattern = stiffness_pattern(packing)
-    phases["pattern"] = time.perf_counter() - tp
+    phases["pattern"] = time.perf_counter() - tp + t_ahead
     tp = time.perf_counter()
     _masked_scaled(system, packing, law)
     phases["assembly"] = time.perf_counter() - tp
