@@ -250,6 +250,9 @@ def _factor_split(info: str) -> dict:
     out = {}
     for name, wall, cpu in re.findall(r"(analysis|factor) ([\d.]+) s \(([\d.]+) CPU s\)", info):
         out[name] = dict(wall=float(wall), cpu=float(cpu))
+    wait = re.search(r"analysis ahead, waited ([\d.]+) s", info)
+    if wait:  # the analysis ran in a thread beside the blocks and the assembly
+        out["analysis_wait_wall"] = float(wait.group(1))
     return out
 
 

@@ -282,7 +282,9 @@ class PardisoFactorization:
         if sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]:
             structure = _structure(A.indptr, A.indices, A.blocksize[0])
             if analysis is not None and structure == analysis.structure and perm is None:
+                tw = time.perf_counter()
                 taken = analysis.take()  # waits for its thread (which made the map)
+                wait = time.perf_counter() - tw
             upper = _bsr_upper(A, structure)  # the BSR kept for the residuals
         if upper is None:
             if taken is not None:  # (a block row without its diagonal block)
@@ -321,6 +323,8 @@ class PardisoFactorization:
         fac = (time.perf_counter() - t1, time.process_time() - c1)
         self.phases = (("analysis", ana[0]), ("factor", fac[0]))
         self.cpu_times = (("analysis", ana[1]), ("factor", fac[1]))
+        #: seconds the factorization waited for an analysis run ahead (0: fully overlapped)
+        self.analysis_wait = wait if taken is not None else None
         self.nnz = int(self.iparm[17])
         self.perturbed = int(self.iparm[13])
         self.memory_kib = (int(self.iparm[14]), int(self.iparm[16]))
@@ -412,5 +416,10 @@ def _info(fact: PardisoFactorization) -> str:
         + ", ".join(
             f"{a} {w:.2f} s ({c:.2f} CPU s)"
             for (a, w), (_, c) in zip(fact.phases, fact.cpu_times, strict=True)
+        )
+        + (
+            ""
+            if fact.analysis_wait is None
+            else f", analysis ahead, waited {fact.analysis_wait:.2f} s"
         )
     )
