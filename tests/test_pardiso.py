@@ -53,6 +53,7 @@ def test_pardiso_matches_superlu_through_solve_discrete(d):
     q, q_ref = _q(sol), _q(ref)
     assert sol.stats.solver == "pardiso"
     assert "PARDISO" in sol.stats.info and "perturbed pivots=0" in sol.stats.info
+    assert "analysis ahead" in sol.stats.info  # run from the block pattern, in a thread
     assert q.dtype == np.float64 and sol.contact_forces.dtype == np.float64
     assert np.linalg.norm(q - q_ref) / np.linalg.norm(q_ref) < 1e-9
     assert sol.stats.residual < 1e-11
@@ -142,3 +143,29 @@ def test_pardiso_upper_triangle_of_the_block_matrix_and_a_user_permutation():
     assert np.linalg.norm(fp.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
     with pytest.raises(ValueError, match="perm must have shape"):
         PardisoFactorization(A, perm=perm[:-1])
+
+
+@needs_pardiso
+def test_pardiso_analysis_ahead_is_taken_once_and_only_for_its_structure():
+    from jaxgran.discrete import assemble_bsr, block_pattern
+    from jaxgran.discrete.pardiso import PardisoSolver
+
+    p, law, loads = _case(2)
+    q, _, _ = _case(3)
+    pattern = block_pattern(p)
+    A = assemble_bsr(pattern, p, law)
+    A.data[pattern.diagonal] += 1e-3 * np.abs(A.data).max() * np.eye(3)
+    b = loads.reshape(-1)
+    x_ref = spla.spsolve(sp.csc_matrix(A), b)
+    slv = PardisoSolver()
+    ahead = slv.analyse(pattern)
+    fact = slv.factor(A, analysis=ahead)
+    assert fact.analysis_wait is not None and fact.analysis_wait >= 0
+    assert np.linalg.norm(fact.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
+    with pytest.raises(RuntimeError, match="taken already"):
+        ahead.take()
+    # an analysis of another structure is not used (the factorization runs its own)
+    other = slv.analyse(block_pattern(q))
+    fact2 = slv.factor(A, analysis=other)
+    assert fact2.analysis_wait is None
+    assert np.linalg.norm(fact2.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
