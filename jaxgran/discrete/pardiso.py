@@ -217,7 +217,8 @@ class PardisoAnalysis:
         self._finalizer = weakref.finalize(self, _release, self._entry, self._pt, self.iparm,
                                            self.n)  # fmt: skip
         self._out: tuple | BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
+        # not a daemon: the interpreter joins it at exit instead of tearing it down in MKL
+        self._thread = threading.Thread(target=self._run)
         self._thread.start()
 
     def _run(self) -> None:
