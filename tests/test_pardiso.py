@@ -90,6 +90,14 @@ def test_pardiso_prepared_solver_reuses_its_factor():
         p, law, forces=loads[:, :2], moments=loads[:, 2:], solver="direct", warn_imbalance=False
     )
     assert np.linalg.norm(_q(a) - _q(ref)) / np.linalg.norm(_q(ref)) < 1e-9
+    # new springs, refactored (its own analysis: the update has no analysis ahead)
+    law2 = LinearContactLaw(kn=2.0, ks=0.3, G=0.08)
+    b = ps.update(law2, refactor=True).solve(loads[:, :2], loads[:, 2:], warn_imbalance=False)
+    ref2 = solve_discrete(
+        p, law2, forces=loads[:, :2], moments=loads[:, 2:], solver="direct", warn_imbalance=False
+    )
+    assert np.linalg.norm(_q(b) - _q(ref2)) / np.linalg.norm(_q(ref2)) < 1e-9
+    assert "PARDISO" in b.stats.info and "analysis ahead" not in b.stats.info
 
 
 @needs_pardiso

@@ -432,11 +432,9 @@ def _build(
     d = packing.dim
     tp = time.perf_counter()
     ahead = None  # PARDISO's analysis reads the block structure only: it overlaps the blocks
-    if pattern is None and getattr(slv, "block_size", None) and hasattr(slv, "analyse"):
-        old = prev.pattern if prev is not None else None
-        ahead = slv.analyse(
-            old if isinstance(old, BlockPattern) else _cached_block_pattern(packing)
-        )
+    # (a fresh prepare only: an update may keep the old factor)
+    if prev is None and pattern is None and getattr(slv, "block_size", None):
+        ahead = slv.analyse(_cached_block_pattern(packing)) if hasattr(slv, "analyse") else None
     t_ahead, tp = time.perf_counter() - tp, time.perf_counter()
     blocks = contact_blocks(packing, law)
     diag = stiffness_diagonal(packing, law, blocks=blocks)
