@@ -120,6 +120,21 @@ def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, pe
     )
 
 
+def _check(err: int, phase: int) -> None:
+    """Raise for PARDISO's error code ``err`` of ``phase``: SingularSystemError for a zero
+    or negative pivot (not positive definite), RuntimeError otherwise."""
+    if err == 0:
+        return
+    what = ERRORS.get(err, "unknown error")
+    if err in (-4, -7):
+        raise SingularSystemError(
+            f"PARDISO could not factor the matrix (error {err}: {what}): it is "
+            "not positive definite (a mechanism or missing supports?)",
+            kind="mechanism",
+        )
+    raise RuntimeError(f"PARDISO failed in phase {phase}: error {err} ({what})")
+
+
 def _upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The upper triangle (diagonal included) of a CSR matrix with sorted indices, as
     ``(data, indptr, indices)`` (float64, int32, int32): what ``mtype=2`` reads."""
@@ -229,11 +244,7 @@ class PardisoAnalysis:
             zeros = np.zeros(len(uind))  # the structure only
             _call(self._entry, self._pt, self.iparm, 11, self.n, zeros, uptr, uind,
                   np.zeros(1), np.zeros(1), 1, err)  # fmt: skip
-            if err.value != 0:
-                raise RuntimeError(
-                    f"PARDISO failed in phase 11: error {err.value} "
-                    f"({ERRORS.get(err.value, 'unknown error')})"
-                )
+            _check(err.value, 11)
             self._out = (time.perf_counter() - t0, time.thread_time() - c0)
         except BaseException as exc:  # noqa: BLE001 (re-raised in take())
             self._out = exc
@@ -337,15 +348,7 @@ class PardisoFactorization:
         err = ctypes.c_int32(0)
         _call(self._entry, self._pt, self.iparm, phase, self.n, self._data, self._indptr,
               self._indices, bb, x, nrhs, err, self._perm)  # fmt: skip
-        if err.value != 0:
-            what = ERRORS.get(err.value, "unknown error")
-            if err.value in (-4, -7):
-                raise SingularSystemError(
-                    f"PARDISO could not factor the matrix (error {err.value}: {what}): it is "
-                    "not positive definite (a mechanism or missing supports?)",
-                    kind="mechanism",
-                )
-            raise RuntimeError(f"PARDISO failed in phase {phase}: error {err.value} ({what})")
+        _check(err.value, phase)
         return x
 
     def solve(self, b: np.ndarray) -> np.ndarray:
