@@ -9,8 +9,10 @@ For each size, in a fresh subprocess per task (so that the peak RSS is per size 
   checked equal to ``assemble`` to 1e-12), and the dense ``jax.hessian`` route
   (``dense_stiffness``) where it fits;
 * one task per solver: :func:`jaxgran.discrete.solve_discrete` with that solver (the
-  centroid particle held, random self-equilibrated loads), tolerance 1e-8 for the iterative solvers, its
-  phases, iterations and relative residual.
+  centroid particle held, random self-equilibrated loads), tolerance 1e-8 for the iterative
+  solvers, its phases, iterations and relative residual (PARDISO: ``factor_split``, its
+  analysis and numerical factorization in wall and CPU seconds, and how long the factor
+  waited for the analysis run ahead).
 
 Usage::
 

@@ -151,8 +151,8 @@ def _bsr_upper_map(indptr: np.ndarray, indices: np.ndarray, k: int):
     """The upper-triangular scalar CSR of a BSR structure with ``(k, k)`` blocks (block
     columns sorted in each block row, one diagonal block in every block row), computed at
     the block level: ``(gather, indptr, indices)``, ``gather`` (nnz,) the position in the
-    BSR's flat ``data`` of each upper entry (int32 when it fits), ``indptr`` (n + 1,) and ``indices``
-    (nnz,) int32. Scalar row ``I k + a`` holds the entries ``a..k-1`` of its diagonal
+    BSR's flat ``data`` of each upper entry (int32 when it fits), ``indptr`` (n + 1,) and
+    ``indices`` (nnz,) int32. Scalar row ``I k + a`` holds the entries ``a..k-1`` of its diagonal
     block, then for each block ``(I, J > I)`` in column order its ``k`` entries."""
     N = len(indptr) - 1
     brow = np.repeat(np.arange(N, dtype=np.int64), np.diff(indptr))
@@ -250,8 +250,9 @@ class PardisoAnalysis:
             self._out = exc
 
     def take(self):
-        """Wait for the analysis; ``(pt, iparm, (wall s, CPU s))``, the handle now the
-        caller's to release (a second take raises)."""
+        """Wait for the analysis; ``(pt, iparm, (wall s, CPU s))`` (the CPU seconds of the
+        calling thread only), the handle now the caller's to release (a second take
+        raises)."""
         self._thread.join()
         if isinstance(self._out, BaseException):
             raise self._out
