@@ -9,8 +9,10 @@ For each size, in a fresh subprocess per task (so that the peak RSS is per size 
   checked equal to ``assemble`` to 1e-12), and the dense ``jax.hessian`` route
   (``dense_stiffness``) where it fits;
 * one task per solver: :func:`jaxgran.discrete.solve_discrete` with that solver (the
-  centroid particle held, random self-equilibrated loads), tolerance 1e-8 for the iterative solvers, its
-  phases, iterations and relative residual.
+  centroid particle held, random self-equilibrated loads), tolerance 1e-8 for the iterative
+  solvers, its phases, iterations and relative residual (PARDISO: ``factor_split``, its
+  analysis and numerical factorization in wall and CPU seconds, and how long the factor
+  waited for the analysis run ahead).
 
 Usage::
 
@@ -34,6 +36,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import resource
 import subprocess
 import sys
@@ -232,6 +235,7 @@ def task_solver(d: int, n: int, solver: str) -> dict:
         assembly_s=ph.get("blocks", 0.0) + ph.get("pattern", 0.0) + ph.get("assembly", 0.0),
         linear_solve_s=ph.get("factor", 0.0) + ph.get("probe", 0.0) + ph.get("solve", 0.0),
         phases_s=ph,
+        factor_split=_factor_split(st.info),
         iterations=st.iterations,
         residual=st.residual,
         equilibrium_residual=float(sol.residual),
@@ -239,6 +243,19 @@ def task_solver(d: int, n: int, solver: str) -> dict:
         info=st.info,
         peak_rss_gib=_peak_rss_gib(),
     )
+
+
+def _factor_split(info: str) -> dict:
+    """PARDISO's analysis (ordering + symbolic) and numerical factorization, wall and CPU
+    seconds, from its info line (``{}`` for the other routes): what the ``factor`` phase
+    holds."""
+    out = {}
+    for name, wall, cpu in re.findall(r"(analysis|factor) ([\d.]+) s \(([\d.]+) CPU s\)", info):
+        out[name] = dict(wall=float(wall), cpu=float(cpu))
+    wait = re.search(r"analysis ahead, waited ([\d.]+) s", info)
+    if wait:  # the analysis ran in a thread beside the blocks and the assembly
+        out["analysis_wait_wall"] = float(wait.group(1))
+    return out
 
 
 def scaled_system(p, law):

@@ -10,6 +10,7 @@ import importlib.util
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from jaxgran.discrete import (
     SparseOperator,
@@ -52,6 +53,7 @@ def test_pardiso_matches_superlu_through_solve_discrete(d):
     q, q_ref = _q(sol), _q(ref)
     assert sol.stats.solver == "pardiso"
     assert "PARDISO" in sol.stats.info and "perturbed pivots=0" in sol.stats.info
+    assert "analysis ahead" in sol.stats.info  # run from the block pattern, in a thread
     assert q.dtype == np.float64 and sol.contact_forces.dtype == np.float64
     assert np.linalg.norm(q - q_ref) / np.linalg.norm(q_ref) < 1e-9
     assert sol.stats.residual < 1e-11
@@ -88,6 +90,14 @@ def test_pardiso_prepared_solver_reuses_its_factor():
         p, law, forces=loads[:, :2], moments=loads[:, 2:], solver="direct", warn_imbalance=False
     )
     assert np.linalg.norm(_q(a) - _q(ref)) / np.linalg.norm(_q(ref)) < 1e-9
+    # new springs, refactored (its own analysis: the update has no analysis ahead)
+    law2 = LinearContactLaw(kn=2.0, ks=0.3, G=0.08)
+    b = ps.update(law2, refactor=True).solve(loads[:, :2], loads[:, 2:], warn_imbalance=False)
+    ref2 = solve_discrete(
+        p, law2, forces=loads[:, :2], moments=loads[:, 2:], solver="direct", warn_imbalance=False
+    )
+    assert np.linalg.norm(_q(b) - _q(ref2)) / np.linalg.norm(_q(ref2)) < 1e-9
+    assert "PARDISO" in b.stats.info and "analysis ahead" not in b.stats.info
 
 
 @needs_pardiso
@@ -111,3 +121,59 @@ def test_pardiso_raises_singular_system_error():
                        warn_imbalance=False)  # fmt: skip
     with pytest.raises(SingularSystemError):
         prepare(square, law, fixed=[0], solver="pardiso")
+
+
+@needs_pardiso
+def test_pardiso_upper_triangle_of_the_block_matrix_and_a_user_permutation():
+    from jaxgran.discrete import assemble_bsr, block_pattern
+    from jaxgran.discrete.ordering import nested_dissection
+    from jaxgran.discrete.pardiso import PardisoFactorization, _bsr_upper
+
+    p, law, loads = _case(2)
+    pattern = block_pattern(p)
+    A = assemble_bsr(pattern, p, law)  # + a shift on the diagonal: positive definite
+    A.data[pattern.diagonal] += 1e-3 * np.abs(A.data).max() * np.eye(3)
+    # the block-level map gives scipy's upper triangle of the same matrix, entry for entry
+    data, indptr, indices = _bsr_upper(A)
+    U = sp.triu(sp.csr_matrix(A)).tocsr()
+    U.sort_indices()
+    assert np.array_equal(indptr, U.indptr) and np.array_equal(indices, U.indices)
+    assert np.array_equal(data, U.data)
+    b = loads.reshape(-1)
+    x_ref = spla.spsolve(sp.csc_matrix(A), b)
+    fact = PardisoFactorization(A)
+    assert np.linalg.norm(fact.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
+    # a geometric nested dissection as the user permutation (dofs of a particle together)
+    order = nested_dissection(np.asarray(p.positions), np.asarray(p.contacts))
+    perm = (order[:, None] * 3 + np.arange(3)).reshape(-1)
+    fp = PardisoFactorization(A, perm=perm)
+    assert fp.iparm[4] == 1 and fp.iparm[36] == 0
+    assert np.linalg.norm(fp.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
+    with pytest.raises(ValueError, match="perm must have shape"):
+        PardisoFactorization(A, perm=perm[:-1])
+
+
+@needs_pardiso
+def test_pardiso_analysis_ahead_is_taken_once_and_only_for_its_structure():
+    from jaxgran.discrete import assemble_bsr, block_pattern
+    from jaxgran.discrete.pardiso import PardisoSolver
+
+    p, law, loads = _case(2)
+    q, _, _ = _case(3)
+    pattern = block_pattern(p)
+    A = assemble_bsr(pattern, p, law)
+    A.data[pattern.diagonal] += 1e-3 * np.abs(A.data).max() * np.eye(3)
+    b = loads.reshape(-1)
+    x_ref = spla.spsolve(sp.csc_matrix(A), b)
+    slv = PardisoSolver()
+    ahead = slv.analyse(pattern)
+    fact = slv.factor(A, analysis=ahead)
+    assert fact.analysis_wait is not None and fact.analysis_wait >= 0
+    assert np.linalg.norm(fact.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
+    with pytest.raises(RuntimeError, match="taken already"):
+        ahead.take()
+    # an analysis of another structure is not used (the factorization runs its own)
+    other = slv.analyse(block_pattern(q))
+    fact2 = slv.factor(A, analysis=other)
+    assert fact2.analysis_wait is None
+    assert np.linalg.norm(fact2.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10

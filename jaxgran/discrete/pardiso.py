@@ -21,16 +21,18 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
+import threading
 import time
 import weakref
 
 import numpy as np
 import scipy.sparse as sp
 
+from ..caching import ByKey, digest
 from ..errors import MissingDependencyError, SingularSystemError
-from .stats import SolveStats, refined_solve
+from .cholmod import factored_solve
 
-__all__ = ["PardisoFactorization", "PardisoSolver"]
+__all__ = ["PardisoAnalysis", "PardisoFactorization", "PardisoSolver"]
 
 #: PARDISO's error codes (MKL reference, ``pardiso`` "error" output)
 ERRORS = {
@@ -94,7 +96,7 @@ def _release(entry, pt, iparm, n):
     _call(entry, pt, iparm, -1, n, dummy, idx, idx, dummy, dummy, 1, err)
 
 
-def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err):
+def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, perm=None):
     i32 = ctypes.POINTER(ctypes.c_int32)
     f64 = ctypes.POINTER(ctypes.c_double)
     one = ctypes.c_int32(1)
@@ -108,7 +110,7 @@ def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err):
         data.ctypes.data_as(f64),
         indptr.ctypes.data_as(i32),
         indices.ctypes.data_as(i32),
-        None,  # perm
+        None if perm is None else perm.ctypes.data_as(i32),  # perm (n,) int32 or none
         ctypes.byref(ctypes.c_int32(nrhs)),
         iparm.ctypes.data_as(i32),
         ctypes.byref(ctypes.c_int32(0)),  # msglvl
@@ -116,6 +118,21 @@ def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err):
         x.ctypes.data_as(f64),
         ctypes.byref(err),
     )
+
+
+def _check(err: int, phase: int) -> None:
+    """Raise for PARDISO's error code ``err`` of ``phase``: SingularSystemError for a zero
+    or negative pivot (not positive definite), RuntimeError otherwise."""
+    if err == 0:
+        return
+    what = ERRORS.get(err, "unknown error")
+    if err in (-4, -7):
+        raise SingularSystemError(
+            f"PARDISO could not factor the matrix (error {err}: {what}): it is "
+            "not positive definite (a mechanism or missing supports?)",
+            kind="mechanism",
+        )
+    raise RuntimeError(f"PARDISO failed in phase {phase}: error {err} ({what})")
 
 
 def _upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -130,40 +147,197 @@ def _upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return data, indptr, np.ascontiguousarray(A.indices[keep], dtype=np.int32)
 
 
+def _bsr_upper_map(indptr: np.ndarray, indices: np.ndarray, k: int):
+    """The upper-triangular scalar CSR of a BSR structure with ``(k, k)`` blocks (block
+    columns sorted in each block row, one diagonal block in every block row), computed at
+    the block level: ``(gather, indptr, indices)``, ``gather`` (nnz,) the position in the
+    BSR's flat ``data`` of each upper entry (int32 when it fits), ``indptr`` (n + 1,) and
+    ``indices`` (nnz,) int32. Scalar row ``I k + a`` holds the entries ``a..k-1`` of its diagonal
+    block, then for each block ``(I, J > I)`` in column order its ``k`` entries."""
+    N = len(indptr) - 1
+    brow = np.repeat(np.arange(N, dtype=np.int64), np.diff(indptr))
+    q = np.nonzero(indices >= brow)[0]  # kept blocks, by row then column: diagonal first
+    qrow, qcol = brow[q], indices[q].astype(np.int64)
+    up = np.bincount(qrow, minlength=N) - 1  # blocks right of the diagonal, per block row
+    ar = np.arange(k, dtype=np.int64)
+    row_len = (k - ar)[None, :] + k * up[:, None]  # (N, k)
+    uptr = np.zeros(N * k + 1, dtype=np.int64)
+    np.cumsum(row_len.reshape(-1), out=uptr[1:])
+    start = uptr[:-1].reshape(N, k)
+    first = np.zeros(N, dtype=np.int64)  # position in q of each row's diagonal block
+    np.cumsum(up[:-1] + 1, out=first[1:])
+    nnz = int(uptr[-1])
+    it = np.int32 if max(nnz, len(indices) * k * k) < np.iinfo(np.int32).max else np.int64
+    gather = np.empty(nnz, dtype=it)
+    uind = np.empty(nnz, dtype=np.int32)
+    # the diagonal blocks: entry (a, b >= a) at start[I, a] + (b - a)
+    ta, tb = np.triu_indices(k)
+    pos = start[:, ta] + (tb - ta)  # (N, k (k + 1) / 2)
+    gather[pos] = q[first][:, None] * (k * k) + (ta * k + tb)
+    uind[pos] = np.arange(N)[:, None] * k + tb
+    # the blocks right of the diagonal: entry (a, b) at start[I, a] + (k - a) + k (r - 1) + b
+    off = np.ones(len(q), dtype=bool)
+    off[first] = False
+    qo, ro, Io = q[off], (np.arange(len(q)) - first[qrow])[off] - 1, qrow[off]
+    base = (start[Io] + (k - ar)[None, :] + (k * ro)[:, None]).astype(it)  # (no, k)
+    pos = base[:, :, None] + ar.astype(it)[None, None, :]  # (no, k, k)
+    gather[pos] = (qo.astype(it) * (k * k))[:, None, None] + (ar[:, None] * k + ar).astype(it)
+    uind[pos] = (qcol[off].astype(np.int32) * k)[:, None, None] + ar.astype(np.int32)[None, None]
+    return gather, uptr.astype(np.int32), uind
+
+
+@functools.lru_cache(maxsize=2)
+def _bsr_upper_cached(key: ByKey):
+    return _bsr_upper_map(*key.value)
+
+
+def _structure(indptr: np.ndarray, indices: np.ndarray, k: int) -> ByKey:
+    """A BSR structure keyed by its content (whatever its index dtypes)."""
+    key = (len(indptr) - 1, k, digest(indptr.astype(np.int64), indices.astype(np.int64)))
+    return ByKey((indptr, indices, k), key)
+
+
+def _bsr_upper(A: sp.bsr_matrix, structure: ByKey | None = None):
+    """``(data, indptr, indices)`` of the upper triangle of a BSR matrix with square blocks
+    (the structure's map cached by content, e.g. across the solves of one packing), or
+    None when a block row lacks its diagonal block."""
+    k = A.blocksize[0]
+    A.sort_indices()
+    indptr, indices = A.indptr, A.indices
+    N = len(indptr) - 1
+    brow = np.repeat(np.arange(N, dtype=indices.dtype), np.diff(indptr))
+    if np.bincount(brow[indices == brow], minlength=N).min(initial=1) != 1:
+        return None
+    gather, uptr, uind = _bsr_upper_cached(structure or _structure(indptr, indices, k))
+    data = np.ascontiguousarray(A.data, dtype=np.float64).reshape(-1)[gather]
+    return data, uptr, uind
+
+
+class PardisoAnalysis:
+    """PARDISO's analysis (phase 11: METIS ordering and symbolic factorization) of a BSR
+    structure ``(indptr, indices)`` with ``(k, k)`` blocks, run in a background thread.
+
+    It reads the structure only (the values come with the factorization, phase 22), so
+    :func:`jaxgran.discrete.prepare` starts it as soon as the packing's block pattern is
+    known and it overlaps the contact blocks and the assembly (JAX, numpy and METIS each
+    release the GIL). One :class:`PardisoFactorization` of a matrix with this structure
+    takes it over (``analysis=``); released with the object otherwise."""
+
+    def __init__(self, indptr, indices, k: int, *, ordering=2, threads_nd=False, vbsr=80):
+        self.structure = _structure(np.asarray(indptr), np.asarray(indices), int(k))
+        self.n = (len(indptr) - 1) * int(k)
+        self.iparm = _iparm(ordering, threads_nd, vbsr)
+        self._pt = np.zeros(64, dtype=np.int64)
+        self._entry = _entry()
+        self._finalizer = weakref.finalize(self, _release, self._entry, self._pt, self.iparm,
+                                           self.n)  # fmt: skip
+        self._out: tuple | BaseException | None = None
+        # not a daemon: the interpreter joins it at exit instead of tearing it down in MKL
+        self._thread = threading.Thread(target=self._run)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            _, uptr, uind = _bsr_upper_cached(self.structure)
+            err = ctypes.c_int32(0)
+            zeros = np.zeros(len(uind))  # the structure only
+            _call(self._entry, self._pt, self.iparm, 11, self.n, zeros, uptr, uind,
+                  np.zeros(1), np.zeros(1), 1, err)  # fmt: skip
+            _check(err.value, 11)
+            self._out = (time.perf_counter() - t0, time.thread_time() - c0)
+        except BaseException as exc:  # noqa: BLE001 (re-raised in take())
+            self._out = exc
+
+    def take(self):
+        """Wait for the analysis; ``(pt, iparm, (wall s, CPU s))`` (the CPU seconds of the
+        calling thread only), the handle now the caller's to release (a second take
+        raises)."""
+        self._thread.join()
+        if isinstance(self._out, BaseException):
+            raise self._out
+        if not self._finalizer.alive:
+            raise RuntimeError("this PARDISO analysis was taken already")
+        self._finalizer.detach()
+        return self._pt, self.iparm, self._out
+
+
 class PardisoFactorization:
     """``A = L L^T`` of a sparse SPD matrix A (n, n) by MKL PARDISO (``mtype=2``).
 
-    Attributes: ``A`` (the full matrix, CSR, for residuals), ``nnz`` (nonzeros of L),
+    A: CSR/CSC/COO, or BSR with square blocks (what the block assembly gives: its upper
+    triangle is gathered through a map computed at the block level and cached by structure,
+    and the BSR is kept for the residuals). perm: an (n,) fill-reducing permutation (the
+    row of A placed at each position, ``iparm(5) = 1``) instead of METIS; PARDISO then
+    works on plain CSR (MKL 2026.2 crashes with variable-block storage and a user
+    permutation). A geometric nested dissection of the particles given this way fills 50 %
+    more than METIS on 1e5 disks (``benchmarks/README.md``, issue 15).
+
+    Attributes: ``A`` (the full matrix, CSR or BSR, for residuals), ``nnz`` (nonzeros of L),
     ``perturbed`` (PARDISO's count of perturbed pivots, 0 for an SPD factor), ``phases``
     (``(("analysis", s), ("factor", s))``), ``memory_kib`` (PARDISO's peak memory of the
     analysis and the factor's, ``iparm[14]`` and ``iparm[16]``).
     """
 
     def __init__(
-        self, A: sp.spmatrix, *, ordering: int = 2, threads_nd: bool = False, vbsr: int = 80
+        self,
+        A: sp.spmatrix,
+        *,
+        ordering: int = 2,
+        threads_nd: bool = False,
+        vbsr: int = 80,
+        perm: np.ndarray | None = None,
+        analysis: PardisoAnalysis | None = None,
     ):
         entry = _entry()
-        A = sp.csr_matrix(A)
-        A.sort_indices()
+        upper = None
+        taken = None
+        if sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]:
+            structure = _structure(A.indptr, A.indices, A.blocksize[0])
+            if analysis is not None and structure == analysis.structure and perm is None:
+                tw = time.perf_counter()
+                taken = analysis.take()  # waits for its thread (which made the map)
+                wait = time.perf_counter() - tw
+            upper = _bsr_upper(A, structure)  # the BSR kept for the residuals
+        if upper is None:
+            if taken is not None:  # (a block row without its diagonal block)
+                _release(entry, taken[0], taken[1], A.shape[0])
+                taken = None
+            A = sp.csr_matrix(A)
+            A.sort_indices()
+            upper = _upper(A)
         self.A = A
         self.n = int(A.shape[0])
-        self._data, self._indptr, self._indices = _upper(A)
+        self._data, self._indptr, self._indices = upper
         if len(self._data) and (np.diff(self._indptr) == 0).any():
             row = int(np.nonzero(np.diff(self._indptr) == 0)[0][0])
             raise SingularSystemError(
                 f"row {row} of the matrix is empty: it is singular", kind="mechanism"
             )
         self._entry = entry
-        self._pt = np.zeros(64, dtype=np.int64)
-        self.iparm = _iparm(ordering, threads_nd, vbsr)
-        self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
-        t0, c0 = time.perf_counter(), time.process_time()
-        self._phase(11)
+        self._perm = None
+        if taken is not None:  # phase 11 done in the background on the structure
+            self._pt, self.iparm, ana = taken
+            self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
+        else:
+            self._pt, self.iparm = np.zeros(64, dtype=np.int64), _iparm(ordering, threads_nd, vbsr)
+            if perm is not None:
+                self._perm = np.ascontiguousarray(perm, dtype=np.int32)
+                if self._perm.shape != (self.n,):
+                    raise ValueError(f"perm must have shape ({self.n},), got {self._perm.shape}")
+                self.iparm[4] = 1  # the fill-reducing ordering is the user's (zero-based)
+                self.iparm[36] = 0  # MKL (2026.2) crashes with VBSR and a user permutation
+            self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
+            t0, c0 = time.perf_counter(), time.process_time()
+            self._phase(11)
+            ana = (time.perf_counter() - t0, time.process_time() - c0)
         t1, c1 = time.perf_counter(), time.process_time()
         self._phase(22)
-        t2, c2 = time.perf_counter(), time.process_time()
-        self.phases = (("analysis", t1 - t0), ("factor", t2 - t1))
-        self.cpu_times = (("analysis", c1 - c0), ("factor", c2 - c1))
+        fac = (time.perf_counter() - t1, time.process_time() - c1)
+        self.phases = (("analysis", ana[0]), ("factor", fac[0]))
+        self.cpu_times = (("analysis", ana[1]), ("factor", fac[1]))
+        #: seconds the factorization waited for an analysis run ahead (0: fully overlapped)
+        self.analysis_wait = wait if taken is not None else None
         self.nnz = int(self.iparm[17])
         self.perturbed = int(self.iparm[13])
         self.memory_kib = (int(self.iparm[14]), int(self.iparm[16]))
@@ -174,16 +348,8 @@ class PardisoFactorization:
         x = np.zeros(1) if b is None else np.zeros_like(b)
         err = ctypes.c_int32(0)
         _call(self._entry, self._pt, self.iparm, phase, self.n, self._data, self._indptr,
-              self._indices, bb, x, nrhs, err)  # fmt: skip
-        if err.value != 0:
-            what = ERRORS.get(err.value, "unknown error")
-            if err.value in (-4, -7):
-                raise SingularSystemError(
-                    f"PARDISO could not factor the matrix (error {err.value}: {what}): it is "
-                    "not positive definite (a mechanism or missing supports?)",
-                    kind="mechanism",
-                )
-            raise RuntimeError(f"PARDISO failed in phase {phase}: error {err.value} ({what})")
+              self._indices, bb, x, nrhs, err, self._perm)  # fmt: skip
+        _check(err.value, phase)
         return x
 
     def solve(self, b: np.ndarray) -> np.ndarray:
@@ -213,8 +379,8 @@ class PardisoSolver:
             patterns agree to this percentage forming a block (``iparm(37) = -vbsr``; 0:
             plain CSR). The particles' (k, k) blocks make these matrices blocky.
         block_size: dofs per particle ``k``: :func:`jaxgran.discrete.solve_discrete` then
-            assembles the (faster) block matrix, as for AMG, converted to CSR here
-            (``get_solver("pardiso", dim=d)`` sets it).
+            assembles the (faster, cached) block matrix, as for AMG, whose upper triangle
+            is gathered here (``get_solver("pardiso", dim=d)`` sets it).
     """
 
     refine: int = 2
@@ -226,28 +392,39 @@ class PardisoSolver:
     name: str = "pardiso"
     needs_matrix = True
 
-    def factor(self, A: sp.spmatrix) -> PardisoFactorization:
+    def factor(
+        self, A: sp.spmatrix, *, analysis: PardisoAnalysis | None = None
+    ) -> PardisoFactorization:
+        """Factor A (``analysis``: a :meth:`analyse` of A's block structure, taken over)."""
         return PardisoFactorization(
-            A, ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr
-        )
+            A, ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr,
+            analysis=analysis,
+        )  # fmt: skip
+
+    def analyse(self, pattern) -> PardisoAnalysis:
+        """Start the analysis of a :class:`jaxgran.discrete.BlockPattern`'s structure in a
+        background thread (:class:`PardisoAnalysis`)."""
+        return PardisoAnalysis(
+            pattern.indptr, pattern.indices, pattern.dofs_per_particle,
+            ordering=self.ordering, threads_nd=self.threads_nd, vbsr=self.vbsr,
+        )  # fmt: skip
 
     def solve(self, op, b: np.ndarray, *, factorization: PardisoFactorization | None = None):
         """Factor (unless ``factorization`` of the same matrix is given) and solve ``A x = b``
         (op: a :class:`jaxgran.discrete.SparseOperator`)."""
-        t0 = time.perf_counter()
-        fact = self.factor(op.matrix) if factorization is None else factorization
-        t_factor = time.perf_counter() - t0
-        x, res, steps = refined_solve(fact, b, self.tol, self.refine)
-        return x, SolveStats(
-            solver=self.name,
-            status="converged" if np.isfinite(res) else "failed",
-            iterations=steps,
-            residual=res,
-            wall_time=time.perf_counter() - t0,
-            info=f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}, "
-            + ", ".join(
-                f"{a} {w:.2f} s ({c:.2f} CPU s)"
-                for (a, w), (_, c) in zip(fact.phases, fact.cpu_times, strict=True)
-            ),  # fmt: skip
-            phases=(("factor", t_factor), ("solve", time.perf_counter() - t0 - t_factor)),
+        return factored_solve(self, op, b, factorization, _info)
+
+
+def _info(fact: PardisoFactorization) -> str:
+    return (
+        f"MKL PARDISO (mtype=2), nnz(L)={fact.nnz}, perturbed pivots={fact.perturbed}, "
+        + ", ".join(
+            f"{a} {w:.2f} s ({c:.2f} CPU s)"
+            for (a, w), (_, c) in zip(fact.phases, fact.cpu_times, strict=True)
         )
+        + (
+            ""
+            if fact.analysis_wait is None
+            else f", analysis ahead, waited {fact.analysis_wait:.2f} s"
+        )
+    )

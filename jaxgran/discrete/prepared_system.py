@@ -237,6 +237,7 @@ class _System:
     contacts: np.ndarray | None = None
     base: object = None  # amg: the solver with the unscaled rigid-body modes
     positions: np.ndarray | None = None  # (N, d): the probe's rigid-body modes
+    analysis: object = None  # PARDISO: its analysis of the block structure, running ahead
 
     @property
     def modes(self) -> np.ndarray | None:
@@ -319,12 +320,11 @@ def _masked_scaled(system: _System, packing: Packing, law) -> None:
     pat = system.pattern
     if isinstance(pat, BlockPattern):
         K = assemble_bsr(pat, packing, law, blocks=system.blocks)
-        fr = free.reshape(N, k)
+        sb = np.where(free, sc, 0.0).reshape(N, k)  # the scaling, 0 on the held dofs
         brows = pat.block_rows()
-        data = K.data * (fr[brows][:, :, None] & fr[pat.indices][:, None, :])
-        sb = sc.reshape(N, k)
-        data *= sb[brows][:, :, None] * sb[pat.indices][:, None, :]
-        held_p, held_j = np.nonzero(~fr)
+        data = sb[brows][:, :, None] * sb[pat.indices][:, None, :]
+        data *= K.data
+        held_p, held_j = np.nonzero(~free.reshape(N, k))
         data[pat.diagonal[held_p], held_j, held_j] = 1.0
         system.K, system.A = K, sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
         return
@@ -349,6 +349,9 @@ def _factor(system: _System, packing: Packing) -> None:
     try:
         if system.route == "direct":
             system.fact = system.slv.factor(system.A, preordered=o is not None)
+        elif system.analysis is not None:  # PARDISO, its analysis done ahead
+            ahead, system.analysis = system.analysis, None
+            system.fact = system.slv.factor(system.A, analysis=ahead)
         else:
             system.fact = system.slv.factor(system.A)
     except (RuntimeError, SingularSystemError) as exc:
@@ -428,6 +431,11 @@ def _build(
     """Blocks, checks, scaling, pattern (reused from ``prev``), assembly, factor/setup."""
     d = packing.dim
     tp = time.perf_counter()
+    ahead = None  # PARDISO's analysis reads the block structure only: it overlaps the blocks
+    # (a fresh prepare only: an update may keep the old factor)
+    if prev is None and pattern is None and getattr(slv, "block_size", None):
+        ahead = slv.analyse(_cached_block_pattern(packing)) if hasattr(slv, "analyse") else None
+    t_ahead, tp = time.perf_counter() - tp, time.perf_counter()
     blocks = contact_blocks(packing, law)
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
@@ -442,7 +450,7 @@ def _build(
             base = slv if has else slv.with_packing(np.asarray(packing.X), d)
         slv = _with(base, near_null_space=base.near_null_space / sc[:, None])
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
-    system.base = base
+    system.base, system.analysis = base, ahead
     system.positions = np.asarray(packing.X, dtype=np.float64)
     tp = time.perf_counter()
     if route in ("cg", "block_cg"):
@@ -457,11 +465,11 @@ def _build(
         system.pattern = given
     elif route == "direct":
         system.pattern = _cached_pattern(packing)  # shared with solve_discrete's cache
-    elif route == "amg":
+    elif route == "amg" or getattr(slv, "block_size", None):  # AMG, PARDISO: the BSR
         system.pattern = _cached_block_pattern(packing)
     else:
         system.pattern = stiffness_pattern(packing)
-    phases["pattern"] = time.perf_counter() - tp
+    phases["pattern"] = time.perf_counter() - tp + t_ahead
     tp = time.perf_counter()
     _masked_scaled(system, packing, law)
     phases["assembly"] = time.perf_counter() - tp
