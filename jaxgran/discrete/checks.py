@@ -19,7 +19,15 @@ from ..errors import ConvergenceError, SingularSystemError, fmt_ids
 from ..packing import Packing
 from .stats import largest_entries
 
-__all__ = ["FLOPPY", "MAX_GAIN", "MAX_RESIDUAL", "ZERO_STIFFNESS", "probe_tolerance"]
+__all__ = [
+    "CERTIFY_RATIO",
+    "FLOPPY",
+    "MAX_GAIN",
+    "MAX_RESIDUAL",
+    "ZERO_STIFFNESS",
+    "contact_certificate",
+    "probe_tolerance",
+]
 
 ZERO_STIFFNESS = 1e-12
 #: a direct solve whose relative residual stays above this is singular (a mechanism)
@@ -31,6 +39,16 @@ MAX_GAIN = 1e13
 #: a particle whose own block of K (its free dofs, Jacobi-scaled, eigenvalues in [0, k]) has
 #: an eigenvalue below this can move alone without deforming any spring (a floppy particle)
 FLOPPY = 1e-13
+#: the contact-stiffness certificate (:func:`contact_certificate`) holds when every contact's
+#: ``S_c`` (rotations in lengths of the mean radius) has ``lambda_min >= CERTIFY_RATIO`` times
+#: the largest contact's infinity norm: then ``K >= CERTIFY_RATIO K_stiff`` in the Loewner
+#: order, ``K_stiff`` the same network with every spring as stiff as the stiffest; the soft
+#: springs stay ~4.5e7 times above the rounding of the assembled K (``eps ||S_c||``), and the
+#: gain ``<= gain(K_stiff) / CERTIFY_RATIO`` stays below MAX_GAIN while the contact graph
+#: alone keeps ``gain(K_stiff)`` below 1e5 (a graph-Laplacian-like conditioning: its
+#: connectivity and size, no soft spring, no geometric mechanism, each contact locking all
+#: k relative dofs of its pair)
+CERTIFY_RATIO = 1e-8
 
 
 def probe_tolerance(nfree: int) -> float:
@@ -209,6 +227,51 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
             "contacts or stiffer springs (ks > 0, G > 0), or fix it (fixed=[...]).",
             particles=floppy,
             kind="mechanism",
+        )
+
+
+def contact_certificate(packing: Packing, S, Kg) -> str:
+    """Whether the contact stiffnesses alone certify ``K_ff`` regular, once the exact checks
+    (:func:`_check_supports`, :func:`_check_stiffness`) have passed: ``""`` when they do,
+    else why not (an iterative route then runs the spectral probe).
+
+    The pair operator ``D_c`` maps ``[u_a, w_a, u_b, w_b]`` to ``z = (delta, theta)`` with
+    rank k (``delta`` holds ``u_b``, ``theta = w_b - w_a``: its ``[u_b, w_b]`` columns are
+    triangular with unit diagonal), its kernel the rigid motions of the pair (eqns 1-2:
+    ``w_a = w_b = w``, ``u_b - u_a = w x (X_b - X_a)``). With every ``S_c`` positive definite
+    and no geometric stiffness (``Kg`` None), ``q^T K q = sum_c z_c^T S_c z_c`` vanishes only
+    on motions rigid for every pair, i.e. a rigid motion of each connected component of the
+    contact graph, which the supports stop (:func:`_check_supports`, exact): K_ff is regular.
+    Numerically: ``S~_c = T S_c T`` (``T = diag(1_d, 1_r / L)``, L the mean radius: all entries
+    force / length) must have ``lambda_min(S~_c) >= CERTIFY_RATIO max_c ||S~_c||_inf``, tested
+    by one batched Cholesky factorization of ``S~_c - CERTIFY_RATIO max ||S~||_inf I``.
+    ``S`` (M, k, k), ``Kg`` (M, d, d) or None (:func:`jaxgran.operators.tangent`). Periodic
+    cells (their unknown strain E) are not solved here: only a :class:`Packing` qualifies."""
+    if not isinstance(packing, Packing):
+        return "not a free packing"
+    if Kg is not None:
+        return "the law carries forces (geometric stiffness)"
+    S = np.asarray(S, dtype=np.float64)
+    M, k = S.shape[0], S.shape[-1]
+    if M == 0:
+        return ""
+    d = packing.dim
+    t = np.ones(k)
+    t[d:] = float(np.mean(np.asarray(packing.radii)))  # rotation in lengths: theta L
+    St = S / t[:, None] / t[None, :]
+    St = 0.5 * (St + np.swapaxes(St, 1, 2))
+    top = float(np.abs(St).sum(axis=2).max())
+    if not (np.isfinite(top) and top > 0.0):
+        return "no contact has stiffness"
+    try:
+        np.linalg.cholesky(St - CERTIFY_RATIO * top * np.eye(k))
+        return ""
+    except np.linalg.LinAlgError:
+        lam = np.linalg.eigvalsh(St)[:, 0]
+        c = int(np.argmin(lam))
+        return (
+            f"contact {c}'s stiffness S_c has lambda_min {lam[c] / top:.3g} times the largest "
+            f"contact's (below {CERTIFY_RATIO:g}; e.g. ks = 0 or G = 0)"
         )
 
 

@@ -1,6 +1,7 @@
 """The prepared linear systems behind :mod:`.prepared` (issue 15, item 2): one route's
 assembled, scaled system ``A = S K_ff S`` with its pattern, factor or hierarchy, the spectral
-probe, and the bounds that certify an update of the spring magnitudes
+probe (skipped by the iterative routes where the contact stiffnesses certify K_ff regular,
+:func:`.checks.contact_certificate`; ``stats.info`` ends with ``regular by: ...``), and the bounds that certify an update of the spring magnitudes
 (:func:`stiffness_spread`, :func:`law_spread`).
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import jax
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -28,6 +30,7 @@ from .assembly import (
     BlockPattern,
     StiffnessPattern,
     _check_pattern,
+    _law_arrays,
     assemble,
     assemble_bsr,
     contact_blocks,
@@ -42,6 +45,7 @@ from .checks import (
     _probe_error,
     _probe_gain,
     _probe_load,
+    contact_certificate,
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
 from .routes import _cached_block_pattern, _cached_pattern, _with
@@ -51,6 +55,9 @@ from .stats import SolveStats, _rel, largest_entries
 __all__ = ["ROUTES", "law_spread", "resolve", "stiffness_spread"]
 
 ROUTES = ("direct", "cholmod", "amg", "cg", "block_cg")
+
+#: ``(S, Kg)`` of :func:`jaxgran.operators.tangent`, jitted (the contact certificate's input)
+_tangent_jit = jax.jit(tangent)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -237,6 +244,12 @@ class _System:
     contacts: np.ndarray | None = None
     base: object = None  # amg: the solver with the unscaled rigid-body modes
     positions: np.ndarray | None = None  # (N, d): the probe's rigid-body modes
+    #: what certifies K_ff regular: "probe" (the spectral probe), "contacts"
+    #: (:func:`.checks.contact_certificate`, iterative routes only); ``why`` says why the
+    #: contact certificate did not hold
+    certificate: str = "probe"
+    why: str = ""
+    load_gain: float = float("nan")  # the gain of the last load solve (certificate "contacts")
 
     @property
     def modes(self) -> np.ndarray | None:
@@ -308,7 +321,16 @@ class _System:
             yn = np.empty_like(y)
             yn[o] = y
             y = yn
-        return y, st
+        if self.certificate == "contacts":
+            self.load_gain = _gain(y, rhs, np.ones(len(y)), self.free)
+        return y, dataclasses.replace(st, info=f"{st.info}; regular by: {self.certified_by}")
+
+    @property
+    def certified_by(self) -> str:
+        """What certifies this system regular: ``"probe"``, ``"contacts"`` (the contact
+        stiffnesses, :func:`.checks.contact_certificate`) or ``"update"`` (the Loewner bound
+        of an update on the certified system it updated)."""
+        return "update" if "probe" in self.reused else self.certificate
 
 
 def _masked_scaled(system: _System, packing: Packing, law) -> None:
@@ -364,7 +386,12 @@ def _factor(system: _System, packing: Packing) -> None:
 
 def _probe(system: _System, d: int, tol: float) -> float:
     """The spectral check: the random probe load through the system's factor (one more
-    right-hand side) or its iteration (:func:`_probe_iterative`); returns its gain."""
+    right-hand side) or its iteration (:func:`_probe_iterative`); returns its gain. An
+    iterative system certified by its contact stiffnesses (``certificate == "contacts"``,
+    :func:`.checks.contact_certificate`, decided in :func:`_build`) skips the probe (a whole
+    second solve) and returns the gain of its last load solve instead (at least 1: a lower
+    estimate of ~1 / lambda_min, which an update's Loewner bound carries on; K_new >=
+    rho_min K_old > 0 keeps the updated system regular exactly)."""
     free = system.free
     if system.fact is not None and system.prec is None:
         ones = np.ones(len(free))
@@ -379,6 +406,8 @@ def _probe(system: _System, d: int, tol: float) -> float:
         if not np.isfinite(gain) or gain > MAX_GAIN:
             raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         return gain
+    if system.certificate == "contacts":  # regular by the contact stiffnesses: no probe
+        return max(1.0, system.load_gain) if np.isfinite(system.load_gain) else 1.0
     return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d, system.modes)
 
 
@@ -444,6 +473,13 @@ def _build(
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
     system.base = base
     system.positions = np.asarray(packing.X, dtype=np.float64)
+    if route in ("amg", "cg", "block_cg"):  # the iterative routes: a certificate, or the probe
+        tp = time.perf_counter()
+        system.why = contact_certificate(
+            packing, *_tangent_jit(law=_law_arrays(law, packing.num_contacts), packing=packing)
+        )
+        system.certificate = "probe" if system.why else "contacts"
+        phases["certificate"] = time.perf_counter() - tp
     tp = time.perf_counter()
     if route in ("cg", "block_cg"):
         system.op = pair_block_operator(blocks, packing.contacts, free, sc)

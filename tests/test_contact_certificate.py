@@ -1,0 +1,157 @@
+"""The contact-stiffness certificate of the iterative routes (issue 15): where every contact's
+S_c is positive definite (ratio CERTIFY_RATIO) and no geometric stiffness enters, the exact
+support checks certify K_ff regular and the spectral probe (a second solve) is skipped; a
+law with ks = 0, G = 0 or a spring just under the ratio still runs the probe, and singular
+systems still raise SingularSystemError on every route."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from coupled_law import CoupledLaw
+
+from jaxgran.discrete import prepared_system, solve_discrete
+from jaxgran.discrete.amg import AMGSolver
+from jaxgran.discrete.checks import CERTIFY_RATIO, contact_certificate
+from jaxgran.errors import SingularSystemError
+from jaxgran.law import LinearContactLaw, Prestressed
+from jaxgran.operators import pair_operator, tangent
+from jaxgran.packings import hexagonal_disks
+from jaxgran.packings.large import large_random_disks, large_random_spheres
+
+ITERATIVE = [AMGSolver(max_coarse=20), "cg", "block_cg"]
+TOL = 1e-10
+
+
+def _name(route):
+    return route if isinstance(route, str) else "amg"
+
+
+def _case(d: int):
+    p = large_random_disks(120, seed=3) if d == 2 else large_random_spheres(60, seed=3)
+    rng = np.random.default_rng(1)
+    f = rng.standard_normal((p.num_particles, d))
+    f -= f.mean(axis=0)
+    return p, f
+
+
+def _solve(p, law, f, route):
+    return solve_discrete(p, law, forces=f, solver=route, tol=TOL, warn_imbalance=False)
+
+
+def _close(sol, ref):
+    """u and omega (lengths of the mean radius) equal to ref's to 1e3 x the tolerance,
+    relative to ref's largest motion."""
+    L = float(np.mean(np.asarray(ref.packing.radii)))
+    scale = max(np.abs(ref.u).max(), L * np.abs(ref.omega).max())
+    err = max(np.abs(sol.u - ref.u).max(), L * np.abs(sol.omega - ref.omega).max())
+    return err / scale
+
+
+@pytest.fixture
+def probes(monkeypatch):
+    """The number of spectral probes of iterative routes run while the test runs."""
+    count = [0]
+    real = prepared_system._probe_iterative
+
+    def counted(*args, **kwargs):
+        count[0] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(prepared_system, "_probe_iterative", counted)
+    return count
+
+
+def _rotate(w, x):
+    """``w x x`` (2D: w the z-component)."""
+    return w[0] * np.array([-x[1], x[0]]) if len(x) == 2 else np.cross(w, x)
+
+
+def test_pair_operator_has_rank_k_and_the_pair_rigid_motions_as_kernel():
+    # the certificate's premise, checked on the pair operator itself (eqns 1-2)
+    for p in (large_random_disks(30, seed=0), large_random_spheres(30, seed=0)):
+        d = p.dim
+        k = 3 if d == 2 else 6
+        D = np.asarray(pair_operator(p.r_ac, p.r_bc))  # (M, k, 2k)
+        sv = np.linalg.svd(D, compute_uv=False)
+        assert (sv[:, k - 1] > 1e-3 * sv[:, 0]).all()  # rank k (theta in radians, r ~ 1)
+        X = np.asarray(p.X)
+        con = np.asarray(p.contacts)
+        rng = np.random.default_rng(0)
+        for c in range(5):  # a rigid motion of the pair: w, u_b - u_a = w x (X_b - X_a)
+            xa, xb = X[con[c, 0]], X[con[c, 1]]
+            t, w = rng.standard_normal(d), rng.standard_normal(k - d)
+            ua, ub = (t + _rotate(w, x) for x in (xa, xb))
+            q = np.concatenate([ua, w, ub, w])
+            assert np.abs(D[c] @ q).max() <= 1e-12 * np.abs(q).max()
+
+
+def test_contact_certificate_on_hand_made_stiffnesses():
+    p = large_random_disks(30, seed=0)
+    M = p.num_contacts
+    L = float(np.mean(np.asarray(p.radii)))
+    S = np.zeros((M, 3, 3))
+    S[:, 0, 0], S[:, 1, 1], S[:, 2, 2] = 2.0, 1.0, 0.5 * L * L  # ||S~||_inf = 2
+    assert contact_certificate(p, S, None) == ""
+    soft = S.copy()
+    soft[4, 1, 1] = 0.9 * CERTIFY_RATIO * 2.0  # just under the ratio
+    why = contact_certificate(p, soft, None)
+    assert "contact 4" in why and "9e-09" in why
+    soft[4, 1, 1] = 1.1 * CERTIFY_RATIO * 2.0  # just over
+    assert contact_certificate(p, soft, None) == ""
+    assert "geometric" in contact_certificate(p, S, np.zeros((M, 2, 2)))
+    S[:, 2, 2] = 0.0  # G = 0
+    assert "contact 0" in contact_certificate(p, S, None)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("route", ITERATIVE, ids=_name)
+def test_certified_systems_skip_the_probe_and_keep_the_answer(d, route, probes):
+    p, f = _case(d)
+    for law in (LinearContactLaw(kn=1.0, ks=0.4, G=0.05), CoupledLaw(1.0, 0.4, 0.05, 0.1)):
+        sol = _solve(p, law, f, route)
+        assert sol.stats.info.endswith("regular by: contacts")
+        ref = _solve(p, law, f, "direct")
+        assert ref.stats.info.endswith("regular by: probe")  # a factor's probe is one more rhs
+        assert _close(sol, ref) <= 1e3 * TOL
+    assert probes[0] == 0
+
+
+@pytest.mark.parametrize("route", ITERATIVE, ids=_name)
+def test_singular_contact_stiffness_runs_the_probe(route, probes):
+    p, f = _case(2)
+    # G = 0: regular (the stretch springs' lever arms hold the rotations), S_c singular
+    sol = _solve(p, LinearContactLaw(kn=1.0, ks=0.4, G=0.0), f, route)
+    assert sol.stats.info.endswith("regular by: probe") and probes[0] == 1
+    # ks = 0 on the hexagonal lattice: singular, and the probe says so on every route
+    hexp = hexagonal_disks(4, 4, 1.0)
+    fh = np.zeros((hexp.num_particles, 2))
+    with pytest.raises(SingularSystemError):
+        _solve(hexp, LinearContactLaw(kn=1.0, ks=0.0, G=0.0), fh + 1e-3, route)
+    # carried forces (geometric stiffness): the probe, whatever S_c
+    law = Prestressed(LinearContactLaw(kn=1.0, ks=0.4, G=0.05), force=1e-3 * p.normals)
+    before = probes[0]
+    sol = _solve(p, law, f, route)
+    assert sol.stats.info.endswith("regular by: probe") and probes[0] == before + 1
+
+
+@pytest.mark.parametrize("route", ITERATIVE, ids=_name)
+def test_a_spring_just_under_the_ratio_falls_back_to_the_probe(route, probes):
+    p, f = _case(2)
+    M = p.num_contacts
+    base = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    S, _ = tangent(base, p)
+    L = float(np.mean(np.asarray(p.radii)))
+    t = np.array([1.0, 1.0, L])
+    lam_max = float(np.linalg.eigvalsh(np.asarray(S) / t[:, None] / t[None, :])[:, -1].max())
+    # lambda_max <= ||S~||_inf <= k lambda_max: just under / over the certificate's bound
+    for ks0, certified in ((0.5 * CERTIFY_RATIO * lam_max, False), (3.5e-8 * lam_max, True)):
+        ks = np.full(M, 0.4)
+        ks[7] = ks0
+        before = probes[0]
+        sol = _solve(p, LinearContactLaw(kn=1.0, ks=ks, G=0.05), f, route)
+        which = "contacts" if certified else "probe"
+        assert sol.stats.info.endswith(f"regular by: {which}")
+        assert probes[0] == before + (not certified)
+        ref = _solve(p, LinearContactLaw(kn=1.0, ks=ks, G=0.05), f, "direct")
+        assert _close(sol, ref) <= 1e3 * TOL
