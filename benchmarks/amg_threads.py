@@ -6,11 +6,19 @@ solves of the same load (``--reps`` each), and the plain fine-level product ``A 
 serial against :class:`jaxgran.discrete.amg.RowSplit` in two threads. Reports medians,
 iterations (must be equal) and the largest difference of the two solutions.
 
+With ``--spheres N`` instead (issue 15: the iterative route's certificate): whole
+``solve_discrete(solver="amg", tol=1e-8)`` calls on ``large_random_spheres(N)`` (the
+centroid held, random self-equilibrated forces), alternating the contact-stiffness
+certificate (the default: no probe) with the spectral probe forced (the old route), and
+with ``AMGSolver(threads=2)``; CPU seconds (``time.process_time``, all threads) beside the
+wall, the phases, iterations and the largest difference of the answers.
+
 Usage::
 
     python benchmarks/amg_threads.py --n 1e5
+    OPENBLAS_NUM_THREADS=1 python benchmarks/amg_threads.py --spheres 1e5 --reps 1
 
-Writes ``benchmarks/results/amg_threads.json``.
+Writes ``benchmarks/results/amg_threads.json`` (``amg_spheres.json`` with ``--spheres``).
 """
 
 from __future__ import annotations
@@ -26,10 +34,11 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from jaxgran.discrete import SparseOperator, assemble_bsr, block_pattern
+from jaxgran.discrete import SparseOperator, assemble_bsr, block_pattern, solve_discrete
+from jaxgran.discrete import prepared_system as _prepared_system
 from jaxgran.discrete.amg import AMGSolver, RowSplit
 from jaxgran.law import LinearContactLaw
-from jaxgran.packings.large import large_random_disks
+from jaxgran.packings.large import large_random_disks, large_random_spheres
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -43,12 +52,82 @@ def _median_time(fn, reps):
     return float(np.median(ts)), ts
 
 
+def _sphere_run(p, law, f, variant: str) -> dict:
+    """One whole ``solve_discrete(solver="amg")``; variant ``"certificate"``, ``"probe"``
+    (the certificate switched off: the old route) or ``"threads2"`` (certificate, two
+    threads)."""
+    real = _prepared_system.contact_certificate
+    if variant == "probe":
+        _prepared_system.contact_certificate = lambda *a: "switched off (benchmark baseline)"
+    slv = AMGSolver(tol=1e-8, threads=2 if variant == "threads2" else 1)
+    try:
+        c, t = time.process_time(), time.perf_counter()
+        sol = solve_discrete(p, law, forces=f, solver=slv, tol=1e-8, warn_imbalance=False)
+        cpu, wall = time.process_time() - c, time.perf_counter() - t
+    finally:
+        _prepared_system.contact_certificate = real
+    st = sol.stats
+    return {
+        "variant": variant,
+        "cpu_s": cpu,
+        "wall_s": wall,
+        "iterations": st.iterations,
+        "residual": st.residual,
+        "phases_s": st.phase_times(),
+        "info": st.info,
+        "u": np.asarray(sol.u),
+    }
+
+
+def spheres(n: int, reps: int, out: str) -> None:
+    """The ``--spheres`` benchmark (module docstring)."""
+    p = large_random_spheres(n, seed=0)
+    law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)
+    f = np.random.default_rng(1).standard_normal((p.num_particles, 3))
+    f -= f.mean(axis=0)
+    small = large_random_spheres(500, seed=0)  # warm-up: compile the jitted pieces
+    fs = f[: small.num_particles] - f[: small.num_particles].mean(axis=0)
+    _sphere_run(small, law, fs, "probe")
+    rows = [_sphere_run(p, law, f, v) for _ in range(reps) for v in ("certificate", "probe")]
+    rows.append(_sphere_run(p, law, f, "threads2"))
+    u0 = rows[0]["u"]
+    for r in rows:
+        r["u_rel_diff"] = float(np.abs(r.pop("u") - u0).max() / np.abs(u0).max())
+    med = {
+        v: float(np.median([r["cpu_s"] for r in rows if r["variant"] == v]))
+        for v in ("certificate", "probe", "threads2")
+    }
+    load = os.getloadavg()
+    for r in rows:
+        ph = r["phases_s"]
+        print(
+            f"{p.num_particles} spheres {r['variant']:>11}: CPU {r['cpu_s']:6.1f} s, wall "
+            f"{r['wall_s']:6.1f} s, {r['iterations']} it, setup {ph.get('setup', 0):.1f} s, "
+            f"solve {ph.get('solve', 0):.1f} s, probe {ph.get('probe', 0):.2f} s, "
+            f"certificate {ph.get('certificate', 0):.2f} s, diff {r['u_rel_diff']:.1e}"
+        )
+    print(
+        f"median CPU: certificate {med['certificate']:.1f} s, probe {med['probe']:.1f} s "
+        f"({med['certificate'] / med['probe']:.2f}x); load {load[0]:.1f}"
+    )
+    meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "loadavg": load}
+    data = {"meta": meta, "particles": p.num_particles, "contacts": p.num_contacts}
+    RESULTS.mkdir(exist_ok=True)
+    tmp = Path(out).with_suffix(".tmp")
+    tmp.write_text(json.dumps({**data, "median_cpu_s": med, "rows": rows}, indent=1))
+    tmp.replace(out)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=float, default=1e5)
+    ap.add_argument("--spheres", type=float, default=None)
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--out", default=str(RESULTS / "amg_threads.json"))
+    ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    if a.spheres is not None:
+        return spheres(int(a.spheres), a.reps, a.out or str(RESULTS / "amg_spheres.json"))
+    a.out = a.out or str(RESULTS / "amg_threads.json")
     p = large_random_disks(int(a.n), seed=0)
     law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)
     K = assemble_bsr(block_pattern(p), p, law)

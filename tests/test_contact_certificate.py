@@ -12,7 +12,8 @@ from coupled_law import CoupledLaw
 
 from jaxgran.discrete import prepared_system, solve_discrete
 from jaxgran.discrete.amg import AMGSolver
-from jaxgran.discrete.checks import CERTIFY_RATIO, contact_certificate
+from jaxgran.discrete.assembly import contact_blocks
+from jaxgran.discrete.checks import CERTIFY_RATIO, contact_certificate, pair_stiffness
 from jaxgran.errors import SingularSystemError
 from jaxgran.law import LinearContactLaw, Prestressed
 from jaxgran.operators import pair_operator, tangent
@@ -84,6 +85,16 @@ def test_pair_operator_has_rank_k_and_the_pair_rigid_motions_as_kernel():
             ua, ub = (t + _rotate(w, x) for x in (xa, xb))
             q = np.concatenate([ua, w, ub, w])
             assert np.abs(D[c] @ q).max() <= 1e-12 * np.abs(q).max()
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_pair_stiffness_recovers_the_law_hessian_from_the_blocks(d):
+    # S_c back from the assembled blocks D^T S D, against the law's own Hessian
+    p, _ = _case(d)
+    for law in (LinearContactLaw(kn=1.0, ks=0.4, G=0.05), CoupledLaw(1.0, 0.4, 0.05, 0.3)):
+        S = np.asarray(tangent(law, p)[0])
+        err = np.abs(pair_stiffness(contact_blocks(p, law), p) - S).max()
+        assert err <= 1e-12 * np.abs(S).max()
 
 
 def test_contact_certificate_on_hand_made_stiffnesses():

@@ -230,6 +230,25 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
         )
 
 
+def pair_stiffness(blocks: np.ndarray, packing: Packing) -> np.ndarray:
+    """``S_c`` (M, k, k) recovered from the assembled contact blocks ``H_c = D_c^T S_c D_c``
+    (M, 2k, 2k; no geometric stiffness): the ``[u_b, w_b]`` columns of ``D_c`` are
+    ``T_c = [[I, C], [0, I]]`` (``C w = w x r_bc``, eqn 1), so ``H_bb = T^T S T`` and
+    ``S = T^-T H_bb T^-1`` with ``T^-1 = [[I, -C], [0, I]]``. NumPy, no JAX call."""
+    M, k, d = blocks.shape[0], blocks.shape[1] // 2, packing.dim
+    con = np.asarray(packing.contacts)
+    rb = np.asarray(packing.contact_points) - np.asarray(packing.positions)[con[:, 1]]
+    Ti = np.broadcast_to(np.eye(k), (M, k, k)).copy()
+    if d == 2:  # w x r = w (-r_y, r_x)
+        Ti[:, 0, 2], Ti[:, 1, 2] = rb[:, 1], -rb[:, 0]
+    else:  # w x r = -[r]_x w: C = -[r]_x, -C = [r]_x
+        Ti[:, 0, 4], Ti[:, 0, 5] = -rb[:, 2], rb[:, 1]
+        Ti[:, 1, 3], Ti[:, 1, 5] = rb[:, 2], -rb[:, 0]
+        Ti[:, 2, 3], Ti[:, 2, 4] = -rb[:, 1], rb[:, 0]
+    Hbb = blocks[:, k:, k:]
+    return np.einsum("mji,mjl,mlk->mik", Ti, Hbb, Ti)
+
+
 def contact_certificate(packing: Packing, S, Kg) -> str:
     """Whether the contact stiffnesses alone certify ``K_ff`` regular, once the exact checks
     (:func:`_check_supports`, :func:`_check_stiffness`) have passed: ``""`` when they do,
@@ -245,7 +264,9 @@ def contact_certificate(packing: Packing, S, Kg) -> str:
     Numerically: ``S~_c = T S_c T`` (``T = diag(1_d, 1_r / L)``, L the mean radius: all entries
     force / length) must have ``lambda_min(S~_c) >= CERTIFY_RATIO max_c ||S~_c||_inf``, tested
     by one batched Cholesky factorization of ``S~_c - CERTIFY_RATIO max ||S~||_inf I``.
-    ``S`` (M, k, k), ``Kg`` (M, d, d) or None (:func:`jaxgran.operators.tangent`). Periodic
+    ``S`` (M, k, k) (:func:`pair_stiffness` of the assembled blocks, or
+    :func:`jaxgran.operators.tangent`'s), ``Kg`` anything but None when the reference
+    carries forces (a geometric stiffness: no certificate). Periodic
     cells (their unknown strain E) are not solved here: only a :class:`Packing` qualifies."""
     if not isinstance(packing, Packing):
         return "not a free packing"

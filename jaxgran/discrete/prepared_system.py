@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import jax
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -30,7 +29,6 @@ from .assembly import (
     BlockPattern,
     StiffnessPattern,
     _check_pattern,
-    _law_arrays,
     assemble,
     assemble_bsr,
     contact_blocks,
@@ -46,6 +44,7 @@ from .checks import (
     _probe_gain,
     _probe_load,
     contact_certificate,
+    pair_stiffness,
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
 from .routes import _cached_block_pattern, _cached_pattern, _with
@@ -55,9 +54,6 @@ from .stats import SolveStats, _rel, largest_entries
 __all__ = ["ROUTES", "law_spread", "resolve", "stiffness_spread"]
 
 ROUTES = ("direct", "cholmod", "amg", "cg", "block_cg")
-
-#: ``(S, Kg)`` of :func:`jaxgran.operators.tangent`, jitted (the contact certificate's input)
-_tangent_jit = jax.jit(tangent)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -475,9 +471,9 @@ def _build(
     system.positions = np.asarray(packing.X, dtype=np.float64)
     if route in ("amg", "cg", "block_cg"):  # the iterative routes: a certificate, or the probe
         tp = time.perf_counter()
-        system.why = contact_certificate(
-            packing, *_tangent_jit(law=_law_arrays(law, packing.num_contacts), packing=packing)
-        )
+        carried = law.reference(packing).force  # a geometric stiffness enters
+        S = pair_stiffness(blocks, packing) if carried is None else None
+        system.why = contact_certificate(packing, S, carried)
         system.certificate = "probe" if system.why else "contacts"
         phases["certificate"] = time.perf_counter() - tp
     tp = time.perf_counter()
