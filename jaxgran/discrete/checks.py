@@ -246,7 +246,7 @@ def pair_stiffness(blocks: np.ndarray, packing: Packing) -> np.ndarray:
         Ti[:, 1, 3], Ti[:, 1, 5] = rb[:, 2], -rb[:, 0]
         Ti[:, 2, 3], Ti[:, 2, 4] = -rb[:, 1], rb[:, 0]
     Hbb = blocks[:, k:, k:]
-    return np.einsum("mji,mjl,mlk->mik", Ti, Hbb, Ti)
+    return np.swapaxes(Ti, 1, 2) @ Hbb @ Ti
 
 
 def contact_certificate(packing: Packing, S, Kg) -> str:

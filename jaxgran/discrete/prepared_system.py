@@ -135,6 +135,14 @@ def law_spread(old: ContactLaw, new: ContactLaw, packing: Packing) -> tuple[floa
     return stiffness_spread(np.asarray(S0), np.asarray(S1))
 
 
+def _carried_forces(law: ContactLaw, packing: Packing):
+    """The contact forces the law's reference carries (None: no geometric stiffness). The
+    base class's reference is unloaded: not computed (its gaps cost a JAX compile)."""
+    if type(law).reference is ContactLaw.reference:
+        return None
+    return law.reference(packing).force
+
+
 def _probe_iterative(solve, free: np.ndarray, d: int, modes=None) -> float:
     """The spectral probe of an iterative route (:func:`.checks._probe_gain` with a unit
     diagonal: the system is Jacobi-scaled; ``modes`` make it self-equilibrated), returning
@@ -471,7 +479,7 @@ def _build(
     system.positions = np.asarray(packing.X, dtype=np.float64)
     if route in ("amg", "cg", "block_cg"):  # the iterative routes: a certificate, or the probe
         tp = time.perf_counter()
-        carried = law.reference(packing).force  # a geometric stiffness enters
+        carried = _carried_forces(law, packing)  # a geometric stiffness enters
         S = pair_stiffness(blocks, packing) if carried is None else None
         system.why = contact_certificate(packing, S, carried)
         system.certificate = "probe" if system.why else "contacts"
