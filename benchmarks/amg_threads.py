@@ -60,14 +60,29 @@ def _sphere_run(p, law, f, variant: str) -> dict:
     if variant == "probe":
         _prepared_system.contact_certificate = lambda *a: "switched off (benchmark baseline)"
     slv = AMGSolver(tol=1e-8, threads=2 if variant == "threads2" else 1)
+    marks = []  # (the phase reported next, CPU s): the CPU between two progress events
+
+    def mark(ev):
+        marks.append((ev.message, time.process_time()))
+
     try:
         c, t = time.process_time(), time.perf_counter()
-        sol = solve_discrete(p, law, forces=f, solver=slv, tol=1e-8, warn_imbalance=False)
+        sol = solve_discrete(
+            p, law, forces=f, solver=slv, tol=1e-8, warn_imbalance=False, progress=mark
+        )
         cpu, wall = time.process_time() - c, time.perf_counter() - t
     finally:
         _prepared_system.contact_certificate = real
     st = sol.stats
+    # CPU segments: each starts at an event; the probe runs after the "solve" phase's end,
+    # i.e. in the segment the progress report labels "post" (its end reports "solve")
+    seg = [(m, b - a) for (m, a), (_, b) in zip(marks, marks[1:], strict=False)]
+    cpu_phases = {}
+    for m, dt in seg:
+        cpu_phases[m] = cpu_phases.get(m, 0.0) + dt
     return {
+        "cpu_segments_s": seg,
+        "cpu_probe_s": dict(seg).get("post", 0.0),
         "variant": variant,
         "cpu_s": cpu,
         "wall_s": wall,
@@ -79,24 +94,21 @@ def _sphere_run(p, law, f, variant: str) -> dict:
     }
 
 
-def spheres(n: int, reps: int, out: str) -> None:
+def spheres(n: int, reps: int, out: str, variants=("certificate", "probe", "threads2")) -> None:
     """The ``--spheres`` benchmark (module docstring)."""
     p = large_random_spheres(n, seed=0)
     law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)
     f = np.random.default_rng(1).standard_normal((p.num_particles, 3))
     f -= f.mean(axis=0)
-    small = large_random_spheres(500, seed=0)  # warm-up: compile the jitted pieces
-    fs = f[: small.num_particles] - f[: small.num_particles].mean(axis=0)
-    _sphere_run(small, law, fs, "probe")
-    rows = [_sphere_run(p, law, f, v) for _ in range(reps) for v in ("certificate", "probe")]
-    rows.append(_sphere_run(p, law, f, "threads2"))
+    _sphere_run(p, law, f, "certificate")  # warm-up: the jitted pieces compile per shape
+    alternating = [v for v in variants if v != "threads2"]
+    rows = [_sphere_run(p, law, f, v) for _ in range(reps) for v in alternating]
+    if "threads2" in variants:
+        rows.append(_sphere_run(p, law, f, "threads2"))
     u0 = rows[0]["u"]
     for r in rows:
         r["u_rel_diff"] = float(np.abs(r.pop("u") - u0).max() / np.abs(u0).max())
-    med = {
-        v: float(np.median([r["cpu_s"] for r in rows if r["variant"] == v]))
-        for v in ("certificate", "probe", "threads2")
-    }
+    med = {v: float(np.median([r["cpu_s"] for r in rows if r["variant"] == v])) for v in variants}
     load = os.getloadavg()
     for r in rows:
         ph = r["phases_s"]
@@ -104,11 +116,15 @@ def spheres(n: int, reps: int, out: str) -> None:
             f"{p.num_particles} spheres {r['variant']:>11}: CPU {r['cpu_s']:6.1f} s, wall "
             f"{r['wall_s']:6.1f} s, {r['iterations']} it, setup {ph.get('setup', 0):.1f} s, "
             f"solve {ph.get('solve', 0):.1f} s, probe {ph.get('probe', 0):.2f} s, "
-            f"certificate {ph.get('certificate', 0):.2f} s, diff {r['u_rel_diff']:.1e}"
+            f"certificate {ph.get('certificate', 0):.2f} s, diff {r['u_rel_diff']:.1e}; "
+            f"probe CPU {r['cpu_probe_s']:.2f} s"
         )
+    ratio = med["certificate"] / med["probe"] if {"certificate", "probe"} <= set(med) else None
     print(
-        f"median CPU: certificate {med['certificate']:.1f} s, probe {med['probe']:.1f} s "
-        f"({med['certificate'] / med['probe']:.2f}x); load {load[0]:.1f}"
+        "median CPU: "
+        + ", ".join(f"{v} {t:.1f} s" for v, t in med.items())
+        + (f" (certificate / probe {ratio:.2f}x)" if ratio else "")
+        + f"; load {load[0]:.1f}"
     )
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "loadavg": load}
     data = {"meta": meta, "particles": p.num_particles, "contacts": p.num_contacts}
@@ -124,9 +140,13 @@ def main(argv=None) -> None:
     ap.add_argument("--spheres", type=float, default=None)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--out", default=None)
+    ap.add_argument(
+        "--variants", default="certificate,probe,threads2", help="with --spheres: which runs"
+    )
     a = ap.parse_args(argv)
     if a.spheres is not None:
-        return spheres(int(a.spheres), a.reps, a.out or str(RESULTS / "amg_spheres.json"))
+        out = a.out or str(RESULTS / "amg_spheres.json")
+        return spheres(int(a.spheres), a.reps, out, tuple(a.variants.split(",")))
     a.out = a.out or str(RESULTS / "amg_threads.json")
     p = large_random_disks(int(a.n), seed=0)
     law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)
