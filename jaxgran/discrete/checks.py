@@ -279,15 +279,17 @@ def contact_certificate(packing: Packing, S, Kg) -> str:
     d = packing.dim
     t = np.ones(k)
     t[d:] = float(np.mean(np.asarray(packing.radii)))  # rotation in lengths: theta L
-    St = S / t[:, None] / t[None, :]
-    St = 0.5 * (St + np.swapaxes(St, 1, 2))
+    St = S / (t[:, None] * t[None, :])  # symmetric to round-off; Cholesky reads one triangle
     top = float(np.abs(St).sum(axis=2).max())
     if not (np.isfinite(top) and top > 0.0):
         return "no contact has stiffness"
+    diag = np.arange(k)
+    St[:, diag, diag] -= CERTIFY_RATIO * top
     try:
-        np.linalg.cholesky(St - CERTIFY_RATIO * top * np.eye(k))
+        np.linalg.cholesky(St)
         return ""
     except np.linalg.LinAlgError:
+        St[:, diag, diag] += CERTIFY_RATIO * top
         lam = np.linalg.eigvalsh(St)[:, 0]
         c = int(np.argmin(lam))
         return (

@@ -18,7 +18,10 @@ Jacobi; invertible once :func:`jaxgran.discrete.solve` has rejected floppy parti
 Singular systems are detected as on the CPU: a breakdown (``p.Ap <= BREAKDOWN p.p``, the
 scaled system having a unit diagonal) or an iterate past ``xcap`` raises
 :class:`jaxgran.errors.SingularSystemError`; the spectral probe
-(:func:`jaxgran.discrete.solve._certify_iterative`) is solved by the same CG.
+(:func:`jaxgran.discrete.solve._certify_iterative`) is solved by the same CG, unless the
+contact stiffnesses certify the system regular (:func:`.checks.contact_certificate`: every
+``S_c`` positive definite, no geometric stiffness; ``stats.info`` ends ``regular by:
+contacts``), as on the other iterative routes.
 """
 
 from __future__ import annotations
