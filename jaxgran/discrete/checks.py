@@ -282,7 +282,7 @@ def contact_certificate(packing: Packing, S, Kg) -> str:
     St = S / (t[:, None] * t[None, :])  # symmetric to round-off; Cholesky reads one triangle
     top = float(np.abs(St).sum(axis=2).max())
     if not (np.isfinite(top) and top > 0.0):
-        return "no contact has stiffness"
+        return "no contact has a finite, positive stiffness"
     diag = np.arange(k)
     St[:, diag, diag] -= CERTIFY_RATIO * top
     try:
