@@ -1,8 +1,9 @@
 """The prepared linear systems behind :mod:`.prepared` (issue 15, item 2): one route's
 assembled, scaled system ``A = S K_ff S`` with its pattern, factor or hierarchy, the spectral
 probe (skipped by the iterative routes where the contact stiffnesses certify K_ff regular,
-:func:`.checks.contact_certificate`; ``stats.info`` ends with ``regular by: ...``), and the bounds that certify an update of the spring magnitudes
-(:func:`stiffness_spread`, :func:`law_spread`).
+:func:`.checks.contact_certificate`; ``stats.info`` ends with ``regular by: ...``), and the
+bounds that certify an update of the spring magnitudes (:func:`stiffness_spread`,
+:func:`law_spread`).
 """
 
 from __future__ import annotations
