@@ -2,15 +2,17 @@
 S_c is positive definite (ratio CERTIFY_RATIO) and no geometric stiffness enters, the exact
 support checks certify K_ff regular and the spectral probe (a second solve) is skipped; a
 law with ks = 0, G = 0 or a spring just under the ratio still runs the probe, and singular
-systems still raise SingularSystemError on every route."""
+systems still raise SingularSystemError on every route, the pure-JAX CG of
+solve_displacements included."""
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 import pytest
 from coupled_law import CoupledLaw
 
-from jaxgran.discrete import prepared_system, solve_discrete
+from jaxgran.discrete import differentiable, prepared_system, solve_discrete, solve_displacements
 from jaxgran.discrete.amg import AMGSolver
 from jaxgran.discrete.assembly import contact_blocks
 from jaxgran.discrete.checks import CERTIFY_RATIO, contact_certificate, pair_stiffness
@@ -166,3 +168,59 @@ def test_a_spring_just_under_the_ratio_falls_back_to_the_probe(route, probes):
         assert probes[0] == before + (not certified)
         ref = _solve(p, LinearContactLaw(kn=1.0, ks=ks, G=0.05), f, "direct")
         assert _close(sol, ref) <= 1e3 * TOL
+
+
+# --------------------------------------------------------------------------- solve_displacements
+
+
+@pytest.fixture
+def jax_probes(monkeypatch):
+    """The number of spectral probes solve_displacements runs while the test runs."""
+    count = [0]
+    real = differentiable._certify_iterative
+
+    def counted(*args, **kwargs):
+        count[0] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(differentiable, "_certify_iterative", counted)
+    return count
+
+
+def _jax_solve(p, law, f, constrained):
+    N, d = p.num_particles, p.dim
+    with jax.enable_x64(True):
+        u, om = solve_displacements(
+            p, law, f, np.zeros((N, d * (d - 1) // 2)), constrained, tol=TOL
+        )
+    return np.asarray(u), np.asarray(om).reshape(N, -1)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_solve_displacements_certified_skips_the_probe_and_keeps_the_answer(d, jax_probes):
+    p, f = _case(d)
+    law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    ref = _solve(p, law, f, "direct")
+    u, om = _jax_solve(p, law, f, ref.constrained)
+    assert jax_probes[0] == 0
+    L = float(np.mean(np.asarray(p.radii)))
+    scale = max(np.abs(ref.u).max(), L * np.abs(ref.omega).max())
+    err = max(np.abs(u - ref.u).max(), L * np.abs(om - ref.omega.reshape(om.shape)).max())
+    assert err <= 1e3 * TOL * scale
+    if d == 2:  # G = 0 (S_c singular, the disks regular; spheres go floppy): the probe runs
+        _jax_solve(p, LinearContactLaw(kn=1.0, ks=0.4, G=0.0), f, ref.constrained)
+        assert jax_probes[0] == 1
+
+
+def test_solve_displacements_with_ks_zero_still_raises(jax_probes):
+    # ks = 0 on the hexagonal lattice: every dof has stiffness (G > 0), no particle is
+    # floppy alone, yet the disks can rotate together: only the probe can tell
+    hexp = hexagonal_disks(4, 4, 1.0)
+    N = hexp.num_particles
+    held = np.zeros((N, 3), bool)
+    held[0] = True
+    law = LinearContactLaw(kn=1.0, ks=0.0, G=0.05)
+    assert contact_certificate(hexp, tangent(law, hexp)[0], None) != ""
+    with pytest.raises(SingularSystemError) as e:
+        _jax_solve(hexp, law, np.full((N, 2), 1e-3), held)
+    assert e.value.kind == "mechanism" and jax_probes[0] == 1

@@ -1,9 +1,10 @@
 """Singularity checks of the discrete method: rattlers, unsupported clusters, dofs without
 stiffness, floppy particles (before any solve) and the spectral probe (a random load solved
-with the same factor or iteration). Every route of :func:`jaxgran.discrete.solve_discrete`
-and :func:`jaxgran.discrete.solve_displacements` runs them; each raises
-:class:`jaxgran.errors.SingularSystemError` naming the particles. Shapes: N particles,
-n = N k dofs, k = d + r."""
+with the same factor or iteration), and the contact certificate (:func:`contact_certificate`)
+that lets an iterative route skip the probe. Every route of
+:func:`jaxgran.discrete.solve_discrete` and :func:`jaxgran.discrete.solve_displacements`
+runs them; each raises :class:`jaxgran.errors.SingularSystemError` naming the particles.
+Shapes: N particles, n = N k dofs, k = d + r."""
 
 from __future__ import annotations
 

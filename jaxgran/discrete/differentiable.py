@@ -35,8 +35,15 @@ from ..law import ContactLaw
 from ..packing import Packing
 from .amg import rigid_body_modes
 from .assembly import _blocks_impl, _check_law, _law_arrays, contact_blocks, stiffness_diagonal
-from .checks import _certify_iterative, _check_stiffness, _check_supports
+from .checks import (
+    _certify_iterative,
+    _check_stiffness,
+    _check_supports,
+    contact_certificate,
+    pair_stiffness,
+)
 from .prepared import PreparedSolver, _prepared
+from .prepared_system import _carried_forces
 from .routes import HostSetup, _hvp, _scaled_masked_hvp, pair_dofs
 from .solvers import differentiable_cg
 from .stats import largest_entries
@@ -234,7 +241,9 @@ def solve_displacements(
         tol, maxiter: CG tolerance and cap (default 10 n).
         check: called outside transformations (concrete packing, law and constraints),
             first run the checks of :func:`solve_discrete`: rattlers, unsupported clusters,
-            dofs without stiffness, floppy particles, and the spectral probe (a random load
+            dofs without stiffness, floppy particles; then, unless the contact stiffnesses
+            certify K_ff regular (:func:`.checks.contact_certificate`: every ``S_c``
+            positive definite, no carried forces), the spectral probe (a random load
             solved by the same CG to :func:`probe_tolerance`; about the cost of one more
             solve). Under ``jit``/``grad`` nothing can be checked: validate the set-up
             once with concrete values (or with :func:`solve_discrete`).
@@ -276,7 +285,8 @@ def solve_displacements(
 
 def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) -> None:
     """The checks of :func:`solve_displacements` (concrete inputs): structure, then the
-    spectral probe solved by the same jitted CG."""
+    contact certificate (:func:`.checks.contact_certificate`, on the host blocks) or, where
+    it does not hold, the spectral probe solved by the same jitted CG."""
     N, d = packing.num_particles, packing.dim
     k = dofs_per_particle(d)
     if constrained.shape != (N, k):
@@ -286,6 +296,10 @@ def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) ->
     diag = stiffness_diagonal(packing, law, blocks=blocks)
     free = ~constrained.reshape(-1)
     _check_stiffness(packing, blocks, diag, free)
+    carried = _carried_forces(law, packing)  # a geometric stiffness enters
+    S = pair_stiffness(blocks, packing) if carried is None else None
+    if not contact_certificate(packing, S, carried):
+        return  # every S_c positive definite and the supports hold: K_ff is regular
 
     def probe(w, t, _cap):
         wq = w.reshape(N, k)

@@ -4,7 +4,9 @@
 depend on the loads: the support checks, the contact blocks (eqns 9-10), the pattern and
 its fill-reducing ordering, the assembly, the factorization (SuperLU, CHOLMOD) or the AMG
 hierarchy, and the spectral check that certifies the system regular (a factor's probe at
-once; an iterative route's after its first load solve, as ``solve_discrete`` orders them). The
+once; an iterative route's after its first load solve, as ``solve_discrete`` orders them,
+unless every contact's ``S_c`` is positive definite with no carried forces: then
+:func:`.checks.contact_certificate` and the support checks certify it and no probe runs). The
 :class:`PreparedSolver` it returns then
 
 * :meth:`~PreparedSolver.solve` s for loads (forces, moments, prescribed values on the
@@ -105,8 +107,7 @@ class PreparedSolver:
 
     Made by :func:`prepare`; do not construct directly. Attributes: ``packing``, ``law``,
     ``constrained`` (N, k) bool, ``route`` (``"direct"``, ``"cholmod"``, ``"amg"``,
-    ``"cg"``, ``"block_cg"``), ``gain`` (the spectral probe's gain, ~1 / lambda_min of the
-    Jacobi-scaled K; certified below ``MAX_GAIN``), ``phases`` (what preparing cost, s) and
+    ``"cg"``, ``"block_cg"``), ``gain`` (:attr:`gain`), ``phases`` (what preparing cost, s) and
     ``reused`` (what this preparation took over from the one it updated).
     """
 
@@ -146,6 +147,13 @@ class PreparedSolver:
 
     @property
     def gain(self) -> float:
+        """~1 / lambda_min of the Jacobi-scaled K, certified below ``MAX_GAIN``: the
+        spectral probe's gain (a factor's probe; an iterative route's after its first
+        solve, NaN before). An iterative system certified by its contact stiffnesses
+        (``stats.info`` ends ``regular by: contacts``) runs no probe: its gain is that of
+        its first load solve (at least 1), a lower estimate. After an update that keeps
+        the certificate (``reused`` holds ``"probe"``): the old gain times
+        ``rho_max / rho_min``."""
         return self._system.gain
 
     @property

@@ -215,14 +215,17 @@ def solve_discrete(
             (``"unsupported"``), free dofs without stiffness and floppy particles (one that
             can move alone; ``"mechanism"``). Then a spectral check, a random probe load
             ``w`` (every dof in its own stiffness scale) solved with the same factor or
-            iteration: a factor that fails, a probe answer more than ``MAX_GAIN`` times load
+            iteration (an iterative route skips it when the contact stiffnesses certify
+            K_ff regular, :func:`.checks.contact_certificate`: every ``S_c`` positive
+            definite, no carried forces; ``stats.info`` ends ``regular by: contacts``, else
+            ``regular by: probe``): a factor that fails, a probe answer more than ``MAX_GAIN`` times load
             / stiffness, an iterative probe that breaks down, blows up or cannot reach
             :func:`probe_tolerance` (a singular K keeps ``w``'s null-space part in the
             residual), or a residual above 1e-8 (``"mechanism"``, naming the particles that
             move where the solver can tell). The probe costs a second right-hand side for
             SuperLU and CHOLMOD (0.35 s and 0.08 s of 14 s at 1e5 disks) and a second,
-            looser CG for AMG and CG (at 1e5 disks, 2 CPU cores: AMG 5.7 s beside the 8.9 s
-            solve; Jacobi CG 137 s beside 157 s).
+            looser CG for AMG and CG where it runs (at 1e5 disks, 2 CPU cores: AMG 5.7 s
+            beside the 8.9 s solve; Jacobi CG 137 s beside 157 s).
         ConvergenceError: CG did not converge (unless the solver has
             ``raise_on_failure=False``).
 
