@@ -1,9 +1,10 @@
 """Singularity checks of the discrete method: rattlers, unsupported clusters, dofs without
 stiffness, floppy particles (before any solve) and the spectral probe (a random load solved
-with the same factor or iteration). Every route of :func:`jaxgran.discrete.solve_discrete`
-and :func:`jaxgran.discrete.solve_displacements` runs them; each raises
-:class:`jaxgran.errors.SingularSystemError` naming the particles. Shapes: N particles,
-n = N k dofs, k = d + r."""
+with the same factor or iteration), and the contact certificate (:func:`contact_certificate`)
+that lets an iterative route skip the probe. Every route of
+:func:`jaxgran.discrete.solve_discrete` and :func:`jaxgran.discrete.solve_displacements`
+runs them; each raises :class:`jaxgran.errors.SingularSystemError` naming the particles.
+Shapes: N particles, n = N k dofs, k = d + r."""
 
 from __future__ import annotations
 
@@ -19,7 +20,15 @@ from ..errors import ConvergenceError, SingularSystemError, fmt_ids
 from ..packing import Packing
 from .stats import largest_entries
 
-__all__ = ["FLOPPY", "MAX_GAIN", "MAX_RESIDUAL", "ZERO_STIFFNESS", "probe_tolerance"]
+__all__ = [
+    "CERTIFY_RATIO",
+    "FLOPPY",
+    "MAX_GAIN",
+    "MAX_RESIDUAL",
+    "ZERO_STIFFNESS",
+    "contact_certificate",
+    "probe_tolerance",
+]
 
 ZERO_STIFFNESS = 1e-12
 #: a direct solve whose relative residual stays above this is singular (a mechanism)
@@ -31,6 +40,16 @@ MAX_GAIN = 1e13
 #: a particle whose own block of K (its free dofs, Jacobi-scaled, eigenvalues in [0, k]) has
 #: an eigenvalue below this can move alone without deforming any spring (a floppy particle)
 FLOPPY = 1e-13
+#: the contact-stiffness certificate (:func:`contact_certificate`) holds when every contact's
+#: ``S_c`` (rotations in lengths of the mean radius) has ``lambda_min >= CERTIFY_RATIO`` times
+#: the largest contact's infinity norm: then ``K >= CERTIFY_RATIO K_stiff`` in the Loewner
+#: order, ``K_stiff`` the same network with every spring as stiff as the stiffest; the soft
+#: springs stay ~4.5e7 times above the rounding of the assembled K (``eps ||S_c||``), and the
+#: gain ``<= gain(K_stiff) / CERTIFY_RATIO`` stays below MAX_GAIN while the contact graph
+#: alone keeps ``gain(K_stiff)`` below 1e5 (a graph-Laplacian-like conditioning: its
+#: connectivity and size, no soft spring, no geometric mechanism, each contact locking all
+#: k relative dofs of its pair)
+CERTIFY_RATIO = 1e-8
 
 
 def probe_tolerance(nfree: int) -> float:
@@ -209,6 +228,74 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
             "contacts or stiffer springs (ks > 0, G > 0), or fix it (fixed=[...]).",
             particles=floppy,
             kind="mechanism",
+        )
+
+
+def pair_stiffness(blocks: np.ndarray, packing: Packing) -> np.ndarray:
+    """``S_c`` (M, k, k) recovered from the assembled contact blocks ``H_c = D_c^T S_c D_c``
+    (M, 2k, 2k; no geometric stiffness): the ``[u_b, w_b]`` columns of ``D_c`` are
+    ``T_c = [[I, C], [0, I]]`` (``C w = w x r_bc``, eqn 1), so ``H_bb = T^T S T`` and
+    ``S = T^-T H_bb T^-1`` with ``T^-1 = [[I, -C], [0, I]]``. NumPy, no JAX call."""
+    M, k, d = blocks.shape[0], blocks.shape[1] // 2, packing.dim
+    con = np.asarray(packing.contacts)
+    rb = np.asarray(packing.contact_points) - np.asarray(packing.positions)[con[:, 1]]
+    Ti = np.broadcast_to(np.eye(k), (M, k, k)).copy()
+    if d == 2:  # w x r = w (-r_y, r_x)
+        Ti[:, 0, 2], Ti[:, 1, 2] = rb[:, 1], -rb[:, 0]
+    else:  # w x r = -[r]_x w: C = -[r]_x, -C = [r]_x
+        Ti[:, 0, 4], Ti[:, 0, 5] = -rb[:, 2], rb[:, 1]
+        Ti[:, 1, 3], Ti[:, 1, 5] = rb[:, 2], -rb[:, 0]
+        Ti[:, 2, 3], Ti[:, 2, 4] = -rb[:, 1], rb[:, 0]
+    Hbb = blocks[:, k:, k:]
+    return np.swapaxes(Ti, 1, 2) @ Hbb @ Ti
+
+
+def contact_certificate(packing: Packing, S, Kg) -> str:
+    """Whether the contact stiffnesses alone certify ``K_ff`` regular, once the exact checks
+    (:func:`_check_supports`, :func:`_check_stiffness`) have passed: ``""`` when they do,
+    else why not (an iterative route then runs the spectral probe).
+
+    The pair operator ``D_c`` maps ``[u_a, w_a, u_b, w_b]`` to ``z = (delta, theta)`` with
+    rank k (``delta`` holds ``u_b``, ``theta = w_b - w_a``: its ``[u_b, w_b]`` columns are
+    triangular with unit diagonal), its kernel the rigid motions of the pair (eqns 1-2:
+    ``w_a = w_b = w``, ``u_b - u_a = w x (X_b - X_a)``). With every ``S_c`` positive definite
+    and no geometric stiffness (``Kg`` None), ``q^T K q = sum_c z_c^T S_c z_c`` vanishes only
+    on motions rigid for every pair, i.e. a rigid motion of each connected component of the
+    contact graph, which the supports stop (:func:`_check_supports`, exact): K_ff is regular.
+    Numerically: ``S~_c = T S_c T`` (``T = diag(1_d, 1_r / L)``, L the mean radius: all entries
+    force / length) must have ``lambda_min(S~_c) >= CERTIFY_RATIO max_c ||S~_c||_inf``, tested
+    by one batched Cholesky factorization of ``S~_c - CERTIFY_RATIO max ||S~||_inf I``.
+    ``S`` (M, k, k) (:func:`pair_stiffness` of the assembled blocks, or
+    :func:`jaxgran.operators.tangent`'s), ``Kg`` anything but None when the reference
+    carries forces (a geometric stiffness: no certificate). Periodic
+    cells (their unknown strain E) are not solved here: only a :class:`Packing` qualifies."""
+    if not isinstance(packing, Packing):
+        return "not a free packing"
+    if Kg is not None:
+        return "the law carries forces (geometric stiffness)"
+    S = np.asarray(S, dtype=np.float64)
+    M, k = S.shape[0], S.shape[-1]
+    if M == 0:
+        return ""
+    d = packing.dim
+    t = np.ones(k)
+    t[d:] = float(np.mean(np.asarray(packing.radii)))  # rotation in lengths: theta L
+    St = S / (t[:, None] * t[None, :])  # symmetric to round-off; Cholesky reads one triangle
+    top = float(np.abs(St).sum(axis=2).max())
+    if not (np.isfinite(top) and top > 0.0):
+        return "no contact has a finite, positive stiffness"
+    diag = np.arange(k)
+    St[:, diag, diag] -= CERTIFY_RATIO * top
+    try:
+        np.linalg.cholesky(St)
+        return ""
+    except np.linalg.LinAlgError:
+        St[:, diag, diag] += CERTIFY_RATIO * top
+        lam = np.linalg.eigvalsh(St)[:, 0]
+        c = int(np.argmin(lam))
+        return (
+            f"contact {c}'s stiffness S_c has lambda_min {lam[c] / top:.3g} times the largest "
+            f"contact's (below {CERTIFY_RATIO:g}; e.g. ks = 0 or G = 0)"
         )
 
 

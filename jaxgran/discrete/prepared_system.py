@@ -1,7 +1,9 @@
 """The prepared linear systems behind :mod:`.prepared` (issue 15, item 2): one route's
 assembled, scaled system ``A = S K_ff S`` with its pattern, factor or hierarchy, the spectral
-probe, and the bounds that certify an update of the spring magnitudes
-(:func:`stiffness_spread`, :func:`law_spread`).
+probe (skipped by the iterative routes where the contact stiffnesses certify K_ff regular,
+:func:`.checks.contact_certificate`; ``stats.info`` ends with ``regular by: ...``), and the
+bounds that certify an update of the spring magnitudes (:func:`stiffness_spread`,
+:func:`law_spread`).
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ from .checks import (
     _probe_error,
     _probe_gain,
     _probe_load,
+    contact_certificate,
+    pair_stiffness,
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
 from .routes import _cached_block_pattern, _cached_pattern, _with
@@ -130,6 +134,14 @@ def law_spread(old: ContactLaw, new: ContactLaw, packing: Packing) -> tuple[floa
     if G0 is not None or G1 is not None:
         return float("nan"), float("nan")
     return stiffness_spread(np.asarray(S0), np.asarray(S1))
+
+
+def _carried_forces(law: ContactLaw, packing: Packing):
+    """The contact forces the law's reference carries (None: no geometric stiffness). The
+    base class's reference is unloaded: not computed (its gaps cost a JAX compile)."""
+    if type(law).reference is ContactLaw.reference:
+        return None
+    return law.reference(packing).force
 
 
 def _probe_iterative(solve, free: np.ndarray, d: int, modes=None) -> float:
@@ -238,6 +250,12 @@ class _System:
     base: object = None  # amg: the solver with the unscaled rigid-body modes
     positions: np.ndarray | None = None  # (N, d): the probe's rigid-body modes
     analysis: object = None  # PARDISO: its analysis of the block structure, running ahead
+    #: what certifies K_ff regular: "probe" (the spectral probe), "contacts"
+    #: (:func:`.checks.contact_certificate`, iterative routes only); ``why`` says why the
+    #: contact certificate did not hold
+    certificate: str = "probe"
+    why: str = ""
+    load_gain: float = float("nan")  # the gain of the last load solve (certificate "contacts")
 
     @property
     def modes(self) -> np.ndarray | None:
@@ -309,7 +327,16 @@ class _System:
             yn = np.empty_like(y)
             yn[o] = y
             y = yn
-        return y, st
+        if self.certificate == "contacts":
+            self.load_gain = _gain(y, rhs, np.ones(len(y)), self.free)
+        return y, dataclasses.replace(st, info=f"{st.info}; regular by: {self.certified_by}")
+
+    @property
+    def certified_by(self) -> str:
+        """What certifies this system regular: ``"probe"``, ``"contacts"`` (the contact
+        stiffnesses, :func:`.checks.contact_certificate`) or ``"update"`` (the Loewner bound
+        of an update on the certified system it updated)."""
+        return "update" if "probe" in self.reused else self.certificate
 
 
 def _masked_scaled(system: _System, packing: Packing, law) -> None:
@@ -367,7 +394,12 @@ def _factor(system: _System, packing: Packing) -> None:
 
 def _probe(system: _System, d: int, tol: float) -> float:
     """The spectral check: the random probe load through the system's factor (one more
-    right-hand side) or its iteration (:func:`_probe_iterative`); returns its gain."""
+    right-hand side) or its iteration (:func:`_probe_iterative`); returns its gain. An
+    iterative system certified by its contact stiffnesses (``certificate == "contacts"``,
+    :func:`.checks.contact_certificate`, decided in :func:`_build`) skips the probe (a whole
+    second solve) and returns the gain of its last load solve instead (at least 1: a lower
+    estimate of ~1 / lambda_min, which an update's Loewner bound carries on; K_new >=
+    rho_min K_old > 0 keeps the updated system regular exactly)."""
     free = system.free
     if system.fact is not None and system.prec is None:
         ones = np.ones(len(free))
@@ -382,6 +414,8 @@ def _probe(system: _System, d: int, tol: float) -> float:
         if not np.isfinite(gain) or gain > MAX_GAIN:
             raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         return gain
+    if system.certificate == "contacts":  # regular by the contact stiffnesses: no probe
+        return max(1.0, system.load_gain) if np.isfinite(system.load_gain) else 1.0
     return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d, system.modes)
 
 
@@ -452,6 +486,13 @@ def _build(
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
     system.base, system.analysis = base, ahead
     system.positions = np.asarray(packing.X, dtype=np.float64)
+    if route in ("amg", "cg", "block_cg"):  # the iterative routes: a certificate, or the probe
+        tp = time.perf_counter()
+        carried = _carried_forces(law, packing)  # a geometric stiffness enters
+        S = pair_stiffness(blocks, packing) if carried is None else None
+        system.why = contact_certificate(packing, S, carried)
+        system.certificate = "probe" if system.why else "contacts"
+        phases["certificate"] = time.perf_counter() - tp
     tp = time.perf_counter()
     if route in ("cg", "block_cg"):
         system.op = pair_block_operator(blocks, packing.contacts, free, sc)
