@@ -14,7 +14,7 @@ import numpy as np
 from .contact_detection import ContactPointRule, _check_cell, detect_periodic_contacts
 from .conventions import check_dim, float64
 from .errors import ConvergenceError, OptionError, PackingError
-from .packings import periodic_fire
+from .packings import newton_tail, periodic_fire
 from .packings.jam import SoftSpheres, fire
 from .packings.lattices import fcc, hexagonal_disks, simple_cubic, square_disks
 from .packings.rattlers import remove_rattlers as _remove_rattlers
@@ -139,7 +139,7 @@ def jittered_hexagonal(
 
 
 _JAM_SKIN = 0.8
-_JAM_METHODS = ("fire", "fast")
+_JAM_METHODS = ("fire", "fast", "newton")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,7 +150,8 @@ class JamResult:
     removed if asked); energy: final harmonic energy; max_force: largest residual force
     component; steps: FIRE steps taken; rattlers: particles left without contacts;
     pressure: ``-(1/(d V)) sum_c l . f`` with the soft-sphere forces (positive in compression);
-    energy_scale: the ``eps`` of the harmonic potential ``U(r) = eps/2 (1 - r/sigma)^2``."""
+    energy_scale: the ``eps`` of the harmonic potential ``U(r) = eps/2 (1 - r/sigma)^2``;
+    newton_iterations: Newton steps of ``method="newton"``'s tail (0 for the others)."""
 
     packing: PeriodicPacking
     energy: float
@@ -159,6 +160,7 @@ class JamResult:
     rattlers: np.ndarray
     pressure: float
     energy_scale: float
+    newton_iterations: int = 0
 
     def describe(self) -> str:
         p = self.packing
@@ -167,6 +169,7 @@ class JamResult:
             f"{p.coordination_number():.3f}), phi = {p.packing_fraction():.4f}, "
             f"{len(self.rattlers)} rattlers, pressure {self.pressure:.3g}, energy "
             f"{self.energy:.3g}, max force {self.max_force:.2g} after {self.steps} FIRE steps"
+            + (f" and {self.newton_iterations} Newton steps" if self.newton_iterations else "")
         )
 
 
@@ -214,7 +217,12 @@ def jam(
     and numbered back after; from 5e4 particles the force step's pair list in two halves on
     two threads, deterministic), faster at large N (``benchmarks/README.md``, jamming) but,
     since its sums differ at round-off, reaching a different (equally relaxed) minimum
-    from the same start."""
+    from the same start. ``"newton"``: ``"fast"``'s FIRE until every force is below
+    ``1e-5 eps / sigma`` (sigma the mean diameter), then a Newton tail on the sparse
+    Hessian (:func:`jaxgran.packings.newton_tail.fire_newton`: Levenberg-Marquardt shift,
+    energy line search, rattlers' contacts Gauss-Newton, FIRE again where it stalls), which
+    replaces FIRE's slow linear tail (about half its steps at 1e5 disks); the same criterion
+    ``force_tolerance`` ends it."""
     _check_method(method)
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2:
@@ -236,7 +244,7 @@ def jam(
             f"the box {L.tolist()} is too small for jam(): every edge must exceed twice the "
             f"largest diameter ({4.0 * float(rad.max()):.4g})"
         )
-    x, f, steps, e_final = _relax(
+    x, f, steps, e_final, newton = _relax(
         method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps
     )
     x = np.mod(x, L)
@@ -264,6 +272,7 @@ def jam(
         rattlers=pk.rattlers(),
         pressure=_pressure(pk, x, rad, cell, energy_scale),
         energy_scale=energy_scale,
+        newton_iterations=newton,
     )
 
 
@@ -287,23 +296,37 @@ def _overlapping(x, rad, cell) -> tuple[np.ndarray, np.ndarray]:
 _THREADS_MIN = 50_000
 
 
+#: ``method="newton"`` hands FIRE's state to the Newton tail once every force is below this
+#: (times eps / mean diameter): ``benchmarks/README.md``, jamming
+_NEWTON_SWITCH = 1e-5
+
+
 def _relax(method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps):
-    """FIRE by ``method`` from pos (N, d): final positions (N, d), forces (N, d), steps and
-    the final energy."""
-    if method == "fast":  # particles sorted by cells for the cache, numbered back after
+    """FIRE by ``method`` from pos (N, d): final positions (N, d), forces (N, d), FIRE
+    steps, the final energy and the Newton tail's iterations."""
+    if method in ("fast", "newton"):  # particles sorted by cells, numbered back after
         order = periodic_fire.spatial_order(pos, L, 4.0 * float(rad.mean()))
         system = periodic_fire.PeriodicHarmonic(rad[order], L, skin, float(energy_scale))
+        newton = 0
         with ThreadPoolExecutor(1) as pool:  # the other half of the pairs on a second core
-            X, F, steps = periodic_fire.fire(
-                system, pos[order].T.copy(), ftol=float(force_tolerance),
-                max_steps=int(max_steps), workers=pool if len(pos) >= _THREADS_MIN else None,
-            )  # fmt: skip
+            workers = pool if len(pos) >= _THREADS_MIN else None
+            X0, ftol, steps = pos[order].T.copy(), float(force_tolerance), int(max_steps)
+            if method == "fast":
+                X, F, steps = periodic_fire.fire(
+                    system, X0, ftol=ftol, max_steps=steps, workers=workers
+                )
+            else:
+                switch = _NEWTON_SWITCH * float(energy_scale) / (2.0 * float(rad.mean()))
+                X, F, steps, stats = newton_tail.fire_newton(
+                    system, X0, ftol=ftol, switch=switch, max_steps=steps, workers=workers
+                )
+                newton = stats.iterations
         x, f = np.empty_like(pos), np.empty_like(pos)
         x[order], f[order] = X.T, F.T
-        return x, f, steps, system.energy(X)
+        return x, f, steps, system.energy(X), newton
     system = SoftSpheres(rad, L, skin, periodic=True, energy_scale=float(energy_scale))
     x, f, steps = fire(system, pos, ftol=float(force_tolerance), max_steps=int(max_steps))
-    return x, f, steps, system.overlaps(x)[0]
+    return x, f, steps, system.overlaps(x)[0], 0
 
 
 def _pressure(pk: PeriodicPacking, x, rad, cell, energy_scale: float) -> float:
@@ -338,7 +361,8 @@ def random_jammed(
     A 50:50 bidisperse mixture (radii ``radius`` and ``size_ratio * radius``) is placed
     uniformly at random in a square/cubic box sized for ``packing_fraction`` (default 0.88
     in 2D, 0.70 in 3D: above jamming, phi_J ~ 0.84 / 0.64) and relaxed by FIRE (:func:`jam`);
-    rattlers' contacts are removed. ``method``: :func:`jam`'s (``"fire"`` or ``"fast"``)."""
+    rattlers' contacts are removed. ``method``: :func:`jam`'s (``"fire"``, ``"fast"`` or
+    ``"newton"``)."""
     check_dim(dim)
     if n < 2:
         raise PackingError(f"random_jammed needs at least 2 particles, got {n}")

@@ -1,0 +1,265 @@
+"""A Newton tail for the periodic harmonic jammer (``jam(method="newton")``).
+
+Shapes: N particles, M contacts (overlapping listed pairs), d dimensions; positions and
+forces by components (d, N), as :mod:`jaxgran.packings.periodic_fire` holds them. numpy/scipy
+only (an edge of the library).
+
+FIRE's tail is slow: about half of its steps at 1e5 disks come after the largest force is
+already below 1e-4, where the contact network barely changes and the energy is nearly
+quadratic. From such a state :func:`newton_tail` takes Levenberg-Marquardt-damped Newton
+steps on the exact sparse Hessian of the harmonic energy. For one contact (separation D
+from i to j, r = |D|, n = D / r, overlap h = sigma - r > 0, ``U = k/2 h^2``) the Hessian
+over D is::
+
+    K = U''(r) n n^T + (U'(r) / r)(I - n n^T) = k n n^T - (k h / r)(I - n n^T)
+
+(the transverse part is negative for a repulsive force), entering the pair's four d x d
+blocks as ``[[K, -K], [-K, K]]``. The rattlers (particles left with fewer than d + 1
+contacts by iterative removal, as :mod:`jaxgran.packings.rattlers` does) have no stable
+exact Hessian: on the contacts touching them only the positive part ``k n n^T`` is kept
+(a Gauss-Newton block, which moves a one-contact rattler straight out of its overlap). The
+global translation (and any other floppy mode) is handled by the shift ``lam kbar I``
+(kbar the mean contact stiffness), adaptive: a failed Cholesky factorization (not positive
+definite) or a step that does not decrease the norm of the forces multiplies lam by 10 and
+the step is retried; an accepted one divides it by 10. The contacts are found again at
+every iteration (pairs cross r = sigma; the neighbour list rebuilds itself). The merit is
+the Euclidean norm of all forces (an energy line search stalls below ~1e-8: the energy's
+change is then under its own round-off). Returns whether every particle's force is below
+the tolerance; the caller falls back to FIRE if not, so the result is always FIRE's
+criterion met.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..errors import OptionError
+from .periodic_fire import fire
+from .rattlers import rattler_mask
+
+__all__ = ["NewtonStats", "contact_hessian", "fire_newton", "newton_tail"]
+
+
+@dataclasses.dataclass
+class NewtonStats:
+    """What :func:`newton_tail` did: accepted Newton ``iterations``, ``factorizations``
+    (failed ones included), ``evaluations`` of the forces, the final ``lam`` and the largest
+    per-particle force norm ``max_force`` at the end."""
+
+    iterations: int = 0
+    factorizations: int = 0
+    evaluations: int = 0
+    lam: float = 0.0
+    max_force: float = float("inf")
+    attempts: int = 0
+
+
+def contact_hessian(system, X: np.ndarray, floppy: bool = True) -> tuple[sp.csc_matrix, float]:
+    """The Hessian (dN, dN) of ``system``'s energy (a
+    :class:`~jaxgran.packings.periodic_fire.PeriodicHarmonic`) at X (d, N), degrees of
+    freedom numbered ``a N + i`` (X.ravel()'s order), and the mean contact stiffness kbar.
+
+    ``floppy``: on contacts touching a rattler (fewer than d + 1 contacts, iteratively) keep
+    only ``k n n^T`` (the module doc); ``False`` gives the exact Hessian everywhere."""
+    d, n = X.shape
+    D, dist, h = system._geometry(X)
+    on = h > 0
+    i, j, k = system.i[on], system.j[on], system.k[on]
+    Dn, r, h = D[:, on] / dist[on], dist[on], h[on]
+    t = -k * h / r  # the transverse stiffness U'/r
+    if floppy:
+        removed, _ = rattler_mask(np.stack([i, j], axis=1), n, d + 1)
+        t = np.where(removed[i] | removed[j], 0.0, t)
+    rows, cols, vals = [], [], []
+    for a in range(d):
+        for b in range(d):
+            K = (k - t) * Dn[a] * Dn[b] + (t if a == b else 0.0)
+            ia, ib, ja, jb = a * n + i, b * n + i, a * n + j, b * n + j
+            rows += [ia, ja, ia, ja]
+            cols += [ib, jb, jb, ib]
+            vals += [K, K, -K, -K]
+    H = sp.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(d * n, d * n)
+    )
+    return H, float(k.mean()) if len(k) else float(system.eps)
+
+
+def _factor(A: sp.csc_matrix):
+    """A solve function of the symmetric A, or None if A is not positive definite (CHOLMOD
+    through cholespy when installed; else SuperLU, which cannot tell, so the merit test
+    alone guards the step)."""
+    try:
+        import cholespy
+    except ImportError:
+        try:
+            return spla.factorized(A)
+        except RuntimeError:  # exactly singular
+            return None
+    A = sp.csr_matrix(A)
+    A.sort_indices()
+    try:
+        chol = cholespy.CholeskySolverD(
+            A.shape[0],
+            np.ascontiguousarray(A.indptr, dtype=np.int32),
+            np.ascontiguousarray(A.indices, dtype=np.int32),
+            np.ascontiguousarray(A.data, dtype=np.float64),
+            cholespy.MatrixType.CSR,
+        )
+    except (ValueError, RuntimeError):  # not positive definite
+        return None
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        x = np.empty_like(b)
+        chol.solve(np.ascontiguousarray(b), x)
+        return x
+
+    return solve
+
+
+def _norms(F: np.ndarray) -> np.ndarray:
+    """Per-particle Euclidean norms (N,) of forces F (d, N)."""
+    return np.sqrt(np.einsum("an,an->n", F, F))
+
+
+def _line_search(system, X, F, p, tries: int = 8):
+    """The energy's minimum along the step p (d, N) from X (d, N), forces F, by its
+    derivative ``phi'(a) = -F(X + a p) . p`` (exact where the energy's own change is under
+    its round-off): a = 1 if phi'(1) <= 0, else regula falsi on phi' in (0, 1) until
+    |phi'| < phi'(0) / 5. Returns (X, F, evaluations), or None if p is not a descent
+    direction."""
+    g0 = -float(np.einsum("an,an->", F, p))
+    if not g0 < 0:
+        return None
+    lo, g_lo, hi = 0.0, g0, 1.0
+    X1 = X + p
+    F1 = system.forces(X1)
+    g_hi = -float(np.einsum("an,an->", F1, p))
+    evaluations = 1
+    if g_hi <= 0:
+        return X1, F1, evaluations
+    for _ in range(tries):
+        a = lo - g_lo * (hi - lo) / (g_hi - g_lo)
+        X1 = X + a * p
+        F1 = system.forces(X1)
+        evaluations += 1
+        g = -float(np.einsum("an,an->", F1, p))
+        if abs(g) < -0.2 * g0:
+            break
+        if g < 0:
+            lo, g_lo = a, g
+        else:
+            hi, g_hi = a, g
+    return X1, F1, evaluations
+
+
+def _shifted_factor(H: sp.csc_matrix, kbar: float, stats: NewtonStats, retries: int):
+    """A solve of ``H + lam kbar I`` with the smallest lam >= stats.lam (times 100 a try)
+    that factors, or None after ``retries`` tries."""
+    eye = sp.identity(H.shape[0], format="csc")
+    for _ in range(retries):
+        solve = _factor(H + eye * (stats.lam * kbar))
+        stats.factorizations += 1
+        if solve is not None:
+            return solve
+        stats.lam *= 100.0
+    return None
+
+
+def newton_tail(
+    system,
+    X: np.ndarray,
+    *,
+    ftol: float,
+    max_iterations: int = 30,
+    lam: float = 1e-8,
+    max_retries: int = 4,
+    refactor_ratio: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray, bool, NewtonStats]:
+    """Levenberg-Marquardt-shifted Newton with an energy line search on X (d, N) (the
+    module doc) until every particle's force norm is below ``ftol``, at most
+    ``max_iterations`` steps. ``lam``: the first shift, relative to the mean contact
+    stiffness (raised 100x while the matrix does not factor, ``max_retries`` tries: past
+    that the state is too far from a minimum and the tail gives up). A
+    factorization is reused while each step cuts the norm of the forces by
+    ``refactor_ratio`` or better (a chord step costs a solve, not a factorization).
+
+    Returns (X, forces (d, N), converged, :class:`NewtonStats`): the last state reached,
+    its energy never above the input's."""
+    if not (max_iterations >= 1 and max_retries >= 1 and lam > 0 and ftol > 0):
+        raise OptionError(
+            "newton_tail needs max_iterations >= 1, max_retries >= 1, lam > 0 and ftol > 0, "
+            f"got {max_iterations}, {max_retries}, {lam}, {ftol}"
+        )
+    if not 0 < refactor_ratio < 1:
+        raise OptionError(f"refactor_ratio must be in (0, 1), got {refactor_ratio}")
+    stats = NewtonStats(lam=float(lam))
+    X = X.copy()
+    F = system.forces(X)
+    stats.evaluations += 1
+    solve, fresh = None, False
+    for _ in range(max_iterations):
+        stats.max_force = float(_norms(F).max())
+        if stats.max_force < ftol:
+            return X, F, True, stats
+        if solve is None:
+            solve = _shifted_factor(*contact_hessian(system, X), stats, max_retries)
+            if solve is None:
+                break
+            fresh = True
+        step = _line_search(system, X, F, solve(F.ravel()).reshape(X.shape))
+        if step is None:  # not a descent direction: refactor, or give up on a fresh one
+            if fresh:
+                break
+            solve = None
+            continue
+        norm0 = float(np.einsum("an,an->", F, F))
+        X, F, evaluations = step
+        stats.evaluations += evaluations
+        stats.iterations += 1
+        if float(np.einsum("an,an->", F, F)) > refactor_ratio**2 * norm0:
+            solve = None
+        fresh = False
+    stats.max_force = float(_norms(F).max())
+    return X, F, bool(stats.max_force < ftol), stats
+
+
+def fire_newton(
+    system,
+    X: np.ndarray,
+    *,
+    ftol: float,
+    switch: float,
+    max_steps: int,
+    workers=None,
+    rounds: int = 4,
+) -> tuple[np.ndarray, np.ndarray, int, NewtonStats]:
+    """FIRE (:func:`jaxgran.packings.periodic_fire.fire`, ``workers`` as there) on X (d, N)
+    until every force norm is below ``switch``, then :func:`newton_tail` to ``ftol``; if
+    the tail does not converge, FIRE again from where it stopped to a tolerance 100x lower
+    and the tail again, ``rounds`` times, and last FIRE alone to ``ftol``. ``max_steps``
+    bounds the FIRE steps of all rounds together.
+
+    Returns (X, forces (d, N), FIRE steps, :class:`NewtonStats` of the tails, summed)."""
+    total = NewtonStats()
+    steps = 0
+    for _ in range(rounds):
+        X, F, n = fire(system, X, ftol=max(switch, ftol), max_steps=max_steps - steps,
+                       workers=workers)  # fmt: skip
+        steps += n
+        if switch <= ftol or not _norms(F).max() < switch:  # FIRE is done, or out of steps
+            return X, F, steps, total
+        X, F, ok, st = newton_tail(system, X, ftol=ftol)
+        total.iterations += st.iterations
+        total.factorizations += st.factorizations
+        total.evaluations += st.evaluations
+        total.lam, total.max_force = st.lam, st.max_force
+        total.attempts += 1
+        if ok:
+            return X, F, steps, total
+        switch = min(switch, st.max_force) / 100.0
+    X, F, n = fire(system, X, ftol=ftol, max_steps=max_steps - steps, workers=workers)
+    return X, F, steps + n, total
