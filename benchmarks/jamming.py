@@ -13,6 +13,9 @@ threads) are both reported: the machine is shared.
 * ``fast``: ``random_jammed(..., method="fast")`` (:mod:`jaxgran.packings.periodic_fire`: the
   same FIRE and energy, positions by components, ``np.bincount`` scatter, lighter rebuilds,
   the particles sorted by cells for the cache).
+* ``newton``: ``random_jammed(..., method="newton")`` (``fast``'s FIRE to max force 1e-5
+  eps / sigma, then :mod:`jaxgran.packings.newton_tail`'s Newton tail on the sparse Hessian;
+  the row's ``newton_iterations`` counts its steps, ``steps`` FIRE's).
 * ``fast_unsorted``: ``fast`` with the particles in the order given (``spatial_order``
   replaced by the identity in its subprocess): the baseline of that sorting.
 
@@ -28,6 +31,8 @@ is reported as such. Usage::
     python benchmarks/jamming.py                        # 512, 2048 (old and new), 1e4, 1e5
     python benchmarks/jamming.py --sizes 512 --old-max 512
     python benchmarks/jamming.py --sizes 100000 --seeds 0   # the lead's 1e5 check
+    python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds fast,newton
+    python benchmarks/jamming.py --sizes 100000 --kinds newton,fast   # the Newton tail at 1e5
 
 Writes ``benchmarks/results/jamming.json`` (rows of earlier runs that this one does not
 measure again are kept) and prints a table. The force-step rows also time the fast route's
@@ -126,6 +131,7 @@ def _new_jam(n: int, seed: int, method: str = "fire") -> dict:
     typical = float(np.mean(res.energy_scale / sig * (1.0 - r / sig)))  # mean contact force
     return {
         "steps": res.steps,
+        "newton_iterations": res.newton_iterations,
         "evaluations": res.steps + 1,
         "max_force": res.max_force,
         "max_relative_force": res.max_force / typical,
@@ -146,10 +152,11 @@ def _case(kind: str, n: int, seed: int, out: str) -> None:
         periodic_fire.spatial_order = lambda x, L, cell: np.arange(len(x))
         r = _new_jam(n, seed, "fast")
     else:
-        r = _new_jam(n, seed, "fast" if kind == "fast" else "fire")
+        r = _new_jam(n, seed, {"fast": "fast", "newton": "newton"}.get(kind, "fire"))
     r["seconds"] = time.perf_counter() - t0
     r["cpu_seconds"] = time.process_time() - c0  # all threads: the machine is shared
     r["cpu_ms_per_step"] = 1e3 * r["cpu_seconds"] / max(r["steps"], 1)
+    r["loadavg_after"] = os.getloadavg()[0]
     np.save(out + ".npy", r.pop("x"))
     Path(out).write_text(json.dumps(r))
 
@@ -302,9 +309,9 @@ def main() -> None:
     RESULTS.write_text(json.dumps(result, indent=2))
     print(
         "\n| N | seed | jammer | wall s | CPU s | FIRE steps | CPU ms/step | max force | "
-        "max force / mean contact force | z | phi | rattlers |"
+        "max force / mean contact force | z | phi | rattlers | Newton steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if r["kind"] in ("agreement", "force_step"):
             continue
@@ -313,7 +320,7 @@ def main() -> None:
         else:
             s = f"> {r['timed_out_after_s']:g}" if "failed" not in r else f"failed: {r['failed']}"
         keys = ("cpu_seconds", "steps", "cpu_ms_per_step", "max_force", "max_relative_force")
-        keys += ("z", "phi", "rattlers")
+        keys += ("z", "phi", "rattlers", "newton_iterations")
         cells = [r.get(k) for k in keys]
         cells = ["–" if c is None else (f"{c:.3g}" if isinstance(c, float) else c) for c in cells]
         head = f"| {r['n']} | {r.get('seed', 0)} | {r['kind']} | {s} | "

@@ -31,7 +31,7 @@ def test_hessian_is_the_derivative_of_the_forces():
     some almost touching); the difference step 1e-7 diameters keeps every contact's sign."""
     system, X = _start(300, 1)
     X, _, _ = fast_fire(system, X, ftol=1e-3, max_steps=5000)
-    H, kbar = contact_hessian(system, X, floppy=False)
+    H, kbar = contact_hessian(system, X, transverse="all")
     assert H.shape == (600, 600)
     rng = np.random.default_rng(2)
     for _ in range(3):
@@ -50,13 +50,13 @@ def test_hessian_is_the_derivative_of_the_forces():
 
 
 def test_floppy_hessian_keeps_only_the_normal_part_on_rattler_contacts():
-    """floppy=True drops, on each contact touching a rattler, the transverse part
+    """transverse="backbone" drops, on each contact touching a rattler, the transverse part
     -(k h / r)(I - n n^T) of its blocks [[K, -K], [-K, K]] (built here contact by contact)
     and keeps the exact blocks elsewhere."""
     system, X = _start(300, 0)
     X, _, _ = fast_fire(system, X, ftol=1e-3, max_steps=5000)
-    exact, _ = contact_hessian(system, X, floppy=False)
-    gn, _ = contact_hessian(system, X, floppy=True)
+    exact, _ = contact_hessian(system, X, transverse="all")
+    gn, _ = contact_hessian(system, X)
     D, r, h = system._geometry(X)
     on = np.nonzero(h > 0)[0]
     i, j = system.i[on], system.j[on]
@@ -92,7 +92,7 @@ def test_tail_reaches_the_tolerance_at_a_minimum_from_a_fire_state():
     assert 1 <= stats.iterations <= 15 and stats.factorizations <= stats.iterations
     np.testing.assert_array_equal(G, system.forces(Y))
     assert system.energy(Y) <= system.energy(X)
-    H, _ = contact_hessian(system, Y, floppy=False)
+    H, _ = contact_hessian(system, Y, transverse="all")
     _, _, h = system._geometry(Y)
     on = h > 0
     removed, _ = rattler_mask(np.stack([system.i[on], system.j[on]], 1), 300, 3)

@@ -47,8 +47,10 @@ __all__ = ["NewtonStats", "contact_hessian", "fire_newton", "newton_tail"]
 @dataclasses.dataclass
 class NewtonStats:
     """What :func:`newton_tail` did: accepted Newton ``iterations``, ``factorizations``
-    (failed ones included), ``evaluations`` of the forces, the final ``lam`` and the largest
-    per-particle force norm ``max_force`` at the end."""
+    (failed ones included), ``evaluations`` of the forces, the final ``lam``, the largest
+    per-particle force norm ``max_force`` at the end, the tails tried (``attempts``, by
+    :func:`fire_newton`) and the steps on the Gauss-Newton matrix (``gauss_newton``: the
+    shifted Hessian would not factor)."""
 
     iterations: int = 0
     factorizations: int = 0
@@ -56,23 +58,39 @@ class NewtonStats:
     lam: float = 0.0
     max_force: float = float("inf")
     attempts: int = 0
+    gauss_newton: int = 0
 
 
-def contact_hessian(system, X: np.ndarray, floppy: bool = True) -> tuple[sp.csc_matrix, float]:
+_TRANSVERSE = ("all", "backbone", "none")
+
+
+def contact_hessian(
+    system, X: np.ndarray, transverse: str = "backbone"
+) -> tuple[sp.csc_matrix, float]:
     """The Hessian (dN, dN) of ``system``'s energy (a
     :class:`~jaxgran.packings.periodic_fire.PeriodicHarmonic`) at X (d, N), degrees of
     freedom numbered ``a N + i`` (X.ravel()'s order), and the mean contact stiffness kbar.
 
-    ``floppy``: on contacts touching a rattler (fewer than d + 1 contacts, iteratively) keep
-    only ``k n n^T`` (the module doc); ``False`` gives the exact Hessian everywhere."""
+    ``transverse``: where the transverse part ``-(k h / r)(I - n n^T)`` is kept: ``"all"``
+    (the exact Hessian), ``"backbone"`` (not on contacts touching a rattler, a particle
+    with fewer than d + 1 contacts by iterative removal, or a particle whose own diagonal
+    block is indefinite: the module doc), ``"none"`` (the
+    Gauss-Newton matrix, sum of ``k n n^T``, positive semi-definite)."""
+    if transverse not in _TRANSVERSE:
+        raise OptionError(
+            f"transverse must be one of {', '.join(map(repr, _TRANSVERSE))}, got {transverse!r}"
+        )
     d, n = X.shape
     D, dist, h = system._geometry(X)
     on = h > 0
     i, j, k = system.i[on], system.j[on], system.k[on]
     Dn, r, h = D[:, on] / dist[on], dist[on], h[on]
     t = -k * h / r  # the transverse stiffness U'/r
-    if floppy:
+    if transverse == "none":
+        t = np.zeros_like(t)
+    elif transverse == "backbone":
         removed, _ = rattler_mask(np.stack([i, j], axis=1), n, d + 1)
+        removed |= _unstable(i, j, k, t, Dn, n)
         t = np.where(removed[i] | removed[j], 0.0, t)
     rows, cols, vals = [], [], []
     for a in range(d):
@@ -86,6 +104,21 @@ def contact_hessian(system, X: np.ndarray, floppy: bool = True) -> tuple[sp.csc_
         (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(d * n, d * n)
     )
     return H, float(k.mean()) if len(k) else float(system.eps)
+
+
+def _unstable(i, j, k, t, Dn, n: int) -> np.ndarray:
+    """Which particles (N,) bool a fixed neighbourhood would not hold: the exact diagonal
+    block ``sum_c K_c`` (d, d) of the particle has a negative eigenvalue (e.g. three
+    contacts on one side, whose transverse parts win: the state is a saddle there, the
+    particle rolls off). Contacts i, j (M,), stiffness k and transverse t (M,), normals
+    Dn (d, M)."""
+    d = Dn.shape[0]
+    blocks = np.zeros((n, d, d))
+    for a in range(d):
+        for b in range(d):
+            K = (k - t) * Dn[a] * Dn[b] + (t if a == b else 0.0)
+            blocks[:, a, b] = np.bincount(i, K, n) + np.bincount(j, K, n)
+    return np.linalg.eigvalsh(blocks)[:, 0] < 0.0
 
 
 def _factor(A: sp.csc_matrix):
@@ -156,17 +189,24 @@ def _line_search(system, X, F, p, tries: int = 8):
     return X1, F1, evaluations
 
 
-def _shifted_factor(H: sp.csc_matrix, kbar: float, stats: NewtonStats, retries: int):
-    """A solve of ``H + lam kbar I`` with the smallest lam >= stats.lam (times 100 a try)
-    that factors, or None after ``retries`` tries."""
+def _shifted_factor(system, X, stats: NewtonStats, retries: int):
+    """A solve of ``H + lam kbar I`` (:func:`contact_hessian` at X, rattlers' transverse
+    parts dropped) with the smallest lam >= stats.lam (times 100 a try) that factors; after
+    ``retries`` failed tries, of the Gauss-Newton matrix (always positive definite with the
+    shift) with the first lam. Returns (solve, Gauss-Newton or not)."""
+    H, kbar = contact_hessian(system, X)
     eye = sp.identity(H.shape[0], format="csc")
     for _ in range(retries):
         solve = _factor(H + eye * (stats.lam * kbar))
         stats.factorizations += 1
         if solve is not None:
-            return solve
+            return solve, False
         stats.lam *= 100.0
-    return None
+    stats.lam /= 100.0**retries
+    stats.gauss_newton += 1
+    H, kbar = contact_hessian(system, X, "none")
+    stats.factorizations += 1
+    return _factor(H + eye * (stats.lam * kbar)), True
 
 
 def newton_tail(
@@ -178,6 +218,7 @@ def newton_tail(
     lam: float = 1e-8,
     max_retries: int = 4,
     refactor_ratio: float = 0.1,
+    stall: int = 8,
 ) -> tuple[np.ndarray, np.ndarray, bool, NewtonStats]:
     """Levenberg-Marquardt-shifted Newton with an energy line search on X (d, N) (the
     module doc) until every particle's force norm is below ``ftol``, at most
@@ -185,14 +226,16 @@ def newton_tail(
     stiffness (raised 100x while the matrix does not factor, ``max_retries`` tries: past
     that the state is too far from a minimum and the tail gives up). A
     factorization is reused while each step cuts the norm of the forces by
-    ``refactor_ratio`` or better (a chord step costs a solve, not a factorization).
+    ``refactor_ratio`` or better (a chord step costs a solve, not a factorization). The
+    tail gives up when ``stall`` steps in a row have not cut the largest force 10x (the
+    state is not yet in a minimum's basin: FIRE's job).
 
     Returns (X, forces (d, N), converged, :class:`NewtonStats`): the last state reached,
     its energy never above the input's."""
-    if not (max_iterations >= 1 and max_retries >= 1 and lam > 0 and ftol > 0):
+    if not (max_iterations >= 1 and max_retries >= 1 and stall >= 1 and lam > 0 and ftol > 0):
         raise OptionError(
-            "newton_tail needs max_iterations >= 1, max_retries >= 1, lam > 0 and ftol > 0, "
-            f"got {max_iterations}, {max_retries}, {lam}, {ftol}"
+            "newton_tail needs max_iterations >= 1, max_retries >= 1, stall >= 1, lam > 0 and "
+            f"ftol > 0, got {max_iterations}, {max_retries}, {stall}, {lam}, {ftol}"
         )
     if not 0 < refactor_ratio < 1:
         raise OptionError(f"refactor_ratio must be in (0, 1), got {refactor_ratio}")
@@ -201,12 +244,18 @@ def newton_tail(
     F = system.forces(X)
     stats.evaluations += 1
     solve, fresh = None, False
+    mark, since = float(_norms(F).max()), 0  # a stall: no 10x drop in ``stall`` steps
     for _ in range(max_iterations):
         stats.max_force = float(_norms(F).max())
         if stats.max_force < ftol:
             return X, F, True, stats
+        if stats.max_force < 0.1 * mark:
+            mark, since = stats.max_force, 0
+        elif since >= stall:
+            break
+        since += 1
         if solve is None:
-            solve = _shifted_factor(*contact_hessian(system, X), stats, max_retries)
+            solve, gauss_newton = _shifted_factor(system, X, stats, max_retries)
             if solve is None:
                 break
             fresh = True
@@ -220,7 +269,8 @@ def newton_tail(
         X, F, evaluations = step
         stats.evaluations += evaluations
         stats.iterations += 1
-        if float(np.einsum("an,an->", F, F)) > refactor_ratio**2 * norm0:
+        stats.lam = max(stats.lam / 100.0, lam)  # back towards Newton after a success
+        if gauss_newton or float(np.einsum("an,an->", F, F)) > refactor_ratio**2 * norm0:
             solve = None
         fresh = False
     stats.max_force = float(_norms(F).max())
@@ -256,6 +306,7 @@ def fire_newton(
         total.iterations += st.iterations
         total.factorizations += st.factorizations
         total.evaluations += st.evaluations
+        total.gauss_newton += st.gauss_newton
         total.lam, total.max_force = st.lam, st.max_force
         total.attempts += 1
         if ok:
