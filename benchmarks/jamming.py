@@ -13,7 +13,7 @@ threads) are both reported: the machine is shared.
 * ``fast``: ``random_jammed(..., method="fast")`` (:mod:`jaxgran.packings.periodic_fire`: the
   same FIRE and energy, positions by components, ``np.bincount`` scatter, lighter rebuilds,
   the particles sorted by cells for the cache).
-* ``newton``: ``random_jammed(..., method="newton")`` (``fast``'s FIRE to max force 1e-5
+* ``newton``: ``random_jammed(..., method="newton")`` (``fast``'s FIRE to max force 1e-6
   eps / sigma, then :mod:`jaxgran.packings.newton_tail`'s Newton tail on the sparse Hessian;
   the row's ``newton_iterations`` counts its steps, ``steps`` FIRE's).
 * ``fast_unsorted``: ``fast`` with the particles in the order given (``spatial_order``

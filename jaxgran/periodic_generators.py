@@ -218,7 +218,7 @@ def jam(
     two threads, deterministic), faster at large N (``benchmarks/README.md``, jamming) but,
     since its sums differ at round-off, reaching a different (equally relaxed) minimum
     from the same start. ``"newton"``: ``"fast"``'s FIRE until every force is below
-    ``1e-5 eps / sigma`` (sigma the mean diameter), then a Newton tail on the sparse
+    ``1e-6 eps / sigma`` (sigma the mean diameter), then a Newton tail on the sparse
     Hessian (:func:`jaxgran.packings.newton_tail.fire_newton`: Levenberg-Marquardt shift,
     energy line search, rattlers' contacts Gauss-Newton, FIRE again where it stalls), which
     replaces FIRE's slow linear tail (about half its steps at 1e5 disks); the same criterion
@@ -298,7 +298,7 @@ _THREADS_MIN = 50_000
 
 #: ``method="newton"`` hands FIRE's state to the Newton tail once every force is below this
 #: (times eps / mean diameter): ``benchmarks/README.md``, jamming
-_NEWTON_SWITCH = 1e-5
+_NEWTON_SWITCH = 1e-6
 
 
 def _relax(method, pos, rad, L, skin, energy_scale, force_tolerance, max_steps):

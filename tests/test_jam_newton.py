@@ -38,12 +38,12 @@ def test_hessian_is_the_derivative_of_the_forces():
         v = rng.normal(size=X.shape)
         e = 1e-7
         fd = (system.forces(X - e * v) - system.forces(X + e * v)) / (2.0 * e)
-        assert np.abs(H @ v.ravel() - fd.ravel()).max() < 1e-6 * np.abs(fd).max()
+        assert np.abs(H @ v.T.ravel() - fd.T.ravel()).max() < 1e-6 * np.abs(fd).max()
     # symmetric, and zero on a rigid translation (periodic box)
     assert abs(H - H.T).max() < 1e-14 * abs(H).max()
     t = np.zeros(X.shape)
     t[0] = 1.0
-    assert np.abs(H @ t.ravel()).max() < 1e-12 * abs(H).max()
+    assert np.abs(H @ t.T.ravel()).max() < 1e-12 * abs(H).max()
     _, _, h = system._geometry(X)
     k = system.k[h > 0]
     assert kbar == pytest.approx(k.mean(), rel=1e-14)
@@ -73,7 +73,7 @@ def test_floppy_hessian_keeps_only_the_normal_part_on_rattler_contacts():
             (system.i[c], system.j[c], -1),
             (system.j[c], system.i[c], -1),
         ):
-            expected[np.ix_([p, 300 + p], [q, 300 + q])] += sign * T
+            expected[np.ix_([2 * p, 2 * p + 1], [2 * q, 2 * q + 1])] += sign * T
     diff = (exact - gn).toarray()
     assert np.abs(diff - expected).max() < 1e-13 * abs(exact).max()
     assert np.abs(expected).max() > 1e-4 * abs(exact).max()  # ~ h / r of the largest
@@ -96,7 +96,7 @@ def test_tail_reaches_the_tolerance_at_a_minimum_from_a_fire_state():
     _, _, h = system._geometry(Y)
     on = h > 0
     removed, _ = rattler_mask(np.stack([system.i[on], system.j[on]], 1), 300, 3)
-    keep = np.nonzero(~np.tile(removed, 2))[0]
+    keep = np.nonzero(~np.repeat(removed, 2))[0]
     ev = np.linalg.eigvalsh(H[keep][:, keep].toarray())
     assert ev[0] >= -1e-10 * ev[-1]
     assert np.sum(ev < 1e-10 * ev[-1]) == 2  # the translations alone (a rigid backbone)

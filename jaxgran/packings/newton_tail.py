@@ -69,7 +69,7 @@ def contact_hessian(
 ) -> tuple[sp.csc_matrix, float]:
     """The Hessian (dN, dN) of ``system``'s energy (a
     :class:`~jaxgran.packings.periodic_fire.PeriodicHarmonic`) at X (d, N), degrees of
-    freedom numbered ``a N + i`` (X.ravel()'s order), and the mean contact stiffness kbar.
+    freedom numbered ``d i + a`` (X.T.ravel()'s order: a particle's together), and the mean contact stiffness kbar.
 
     ``transverse``: where the transverse part ``-(k h / r)(I - n n^T)`` is kept: ``"all"``
     (the exact Hessian), ``"backbone"`` (not on contacts touching a rattler, a particle
@@ -96,7 +96,7 @@ def contact_hessian(
     for a in range(d):
         for b in range(d):
             K = (k - t) * Dn[a] * Dn[b] + (t if a == b else 0.0)
-            ia, ib, ja, jb = a * n + i, b * n + i, a * n + j, b * n + j
+            ia, ib, ja, jb = d * i + a, d * i + b, d * j + a, d * j + b
             rows += [ia, ja, ia, ja]
             cols += [ib, jb, jb, ib]
             vals += [K, K, -K, -K]
@@ -122,14 +122,27 @@ def _unstable(i, j, k, t, Dn, n: int) -> np.ndarray:
 
 
 def _factor(A: sp.csc_matrix):
-    """A solve function of the symmetric A, or None if A is not positive definite (CHOLMOD
-    through cholespy when installed; else SuperLU, which cannot tell, so the merit test
-    alone guards the step)."""
+    """A solve function of the symmetric A, or None if A is not positive definite: CHOLMOD
+    through scikit-sparse (AMD ordering; 2.2 s against cholespy's 3.8 s at 2e5 unknowns,
+    ``benchmarks/README.md``) or cholespy, whichever is installed; else SuperLU, which
+    cannot tell, so the line search alone guards the step."""
+    try:
+        from sksparse import cholmod
+    except ImportError:
+        return _factor_cholespy(A)
+    try:
+        return cholmod.cholesky(sp.csc_matrix(A), ordering_method="amd")
+    except cholmod.CholmodNotPositiveDefiniteError:
+        return None
+
+
+def _factor_cholespy(A: sp.csc_matrix):
+    """:func:`_factor` by cholespy, or SuperLU without it."""
     try:
         import cholespy
     except ImportError:
         try:
-            return spla.factorized(A)
+            return spla.factorized(sp.csc_matrix(A))
         except RuntimeError:  # exactly singular
             return None
     A = sp.csr_matrix(A)
@@ -162,22 +175,19 @@ def _line_search(system, X, F, p, tries: int = 8):
     """The energy's minimum along the step p (d, N) from X (d, N), forces F, by its
     derivative ``phi'(a) = -F(X + a p) . p`` (exact where the energy's own change is under
     its round-off): a = 1 if phi'(1) <= 0, else regula falsi on phi' in (0, 1) until
-    |phi'| < phi'(0) / 5. Returns (X, F, evaluations), or None if p is not a descent
+    |phi'| < phi'(0) / 5; then halved while the energy rose by more than its round-off (phi
+    need not be convex). Returns (X, F, evaluations), or None if p is not a descent
     direction."""
     g0 = -float(np.einsum("an,an->", F, p))
     if not g0 < 0:
         return None
-    lo, g_lo, hi = 0.0, g0, 1.0
-    X1 = X + p
-    F1 = system.forces(X1)
+    lo, g_lo, hi, a = 0.0, g0, 1.0, 1.0
+    F1 = system.forces(X + p)
     g_hi = -float(np.einsum("an,an->", F1, p))
     evaluations = 1
-    if g_hi <= 0:
-        return X1, F1, evaluations
-    for _ in range(tries):
+    for _ in range(tries if g_hi > 0 else 0):
         a = lo - g_lo * (hi - lo) / (g_hi - g_lo)
-        X1 = X + a * p
-        F1 = system.forces(X1)
+        F1 = system.forces(X + a * p)
         evaluations += 1
         g = -float(np.einsum("an,an->", F1, p))
         if abs(g) < -0.2 * g0:
@@ -186,7 +196,16 @@ def _line_search(system, X, F, p, tries: int = 8):
             lo, g_lo = a, g
         else:
             hi, g_hi = a, g
-    return X1, F1, evaluations
+    e0 = system.energy(X)
+    for _ in range(tries):
+        if system.energy(X + a * p) <= e0 + 1e-12 * abs(e0):
+            break
+        a *= 0.5
+        F1 = None
+    if F1 is None:
+        F1 = system.forces(X + a * p)
+        evaluations += 1
+    return X + a * p, F1, evaluations
 
 
 def _shifted_factor(system, X, stats: NewtonStats, retries: int):
@@ -259,7 +278,7 @@ def newton_tail(
             if solve is None:
                 break
             fresh = True
-        step = _line_search(system, X, F, solve(F.ravel()).reshape(X.shape))
+        step = _line_search(system, X, F, solve(F.T.ravel()).reshape(X.T.shape).T)
         if step is None:  # not a descent direction: refactor, or give up on a fresh one
             if fresh:
                 break
