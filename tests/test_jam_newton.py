@@ -145,3 +145,16 @@ def test_bad_options_raise():
         newton_tail(system, X, ftol=1e-12, refactor_ratio=1.5)
     with pytest.raises(OptionError, match="'fire', 'fast', 'newton'"):
         jam(np.zeros((4, 2)), 0.5, [5.0, 5.0], method="Newton")
+
+
+def test_newton_route_in_3d_is_force_balanced():
+    """Spheres: the same tail (d = 3 blocks, rattlers below 4 contacts) ends every force
+    below the tolerance, with FIRE's z and pressure."""
+    res = random_jammed(250, dim=3, seed=2, method="newton")
+    ref = random_jammed(250, dim=3, seed=2, method="fast")
+    p = res.packing
+    F, _ = _pair_forces(np.asarray(p.positions), np.asarray(p.radii), np.diag(np.asarray(p.cell)))
+    assert np.abs(F).max() <= 1e-12 + 1e-13 * _mean_contact_force(res)
+    assert res.newton_iterations > 0
+    assert p.coordination_number() == pytest.approx(ref.packing.coordination_number(), rel=0.02)
+    assert res.pressure == pytest.approx(ref.pressure, rel=0.05)
