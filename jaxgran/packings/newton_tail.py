@@ -238,6 +238,7 @@ def newton_tail(
     max_retries: int = 4,
     refactor_ratio: float = 0.1,
     stall: int = 8,
+    max_move: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, bool, NewtonStats]:
     """Levenberg-Marquardt-shifted Newton with an energy line search on X (d, N) (the
     module doc) until every particle's force norm is below ``ftol``, at most
@@ -247,7 +248,10 @@ def newton_tail(
     factorization is reused while each step cuts the norm of the forces by
     ``refactor_ratio`` or better (a chord step costs a solve, not a factorization). The
     tail gives up when ``stall`` steps in a row have not cut the largest force 10x (the
-    state is not yet in a minimum's basin: FIRE's job).
+    state is not yet in a minimum's basin: FIRE's job). A particle's step is cut to
+    ``max_move`` (default a tenth of the mean radius): a nearly floppy particle (three
+    contacts almost in line) has a near-zero mode, along which the Newton step would throw
+    it across its neighbours.
 
     Returns (X, forces (d, N), converged, :class:`NewtonStats`): the last state reached,
     its energy never above the input's."""
@@ -259,6 +263,7 @@ def newton_tail(
     if not 0 < refactor_ratio < 1:
         raise OptionError(f"refactor_ratio must be in (0, 1), got {refactor_ratio}")
     stats = NewtonStats(lam=float(lam))
+    max_move = 0.1 * float(np.mean(system.rad)) if max_move is None else float(max_move)
     X = X.copy()
     F = system.forces(X)
     stats.evaluations += 1
@@ -278,7 +283,9 @@ def newton_tail(
             if solve is None:
                 break
             fresh = True
-        step = _line_search(system, X, F, solve(F.T.ravel()).reshape(X.T.shape).T)
+        p = solve(F.T.ravel()).reshape(X.T.shape).T
+        p *= np.minimum(1.0, max_move / np.maximum(_norms(p), 1e-300))  # soft modes' jumps
+        step = _line_search(system, X, F, p)
         if step is None:  # not a descent direction: refactor, or give up on a fresh one
             if fresh:
                 break
