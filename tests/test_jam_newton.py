@@ -158,3 +158,15 @@ def test_newton_route_in_3d_is_force_balanced():
     assert res.newton_iterations > 0
     assert p.coordination_number() == pytest.approx(ref.packing.coordination_number(), rel=0.02)
     assert res.pressure == pytest.approx(ref.pressure, rel=0.05)
+
+
+def test_factor_refuses_an_indefinite_matrix():
+    """The positive-definiteness test the Levenberg shift relies on: an indefinite matrix
+    gives None (not a silent LDL^T), a positive definite one a solve."""
+    import scipy.sparse as sp
+
+    from jaxgran.packings.newton_tail import _factor
+
+    assert _factor(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))) is None
+    solve = _factor(sp.csc_matrix(np.array([[2.0, 1.0], [1.0, 2.0]])))
+    np.testing.assert_allclose(solve(np.array([3.0, 3.0])), [1.0, 1.0], rtol=1e-14)

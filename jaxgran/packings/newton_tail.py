@@ -131,7 +131,8 @@ def _factor(A: sp.csc_matrix):
     except ImportError:
         return _factor_cholespy(A)
     try:
-        return cholmod.cholesky(sp.csc_matrix(A), ordering_method="amd")
+        # supernodal: a simplicial LDL^T would factor an indefinite A without a word
+        return cholmod.cholesky(sp.csc_matrix(A), ordering_method="amd", mode="supernodal")
     except cholmod.CholmodNotPositiveDefiniteError:
         return None
 
