@@ -50,7 +50,8 @@ class NewtonStats:
     (failed ones included), ``evaluations`` of the forces, the final ``lam``, the largest
     per-particle force norm ``max_force`` at the end, the tails tried (``attempts``, by
     :func:`fire_newton`) and the steps on the Gauss-Newton matrix (``gauss_newton``: the
-    shifted Hessian would not factor)."""
+    shifted Hessian would not factor), CHOLMOD's symbolic ``analyses`` (kept while the
+    contacts stay in the analysed pattern)."""
 
     iterations: int = 0
     factorizations: int = 0
@@ -59,9 +60,11 @@ class NewtonStats:
     max_force: float = float("inf")
     attempts: int = 0
     gauss_newton: int = 0
+    analyses: int = 0
 
 
 _TRANSVERSE = ("all", "backbone", "none")
+_ORDERINGS = ("amd", "metis", "nesdis")
 
 
 def contact_hessian(
@@ -76,6 +79,24 @@ def contact_hessian(
     with fewer than d + 1 contacts by iterative removal, or a particle whose own diagonal
     block is indefinite: the module doc), ``"none"`` (the
     Gauss-Newton matrix, sum of ``k n n^T``, positive semi-definite)."""
+    i, j, K, kbar = _contact_blocks(system, X, transverse)
+    d, n = X.shape
+    rows, cols, vals = [], [], []
+    for a in range(d):
+        for b in range(d):
+            ia, ib, ja, jb = d * i + a, d * i + b, d * j + a, d * j + b
+            rows += [ia, ja, ia, ja]
+            cols += [ib, jb, jb, ib]
+            vals += [K[a, b], K[a, b], -K[a, b], -K[a, b]]
+    H = sp.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(d * n, d * n)
+    )
+    return H, kbar
+
+
+def _contact_blocks(system, X: np.ndarray, transverse: str):
+    """The touching pairs i, j (M,) at X (d, N), their Hessian blocks K (d, d, M) over the
+    separation (:func:`contact_hessian`'s ``transverse``) and the mean contact stiffness."""
     if transverse not in _TRANSVERSE:
         raise OptionError(
             f"transverse must be one of {', '.join(map(repr, _TRANSVERSE))}, got {transverse!r}"
@@ -92,18 +113,8 @@ def contact_hessian(
         removed, _ = rattler_mask(np.stack([i, j], axis=1), n, d + 1)
         removed |= _unstable(i, j, k, t, Dn, n)
         t = np.where(removed[i] | removed[j], 0.0, t)
-    rows, cols, vals = [], [], []
-    for a in range(d):
-        for b in range(d):
-            K = (k - t) * Dn[a] * Dn[b] + (t if a == b else 0.0)
-            ia, ib, ja, jb = d * i + a, d * i + b, d * j + a, d * j + b
-            rows += [ia, ja, ia, ja]
-            cols += [ib, jb, jb, ib]
-            vals += [K, K, -K, -K]
-    H = sp.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(d * n, d * n)
-    )
-    return H, float(k.mean()) if len(k) else float(system.eps)
+    K = (k - t) * Dn[:, None] * Dn[None, :] + t * np.eye(d)[:, :, None]
+    return i, j, K, float(k.mean()) if len(k) else float(system.eps)
 
 
 def _unstable(i, j, k, t, Dn, n: int) -> np.ndarray:
@@ -119,6 +130,67 @@ def _unstable(i, j, k, t, Dn, n: int) -> np.ndarray:
             K = (k - t) * Dn[a] * Dn[b] + (t if a == b else 0.0)
             blocks[:, a, b] = np.bincount(i, K, n) + np.bincount(j, K, n)
     return np.linalg.eigvalsh(blocks)[:, 0] < 0.0
+
+
+class _Pattern:
+    """A fixed sparsity pattern of the Hessian's lower triangle and CHOLMOD's symbolic
+    analysis of it, kept between Newton steps (one per :func:`newton_tail` call, no module
+    state). The pattern holds every listed pair whose surface gap is below ``near`` times
+    its contact distance at the time of the analysis (explicit zeros for those not
+    touching) and the diagonal: a later step reuses the analysis while its contacts are
+    all in it, else the pattern is made again (:meth:`assemble`). ``ordering``: CHOLMOD's
+    (``benchmarks/README.md``, jamming)."""
+
+    def __init__(self, system, X: np.ndarray, near: float, ordering: str):
+        from sksparse import cholmod
+
+        d, n = X.shape
+        D, dist, h = system._geometry(X)
+        keep = dist - system.sig < near * system.sig
+        i, j = system.i[keep], system.j[keep]
+        self.keys = np.sort(np.minimum(i, j) * n + np.maximum(i, j))
+        a, b = self.keys // n, self.keys % n  # a < b
+        # the lower triangle's entries of each pair's blocks: (b, a) off-diagonal blocks in
+        # full, the (a, a) and (b, b) blocks' lower parts; then the diagonal (all dofs)
+        rows, cols = [], []
+        for p in range(d):
+            for q in range(d):
+                rows.append(d * b + p)
+                cols.append(d * a + q)
+        lower = [(p, q) for p in range(d) for q in range(d) if p >= q]
+        for p, q in lower:
+            rows += [d * a + p, d * b + p]
+            cols += [d * a + q, d * b + q]
+        rows.append(np.arange(d * n))
+        cols.append(np.arange(d * n))
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        unique, self.index = np.unique(cols * (d * n) + rows, return_inverse=True)
+        self.nnz = len(unique)
+        indptr = np.searchsorted(unique // (d * n), np.arange(d * n + 1))
+        self.A = sp.csc_matrix((np.zeros(self.nnz), unique % (d * n), indptr), shape=(d * n, d * n))
+        self.n, self.d, self.pairs = n, d, len(self.keys)
+        self.factor = cholmod.analyze(self.A, mode="supernodal", ordering_method=ordering)
+
+    def slots(self, i: np.ndarray, j: np.ndarray):
+        """Each contact's (i, j (M,)) pair in the pattern (M,), or None if one is not."""
+        key = np.minimum(i, j) * self.n + np.maximum(i, j)
+        at = np.minimum(np.searchsorted(self.keys, key), len(self.keys) - 1)
+        return at if np.array_equal(self.keys[at], key) else None
+
+    def assemble(self, i, j, K, at) -> sp.csc_matrix:
+        """The lower triangle (in the pattern) of the Hessian of contacts i, j (M,) with
+        blocks K (d, d, M) in the pattern's pairs ``at`` (:meth:`slots`)."""
+        d, m = self.d, self.pairs
+        blocks = np.zeros((d, d, m))  # K is even in the normal: either order of i, j
+        blocks[:, :, at] = K
+        lower = [blocks[p, q] for p in range(d) for q in range(d) if p >= q]
+        vals = np.concatenate(
+            [-blocks.reshape(d * d, m).ravel()]
+            + [np.concatenate([v, v]) for v in lower]
+            + [np.zeros(d * self.n)]
+        )
+        self.A.data = np.bincount(self.index, weights=vals, minlength=self.nnz)
+        return self.A
 
 
 def _factor(A: sp.csc_matrix):
@@ -209,11 +281,47 @@ def _line_search(system, X, F, p, tries: int = 8):
     return X + a * p, F1, evaluations
 
 
-def _shifted_factor(system, X, stats: NewtonStats, retries: int):
+def _shifted_factor(system, X, stats: NewtonStats, retries: int, cache: dict):
     """A solve of ``H + lam kbar I`` (:func:`contact_hessian` at X, rattlers' transverse
     parts dropped) with the smallest lam >= stats.lam (times 100 a try) that factors; after
     ``retries`` failed tries, of the Gauss-Newton matrix (always positive definite with the
-    shift) with the first lam. Returns (solve, Gauss-Newton or not)."""
+    shift) with the first lam. Returns (solve, Gauss-Newton or not). With scikit-sparse,
+    CHOLMOD's analysis is kept in ``cache`` (:class:`_Pattern`, ``cache["near"]`` and
+    ``cache["ordering"]``) while the contacts stay in its pattern."""
+    try:
+        from sksparse import cholmod
+    except ImportError:
+        cholmod = None
+    if cholmod is None or cache.get("near") is None:
+        return _shifted_factor_fresh(system, X, stats, retries)
+    i, j, K, kbar = _contact_blocks(system, X, "backbone")
+    pattern = cache.get("pattern")
+    at = None if pattern is None else pattern.slots(i, j)
+    if at is None:
+        pattern = cache["pattern"] = _Pattern(system, X, cache["near"], cache["ordering"])
+        stats.analyses += 1
+        at = pattern.slots(i, j)
+    A = pattern.assemble(i, j, K, at)
+    for _ in range(retries):
+        stats.factorizations += 1
+        try:
+            pattern.factor.cholesky_inplace(A, beta=stats.lam * kbar)
+            return pattern.factor, False
+        except cholmod.CholmodNotPositiveDefiniteError:
+            stats.lam *= 100.0
+    stats.lam /= 100.0**retries
+    stats.gauss_newton += 1
+    i, j, K, kbar = _contact_blocks(system, X, "none")
+    stats.factorizations += 1
+    try:
+        pattern.factor.cholesky_inplace(pattern.assemble(i, j, K, at), beta=stats.lam * kbar)
+    except cholmod.CholmodNotPositiveDefiniteError:
+        return None, True
+    return pattern.factor, True
+
+
+def _shifted_factor_fresh(system, X, stats: NewtonStats, retries: int):
+    """:func:`_shifted_factor` analysing every matrix afresh (without scikit-sparse)."""
     H, kbar = contact_hessian(system, X)
     eye = sp.identity(H.shape[0], format="csc")
     for _ in range(retries):
@@ -240,6 +348,8 @@ def newton_tail(
     refactor_ratio: float = 0.1,
     stall: int = 8,
     max_move: float | None = None,
+    near: float | None = 0.05,
+    ordering: str = "amd",
 ) -> tuple[np.ndarray, np.ndarray, bool, NewtonStats]:
     """Levenberg-Marquardt-shifted Newton with an energy line search on X (d, N) (the
     module doc) until every particle's force norm is below ``ftol``, at most
@@ -252,7 +362,10 @@ def newton_tail(
     state is not yet in a minimum's basin: FIRE's job). A particle's step is cut to
     ``max_move`` (default a tenth of the mean radius): a nearly floppy particle (three
     contacts almost in line) has a near-zero mode, along which the Newton step would throw
-    it across its neighbours.
+    it across its neighbours. With scikit-sparse installed, CHOLMOD's symbolic analysis
+    (``ordering``: "amd", "metis", "nesdis") is done once on a pattern holding the contacts
+    and the listed pairs with a gap below ``near`` times their contact distance, and kept
+    while the contacts stay in it (``near=None``: every matrix analysed afresh).
 
     Returns (X, forces (d, N), converged, :class:`NewtonStats`): the last state reached,
     its energy never above the input's."""
@@ -263,12 +376,19 @@ def newton_tail(
         )
     if not 0 < refactor_ratio < 1:
         raise OptionError(f"refactor_ratio must be in (0, 1), got {refactor_ratio}")
+    if ordering not in _ORDERINGS:
+        raise OptionError(
+            f"ordering must be one of {', '.join(map(repr, _ORDERINGS))}, got {ordering!r}"
+        )
+    if near is not None and not near >= 0:
+        raise OptionError(f"near must be >= 0 or None, got {near}")
     stats = NewtonStats(lam=float(lam))
     max_move = 0.1 * float(np.mean(system.rad)) if max_move is None else float(max_move)
     X = X.copy()
     F = system.forces(X)
     stats.evaluations += 1
     solve, fresh = None, False
+    cache = {"near": near, "ordering": ordering}
     mark, since = float(_norms(F).max()), 0  # a stall: no 10x drop in ``stall`` steps
     for _ in range(max_iterations):
         stats.max_force = float(_norms(F).max())
@@ -280,7 +400,7 @@ def newton_tail(
             break
         since += 1
         if solve is None:
-            solve, gauss_newton = _shifted_factor(system, X, stats, max_retries)
+            solve, gauss_newton = _shifted_factor(system, X, stats, max_retries, cache)
             if solve is None:
                 break
             fresh = True
@@ -334,6 +454,7 @@ def fire_newton(
         total.factorizations += st.factorizations
         total.evaluations += st.evaluations
         total.gauss_newton += st.gauss_newton
+        total.analyses += st.analyses
         total.lam, total.max_force = st.lam, st.max_force
         total.attempts += 1
         if ok:
