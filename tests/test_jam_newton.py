@@ -170,3 +170,66 @@ def test_factor_refuses_an_indefinite_matrix():
     assert _factor(sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))) is None
     solve = _factor(sp.csc_matrix(np.array([[2.0, 1.0], [1.0, 2.0]])))
     np.testing.assert_allclose(solve(np.array([3.0, 3.0])), [1.0, 1.0], rtol=1e-14)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pattern_assembly_is_the_lower_triangle_of_the_hessian(dim):
+    """_Pattern (CHOLMOD's analysis kept between steps): its matrix is the lower triangle of
+    contact_hessian's, explicit zeros on the near pairs not touching (the pattern holds
+    more pairs than the contacts); the kept factor of it plus the shift solves the
+    shifted (Gauss-Newton) Hessian; a contact outside the pattern is reported (None)."""
+    sksparse = pytest.importorskip("sksparse.cholmod")
+    import scipy.sparse as sp
+
+    from jaxgran.packings.newton_tail import _contact_blocks, _Pattern
+
+    if dim == 2:
+        system, X = _start(300, 3)
+    else:
+        rng = np.random.default_rng(3)
+        rad = np.where(np.arange(200) < 100, 0.5, 0.7)
+        L = float(np.cbrt(np.sum(4.0 / 3.0 * np.pi * rad**3) / 0.7))
+        system, X = PeriodicHarmonic(rad, np.full(3, L), 0.4, 1.0), rng.uniform(0, L, (3, 200))
+    X, _, _ = fast_fire(system, X, ftol=1e-4, max_steps=20000)
+    pattern = _Pattern(system, X, 0.05, "amd")
+    i, j, K, kbar = _contact_blocks(system, X, "backbone")
+    at = pattern.slots(i, j)
+    assert at is not None and pattern.pairs > len(i)  # near pairs beyond the contacts
+    A = pattern.assemble(i, j, K, at)
+    H, _ = contact_hessian(system, X)
+    scale = abs(H).max()
+    assert abs(A - sp.tril(H)).max() < 1e-14 * scale
+    assert A.nnz > sp.tril(H).nnz  # the explicit zeros are kept
+    _, _, K, _ = _contact_blocks(system, X, "none")  # positive semi-definite
+    pattern.factor.cholesky_inplace(pattern.assemble(i, j, K, at), beta=1e-3 * kbar)
+    b = np.random.default_rng(0).normal(size=H.shape[0])
+    x = pattern.factor(b)
+    H, _ = contact_hessian(system, X, "none")
+    residual = H @ x + 1e-3 * kbar * x - b
+    assert np.abs(residual).max() < 1e-8 * np.abs(b).max()
+    tight = _Pattern(system, X, 0.0, "amd")  # the contacts alone
+    assert tight.slots(i, j) is not None and tight.pairs == len(i)
+    outside = np.setdiff1d(pattern.keys, tight.keys)[:1]
+    wider_i = np.concatenate([i, outside // system.n])
+    wider_j = np.concatenate([j, outside % system.n])
+    assert tight.slots(wider_i, wider_j) is None
+    del sksparse
+
+
+def test_kept_analysis_and_inexact_steps_reach_the_same_minimum():
+    """The tail with CHOLMOD's analysis kept and inexact (preconditioned CG) steps against
+    the tail factoring afresh every time (near=None, cg_iterations=0), from the same FIRE
+    state: both reach the tolerance, at the same energy to 1e-9 relative, the new one with
+    no more factorizations."""
+    pytest.importorskip("sksparse.cholmod")
+    system, X = _start(600, 0)
+    X, _, _ = fast_fire(system, X, ftol=1e-6, max_steps=40000)
+    runs = {}
+    for name, options in (("fresh", dict(near=None, cg_iterations=0)), ("kept", {})):
+        Y, G, ok, stats = newton_tail(system, X, ftol=1e-12, **options)
+        assert ok and _norms(G).max() < 1e-12
+        runs[name] = system.energy(Y), stats
+    (e_fresh, fresh), (e_kept, kept) = runs["fresh"], runs["kept"]
+    assert e_kept == pytest.approx(e_fresh, rel=1e-9)
+    assert fresh.analyses == 0 and kept.analyses >= 1
+    assert kept.factorizations <= fresh.factorizations

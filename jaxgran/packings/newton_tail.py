@@ -51,7 +51,9 @@ class NewtonStats:
     per-particle force norm ``max_force`` at the end, the tails tried (``attempts``, by
     :func:`fire_newton`) and the steps on the Gauss-Newton matrix (``gauss_newton``: the
     shifted Hessian would not factor), CHOLMOD's symbolic ``analyses`` (kept while the
-    contacts stay in the analysed pattern)."""
+    contacts stay in the analysed pattern), the ``inexact`` steps (conjugate gradients
+    on the current Hessian, preconditioned by the last factor) and their ``cg``
+    iterations."""
 
     iterations: int = 0
     factorizations: int = 0
@@ -61,6 +63,8 @@ class NewtonStats:
     attempts: int = 0
     gauss_newton: int = 0
     analyses: int = 0
+    cg: int = 0
+    inexact: int = 0
 
 
 _TRANSVERSE = ("all", "backbone", "none")
@@ -320,6 +324,46 @@ def _shifted_factor(system, X, stats: NewtonStats, retries: int, cache: dict):
     return pattern.factor, True
 
 
+def _inexact_step(system, X, F, precond, stats: NewtonStats, cache: dict, eta, maxiter):
+    """An inexact Newton step (d, N): conjugate gradients on the current shifted Hessian
+    (:func:`_shifted_factor`'s, assembled in ``cache``'s pattern) preconditioned by the
+    solve ``precond`` of an earlier one, to a residual below ``eta`` times the forces';
+    None if a contact left the pattern, the curvature along a direction is not positive
+    or ``maxiter`` iterations do not get there (then the caller factors afresh)."""
+    pattern = cache.get("pattern")
+    i, j, K, kbar = _contact_blocks(system, X, "backbone")
+    at = pattern.slots(i, j)
+    if at is None:
+        return None
+    A = pattern.assemble(i, j, K, at)
+    diag = A.diagonal() - stats.lam * kbar
+    At = A.T.tocsr()
+
+    def matvec(v):
+        return A @ v + At @ v - diag * v
+
+    b = F.T.ravel()
+    x, r = np.zeros_like(b), b.copy()
+    z = precond(r)
+    q, rz, bound = z.copy(), float(r @ z), (eta * float(np.linalg.norm(b))) ** 2
+    for _ in range(maxiter):
+        stats.cg += 1
+        Aq = matvec(q)
+        curvature = float(q @ Aq)
+        if not curvature > 0:
+            return None
+        alpha = rz / curvature
+        x += alpha * q
+        r -= alpha * Aq
+        if float(r @ r) < bound:
+            stats.inexact += 1
+            return x.reshape(X.T.shape).T
+        z = precond(r)
+        rz, rz_old = float(r @ z), rz
+        q = z + (rz / rz_old) * q
+    return None
+
+
 def _shifted_factor_fresh(system, X, stats: NewtonStats, retries: int):
     """:func:`_shifted_factor` analysing every matrix afresh (without scikit-sparse)."""
     H, kbar = contact_hessian(system, X)
@@ -350,6 +394,8 @@ def newton_tail(
     max_move: float | None = None,
     near: float | None = 0.05,
     ordering: str = "amd",
+    cg_iterations: int = 10,
+    cg_tolerance: float = 1e-3,
 ) -> tuple[np.ndarray, np.ndarray, bool, NewtonStats]:
     """Levenberg-Marquardt-shifted Newton with an energy line search on X (d, N) (the
     module doc) until every particle's force norm is below ``ftol``, at most
@@ -365,7 +411,11 @@ def newton_tail(
     it across its neighbours. With scikit-sparse installed, CHOLMOD's symbolic analysis
     (``ordering``: "amd", "metis", "nesdis") is done once on a pattern holding the contacts
     and the listed pairs with a gap below ``near`` times their contact distance, and kept
-    while the contacts stay in it (``near=None``: every matrix analysed afresh).
+    while the contacts stay in it (``near=None``: every matrix analysed afresh); where
+    the chord step would not do, conjugate gradients preconditioned by the last factor
+    first try, at most ``cg_iterations``, for a step whose residual is below
+    ``cg_tolerance`` times the forces' (an inexact Newton step, a solve and a product an
+    iteration, not a factorization; 0: off).
 
     Returns (X, forces (d, N), converged, :class:`NewtonStats`): the last state reached,
     its energy never above the input's."""
@@ -387,7 +437,7 @@ def newton_tail(
     X = X.copy()
     F = system.forces(X)
     stats.evaluations += 1
-    solve, fresh = None, False
+    solve, precond, fresh = None, None, False
     cache = {"near": near, "ordering": ordering}
     mark, since = float(_norms(F).max()), 0  # a stall: no 10x drop in ``stall`` steps
     for _ in range(max_iterations):
@@ -399,18 +449,24 @@ def newton_tail(
         elif since >= stall:
             break
         since += 1
-        if solve is None:
-            solve, gauss_newton = _shifted_factor(system, X, stats, max_retries, cache)
+        p = None
+        if solve is None and precond is not None and cg_iterations:
+            p = _inexact_step(system, X, F, precond, stats, cache, cg_tolerance, cg_iterations)
+            gauss_newton = fresh = False
+        if p is None:
             if solve is None:
-                break
-            fresh = True
-        p = solve(F.T.ravel()).reshape(X.T.shape).T
+                solve, gauss_newton = _shifted_factor(system, X, stats, max_retries, cache)
+                if solve is None:
+                    break
+                fresh = True
+                precond = solve if cache.get("pattern") is not None else None
+            p = solve(F.T.ravel()).reshape(X.T.shape).T
         p *= np.minimum(1.0, max_move / np.maximum(_norms(p), 1e-300))  # soft modes' jumps
         step = _line_search(system, X, F, p)
         if step is None:  # not a descent direction: refactor, or give up on a fresh one
             if fresh:
                 break
-            solve = None
+            solve = precond = None
             continue
         norm0 = float(np.einsum("an,an->", F, F))
         X, F, evaluations = step
