@@ -16,6 +16,9 @@ threads) are both reported: the machine is shared.
 * ``newton``: ``random_jammed(..., method="newton")`` (``fast``'s FIRE to max force 1e-6
   eps / sigma, then :mod:`jaxgran.packings.newton_tail`'s Newton tail on the sparse Hessian;
   the row's ``newton_iterations`` counts its steps, ``steps`` FIRE's).
+* ``tail``: the Newton tail alone, before and after in one process (``_tail``: from
+  ``fast``'s FIRE state at the hand-over, the tail factoring afresh every step against the
+  tail with CHOLMOD's analysis kept and inexact steps; CPU seconds of each).
 * ``fast_unsorted``: ``fast`` with the particles in the order given (``spatial_order``
   replaced by the identity in its subprocess): the baseline of that sorting.
 
@@ -33,6 +36,7 @@ is reported as such. Usage::
     python benchmarks/jamming.py --sizes 100000 --seeds 0   # the lead's 1e5 check
     python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds fast,newton
     python benchmarks/jamming.py --sizes 100000 --kinds newton,fast   # the Newton tail at 1e5
+    python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds tail  # tail before/after
 
 Writes ``benchmarks/results/jamming.json`` (rows of earlier runs that this one does not
 measure again are kept) and prints a table. The force-step rows also time the fast route's
@@ -43,6 +47,7 @@ step on one thread and on two (the pair list in two halves, ``PeriodicHarmonic.f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
@@ -57,10 +62,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.packings import periodic_fire
+from jaxgran.packings import newton_tail, periodic_fire
 from jaxgran.packings.jam import SoftSpheres
 from jaxgran.packings.periodic_fire import PeriodicHarmonic
 from jaxgran.periodic import random_jammed
+from jaxgran.periodic_generators import _JAM_SKIN, _NEWTON_SWITCH
 
 RESULTS = Path(__file__).resolve().parent / "results" / "jamming.json"
 
@@ -143,11 +149,40 @@ def _new_jam(n: int, seed: int, method: str = "fire") -> dict:
     }
 
 
+def _tail(n: int, seed: int, repeats: int = 3) -> dict:
+    """The Newton tail alone, before and after in the same process: ``fast``'s FIRE to the
+    hand-over (as ``method="newton"`` starts), then :func:`newton_tail.newton_tail` from
+    that state twice, factoring afresh every step (``near=None, cg_iterations=0``: the
+    tail as first committed) and with the kept analysis and inexact steps (the default);
+    the least CPU seconds (all threads) of ``repeats`` alternating runs of each."""
+    pos, rad, L = _start(n, seed)
+    Lv = np.array([L, L])
+    order = periodic_fire.spatial_order(pos, Lv, 4.0 * float(rad.mean()))
+    system = PeriodicHarmonic(rad[order], Lv, _JAM_SKIN * float(rad.mean()), 1.0)
+    switch = _NEWTON_SWITCH / (2.0 * float(rad.mean()))
+    X, _, steps = periodic_fire.fire(system, pos[order].T.copy(), ftol=switch, max_steps=10**6)
+    r = {"steps": steps, "newton_iterations": 0}
+    for _ in range(repeats):  # alternating, the least CPU time of each (the machine is shared)
+        for name, options in (("fresh", dict(near=None, cg_iterations=0)), ("kept", {})):
+            c0, w0 = time.process_time(), time.perf_counter()
+            Y, F, ok, st = newton_tail.newton_tail(system, X, ftol=1e-12, **options)
+            c, w = time.process_time() - c0, time.perf_counter() - w0
+            r[f"tail_{name}_wall_s"] = min(w, r.get(f"tail_{name}_wall_s", w))
+            r[f"tail_{name}_cpu_s"] = min(c, r.get(f"tail_{name}_cpu_s", c))
+            r[f"tail_{name}"] = {**dataclasses.asdict(st), "converged": ok}
+            r["newton_iterations"] = st.iterations
+    r["tail_fresh_over_kept"] = r["tail_fresh_cpu_s"] / r["tail_kept_cpu_s"]
+    r["x"] = Y.T
+    return r
+
+
 def _case(kind: str, n: int, seed: int, out: str) -> None:
     """One timed case (in a subprocess); writes its JSON (and positions) to ``out``."""
     t0, c0 = time.perf_counter(), time.process_time()
     if kind == "old":
         r = _old_jam(n, seed)
+    elif kind == "tail":
+        r = _tail(n, seed)
     elif kind == "fast_unsorted":  # the fast route in the given particle order (as before)
         periodic_fire.spatial_order = lambda x, L, cell: np.arange(len(x))
         r = _new_jam(n, seed, "fast")
@@ -326,6 +361,18 @@ def main() -> None:
         head = f"| {r['n']} | {r.get('seed', 0)} | {r['kind']} | {s} | "
         print(head + " | ".join(map(str, cells)) + " |")
     for r in rows:
+        if r["kind"] == "tail" and r.get("seconds") is not None:
+            a, b = r["tail_fresh"], r["tail_kept"]
+            print(
+                f"Newton tail, {r['n']} disks, seed {r['seed']}: factoring afresh "
+                f"{r['tail_fresh_cpu_s']:.3f} CPU s / {r['tail_fresh_wall_s']:.3f} wall s "
+                f"({a['iterations']} steps, "
+                f"{a['factorizations']} factorizations), analysis kept + inexact steps "
+                f"{r['tail_kept_cpu_s']:.3f} CPU s / {r['tail_kept_wall_s']:.3f} wall s "
+                f"({b['iterations']} steps, "
+                f"{b['factorizations']} factorizations, {b['analyses']} analyses, "
+                f"{b['inexact']} inexact / {b['cg']} CG): x{r['tail_fresh_over_kept']:.2f}"
+            )
         if r["kind"] == "force_step":
             print(
                 f"force step, {r['n']} disks ({r['pairs']} pairs): numpy {r['numpy_ms']:.1f} ms, "

@@ -31,6 +31,7 @@ criterion met.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import numpy as np
@@ -342,7 +343,24 @@ def _inexact_step(system, X, F, precond, stats: NewtonStats, cache: dict, eta, m
     def matvec(v):
         return A @ v + At @ v - diag * v
 
-    b = F.T.ravel()
+    with _one_thread():
+        return _pcg(matvec, precond, F.T.ravel(), eta, maxiter, stats, X.T.shape)
+
+
+def _one_thread():
+    """A context with BLAS and OpenMP on one thread (threadpoolctl, when installed): CHOLMOD's
+    triangular solves of one right-hand side gain nothing from threads and, on a loaded
+    machine, lose ~4x to them (``benchmarks/README.md``, jamming)."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1)
+
+
+def _pcg(matvec, precond, b, eta, maxiter, stats: NewtonStats, shape):
+    """Preconditioned conjugate gradients for matvec(x) = b (:func:`_inexact_step`): x
+    reshaped to ``shape`` and transposed, or None."""
     x, r = np.zeros_like(b), b.copy()
     z = precond(r)
     q, rz, bound = z.copy(), float(r @ z), (eta * float(np.linalg.norm(b))) ** 2
@@ -357,7 +375,7 @@ def _inexact_step(system, X, F, precond, stats: NewtonStats, cache: dict, eta, m
         r -= alpha * Aq
         if float(r @ r) < bound:
             stats.inexact += 1
-            return x.reshape(X.T.shape).T
+            return x.reshape(shape).T
         z = precond(r)
         rz, rz_old = float(r @ z), rz
         q = z + (rz / rz_old) * q
@@ -460,7 +478,8 @@ def newton_tail(
                     break
                 fresh = True
                 precond = solve if cache.get("pattern") is not None else None
-            p = solve(F.T.ravel()).reshape(X.T.shape).T
+            with _one_thread():
+                p = solve(F.T.ravel()).reshape(X.T.shape).T
         p *= np.minimum(1.0, max_move / np.maximum(_norms(p), 1e-300))  # soft modes' jumps
         step = _line_search(system, X, F, p)
         if step is None:  # not a descent direction: refactor, or give up on a fresh one
