@@ -525,11 +525,10 @@ def fire_newton(
         if switch <= ftol or not _norms(F).max() < switch:  # FIRE is done, or out of steps
             return X, F, steps, total
         X, F, ok, st = newton_tail(system, X, ftol=ftol)
-        total.iterations += st.iterations
-        total.factorizations += st.factorizations
-        total.evaluations += st.evaluations
-        total.gauss_newton += st.gauss_newton
-        total.analyses += st.analyses
+        for name in ("iterations", "factorizations", "evaluations", "gauss_newton"):
+            setattr(total, name, getattr(total, name) + getattr(st, name))
+        for name in ("analyses", "cg", "inexact"):
+            setattr(total, name, getattr(total, name) + getattr(st, name))
         total.lam, total.max_force = st.lam, st.max_force
         total.attempts += 1
         if ok:
