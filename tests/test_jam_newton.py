@@ -143,6 +143,10 @@ def test_bad_options_raise():
         newton_tail(system, X, ftol=1e-12, max_iterations=0)
     with pytest.raises(OptionError, match="refactor_ratio"):
         newton_tail(system, X, ftol=1e-12, refactor_ratio=1.5)
+    with pytest.raises(OptionError, match="'amd', 'metis', 'nesdis'"):
+        newton_tail(system, X, ftol=1e-12, ordering="colamd")
+    with pytest.raises(OptionError, match="near must be >= 0"):
+        newton_tail(system, X, ftol=1e-12, near=-0.1)
     with pytest.raises(OptionError, match="'fire', 'fast', 'newton'"):
         jam(np.zeros((4, 2)), 0.5, [5.0, 5.0], method="Newton")
 

@@ -70,6 +70,15 @@ class NewtonStats:
 
 _TRANSVERSE = ("all", "backbone", "none")
 _ORDERINGS = ("amd", "metis", "nesdis")
+_SUMMED = (
+    "iterations",
+    "factorizations",
+    "evaluations",
+    "gauss_newton",
+    "analyses",
+    "cg",
+    "inexact",
+)
 
 
 def contact_hessian(
@@ -525,9 +534,7 @@ def fire_newton(
         if switch <= ftol or not _norms(F).max() < switch:  # FIRE is done, or out of steps
             return X, F, steps, total
         X, F, ok, st = newton_tail(system, X, ftol=ftol)
-        for name in ("iterations", "factorizations", "evaluations", "gauss_newton"):
-            setattr(total, name, getattr(total, name) + getattr(st, name))
-        for name in ("analyses", "cg", "inexact"):
+        for name in _SUMMED:
             setattr(total, name, getattr(total, name) + getattr(st, name))
         total.lam, total.max_force = st.lam, st.max_force
         total.attempts += 1
