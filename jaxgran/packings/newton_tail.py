@@ -22,7 +22,12 @@ global translation (and any other floppy mode) is handled by the shift ``lam kba
 (kbar the mean contact stiffness), adaptive: a failed Cholesky factorization (not positive
 definite) or a step that does not decrease the norm of the forces multiplies lam by 10 and
 the step is retried; an accepted one divides it by 10. The contacts are found again at
-every iteration (pairs cross r = sigma; the neighbour list rebuilds itself). The merit is
+every iteration (pairs cross r = sigma; the neighbour list rebuilds itself). The cost is
+kept down three ways: CHOLMOD's symbolic analysis is done once on a pattern holding the
+contacts and the nearly touching listed pairs (:class:`_Pattern`) and kept while the
+contacts stay in it; a factor is reused for chord steps while they cut the forces 10x, and
+past that preconditions conjugate gradients on the current Hessian (an inexact Newton
+step) before a new factorization; the solves run on one BLAS thread. The merit is
 the Euclidean norm of all forces (an energy line search stalls below ~1e-8: the energy's
 change is then under its own round-off). Returns whether every particle's force is below
 the tolerance; the caller falls back to FIRE if not, so the result is always FIRE's
