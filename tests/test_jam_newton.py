@@ -237,3 +237,16 @@ def test_kept_analysis_and_inexact_steps_reach_the_same_minimum():
     assert e_kept == pytest.approx(e_fresh, rel=1e-9)
     assert fresh.analyses == 0 and kept.analyses >= 1
     assert kept.factorizations <= fresh.factorizations
+
+
+def test_a_tail_that_fails_returns_its_best_state():
+    """Far from a minimum (FIRE stopped at max force 1e-2) the tail does not converge in 3
+    steps; it returns the state with the least largest force it reached (never worse than
+    the input's, its energy not above the input's) and that state's forces."""
+    system, X = _start(200, 5)
+    X, F, _ = fast_fire(system, X, ftol=1e-2, max_steps=20000)
+    Y, G, ok, stats = newton_tail(system, X, ftol=1e-12, max_iterations=3)
+    assert not ok
+    assert stats.max_force == _norms(G).max() <= _norms(F).max()
+    np.testing.assert_array_equal(G, system.forces(Y))
+    assert system.energy(Y) <= system.energy(X) * (1.0 + 1e-12)

@@ -428,6 +428,7 @@ def newton_tail(
     ordering: str = "amd",
     cg_iterations: int = 10,
     cg_tolerance: float = 1e-3,
+    rise: float = 10.0,
 ) -> tuple[np.ndarray, np.ndarray, bool, NewtonStats]:
     """Levenberg-Marquardt-shifted Newton with an energy line search on X (d, N) (the
     module doc) until every particle's force norm is below ``ftol``, at most
@@ -449,8 +450,14 @@ def newton_tail(
     ``cg_tolerance`` times the forces' (an inexact Newton step, a solve and a product an
     iteration, not a factorization; 0: off).
 
-    Returns (X, forces (d, N), converged, :class:`NewtonStats`): the last state reached,
-    its energy never above the input's."""
+    The tail also gives up when the largest force ends two steps in a row above ``rise``
+    times the least reached (the steps lower the energy but lead away from the minimum: a
+    rearrangement, which FIRE does better; seen at 5e4 disks, ``benchmarks/README.md``;
+    one such step is common on the way to a minimum).
+
+    Returns (X, forces (d, N), converged, :class:`NewtonStats`): the state reached (if not
+    converged, the one with the least largest force), its energy never above the
+    input's."""
     if not (max_iterations >= 1 and max_retries >= 1 and stall >= 1 and lam > 0 and ftol > 0):
         raise OptionError(
             "newton_tail needs max_iterations >= 1, max_retries >= 1, stall >= 1, lam > 0 and "
@@ -472,10 +479,16 @@ def newton_tail(
     solve, precond, fresh = None, None, False
     cache = {"near": near, "ordering": ordering}
     mark, since = float(_norms(F).max()), 0  # a stall: no 10x drop in ``stall`` steps
+    best, above = (mark, X, F), 0
     for _ in range(max_iterations):
         stats.max_force = float(_norms(F).max())
         if stats.max_force < ftol:
             return X, F, True, stats
+        if stats.max_force < best[0]:
+            best = (stats.max_force, X, F)
+        above = above + 1 if stats.max_force > rise * best[0] else 0
+        if above >= 2:  # leaving the minimum's basin: FIRE's job
+            break
         if stats.max_force < 0.1 * mark:
             mark, since = stats.max_force, 0
         elif since >= stall:
@@ -509,7 +522,8 @@ def newton_tail(
         if gauss_newton or float(np.einsum("an,an->", F, F)) > refactor_ratio**2 * norm0:
             solve = None
         fresh = False
-    stats.max_force = float(_norms(F).max())
+    last = float(_norms(F).max())
+    stats.max_force, X, F = (last, X, F) if last < best[0] else best
     return X, F, bool(stats.max_force < ftol), stats
 
 
