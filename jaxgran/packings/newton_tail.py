@@ -59,7 +59,7 @@ class NewtonStats:
     shifted Hessian would not factor), CHOLMOD's symbolic ``analyses`` (kept while the
     contacts stay in the analysed pattern), the ``inexact`` steps (conjugate gradients
     on the current Hessian, preconditioned by the last factor) and their ``cg``
-    iterations."""
+    iterations; ``diverged``: the tail gave up because the forces grew (``rise``)."""
 
     iterations: int = 0
     factorizations: int = 0
@@ -71,6 +71,7 @@ class NewtonStats:
     analyses: int = 0
     cg: int = 0
     inexact: int = 0
+    diverged: bool = False
 
 
 _TRANSVERSE = ("all", "backbone", "none")
@@ -488,6 +489,7 @@ def newton_tail(
             best = (stats.max_force, X, F)
         above = above + 1 if stats.max_force > rise * best[0] else 0
         if above >= 2:  # leaving the minimum's basin: FIRE's job
+            stats.diverged = True
             break
         if stats.max_force < 0.1 * mark:
             mark, since = stats.max_force, 0
@@ -540,8 +542,9 @@ def fire_newton(
     """FIRE (:func:`jaxgran.packings.periodic_fire.fire`, ``workers`` as there) on X (d, N)
     until every force norm is below ``switch``, then :func:`newton_tail` to ``ftol``; if
     the tail does not converge, FIRE again from where it stopped to a tolerance 100x lower
-    and the tail again, ``rounds`` times, and last FIRE alone to ``ftol``. ``max_steps``
-    bounds the FIRE steps of all rounds together.
+    and the tail again, ``rounds`` times, and last FIRE alone to ``ftol``; FIRE alone at
+    once after a tail whose forces grew (``NewtonStats.diverged``). ``max_steps`` bounds
+    the FIRE steps of all rounds together.
 
     Returns (X, forces (d, N), FIRE steps, :class:`NewtonStats` of the tails, summed)."""
     total = NewtonStats()
@@ -559,6 +562,9 @@ def fire_newton(
         total.attempts += 1
         if ok:
             return X, F, steps, total
+        if st.diverged:  # the forces grew (5e4 disks: so they did at every try): FIRE alone
+            total.diverged = True
+            break
         switch = min(switch, st.max_force) / 100.0
     X, F, n = fire(system, X, ftol=ftol, max_steps=max_steps - steps, workers=workers)
     return X, F, steps + n, total
