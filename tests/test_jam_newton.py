@@ -250,3 +250,22 @@ def test_a_tail_that_fails_returns_its_best_state():
     assert stats.max_force == _norms(G).max() <= _norms(F).max()
     np.testing.assert_array_equal(G, system.forces(Y))
     assert system.energy(Y) <= system.energy(X) * (1.0 + 1e-12)
+
+
+def test_fire_newton_goes_to_fire_alone_after_a_diverged_tail(monkeypatch):
+    """A tail that reports its forces grew (NewtonStats.diverged) is not tried again:
+    fire_newton runs FIRE alone to the tolerance (one attempt), from the tail's best state."""
+    import jaxgran.packings.newton_tail as nt
+
+    calls = []
+
+    def diverging(system, X, *, ftol):
+        calls.append(X.copy())
+        return X, system.forces(X), False, nt.NewtonStats(iterations=2, diverged=True)
+
+    monkeypatch.setattr(nt, "newton_tail", diverging)
+    system, X = _start(200, 5)
+    Y, F, steps, stats = fire_newton(system, X, ftol=1e-12, switch=1e-4, max_steps=20000)
+    assert len(calls) == 1 and stats.attempts == 1 and stats.diverged
+    assert _norms(F).max() < 1e-12 and steps > 0
+    np.testing.assert_array_equal(F, system.forces(Y))
