@@ -13,6 +13,12 @@ threads) are both reported: the machine is shared.
 * ``fast``: ``random_jammed(..., method="fast")`` (:mod:`jaxgran.packings.periodic_fire`: the
   same FIRE and energy, positions by components, ``np.bincount`` scatter, lighter rebuilds,
   the particles sorted by cells for the cache).
+* ``newton``: ``random_jammed(..., method="newton")`` (``fast``'s FIRE to max force 1e-6
+  eps / sigma, then :mod:`jaxgran.packings.newton_tail`'s Newton tail on the sparse Hessian;
+  the row's ``newton_iterations`` counts its steps, ``steps`` FIRE's).
+* ``tail``: the Newton tail alone, before and after in one process (``_tail``: from
+  ``fast``'s FIRE state at the hand-over, the tail factoring afresh every step against the
+  tail with CHOLMOD's analysis kept and inexact steps; CPU seconds of each).
 * ``fast_unsorted``: ``fast`` with the particles in the order given (``spatial_order``
   replaced by the identity in its subprocess): the baseline of that sorting.
 
@@ -28,6 +34,9 @@ is reported as such. Usage::
     python benchmarks/jamming.py                        # 512, 2048 (old and new), 1e4, 1e5
     python benchmarks/jamming.py --sizes 512 --old-max 512
     python benchmarks/jamming.py --sizes 100000 --seeds 0   # the lead's 1e5 check
+    python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds fast,newton
+    python benchmarks/jamming.py --sizes 100000 --kinds newton,fast   # the Newton tail at 1e5
+    python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds tail  # tail before/after
 
 Writes ``benchmarks/results/jamming.json`` (rows of earlier runs that this one does not
 measure again are kept) and prints a table. The force-step rows also time the fast route's
@@ -38,6 +47,7 @@ step on one thread and on two (the pair list in two halves, ``PeriodicHarmonic.f
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import os
@@ -52,10 +62,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.packings import periodic_fire
+from jaxgran.packings import newton_tail, periodic_fire
 from jaxgran.packings.jam import SoftSpheres
 from jaxgran.packings.periodic_fire import PeriodicHarmonic
 from jaxgran.periodic import random_jammed
+from jaxgran.periodic_generators import _JAM_SKIN, _NEWTON_SWITCH
 
 RESULTS = Path(__file__).resolve().parent / "results" / "jamming.json"
 
@@ -126,6 +137,7 @@ def _new_jam(n: int, seed: int, method: str = "fire") -> dict:
     typical = float(np.mean(res.energy_scale / sig * (1.0 - r / sig)))  # mean contact force
     return {
         "steps": res.steps,
+        "newton_iterations": res.newton_iterations,
         "evaluations": res.steps + 1,
         "max_force": res.max_force,
         "max_relative_force": res.max_force / typical,
@@ -137,19 +149,49 @@ def _new_jam(n: int, seed: int, method: str = "fire") -> dict:
     }
 
 
+def _tail(n: int, seed: int, repeats: int = 3) -> dict:
+    """The Newton tail alone, before and after in the same process: ``fast``'s FIRE to the
+    hand-over (as ``method="newton"`` starts), then :func:`newton_tail.newton_tail` from
+    that state twice, factoring afresh every step (``near=None, cg_iterations=0``: the
+    tail as first committed) and with the kept analysis and inexact steps (the default);
+    the least CPU seconds (all threads) of ``repeats`` alternating runs of each."""
+    pos, rad, L = _start(n, seed)
+    Lv = np.array([L, L])
+    order = periodic_fire.spatial_order(pos, Lv, 4.0 * float(rad.mean()))
+    system = PeriodicHarmonic(rad[order], Lv, _JAM_SKIN * float(rad.mean()), 1.0)
+    switch = _NEWTON_SWITCH / (2.0 * float(rad.mean()))
+    X, _, steps = periodic_fire.fire(system, pos[order].T.copy(), ftol=switch, max_steps=10**6)
+    r = {"steps": steps, "newton_iterations": 0}
+    for _ in range(repeats):  # alternating, the least CPU time of each (the machine is shared)
+        for name, options in (("fresh", dict(near=None, cg_iterations=0)), ("kept", {})):
+            c0, w0 = time.process_time(), time.perf_counter()
+            Y, F, ok, st = newton_tail.newton_tail(system, X, ftol=1e-12, **options)
+            c, w = time.process_time() - c0, time.perf_counter() - w0
+            r[f"tail_{name}_wall_s"] = min(w, r.get(f"tail_{name}_wall_s", w))
+            r[f"tail_{name}_cpu_s"] = min(c, r.get(f"tail_{name}_cpu_s", c))
+            r[f"tail_{name}"] = {**dataclasses.asdict(st), "converged": ok}
+            r["newton_iterations"] = st.iterations
+    r["tail_fresh_over_kept"] = r["tail_fresh_cpu_s"] / r["tail_kept_cpu_s"]
+    r["x"] = Y.T
+    return r
+
+
 def _case(kind: str, n: int, seed: int, out: str) -> None:
     """One timed case (in a subprocess); writes its JSON (and positions) to ``out``."""
     t0, c0 = time.perf_counter(), time.process_time()
     if kind == "old":
         r = _old_jam(n, seed)
+    elif kind == "tail":
+        r = _tail(n, seed)
     elif kind == "fast_unsorted":  # the fast route in the given particle order (as before)
         periodic_fire.spatial_order = lambda x, L, cell: np.arange(len(x))
         r = _new_jam(n, seed, "fast")
     else:
-        r = _new_jam(n, seed, "fast" if kind == "fast" else "fire")
+        r = _new_jam(n, seed, {"fast": "fast", "newton": "newton"}.get(kind, "fire"))
     r["seconds"] = time.perf_counter() - t0
     r["cpu_seconds"] = time.process_time() - c0  # all threads: the machine is shared
     r["cpu_ms_per_step"] = 1e3 * r["cpu_seconds"] / max(r["steps"], 1)
+    r["loadavg_after"] = os.getloadavg()[0]
     np.save(out + ".npy", r.pop("x"))
     Path(out).write_text(json.dumps(r))
 
@@ -302,9 +344,9 @@ def main() -> None:
     RESULTS.write_text(json.dumps(result, indent=2))
     print(
         "\n| N | seed | jammer | wall s | CPU s | FIRE steps | CPU ms/step | max force | "
-        "max force / mean contact force | z | phi | rattlers |"
+        "max force / mean contact force | z | phi | rattlers | Newton steps |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         if r["kind"] in ("agreement", "force_step"):
             continue
@@ -313,12 +355,24 @@ def main() -> None:
         else:
             s = f"> {r['timed_out_after_s']:g}" if "failed" not in r else f"failed: {r['failed']}"
         keys = ("cpu_seconds", "steps", "cpu_ms_per_step", "max_force", "max_relative_force")
-        keys += ("z", "phi", "rattlers")
+        keys += ("z", "phi", "rattlers", "newton_iterations")
         cells = [r.get(k) for k in keys]
         cells = ["–" if c is None else (f"{c:.3g}" if isinstance(c, float) else c) for c in cells]
         head = f"| {r['n']} | {r.get('seed', 0)} | {r['kind']} | {s} | "
         print(head + " | ".join(map(str, cells)) + " |")
     for r in rows:
+        if r["kind"] == "tail" and r.get("seconds") is not None:
+            a, b = r["tail_fresh"], r["tail_kept"]
+            print(
+                f"Newton tail, {r['n']} disks, seed {r['seed']}: factoring afresh "
+                f"{r['tail_fresh_cpu_s']:.3f} CPU s / {r['tail_fresh_wall_s']:.3f} wall s "
+                f"({a['iterations']} steps, "
+                f"{a['factorizations']} factorizations), analysis kept + inexact steps "
+                f"{r['tail_kept_cpu_s']:.3f} CPU s / {r['tail_kept_wall_s']:.3f} wall s "
+                f"({b['iterations']} steps, "
+                f"{b['factorizations']} factorizations, {b['analyses']} analyses, "
+                f"{b['inexact']} inexact / {b['cg']} CG): x{r['tail_fresh_over_kept']:.2f}"
+            )
         if r["kind"] == "force_step":
             print(
                 f"force step, {r['n']} disks ({r['pairs']} pairs): numpy {r['numpy_ms']:.1f} ms, "
