@@ -28,6 +28,7 @@ from ..io.demstate import DEMState
 from ..progress import reporter
 from .contact import FrictionalLaw, initial_state, stored_energy
 from .dem import dem_reference
+from .lu import FACTORS
 from .newton import LinearSolver, _frozen, solve_increment
 from .outputs import Recorder
 from .paths import initial_controls, isotropic, to_segment
@@ -80,6 +81,7 @@ def load_path(
     sensitivities=(),
     tape=None,
     gaps: str = "packing",
+    factor: str = "auto",
     progress=None,
 ):
     """Run the load ``path`` (a list of targets) and return a :class:`.outputs.PathResult`.
@@ -101,6 +103,9 @@ def load_path(
         gaps: ``"packing"`` (the packing's gaps: pairs apart are candidates that form when
             the gap closes) or ``"zero"`` (every listed pair touches at the reference, as the
             linear methods of jaxgran take them), or an array (M,) of gaps (a DEM state's).
+        factor: the sparse LU of the tangent (:mod:`.lu`): ``"auto"`` (MKL PARDISO from
+            20,000 rows when pypardiso is installed, else SuperLU), ``"pardiso"`` or
+            ``"superlu"``.
         sensitivities: names of scalar law parameters (``"mu"``, ``"kn"``, ``"ks"``, ``"G"``)
             whose derivatives of every output stress are carried along the path
             (:mod:`.sensitivity`).
@@ -112,6 +117,8 @@ def load_path(
     force and the contacts that keep flipping status."""
     if not isinstance(law, FrictionalLaw):
         raise ContactLawError(f"load_path needs a FrictionalLaw, got {type(law).__name__}")
+    if factor not in FACTORS:
+        raise OptionError(f"factor must be one of {FACTORS}, got {factor!r}")
     if isinstance(packing, DEMState):
         packing, force, couple, gaps = dem_reference(packing, force, couple, gaps)
     system = build_system(packing)
@@ -123,7 +130,7 @@ def load_path(
     x = np.zeros(system.size)
     out = evaluate(system, law, state, np.zeros(system.size))
     loads = out["F"].copy()  # the reference is in equilibrium under its own forces
-    linear = LinearSolver(system)
+    linear = LinearSolver(system, factor=factor)
     sens = Sensitivity(system, law, sensitivities) if sensitivities else None
     if tape is not None:
         tape.bind(system, law, state, linear)

@@ -28,16 +28,16 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..discrete.assembly import stiffness_pattern
-from ..discrete.solvers import DirectSolver, get_solver
 from ..errors import ConvergenceError, SingularSystemError, fmt_ids
 from .contact import ContactState
+from .lu import PardisoLUFactor, SuperLUFactor, lu_factor
 from .system import System, evaluate
 
 __all__ = ["IncrementResult", "LinearSolver", "solve_increment"]
 
 
 class _Empty:
-    def solve(self, b):
+    def solve(self, b, trans=False):
         return np.zeros_like(b)
 
 
@@ -55,6 +55,7 @@ class _Restriction:
         # entry numbers (1-based: no entry is a zero to drop) through the same slicing
         tmpl = sp.csr_matrix((np.arange(1.0, p.nnz + 1.0), p.indices, p.indptr), shape=(nq, nq))
         sub = tmpl[self.qf][:, self.qf]
+        sub.sort_indices()  # sorted columns (PARDISO reads them so), the entry numbers along
         self.nnz = p.nnz
         self.pos = sub.data.astype(np.int64) - 1
         self.indices, self.indptr = sub.indices, sub.indptr
@@ -71,9 +72,11 @@ class _Restriction:
 
 
 class LinearSolver:
-    """Solves ``K_ff dx_f = r_f`` on the free unknowns: the particle block by SuperLU in a
-    nested-dissection order (:func:`jaxgran.discrete.assembly.stiffness_pattern`), the E
-    block by a Schur complement. The factorization is kept while the free set holds; when
+    """Solves ``K_ff dx_f = r_f`` on the free unknowns: the particle block by a sparse LU
+    (:mod:`.lu`; ``factor``: ``"pardiso"`` MKL PARDISO, threaded, its symbolic analysis
+    kept for the free set; ``"superlu"`` SuperLU in the nested-dissection order of
+    :func:`jaxgran.discrete.assembly.stiffness_pattern`; ``"auto"`` PARDISO for large
+    blocks when pypardiso is installed, :func:`.lu.lu_factor`), the E block by a Schur complement. The factorization is kept while the free set holds; when
     the tangent has changed since (statuses flipped at some contacts: a low-rank change),
     the old factorization preconditions GMRES on the current tangent (restart
     ``gmres_iterations``), and a new one is made when GMRES does not reach the tolerance,
@@ -85,15 +88,23 @@ class LinearSolver:
 
     Counters: ``factorizations``, ``solves``, ``gmres_calls``, ``gmres_steps``."""
 
-    def __init__(self, system: System, gmres_iterations: int = 40, refactor_steps: int = 120):
+    def __init__(
+        self,
+        system: System,
+        gmres_iterations: int = 40,
+        refactor_steps: int = 120,
+        factor: str = "auto",
+    ):
         self.system = system
         self.gmres_iterations = gmres_iterations
         self.refactor_steps = refactor_steps
         nd = stiffness_pattern(system.packing, ordering="nested_dissection")
         self.order = nd.dof_order
         self._restrictions = []
+        self.factor = factor
         self._fact = None  # (restriction, factor tuple)
         self._refresh, self._gmres_its = False, 0
+        self._handed = False  # the kept factor was handed out (kept by an adjoint tape)
         self._cache = (None, None, None)  # (out, restriction, blocks)
         self.factorizations = self.solves = self.gmres_calls = self.gmres_steps = 0
 
@@ -115,24 +126,25 @@ class LinearSolver:
             self._cache = (out, red, blocks)
         return red, blocks
 
-    def _factor(self, out, free):
+    def _factor(self, out, free, reuse=None):
         """(qf, ef, lu, Z, S, KEq): the factor of the particle block and the Schur
-        complement ``S = K_EE - K_Eq K_qq^-1 K_qE`` (e_f, e_f) of the tangent in ``out``."""
+        complement ``S = K_EE - K_Eq K_qq^-1 K_qE`` (e_f, e_f) of the tangent in ``out``;
+        ``reuse``: a PARDISO factor of the same free set, no longer used, refactored in
+        place (its symbolic analysis kept)."""
         red, (Kqq, KqE, KEq, KEE) = self._blocks(out, free)
         qf, ef = red.qf, red.ef
         if len(qf) == 0:
             lu = _Empty()
+        elif isinstance(reuse, PardisoLUFactor) and reuse.n == len(qf):
+            lu = reuse
+            lu.refactor(Kqq)
         else:
-            try:
-                lu = get_solver(DirectSolver(permc_spec="NATURAL")).factor(
-                    Kqq.tocsc(), preordered=True
-                )
-            except RuntimeError as exc:
-                raise SingularSystemError(
-                    f"the tangent stiffness is singular ({exc}): a mechanism (too few supports, "
-                    "or sliding and open contacts leave particles free)",
-                    kind="mechanism",
-                ) from exc
+            lu = lu_factor(Kqq, self.factor)
+        if getattr(lu, "perturbed", 0):
+            # PARDISO perturbed pivots below 1e-13 |K| (a near-mechanism): the exact SuperLU
+            # factor in the nested-dissection order instead, as the SuperLU route does
+            lu.free()
+            lu = SuperLUFactor(Kqq)
         self.factorizations += 1
         Z = lu.solve(KqE) if len(ef) else np.zeros((len(qf), 0))
         S = KEE - KEq @ Z if len(ef) else None
@@ -144,7 +156,13 @@ class LinearSolver:
         yq = lu.solve(b[:nq])
         if not len(ef):
             return yq
-        xe = np.linalg.solve(S, b[nq:] - KEq @ yq)
+        try:
+            xe = np.linalg.solve(S, b[nq:] - KEq @ yq)
+        except np.linalg.LinAlgError as exc:
+            raise SingularSystemError(
+                "the Schur complement of the cell strain is singular: a mechanism of the cell",
+                kind="mechanism",
+            ) from exc
         return np.concatenate([yq - Z @ xe, xe])
 
     def _operator(self, blocks, nq, ne):
@@ -160,8 +178,22 @@ class LinearSolver:
         return spla.LinearOperator((nq + ne, nq + ne), matvec=mv, dtype=float)
 
     def _new_factor(self, out, free, red):
-        self._fact = (red, self._factor(out, free))
-        self._gmres_its, self._refresh = 0, False
+        old, self._fact = self._fact, None
+        reuse = old[1][2] if old is not None and old[0] is red and not self._handed else None
+        self._fact = (red, self._factor(out, free, reuse))
+        self._gmres_its, self._refresh, self._handed = 0, False, False
+
+    def _gmres(self, A, b, y, target):
+        """GMRES from ``y`` preconditioned by the kept factor: ``(y, |b - A y|)``."""
+        fact = self._fact[1]
+        P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(fact, v))
+        its = [0]
+        y, _ = spla.gmres(A, b, x0=y, M=P, rtol=0.0, atol=target, callback=lambda _: its.__setitem__(0, its[0] + 1),
+                          callback_type="pr_norm", restart=self.gmres_iterations, maxiter=1)  # fmt: skip
+        self._gmres_its += its[0]
+        self.gmres_calls += 1
+        self.gmres_steps += its[0]
+        return y, float(np.linalg.norm(b - A @ y))
 
     def solve(self, out, free, rhs, atol=None):
         """dx (size,) with ``K_ff dx_f = rhs_f``, zero elsewhere; the residual of the free
@@ -174,22 +206,15 @@ class LinearSolver:
         b = np.concatenate([rhs[qf], rhs[nq + ef]])
         bn = max(float(np.linalg.norm(b)), 1e-300)
         target = 1e-12 * bn if atol is None else max(float(atol), 1e-12 * bn)
-        fact = self._fact[1]
-        y = self._apply(fact, b)
+        y = self._apply(self._fact[1], b)
         A = self._operator(blocks, len(qf), len(ef))
         self.solves += 1
         if np.linalg.norm(b - A @ y) > target:
-            P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(fact, v))
-            its = [0]
-            y, info = spla.gmres(A, b, x0=y, M=P, rtol=0.0, atol=target, callback=lambda _: its.__setitem__(0, its[0] + 1),
-                                 callback_type="pr_norm", restart=self.gmres_iterations, maxiter=1)  # fmt: skip
-            self._gmres_its += its[0]
-            self.gmres_calls += 1
-            self.gmres_steps += its[0]
+            y, res = self._gmres(A, b, y, target)
             # refactor for the next solve once GMRES has cost about 8 factorizations
             self._refresh = self._gmres_its > self.refactor_steps
             slack = 100.0 if atol is None else 1.0
-            if np.linalg.norm(b - A @ y) > slack * target:
+            if res > slack * target:
                 self._new_factor(out, free, red)
                 y = self._apply(self._fact[1], b)
         dx = np.zeros(self.system.size)
@@ -205,17 +230,18 @@ class LinearSolver:
         if self._fact is None:
             return None
         red, fact = self._fact
+        self._handed = True  # not to be refactored in place from now on
         return (None, red.free, fact)
 
     def solve_transposed(self, out, free, rhs, factorization=None):
         """``(dy, handle)``: ``K_ff^T dy_f = rhs_f`` (the adjoint solve; ``K`` is not symmetric
         where contacts slide), dy (size,) zero elsewhere. The ``factorization`` handle (a
         :attr:`factorization` kept from an earlier solve; default the one kept now) is
-        applied transposed (SuperLU ``trans='T'``, the Schur complement transposed) and, when
+        applied transposed (the LU's transposed solve, the Schur complement transposed) and, when
         the tangent has changed since it was made, preconditions GMRES on ``K_ff^T``; a new
         one is made when its free set differs or GMRES does not reach 1e-10. ``handle``: the
         factorization used (for the next call)."""
-        key = self._key if factorization is None else factorization
+        key = self.factorization if factorization is None else factorization
         if key is None or not np.array_equal(key[1], free):
             key = (None, free.copy(), self._factor(out, free))
         qf, ef = key[2][:2]
@@ -245,8 +271,10 @@ def _apply_transposed(fact, b):
     ``y_E = S^-T (b_E - Z^T b_q)``, ``y_q = Kqq^-T (b_q - KEq^T y_E)``."""
     qf, ef, lu, Z, S, KEq = fact
     nq = len(qf)
-    solve_t = (lambda v: np.zeros_like(v)) if isinstance(lu, _Empty) else (
-        lambda v: lu.lu.solve(v, trans="T"))  # fmt: skip
+
+    def solve_t(v):
+        return lu.solve(v, trans=True)
+
     if not len(ef):
         return solve_t(b[:nq])
     ye = np.linalg.solve(S.T, b[nq:] - Z.T @ b[:nq])
