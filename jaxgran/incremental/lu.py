@@ -87,6 +87,7 @@ def _iparm(threads: int, mtype: int) -> np.ndarray:
     ip[7] = 0  # no iterative refinement inside PARDISO (GMRES around it does that)
     ip[9] = 13  # pivot perturbation 1e-13
     ip[17] = -1  # report nnz(L + U) in iparm[17]
+    ip[24] = 1  # parallel forward/backward solves (bitwise the sequential ones' here)
     ip[33] = threads  # conditional numerical reproducibility for this thread count
     ip[34] = 1  # zero-based indices
     return ip
