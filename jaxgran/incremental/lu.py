@@ -132,7 +132,8 @@ def _release(entry, pt, iparm, mtype, n) -> None:
 
 
 class PardisoLUFactor:
-    """MKL PARDISO LU (``mtype=1``) of a structurally symmetric CSR matrix; see the module
+    """MKL PARDISO LU of a structurally symmetric CSR matrix (``mtype=1``; ``mtype=11``, the
+    nonsymmetric type with scaling and matching, is accepted too); see the module
     docstring. ``nnz``: nonzeros of L + U; ``perturbed``: PARDISO's perturbed pivots."""
 
     def __init__(self, A: sp.spmatrix, mtype: int = MTYPE_STRUCT_SYM):
