@@ -12,8 +12,8 @@ measures at every step (``tangent_steps="all"``). First call (JIT compilation) e
 a one-increment warm-up on the same packing runs first.
 
 ``--factor`` picks the sparse LU of the tangent (``load_path(factor=...)``: ``auto``,
-``superlu``, ``pardiso``; ``both`` runs SuperLU then PARDISO in one process, the ratio
-measured in the same run). ``--increments n`` runs only the first n increments of the
+``superlu``, ``pardiso``, ``pardiso32``; ``both`` runs SuperLU then PARDISO in one
+process, ``all`` the three, the ratios measured in the same run). ``--increments n`` runs only the first n increments of the
 ``--steps``-step path (the same increment size; for profiling the large cells). Reported:
 wall and CPU seconds (``time.process_time``: all threads), Newton iterations, and the
 linear solver's counters (factorizations, solves, GMRES calls and iterations).
@@ -96,7 +96,7 @@ def run(units: int, steps: int, with_tangents: bool, factors=("auto",), incremen
 
 def _case(pk, law, path, pre, ts, factor, n) -> dict:
     p = 1e-3
-    if factor == "pardiso":  # the first PARDISO call loads MKL: not timed
+    if factor.startswith("pardiso"):  # the first PARDISO call loads MKL: not timed
         PardisoLUFactor(sp.identity(4, format="csr"))
     _counters()
     t0, c0 = time.perf_counter(), time.process_time()
@@ -122,9 +122,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--no-tangents", action="store_true")
     ap.add_argument("--increments", type=int, default=None)
-    ap.add_argument("--factor", default="auto", choices=("auto", "superlu", "pardiso", "both"))
+    ap.add_argument("--factor", default="auto",
+                    choices=("auto", "superlu", "pardiso", "pardiso32", "both", "all"))  # fmt: skip
     args = ap.parse_args()
-    factors = ("superlu", "pardiso") if args.factor == "both" else (args.factor,)
+    factors = {"both": ("superlu", "pardiso"), "all": ("superlu", "pardiso", "pardiso32")}.get(
+        args.factor, (args.factor,)
+    )
     res = run(args.units, args.steps, not args.no_tangents, factors, args.increments)
     res["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(),
                       "load_average": os.getloadavg()}  # fmt: skip

@@ -92,7 +92,7 @@ def runs():
     law = FrictionalLaw(kn=1.0, ks=0.5, G=0.05, mu=0.1)
     path = [isotropic(P, steps=1), biaxial(-0.01, -P, steps=4)]
     out = {}
-    for f in ("superlu", "pardiso", "pardiso"):
+    for f in ("superlu", "pardiso", "pardiso", "pardiso32"):
         tape = PathTape()
         r = load_path(cell, law, path, gaps="zero", tangent_steps=(), tape=tape, factor=f,
                       sensitivities=("mu", "kn"))  # fmt: skip
@@ -107,14 +107,31 @@ def test_pardiso_path_equals_superlu_path(runs):
     assert np.abs(rp.sigma - rs.sigma).max() <= 1e-10 * P
 
 
+def test_single_precision_pardiso_path_equals_superlu_path(runs):
+    (rs, _), (r32, _) = runs["superlu"][0], runs["pardiso32"][0]
+    np.testing.assert_array_equal(r32.iterations, rs.iterations)
+    assert np.abs(r32.sigma - rs.sigma).max() <= 1e-10 * P
+
+
+def test_single_precision_factor_is_a_preconditioner_to_the_tolerance():
+    A = _matrix(seed=3)
+    b = np.random.default_rng(4).normal(size=A.shape[0])
+    f = lu_factor(A, "pardiso32")
+    x = f.solve(b)
+    assert x.dtype == np.float64
+    res = _rel_residual(A, x, b)
+    assert 1e-12 < res < 1e-5  # single precision: inexact, but close
+
+
 def test_two_pardiso_calls_give_identical_bits(runs):
     (a, _), (b, _) = runs["pardiso"]
     np.testing.assert_array_equal(a.sigma, b.sigma)
     np.testing.assert_array_equal(a.iterations, b.iterations)
 
 
-def test_adjoint_on_the_pardiso_factor_equals_the_forward_sweep(runs):
-    r, tape = runs["pardiso"][0]
+@pytest.mark.parametrize("factor", ["pardiso", "pardiso32"])
+def test_adjoint_on_the_pardiso_factor_equals_the_forward_sweep(runs, factor):
+    r, tape = runs[factor][0]
     W = np.random.default_rng(0).normal(size=(r.steps, 2, 2))
     got = path_gradient(tape, Objective.over_steps(sigma=W), ("mu", "kn"))
     for p in ("mu", "kn"):

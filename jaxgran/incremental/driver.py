@@ -104,7 +104,8 @@ def load_path(
             the gap closes) or ``"zero"`` (every listed pair touches at the reference, as the
             linear methods of jaxgran take them), or an array (M,) of gaps (a DEM state's).
         factor: the sparse LU of the tangent (:mod:`.lu`): ``"auto"`` (MKL PARDISO from
-            20,000 rows when pypardiso is installed, else SuperLU), ``"pardiso"`` or
+            20,000 rows when pypardiso is installed, else SuperLU), ``"pardiso"``,
+            ``"pardiso32"`` (its single-precision factor as the GMRES preconditioner) or
             ``"superlu"``.
         sensitivities: names of scalar law parameters (``"mu"``, ``"kn"``, ``"ks"``, ``"G"``)
             whose derivatives of every output stress are carried along the path

@@ -13,6 +13,10 @@ Two interchangeable factor types, each with ``solve(b, trans=False)`` (b (n,) or
   (``iparm(34)`` = the thread count), so that two identical calls give identical bits. The
   symbolic analysis (phase 11) is done once per pattern; :meth:`~PardisoLUFactor.refactor`
   runs the numerical factorization (phase 22) only. Transposed solves: ``iparm(12) = 2``.
+  ``"pardiso32"``: the same in single precision (``iparm(28) = 1``: half the memory
+  traffic; a solve is accurate to ~1e-4 relative on these tangents, so it serves as the
+  GMRES preconditioner only: :class:`.newton.LinearSolver` always finishes with GMRES on
+  the float64 tangent to its tolerance).
 
 :func:`lu_factor` picks one by name (``"superlu"``, ``"pardiso"``, ``"auto"``: PARDISO when
 pypardiso is installed and the matrix has at least :data:`PARDISO_MIN_ROWS` rows, else
@@ -39,7 +43,7 @@ from ..errors import OptionError, SingularSystemError
 __all__ = ["FACTORS", "PardisoLUFactor", "SuperLUFactor", "lu_factor"]
 
 #: accepted names of :func:`lu_factor`
-FACTORS = ("auto", "superlu", "pardiso")
+FACTORS = ("auto", "superlu", "pardiso", "pardiso32")
 #: ``"auto"`` takes PARDISO from this many rows of the particle block (below: SuperLU, as
 #: fast there, and exact where a small cell's status iteration meets a near-mechanism)
 PARDISO_MIN_ROWS = 20_000
@@ -136,8 +140,9 @@ class PardisoLUFactor:
     nonsymmetric type with scaling and matching, is accepted too); see the module
     docstring. ``nnz``: nonzeros of L + U; ``perturbed``: PARDISO's perturbed pivots."""
 
-    def __init__(self, A: sp.spmatrix, mtype: int = MTYPE_STRUCT_SYM):
+    def __init__(self, A: sp.spmatrix, mtype: int = MTYPE_STRUCT_SYM, single: bool = False):
         self.mtype = mtype
+        self.dtype = np.float32 if single else np.float64
         A = _sorted_csr(A)
         self.n = int(A.shape[0])
         self._indptr = np.ascontiguousarray(A.indptr, dtype=np.int32)
@@ -145,10 +150,11 @@ class PardisoLUFactor:
         self._entry = _entry()
         self._pt = np.zeros(64, dtype=np.int64)
         self.iparm = _iparm(_max_threads(), mtype)
+        self.iparm[27] = int(single)  # single precision factor and solves
         self._finalizer = weakref.finalize(
             self, _release, self._entry, self._pt, self.iparm, mtype, self.n
         )
-        self._data = np.ascontiguousarray(A.data, dtype=np.float64)
+        self._data = np.ascontiguousarray(A.data, dtype=self.dtype)
         self._phase(11)
         self.refactor(A)
 
@@ -171,7 +177,7 @@ class PardisoLUFactor:
     def refactor(self, A: sp.spmatrix) -> None:
         """The numerical factorization of ``A`` (the pattern of the first matrix, CSR with
         sorted indices, or a matrix whose ``data`` follows that pattern)."""
-        data = np.ascontiguousarray(_sorted_csr(A).data, dtype=np.float64)
+        data = np.ascontiguousarray(_sorted_csr(A).data, dtype=self.dtype)
         if data.shape != self._data.shape:
             raise ValueError("refactor needs a matrix with the pattern of the first one")
         self._data = data
@@ -181,11 +187,13 @@ class PardisoLUFactor:
 
     def solve(self, b: np.ndarray, trans: bool = False) -> np.ndarray:
         """``A x = b`` (``A^T x = b`` with ``trans``), b (n,) or (n, m)."""
-        b = np.asarray(b, dtype=np.float64)
+        b = np.asarray(b, dtype=self.dtype)
         self.iparm[11] = 2 if trans else 0
         if b.ndim == 2:  # PARDISO reads the right-hand sides column by column
-            return np.ascontiguousarray(self._phase(33, np.asfortranarray(b)))
-        return self._phase(33, np.ascontiguousarray(b))
+            x = np.ascontiguousarray(self._phase(33, np.asfortranarray(b)))
+        else:
+            x = self._phase(33, np.ascontiguousarray(b))
+        return x.astype(np.float64, copy=False)
 
     def free(self) -> None:
         """Release PARDISO's memory now (also done when the factor is collected)."""
@@ -200,4 +208,6 @@ def lu_factor(A: sp.spmatrix, factor: str = "auto"):
     if factor == "auto":
         big = A.shape[0] >= PARDISO_MIN_ROWS
         factor = "pardiso" if big and importlib.util.find_spec("pypardiso") else "superlu"
-    return PardisoLUFactor(A) if factor == "pardiso" else SuperLUFactor(A)
+    if factor == "superlu":
+        return SuperLUFactor(A)
+    return PardisoLUFactor(A, single=factor == "pardiso32")

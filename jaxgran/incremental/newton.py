@@ -217,6 +217,9 @@ class LinearSolver:
             if res > slack * target:
                 self._new_factor(out, free, red)
                 y = self._apply(self._fact[1], b)
+                if getattr(self._fact[1][2], "dtype", np.float64) != np.float64:
+                    # a single-precision factor is a preconditioner only
+                    y, _ = self._gmres(A, b, y, target)
         dx = np.zeros(self.system.size)
         dx[qf] = y[: len(qf)]
         dx[nq + ef] = y[len(qf) :]
