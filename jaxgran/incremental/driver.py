@@ -103,7 +103,7 @@ def load_path(
         gaps: ``"packing"`` (the packing's gaps: pairs apart are candidates that form when
             the gap closes) or ``"zero"`` (every listed pair touches at the reference, as the
             linear methods of jaxgran take them), or an array (M,) of gaps (a DEM state's).
-        factor: the sparse LU of the tangent (:mod:`.lu`): ``"auto"`` (MKL PARDISO from
+        factor: the sparse LU of the tangent (:mod:`.lu`): ``"auto"`` (``"pardiso32"`` from
             20,000 rows when pypardiso is installed, else SuperLU), ``"pardiso"``,
             ``"pardiso32"`` (its single-precision factor as the GMRES preconditioner) or
             ``"superlu"``.

@@ -18,9 +18,9 @@ Two interchangeable factor types, each with ``solve(b, trans=False)`` (b (n,) or
   GMRES preconditioner only: :class:`.newton.LinearSolver` always finishes with GMRES on
   the float64 tangent to its tolerance).
 
-:func:`lu_factor` picks one by name (``"superlu"``, ``"pardiso"``, ``"auto"``: PARDISO when
-pypardiso is installed and the matrix has at least :data:`PARDISO_MIN_ROWS` rows, else
-SuperLU). An exactly zero SuperLU pivot raises
+:func:`lu_factor` picks one by name (``"superlu"``, ``"pardiso"``, ``"pardiso32"``,
+``"auto"``: ``"pardiso32"`` when pypardiso is installed and the matrix has at least
+:data:`PARDISO_MIN_ROWS` rows, else SuperLU; benchmarks/README.md, issue 13). An exactly zero SuperLU pivot raises
 :class:`~jaxgran.errors.SingularSystemError`; PARDISO perturbs pivots below ``1e-13`` of
 the matrix norm instead (``perturbed`` counts them): that factor is then an approximation,
 for which :class:`.newton.LinearSolver` makes a SuperLU factor instead.
@@ -207,7 +207,7 @@ def lu_factor(A: sp.spmatrix, factor: str = "auto"):
         raise OptionError(f"factor must be one of {FACTORS}, got {factor!r}")
     if factor == "auto":
         big = A.shape[0] >= PARDISO_MIN_ROWS
-        factor = "pardiso" if big and importlib.util.find_spec("pypardiso") else "superlu"
+        factor = "pardiso32" if big and importlib.util.find_spec("pypardiso") else "superlu"
     if factor == "superlu":
         return SuperLUFactor(A)
     return PardisoLUFactor(A, single=factor == "pardiso32")

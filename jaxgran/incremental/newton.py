@@ -75,8 +75,9 @@ class LinearSolver:
     """Solves ``K_ff dx_f = r_f`` on the free unknowns: the particle block by a sparse LU
     (:mod:`.lu`; ``factor``: ``"pardiso"`` MKL PARDISO, threaded, its symbolic analysis
     kept for the free set; ``"superlu"`` SuperLU in the nested-dissection order of
-    :func:`jaxgran.discrete.assembly.stiffness_pattern`; ``"auto"`` PARDISO for large
-    blocks when pypardiso is installed, :func:`.lu.lu_factor`), the E block by a Schur complement. The factorization is kept while the free set holds; when
+    :func:`jaxgran.discrete.assembly.stiffness_pattern`; ``"pardiso32"`` PARDISO in single
+    precision, a preconditioner only; ``"auto"`` that for large blocks when pypardiso is
+    installed, :func:`.lu.lu_factor`), the E block by a Schur complement. The factorization is kept while the free set holds; when
     the tangent has changed since (statuses flipped at some contacts: a low-rank change),
     the old factorization preconditions GMRES on the current tangent (restart
     ``gmres_iterations``), and a new one is made when GMRES does not reach the tolerance,
