@@ -13,8 +13,9 @@ a one-increment warm-up on the same packing runs first.
 
 ``--factor`` picks the sparse LU of the tangent (``load_path(factor=...)``: ``auto``,
 ``superlu``, ``pardiso``, ``pardiso32``; ``both`` runs SuperLU then PARDISO in one
-process, ``all`` the three, the ratios measured in the same run). ``--increments n`` runs only the first n increments of the
-``--steps``-step path (the same increment size; for profiling the large cells). Reported:
+process, ``all`` the three, the ratios measured in the same run). ``--increments n`` runs
+only the first n increments of the ``--steps``-step path (the same increment size; for
+profiling the large cells). Reported:
 wall and CPU seconds (``time.process_time``: all threads), Newton iterations, and the
 linear solver's counters (factorizations, solves, GMRES calls and iterations).
 

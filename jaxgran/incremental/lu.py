@@ -20,8 +20,9 @@ Two interchangeable factor types, each with ``solve(b, trans=False)`` (b (n,) or
 
 :func:`lu_factor` picks one by name (``"superlu"``, ``"pardiso"``, ``"pardiso32"``,
 ``"auto"``: ``"pardiso32"`` when pypardiso is installed and the matrix has at least
-:data:`PARDISO_MIN_ROWS` rows, else SuperLU; benchmarks/README.md, issue 13). An exactly zero SuperLU pivot raises
-:class:`~jaxgran.errors.SingularSystemError`; PARDISO perturbs pivots below ``1e-13`` of
+:data:`PARDISO_MIN_ROWS` rows, else SuperLU; benchmarks/README.md, issue 13). An exactly
+zero SuperLU pivot raises :class:`~jaxgran.errors.SingularSystemError`; PARDISO perturbs
+pivots below ``1e-13`` of
 the matrix norm instead (``perturbed`` counts them): that factor is then an approximation,
 for which :class:`.newton.LinearSolver` makes a SuperLU factor instead.
 """

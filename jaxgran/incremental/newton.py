@@ -77,7 +77,8 @@ class LinearSolver:
     kept for the free set; ``"superlu"`` SuperLU in the nested-dissection order of
     :func:`jaxgran.discrete.assembly.stiffness_pattern`; ``"pardiso32"`` PARDISO in single
     precision, a preconditioner only; ``"auto"`` that for large blocks when pypardiso is
-    installed, :func:`.lu.lu_factor`), the E block by a Schur complement. The factorization is kept while the free set holds; when
+    installed, :func:`.lu.lu_factor`), the E block by a Schur complement. The
+    factorization is kept while the free set holds; when
     the tangent has changed since (statuses flipped at some contacts: a low-rank change),
     the old factorization preconditions GMRES on the current tangent (restart
     ``gmres_iterations``), and a new one is made when GMRES does not reach the tolerance,
@@ -189,8 +190,10 @@ class LinearSolver:
         fact = self._fact[1]
         P = spla.LinearOperator(A.shape, matvec=lambda v: self._apply(fact, v))
         its = [0]
-        y, _ = spla.gmres(A, b, x0=y, M=P, rtol=0.0, atol=target, callback=lambda _: its.__setitem__(0, its[0] + 1),
-                          callback_type="pr_norm", restart=self.gmres_iterations, maxiter=1)  # fmt: skip
+        y, _ = spla.gmres(A, b, x0=y, M=P, rtol=0.0, atol=target,
+                          callback=lambda _: its.__setitem__(0, its[0] + 1),
+                          callback_type="pr_norm", restart=self.gmres_iterations,
+                          maxiter=1)  # fmt: skip
         self._gmres_its += its[0]
         self.gmres_calls += 1
         self.gmres_steps += its[0]
@@ -218,8 +221,7 @@ class LinearSolver:
             if res > slack * target:
                 self._new_factor(out, free, red)
                 y = self._apply(self._fact[1], b)
-                if getattr(self._fact[1][2], "dtype", np.float64) != np.float64:
-                    # a single-precision factor is a preconditioner only
+                if _single(self._fact[1]):  # a single-precision factor: a preconditioner
                     y, _ = self._gmres(A, b, y, target)
         dx = np.zeros(self.system.size)
         dx[qf] = y[: len(qf)]
@@ -241,7 +243,8 @@ class LinearSolver:
         """``(dy, handle)``: ``K_ff^T dy_f = rhs_f`` (the adjoint solve; ``K`` is not symmetric
         where contacts slide), dy (size,) zero elsewhere. The ``factorization`` handle (a
         :attr:`factorization` kept from an earlier solve; default the one kept now) is
-        applied transposed (the LU's transposed solve, the Schur complement transposed) and, when
+        applied transposed (the LU's transposed solve, the Schur complement transposed) and,
+        when
         the tangent has changed since it was made, preconditions GMRES on ``K_ff^T``; a new
         one is made when its free set differs or GMRES does not reach 1e-10. ``handle``: the
         factorization used (for the next call)."""
@@ -254,19 +257,30 @@ class LinearSolver:
         bn = max(float(np.linalg.norm(b)), 1e-300)
         y = _apply_transposed(key[2], b)
         At = _transposed_operator(out, qf, ef)
+
+        def gmres(y, fact):
+            P = spla.LinearOperator(At.shape, matvec=lambda v: _apply_transposed(fact, v))
+            return spla.gmres(At, b, x0=y, M=P, rtol=1e-12, atol=0.0,
+                              restart=self.gmres_iterations, maxiter=1)[0]  # fmt: skip
+
         if np.linalg.norm(b - At @ y) > 1e-12 * bn:
-            P = spla.LinearOperator(At.shape, matvec=lambda v: _apply_transposed(key[2], v))
-            y, _ = spla.gmres(At, b, x0=y, M=P, rtol=1e-12, atol=0.0,
-                              restart=self.gmres_iterations, maxiter=1)  # fmt: skip
+            y = gmres(y, key[2])
             if np.linalg.norm(b - At @ y) > 1e-10 * bn:
                 key = (None, free.copy(), self._factor(out, free))
                 y = _apply_transposed(key[2], b)
+                if _single(key[2]):  # a single-precision factor is a preconditioner only
+                    y = gmres(y, key[2])
         dy = np.zeros(self.system.size)
         dy[qf] = y[: len(qf)]
         dy[nq + ef] = y[len(qf) :]
         if not np.all(np.isfinite(dy)):
             raise SingularSystemError("the transposed tangent solve gave non-finite values")
         return dy, key
+
+
+def _single(fact) -> bool:
+    """Whether a factorization tuple's LU is single precision (a preconditioner only)."""
+    return getattr(fact[2], "dtype", np.float64) != np.float64
 
 
 def _apply_transposed(fact, b):
