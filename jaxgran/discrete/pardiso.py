@@ -88,15 +88,19 @@ def _iparm(ordering: int, threads_nd: bool, vbsr: int) -> np.ndarray:
     return ip
 
 
-def _release(entry, pt, iparm, n):
-    """Phase -1: free every internal memory of the factor ``pt``."""
+def _release(entry, pt, iparm, n, mtype: int = MTYPE_SPD):
+    """Phase -1: free every internal memory of the factor ``pt`` (matrix type ``mtype``)."""
     err = ctypes.c_int32(0)
     dummy = np.zeros(1)
     idx = np.zeros(1, dtype=np.int32)
-    _call(entry, pt, iparm, -1, n, dummy, idx, idx, dummy, dummy, 1, err)
+    _call(entry, pt, iparm, -1, n, dummy, idx, idx, dummy, dummy, 1, err, mtype=mtype)
 
 
-def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, perm=None):
+def _call(
+    entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, perm=None, mtype=MTYPE_SPD
+):
+    """One call of ``pardiso_64``-style ``entry`` (phase, matrix type ``mtype``; ``err`` a
+    ``ctypes.c_int32`` that receives the error code)."""
     i32 = ctypes.POINTER(ctypes.c_int32)
     f64 = ctypes.POINTER(ctypes.c_double)
     one = ctypes.c_int32(1)
@@ -104,7 +108,7 @@ def _call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, pe
         pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
         ctypes.byref(one),  # maxfct
         ctypes.byref(ctypes.c_int32(1)),  # mnum
-        ctypes.byref(ctypes.c_int32(MTYPE_SPD)),
+        ctypes.byref(ctypes.c_int32(mtype)),
         ctypes.byref(ctypes.c_int32(phase)),
         ctypes.byref(ctypes.c_int32(n)),
         data.ctypes.data_as(f64),

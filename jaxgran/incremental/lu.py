@@ -39,6 +39,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..discrete.pardiso import ERRORS, _entry, _pypardiso
+from ..discrete.pardiso import _call as _pardiso_call
+from ..discrete.pardiso import _release as _pardiso_release
 from ..errors import OptionError, SingularSystemError
 
 __all__ = ["FACTORS", "PardisoLUFactor", "SuperLUFactor", "lu_factor"]
@@ -106,34 +108,14 @@ def _sorted_csr(A: sp.spmatrix) -> sp.csr_matrix:
 
 
 def _call(entry, pt, iparm, mtype, phase, n, data, indptr, indices, b, x, nrhs) -> int:
-    i32 = ctypes.POINTER(ctypes.c_int32)
-    f64 = ctypes.POINTER(ctypes.c_double)
+    """One PARDISO call (:func:`jaxgran.discrete.pardiso._call`); returns its error code."""
     err = ctypes.c_int32(0)
-    entry(
-        pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
-        ctypes.byref(ctypes.c_int32(1)),  # maxfct
-        ctypes.byref(ctypes.c_int32(1)),  # mnum
-        ctypes.byref(ctypes.c_int32(mtype)),
-        ctypes.byref(ctypes.c_int32(phase)),
-        ctypes.byref(ctypes.c_int32(n)),
-        data.ctypes.data_as(f64),
-        indptr.ctypes.data_as(i32),
-        indices.ctypes.data_as(i32),
-        None,  # perm
-        ctypes.byref(ctypes.c_int32(nrhs)),
-        iparm.ctypes.data_as(i32),
-        ctypes.byref(ctypes.c_int32(0)),  # msglvl
-        b.ctypes.data_as(f64),
-        x.ctypes.data_as(f64),
-        ctypes.byref(err),
-    )
+    _pardiso_call(entry, pt, iparm, phase, n, data, indptr, indices, b, x, nrhs, err, mtype=mtype)
     return int(err.value)
 
 
 def _release(entry, pt, iparm, mtype, n) -> None:
-    dummy = np.zeros(1)
-    idx = np.zeros(1, dtype=np.int32)
-    _call(entry, pt, iparm, mtype, -1, n, dummy, idx, idx, dummy, dummy, 1)
+    _pardiso_release(entry, pt, iparm, n, mtype)
 
 
 class PardisoLUFactor:
