@@ -12,7 +12,9 @@ The energy is that of :class:`jaxgran.packings.jam.SoftSpheres` with ``periodic=
 mathematics: positions are held component by component, (d, N) contiguous; a step gathers
 with ``np.take`` and scatters with ``np.bincount`` (no sparse incidence matrix), and a
 rebuild of the neighbour list (one cKDTree with ``boxsize``) neither sorts the pairs nor
-builds a matrix; :func:`spatial_order` gives the cell order ``jam`` relaxes the particles
+builds a matrix. With numba importable (the ``fast`` extra) the step is one compiled pass
+over the pairs (:mod:`jaxgran.packings.fire_kernels`), the numpy step's forces bit for bit;
+:func:`spatial_order` gives the cell order ``jam`` relaxes the particles
 in (neighbours close in memory). ``benchmarks/jamming.py`` measures it beside the original.
 The step order of :func:`fire` is :func:`jaxgran.packings.jam.fire`'s; the sums differ at
 round-off, so the packing a seed gives differs from the original route's (equally relaxed).
@@ -25,7 +27,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import PackingError
+from ..errors import OptionError, PackingError
+from . import fire_kernels
 from .jam import fire as jam_fire
 
 __all__ = ["PeriodicHarmonic", "fire", "spatial_order"]
@@ -48,9 +51,14 @@ class PeriodicHarmonic:
 
     rad (N,) radii, L (d,) box edges, skin the list's reach beyond contact (the list is
     rebuilt when some particle moved more than skin / 2 since the last build), eps the
-    energy scale. Counts ``evaluations`` (force evaluations) and ``rebuilds``."""
+    energy scale. ``kernel``: the force step, ``"numba"`` (the compiled pass of
+    :mod:`.fire_kernels`; needs numba and d = 2 or 3), ``"numpy"`` (gathers and bincount) or
+    ``"auto"`` (numba where it imports and d is 2 or 3, else numpy); the two give the same
+    forces bit for bit. Counts ``evaluations`` (force evaluations) and ``rebuilds``."""
 
-    def __init__(self, rad: np.ndarray, L: np.ndarray, skin: float, eps: float):
+    def __init__(
+        self, rad: np.ndarray, L: np.ndarray, skin: float, eps: float, kernel: str = "auto"
+    ):
         self.rad = np.ascontiguousarray(rad, dtype=np.float64)
         self.L = np.asarray(L, dtype=np.float64)
         self.skin = float(skin)
@@ -63,6 +71,7 @@ class PeriodicHarmonic:
                 "the smallest edge"
             )
         self.n = len(self.rad)
+        self.kernel = _kernel(kernel, len(self.L))
         self.X_ref: np.ndarray | None = None
         self.rebuilds = 0
         self.evaluations = 0
@@ -109,6 +118,9 @@ class PeriodicHarmonic:
 
     def _pair_forces(self, X: np.ndarray, lo: int, hi: int) -> np.ndarray:
         """Forces (d, N) of the listed pairs lo:hi alone, at positions X (d, N)."""
+        if self.kernel == "numba":
+            args = (self.i, self.j, self.shift, self.sig, self.k)
+            return fire_kernels.pair_forces(X, *args, lo, hi)[0]
         i, j = self.i[lo:hi], self.j[lo:hi]
         D = np.take(X, j, axis=1)
         D -= np.take(X, i, axis=1)
@@ -143,8 +155,35 @@ class PeriodicHarmonic:
 
     def energy(self, X: np.ndarray) -> float:
         """The energy at positions X (d, N)."""
-        _, _, h = self._geometry(X)
+        if self.kernel == "numba":
+            self._check_list(X)
+            args = (self.i, self.j, self.shift, self.sig, self.k)
+            h = fire_kernels.pair_forces(X, *args, overlaps=True)[1]
+        else:
+            _, _, h = self._geometry(X)
         return 0.5 * float(np.einsum("m,m->", h * self.k, h))
+
+
+_KERNELS = ("auto", "numba", "numpy")
+
+
+def _kernel(kernel: str, d: int) -> str:
+    """The force step ``kernel`` resolves to (``"numba"`` or ``"numpy"``) in d dimensions."""
+    if kernel not in _KERNELS:
+        raise OptionError(
+            f"PeriodicHarmonic's kernel must be one of {', '.join(map(repr, _KERNELS))}, "
+            f"got {kernel!r}"
+        )
+    if kernel == "numba" and not fire_kernels.available():
+        raise OptionError(
+            "PeriodicHarmonic's kernel='numba' needs numba (pip install 'jaxgran[fast]'); "
+            "kernel='auto' or 'numpy' work without it"
+        )
+    if kernel == "numba" and d not in (2, 3):
+        raise OptionError(f"PeriodicHarmonic's kernel='numba' needs d = 2 or 3, got d = {d}")
+    if kernel == "auto":
+        return "numba" if fire_kernels.available() and d in (2, 3) else "numpy"
+    return kernel
 
 
 def fire(
