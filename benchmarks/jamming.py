@@ -21,6 +21,9 @@ threads) are both reported: the machine is shared.
   tail with CHOLMOD's analysis kept and inexact steps; CPU seconds of each).
 * ``fast_unsorted``: ``fast`` with the particles in the order given (``spatial_order``
   replaced by the identity in its subprocess): the baseline of that sorting.
+* ``fast_numpy``: ``fast`` with the numpy force step (``PeriodicHarmonic``'s ``kernel``
+  default set to ``"numpy"`` in its subprocess): the baseline of the compiled (numba) step
+  that ``fast`` takes where numba imports (the same forces bit for bit, so the same steps).
 
 Each row records FIRE steps, force evaluations (steps + 1), the largest residual force and
 it relative to the mean contact force, z, phi, rattlers, wall and CPU seconds and the CPU
@@ -37,11 +40,12 @@ is reported as such. Usage::
     python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds fast,newton
     python benchmarks/jamming.py --sizes 100000 --kinds newton,fast   # the Newton tail at 1e5
     python benchmarks/jamming.py --sizes 10000 --seeds 0,1,2 --kinds tail  # tail before/after
+    python benchmarks/jamming.py --sizes 10000 --kinds fast,fast_numpy   # numba vs numpy step
 
 Writes ``benchmarks/results/jamming.json`` (rows of earlier runs that this one does not
 measure again are kept) and prints a table. The force-step rows also time the fast route's
 step on one thread and on two (the pair list in two halves, ``PeriodicHarmonic.forces``'s
-``workers``).
+``workers``), numpy's and numba's (``kernel=``) in the same run.
 """
 
 from __future__ import annotations
@@ -62,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.packings import newton_tail, periodic_fire
+from jaxgran.packings import fire_kernels, newton_tail, periodic_fire
 from jaxgran.packings.jam import SoftSpheres
 from jaxgran.packings.periodic_fire import PeriodicHarmonic
 from jaxgran.periodic import random_jammed
@@ -183,6 +187,9 @@ def _case(kind: str, n: int, seed: int, out: str) -> None:
         r = _old_jam(n, seed)
     elif kind == "tail":
         r = _tail(n, seed)
+    elif kind == "fast_numpy":  # the fast route with the numpy force step
+        PeriodicHarmonic.__init__.__defaults__ = ("numpy",)
+        r = _new_jam(n, seed, "fast")
     elif kind == "fast_unsorted":  # the fast route in the given particle order (as before)
         periodic_fire.spatial_order = lambda x, L, cell: np.arange(len(x))
         r = _new_jam(n, seed, "fast")
@@ -192,6 +199,7 @@ def _case(kind: str, n: int, seed: int, out: str) -> None:
     r["cpu_seconds"] = time.process_time() - c0  # all threads: the machine is shared
     r["cpu_ms_per_step"] = 1e3 * r["cpu_seconds"] / max(r["steps"], 1)
     r["loadavg_after"] = os.getloadavg()[0]
+    r["kernel"] = PeriodicHarmonic(np.ones(2), np.full(2, 9.0), 0.1, 1.0).kernel
     np.save(out + ".npy", r.pop("x"))
     Path(out).write_text(json.dumps(r))
 
@@ -268,26 +276,48 @@ def _force_step(n: int, repeats: int = 15) -> dict:
 
 def _fast_step(pos, rad, L, repeats: int) -> dict:
     """The fast route's force step (:class:`PeriodicHarmonic`) on one thread and with the
-    pair list cut in two halves on two threads (``workers``), interleaved; medians (ms) and
-    the largest difference of the two, relative to the largest force."""
-    system = PeriodicHarmonic(rad, np.array([L, L]), 0.48, 1.0)
+    pair list cut in two halves on two threads (``workers``), with the numpy step and (where
+    numba imports) the compiled one, interleaved; medians (ms), the largest difference of
+    one and two threads relative to the largest force, whether numba's forces are numpy's
+    bit for bit, and numba's first call (compiling, or loading numba's cache)."""
+    kernels = ("numpy", "numba") if fire_kernels.available() else ("numpy",)
+    systems = {
+        kernel: PeriodicHarmonic(rad, np.array([L, L]), 0.48, 1.0, kernel=kernel)
+        for kernel in kernels
+    }
     X = pos.T.copy()
-    t = {"one": [], "two": []}
+    t = {(kernel, w): [] for kernel in kernels for w in ("one", "two")}
+    F, first = {}, {}
     with ThreadPoolExecutor(1) as workers:
-        F1, F2 = system.forces(X), system.forces(X, workers)
+        for kernel, system in systems.items():
+            t0 = time.perf_counter()
+            F[kernel] = system.forces(X), system.forces(X, workers)
+            first[kernel] = time.perf_counter() - t0
         for _ in range(repeats):
-            for key, w in (("one", None), ("two", workers)):
-                t0 = time.perf_counter()
-                system.forces(X, w)
-                t[key].append(time.perf_counter() - t0)
-    one, two = float(np.median(t["one"])), float(np.median(t["two"]))
-    return {
+            for kernel in kernels:
+                for key, w in (("one", None), ("two", workers)):
+                    t0 = time.perf_counter()
+                    systems[kernel].forces(X, w)
+                    t[kernel, key].append(time.perf_counter() - t0)
+    one, two = float(np.median(t["numpy", "one"])), float(np.median(t["numpy", "two"]))
+    F1, F2 = F["numpy"]
+    r = {
         "fast_one_thread_ms": 1e3 * one,
         "fast_two_threads_ms": 1e3 * two,
         "one_over_two_threads": one / two,
         "two_threads_max_rel_diff": float(np.abs(F2 - F1).max() / np.abs(F1).max()),
         "loadavg": os.getloadavg()[0],
     }
+    if "numba" in F:
+        nb1, nb2 = float(np.median(t["numba", "one"])), float(np.median(t["numba", "two"]))
+        r |= {
+            "numba_one_thread_ms": 1e3 * nb1,
+            "numba_two_threads_ms": 1e3 * nb2,
+            "numpy_over_numba": one / nb1,
+            "numba_bitwise": all(map(np.array_equal, F["numba"], F["numpy"])),
+            "numba_first_call_s": first["numba"],
+        }
+    return r
 
 
 def main() -> None:
@@ -381,6 +411,13 @@ def main() -> None:
                 f"{r['fast_two_threads_ms']:.2f} ms (x{r['one_over_two_threads']:.2f}, "
                 f"load {r['loadavg']:.1f})"
             )
+            if "numba_one_thread_ms" in r:
+                print(
+                    f"  numba step one thread {r['numba_one_thread_ms']:.2f} ms, two threads "
+                    f"{r['numba_two_threads_ms']:.2f} ms (numpy / numba one thread "
+                    f"x{r['numpy_over_numba']:.2f}; bit for bit {r['numba_bitwise']}; first "
+                    f"call {r['numba_first_call_s']:.2f} s)"
+                )
         elif r["kind"] == "agreement":
             print(f"old vs new, {r['n']} disks: largest shift {r['max_shift_diameters']} diameters")
     print(f"\n(load average after: {os.getloadavg()})")

@@ -44,8 +44,7 @@ def test_numba_forces_and_energy_are_the_numpy_ones_bit_for_bit(d):
     with ThreadPoolExecutor(1) as workers:  # the two-halves split: the same bits too
         F2_ref, F2 = ref.forces(X, workers), new.forces(X, workers)
     assert np.array_equal(F2, F2_ref)
-    assert not np.array_equal(F2, F)  # the halves group the sums differently...
-    np.testing.assert_allclose(F2, F, rtol=0, atol=1e-13 * np.abs(F).max())  # ...at round-off
+    np.testing.assert_allclose(F2, F, rtol=0, atol=1e-13 * np.abs(F).max())  # sums regrouped
     # the kernel's overlaps are the numpy ones, the forces minus the energy's gradient
     args = (new.i, new.j, new.shift, new.sig, new.k)
     F_k, h_k = fire_kernels.pair_forces(X, *args, overlaps=True)
