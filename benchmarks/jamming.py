@@ -271,7 +271,14 @@ def _force_step(n: int, repeats: int = 15) -> dict:
         "numpy_over_jax": med_np / med_jax,
         "max_rel_diff": float(np.abs(F_jax - F_np).max() / np.abs(F_np).max()),
         **_fast_step(pos, rad, L, repeats),
+        **{f"sorted_{k}": v for k, v in _fast_step(*_sorted(pos, rad, L), repeats).items()},
     }
+
+
+def _sorted(pos, rad, L):
+    """The particles in the cell order the jammer relaxes them in (``spatial_order``)."""
+    order = periodic_fire.spatial_order(pos, np.array([L, L]), 4.0 * float(rad.mean()))
+    return pos[order], rad[order], L
 
 
 def _fast_step(pos, rad, L, repeats: int) -> dict:
@@ -417,6 +424,16 @@ def main() -> None:
                     f"{r['numba_two_threads_ms']:.2f} ms (numpy / numba one thread "
                     f"x{r['numpy_over_numba']:.2f}; bit for bit {r['numba_bitwise']}; first "
                     f"call {r['numba_first_call_s']:.2f} s)"
+                )
+            if "sorted_numba_one_thread_ms" in r:
+                print(
+                    f"  particles in cell order (the jammer's): numpy one thread "
+                    f"{r['sorted_fast_one_thread_ms']:.2f} ms, two threads "
+                    f"{r['sorted_fast_two_threads_ms']:.2f} ms; numba one thread "
+                    f"{r['sorted_numba_one_thread_ms']:.2f} ms, two threads "
+                    f"{r['sorted_numba_two_threads_ms']:.2f} ms (numpy / numba one thread "
+                    f"x{r['sorted_numpy_over_numba']:.2f}; bit for bit "
+                    f"{r['sorted_numba_bitwise']})"
                 )
         elif r["kind"] == "agreement":
             print(f"old vs new, {r['n']} disks: largest shift {r['max_shift_diameters']} diameters")
