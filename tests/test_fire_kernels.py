@@ -40,6 +40,8 @@ def test_numba_forces_and_energy_are_the_numpy_ones_bit_for_bit(d):
     assert np.any(new.shift != 0.0)  # pairs through the images
     assert np.abs(F_ref).max() > 0.1
     assert np.array_equal(F, F_ref)
+    for name in ("i", "j", "shift", "sig", "k"):  # the compiled rebuild's list is numpy's
+        assert np.array_equal(getattr(new, name), getattr(ref, name))
     assert new.energy(X) == ref.energy(X) > 0.0
     with ThreadPoolExecutor(1) as workers:  # the two-halves split: the same bits too
         F2_ref, F2 = ref.forces(X, workers), new.forces(X, workers)

@@ -20,7 +20,7 @@ import functools
 
 import numpy as np
 
-__all__ = ["available", "pair_forces"]
+__all__ = ["available", "listed_pairs", "pair_forces"]
 
 
 @functools.cache
@@ -74,6 +74,41 @@ def _pairs_3d(X, i, j, shift, sig, k, lo, hi, plus, minus, h_out, want_h):  # pr
         minus[1, a] += f1
         minus[2, a] += f2
     plus -= minus
+
+
+def _listed(X, i, j, L, rad, skin, keep, shift):  # pragma: no cover (compiled)
+    d = X.shape[0]
+    for p in range(i.shape[0]):
+        a, b = i[p], j[p]
+        r2 = 0.0
+        for c in range(d):
+            D = X[c, b] - X[c, a]
+            s = L[c] * np.round(D / L[c])
+            shift[c, p] = s
+            D -= s
+            r2 += D * D
+        keep[p] = np.sqrt(r2) - (rad[a] + rad[b]) < skin
+
+
+@functools.cache
+def _listed_kernel():
+    import numba
+
+    return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(_listed)
+
+
+def listed_pairs(
+    X: np.ndarray, i: np.ndarray, j: np.ndarray, L: np.ndarray, rad: np.ndarray, skin: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Of the candidate pairs i, j (M,) intp at positions X (d, N) in the box of edges
+    L (d,): the nearest image each is seen through, ``shift = L round((X_j - X_i) / L)``
+    (d, M), and whether its surface gap (radii rad (N,)) is below ``skin`` (M,) bool: the
+    numpy rebuild's (:meth:`.PeriodicHarmonic._rebuild`) arithmetic, bit for bit."""
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    keep = np.empty(len(i), dtype=np.bool_)
+    shift = np.empty((X.shape[0], len(i)))
+    _listed_kernel()(X, i, j, L, rad, float(skin), keep, shift)
+    return shift, keep
 
 
 @functools.cache

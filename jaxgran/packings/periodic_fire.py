@@ -84,14 +84,17 @@ class PeriodicHarmonic:
         tree = cKDTree(W.T, boxsize=self.L)
         pairs = tree.query_pairs(self.cutoff, output_type="ndarray")
         i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
-        D = np.take(X, j, axis=1) - np.take(X, i, axis=1)
-        shift = L * np.round(D / L)  # the image each pair is seen through until rebuilt
-        D -= shift
-        sig = self.rad[i] + self.rad[j]
-        keep = np.sqrt(np.einsum("an,an->n", D, D)) - sig < self.skin
+        if self.kernel == "numba":  # the same shifts and choice, compiled
+            shift, keep = fire_kernels.listed_pairs(X, i, j, self.L, self.rad, self.skin)
+        else:
+            D = np.take(X, j, axis=1) - np.take(X, i, axis=1)
+            shift = L * np.round(D / L)  # the image each pair is seen through until rebuilt
+            D -= shift
+            sig = self.rad[i] + self.rad[j]
+            keep = np.sqrt(np.einsum("an,an->n", D, D)) - sig < self.skin
         self.i, self.j = np.ascontiguousarray(i[keep]), np.ascontiguousarray(j[keep])
         self.shift = np.ascontiguousarray(shift[:, keep])
-        self.sig = np.ascontiguousarray(sig[keep])
+        self.sig = self.rad[self.i] + self.rad[self.j]
         self.k = self.eps / self.sig**2
         self.X_ref = X.copy()
         self.rebuilds += 1
