@@ -81,7 +81,7 @@ def test_numba_fire_takes_the_numpy_steps():
     assert np.sqrt(np.einsum("an,an->n", F_b, F_b)).max() < 1e-10
 
 
-def test_kernel_option_errors():
+def test_kernel_option_errors(monkeypatch):
     rad, L, _ = _state(50, 2, seed=0, phi=0.5)
     with pytest.raises(OptionError, match="'auto', 'numba', 'numpy'.*got 'cuda'"):
         PeriodicHarmonic(rad, L, 0.3, 1.0, kernel="cuda")
@@ -92,6 +92,7 @@ def test_kernel_option_errors():
         with pytest.raises(OptionError, match="d = 2 or 3, got d = 4"):
             PeriodicHarmonic(np.full(20, 0.5), np.full(4, 5.0), 0.3, 1.0, kernel="numba")
         assert PeriodicHarmonic(np.full(20, 0.5), np.full(4, 5.0), 0.3, 1.0).kernel == "numpy"
-    else:
-        with pytest.raises(OptionError, match="needs numba"):
-            PeriodicHarmonic(rad, L, 0.3, 1.0, kernel="numba")
+    monkeypatch.setattr(fire_kernels, "available", lambda: False)  # as without numba
+    assert PeriodicHarmonic(rad, L, 0.3, 1.0).kernel == "numpy"
+    with pytest.raises(OptionError, match="needs numba"):
+        PeriodicHarmonic(rad, L, 0.3, 1.0, kernel="numba")
