@@ -51,9 +51,6 @@ def test_numba_forces_and_energy_are_the_numpy_ones_bit_for_bit(d):
     args = (new.i, new.j, new.shift, new.sig, new.k)
     F_k, h_k = fire_kernels.pair_forces(X, *args, overlaps=True)
     assert np.array_equal(h_k, h) and np.array_equal(F_k, F)
-    Y = X + np.random.default_rng(d).normal(0.0, 0.1, X.shape)  # the rebuild test's number
-    moved = np.einsum("an,an->n", Y - X, Y - X).max()
-    assert fire_kernels.largest_move(Y, X) == moved > 0.0
     e = 1e-6 * float(L.min())
     p = int(np.argmax(np.abs(F[0])))
     Xp, Xm = X.copy(), X.copy()

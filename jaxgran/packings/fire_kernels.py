@@ -20,7 +20,7 @@ import functools
 
 import numpy as np
 
-__all__ = ["available", "largest_move", "listed_pairs", "pair_forces"]
+__all__ = ["available", "listed_pairs", "pair_forces"]
 
 
 @functools.cache
@@ -74,31 +74,6 @@ def _pairs_3d(X, i, j, shift, sig, k, lo, hi, plus, minus, h_out, want_h):  # pr
         minus[1, a] += f1
         minus[2, a] += f2
     plus -= minus
-
-
-def _largest_move(X, X_ref):  # pragma: no cover (compiled)
-    d, n = X.shape
-    top = -np.inf
-    for p in range(n):
-        m2 = 0.0
-        for c in range(d):
-            m = X[c, p] - X_ref[c, p]
-            m2 += m * m
-        top = max(top, m2)
-    return top
-
-
-@functools.cache
-def _move_kernel():
-    import numba
-
-    return numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")(_largest_move)
-
-
-def largest_move(X: np.ndarray, X_ref: np.ndarray) -> float:
-    """The largest squared displacement ``max_n sum_a (X - X_ref)_an^2`` of positions
-    X (d, N) from X_ref (d, N), summed as ``np.einsum("an,an->n")`` does (the same bits)."""
-    return float(_move_kernel()(np.ascontiguousarray(X), np.ascontiguousarray(X_ref)))
 
 
 def _listed(X, i, j, L, rad, skin, keep, shift):  # pragma: no cover (compiled)

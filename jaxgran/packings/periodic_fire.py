@@ -103,9 +103,6 @@ class PeriodicHarmonic:
         """Rebuild the list if some particle moved more than skin / 2 since the last build."""
         if self.X_ref is None:
             self._rebuild(X)
-        elif self.kernel == "numba":
-            if fire_kernels.largest_move(X, self.X_ref) > (0.5 * self.skin) ** 2:
-                self._rebuild(X)
         else:
             moved = X - self.X_ref
             if np.einsum("an,an->n", moved, moved).max() > (0.5 * self.skin) ** 2:
