@@ -1,8 +1,8 @@
 """FIRE for soft harmonic disks/spheres in an orthogonal periodic box, the fast route of
 :func:`jaxgran.periodic.jam` (``method="fast"``).
 
-Shapes: N particles, M listed pairs, d dimensions (2 or 3). numpy/scipy only (an edge of
-the library, like :mod:`jaxgran.packings.jam`, whose FIRE and energy it repeats).
+Shapes: N particles, M listed pairs, d dimensions (2 or 3). numpy/scipy, and numba where it
+imports (:mod:`.fire_kernels`; an edge of the library, like :mod:`jaxgran.packings.jam`, whose FIRE and energy it repeats).
 
 The energy is that of :class:`jaxgran.packings.jam.SoftSpheres` with ``periodic=True``::
 
