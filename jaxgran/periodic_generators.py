@@ -215,7 +215,9 @@ def jam(
     by components (:mod:`jaxgran.packings.periodic_fire`: ``np.bincount`` scatter, lighter
     list rebuilds, the particles sorted by cells of four mean radii during the relaxation
     and numbered back after; from 5e4 particles the force step's pair list in two halves on
-    two threads, deterministic), faster at large N (``benchmarks/README.md``, jamming) but,
+    two threads, deterministic; the force step and the list's image shifts compiled by
+    numba when it is installed, ``pip install jaxgran[fast]``, with the numpy step's results
+    bit for bit), faster at large N (``benchmarks/README.md``, jamming) but,
     since its sums differ at round-off, reaching a different (equally relaxed) minimum
     from the same start. ``"newton"``: ``"fast"``'s FIRE until every force is below
     ``1e-6 eps / sigma`` (sigma the mean diameter), then a Newton tail on the sparse
