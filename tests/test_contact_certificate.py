@@ -1,6 +1,7 @@
-"""The contact-stiffness certificate of the iterative routes (issue 15): where every contact's
+"""The contact-stiffness certificate of every route (issue 15): where every contact's
 S_c is positive definite (ratio CERTIFY_RATIO) and no geometric stiffness enters, the exact
-support checks certify K_ff regular and the spectral probe (a second solve) is skipped; a
+support checks certify K_ff regular and the spectral probe (a second solve of an iterative
+route, one more right-hand side of a factor) is skipped; a
 law with ks = 0, G = 0 or a spring just under the ratio still runs the probe, and singular
 systems still raise SingularSystemError on every route, the pure-JAX CG of
 solve_displacements included."""
@@ -12,10 +13,16 @@ import numpy as np
 import pytest
 from coupled_law import CoupledLaw
 
-from jaxgran.discrete import differentiable, prepared_system, solve_discrete, solve_displacements
+from jaxgran.discrete import (
+    differentiable,
+    prepare,
+    prepared_system,
+    solve_discrete,
+    solve_displacements,
+)
 from jaxgran.discrete.amg import AMGSolver
 from jaxgran.discrete.assembly import contact_blocks
-from jaxgran.discrete.checks import CERTIFY_RATIO, contact_certificate, pair_stiffness
+from jaxgran.discrete.checks import CERTIFY_RATIO, MAX_GAIN, contact_certificate, pair_stiffness
 from jaxgran.errors import SingularSystemError
 from jaxgran.law import LinearContactLaw, Prestressed
 from jaxgran.operators import pair_operator, tangent
@@ -23,6 +30,7 @@ from jaxgran.packings import hexagonal_disks
 from jaxgran.packings.large import large_random_disks, large_random_spheres
 
 ITERATIVE = [AMGSolver(max_coarse=20), "cg", "block_cg"]
+FACTORS = ["direct", "cholmod", "pardiso"]
 TOL = 1e-10
 
 
@@ -53,15 +61,17 @@ def _close(sol, ref):
 
 @pytest.fixture
 def probes(monkeypatch):
-    """The number of spectral probes of iterative routes run while the test runs."""
+    """The number of spectral probes (an iterative route's, a factor's) run while the test
+    runs."""
     count = [0]
-    real = prepared_system._probe_iterative
+    for name in ("_probe_iterative", "_probe_load"):
+        real = getattr(prepared_system, name)
 
-    def counted(*args, **kwargs):
-        count[0] += 1
-        return real(*args, **kwargs)
+        def counted(*args, _real=real, **kwargs):
+            count[0] += 1
+            return _real(*args, **kwargs)
 
-    monkeypatch.setattr(prepared_system, "_probe_iterative", counted)
+        monkeypatch.setattr(prepared_system, name, counted)
     return count
 
 
@@ -118,19 +128,40 @@ def test_contact_certificate_on_hand_made_stiffnesses():
 
 
 @pytest.mark.parametrize("d", [2, 3])
-@pytest.mark.parametrize("route", ITERATIVE, ids=_name)
-def test_certified_systems_skip_the_probe_and_keep_the_answer(d, route, probes):
+@pytest.mark.parametrize("route", ITERATIVE + FACTORS[1:], ids=_name)
+def test_certified_systems_skip_the_probe_and_keep_the_answer(d, route, probes, monkeypatch):
     p, f = _case(d)
     for law in (LinearContactLaw(kn=1.0, ks=0.4, G=0.05), CoupledLaw(1.0, 0.4, 0.05, 0.1)):
         sol = _solve(p, law, f, route)
         assert sol.stats.info.endswith("regular by: contacts")
-        ref = _solve(p, law, f, "direct")
-        assert ref.stats.info.endswith("regular by: probe")  # a factor's probe is one more rhs
+        assert probes[0] == 0
+        with monkeypatch.context() as m:  # the reference: SuperLU with the probe forced
+            m.setattr(prepared_system, "contact_certificate", lambda *a: "forced")
+            ref = _solve(p, law, f, "direct")
+        assert ref.stats.info.endswith("regular by: probe") and probes[0] == 1
+        probes[0] = 0
         assert _close(sol, ref) <= 1e3 * TOL
-    assert probes[0] == 0
 
 
-@pytest.mark.parametrize("route", ITERATIVE, ids=_name)
+@pytest.mark.parametrize("route", FACTORS)
+def test_a_certified_factor_takes_its_gain_from_the_load_solve(route, probes):
+    # no probe at prepare; the first load solve gives the gain an update's bound carries on
+    p, f = _case(2)
+    law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    ps = prepare(p, law, solver=route, tol=TOL)
+    assert np.isnan(ps.gain) and "probe" not in ps.phases
+    sol = ps.solve(forces=f, warn_imbalance=False)
+    assert sol.stats.info.endswith("regular by: contacts") and probes[0] == 0
+    assert 1.0 <= ps.gain < MAX_GAIN
+    up = ps.update(law.replace(kn=1.2, ks=0.5))  # spread 1.25: the old factor and bound kept
+    again = up.solve(forces=f, warn_imbalance=False)
+    assert again.stats.info.endswith("regular by: update") and probes[0] == 0
+    assert up.gain == pytest.approx(ps.gain * 1.25, rel=1e-12)
+    ref = _solve(p, law.replace(kn=1.2, ks=0.5), f, "direct")
+    assert _close(again, ref) <= 1e3 * TOL
+
+
+@pytest.mark.parametrize("route", ITERATIVE + FACTORS, ids=_name)
 def test_singular_contact_stiffness_runs_the_probe(route, probes):
     p, f = _case(2)
     # G = 0: regular (the stretch springs' lever arms hold the rotations), S_c singular

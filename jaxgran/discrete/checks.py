@@ -1,7 +1,7 @@
 """Singularity checks of the discrete method: rattlers, unsupported clusters, dofs without
 stiffness, floppy particles (before any solve) and the spectral probe (a random load solved
 with the same factor or iteration), and the contact certificate (:func:`contact_certificate`)
-that lets an iterative route skip the probe. Every route of
+that lets every route skip the probe. Every route of
 :func:`jaxgran.discrete.solve_discrete` and :func:`jaxgran.discrete.solve_displacements`
 runs them; each raises :class:`jaxgran.errors.SingularSystemError` naming the particles.
 Shapes: N particles, n = N k dofs, k = d + r."""
@@ -253,7 +253,7 @@ def pair_stiffness(blocks: np.ndarray, packing: Packing) -> np.ndarray:
 def contact_certificate(packing: Packing, S, Kg) -> str:
     """Whether the contact stiffnesses alone certify ``K_ff`` regular, once the exact checks
     (:func:`_check_supports`, :func:`_check_stiffness`) have passed: ``""`` when they do,
-    else why not (an iterative route then runs the spectral probe).
+    else why not (the spectral probe then runs).
 
     The pair operator ``D_c`` maps ``[u_a, w_a, u_b, w_b]`` to ``z = (delta, theta)`` with
     rank k (``delta`` holds ``u_b``, ``theta = w_b - w_a``: its ``[u_b, w_b]`` columns are

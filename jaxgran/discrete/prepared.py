@@ -3,10 +3,11 @@
 :func:`prepare` does everything of :func:`jaxgran.discrete.solve_discrete` that does not
 depend on the loads: the support checks, the contact blocks (eqns 9-10), the pattern and
 its fill-reducing ordering, the assembly, the factorization (SuperLU, CHOLMOD) or the AMG
-hierarchy, and the spectral check that certifies the system regular (a factor's probe at
-once; an iterative route's after its first load solve, as ``solve_discrete`` orders them,
-unless every contact's ``S_c`` is positive definite with no carried forces: then
-:func:`.checks.contact_certificate` and the support checks certify it and no probe runs). The
+hierarchy, and the check that certifies the system regular: where every contact's ``S_c``
+is positive definite and no force is carried, :func:`.checks.contact_certificate` and the
+support checks certify it on every route and no probe runs; otherwise the spectral probe (a
+factor's at once, an iterative route's after its first load solve, as ``solve_discrete``
+orders them). The
 :class:`PreparedSolver` it returns then
 
 * :meth:`~PreparedSolver.solve` s for loads (forces, moments, prescribed values on the
@@ -353,7 +354,7 @@ class PreparedSolver:
         if certified:
             system.gain = old.gain * hi / lo
             system.reused += ("probe",)
-        elif system.fact is not None:
+        elif system.fact is not None and system.certificate != "contacts":
             system.gain = _probe(system, p.dim, self.tol)
         phases["probe"] = time.perf_counter() - tp
         up = PreparedSolver(
@@ -420,12 +421,13 @@ def _prepared(
     if route not in ("cg", "block_cg"):
         _factor(system, packing)
         phases["setup" if route == "amg" else "factor"] = time.perf_counter() - tp
-    if system.fact is not None:  # a factor: the probe is one more right-hand side, now
-        tp = time.perf_counter()
+    if system.fact is not None and system.certificate != "contacts":
+        tp = time.perf_counter()  # a factor's probe is one more right-hand side, now
         system.gain = _probe(system, packing.dim, tol)
         phases["probe"] = time.perf_counter() - tp
     # iterative routes probe after their first load solve, as solve_discrete does (a solve
-    # that cannot converge then raises ConvergenceError, not a singular-system error)
+    # that cannot converge then raises ConvergenceError, not a singular-system error); a
+    # system certified by its contact stiffnesses takes its gain from that solve instead
     values = np.zeros(constrained.shape) if prescribed is None else prescribed[1]
     user = None if prescribed is None else prescribed[0]
     solver = slv if solver is None else solver

@@ -1,6 +1,6 @@
 """The prepared linear systems behind :mod:`.prepared` (issue 15, item 2): one route's
 assembled, scaled system ``A = S K_ff S`` with its pattern, factor or hierarchy, the spectral
-probe (skipped by the iterative routes where the contact stiffnesses certify K_ff regular,
+probe (skipped by every route where the contact stiffnesses certify K_ff regular,
 :func:`.checks.contact_certificate`; ``stats.info`` ends with ``regular by: ...``), and the
 bounds that certify an update of the spring magnitudes (:func:`stiffness_spread`,
 :func:`law_spread`).
@@ -251,7 +251,7 @@ class _System:
     positions: np.ndarray | None = None  # (N, d): the probe's rigid-body modes
     analysis: object = None  # PARDISO: its analysis of the block structure, running ahead
     #: what certifies K_ff regular: "probe" (the spectral probe), "contacts"
-    #: (:func:`.checks.contact_certificate`, iterative routes only); ``why`` says why the
+    #: (:func:`.checks.contact_certificate`); ``why`` says why the
     #: contact certificate did not hold
     certificate: str = "probe"
     why: str = ""
@@ -394,13 +394,15 @@ def _factor(system: _System, packing: Packing) -> None:
 
 def _probe(system: _System, d: int, tol: float) -> float:
     """The spectral check: the random probe load through the system's factor (one more
-    right-hand side) or its iteration (:func:`_probe_iterative`); returns its gain. An
-    iterative system certified by its contact stiffnesses (``certificate == "contacts"``,
-    :func:`.checks.contact_certificate`, decided in :func:`_build`) skips the probe (a whole
-    second solve) and returns the gain of its last load solve instead (at least 1: a lower
+    right-hand side) or its iteration (:func:`_probe_iterative`); returns its gain. A
+    system certified by its contact stiffnesses (``certificate == "contacts"``,
+    :func:`.checks.contact_certificate`, decided in :func:`_build`) skips the probe (one more
+    right-hand side of a factor, a whole second solve of an iteration) and returns the gain of its last load solve instead (at least 1: a lower
     estimate of ~1 / lambda_min, which an update's Loewner bound carries on; K_new >=
     rho_min K_old > 0 keeps the updated system regular exactly)."""
     free = system.free
+    if system.certificate == "contacts":  # regular by the contact stiffnesses: no probe
+        return max(1.0, system.load_gain) if np.isfinite(system.load_gain) else 1.0
     if system.fact is not None and system.prec is None:
         ones = np.ones(len(free))
         w = _probe_load(ones, free, system.modes)
@@ -414,8 +416,6 @@ def _probe(system: _System, d: int, tol: float) -> float:
         if not np.isfinite(gain) or gain > MAX_GAIN:
             raise _probe_error(y, d, gain, "the factorization is (nearly) singular")
         return gain
-    if system.certificate == "contacts":  # regular by the contact stiffnesses: no probe
-        return max(1.0, system.load_gain) if np.isfinite(system.load_gain) else 1.0
     return _probe_iterative(lambda w, t, cap: system.linear(w, t, cap), free, d, system.modes)
 
 
@@ -462,7 +462,8 @@ def _usable_pattern(pattern, route: str, packing: Packing):
 def _build(
     packing, law, constrained, slv, route, tol, phases, prev: _System | None = None, pattern=None
 ):
-    """Blocks, checks, scaling, pattern (reused from ``prev``), assembly, factor/setup."""
+    """Blocks, checks, scaling, the contact certificate (which spares the probe), pattern
+    (reused from ``prev``), assembly, factor/setup."""
     d = packing.dim
     tp = time.perf_counter()
     ahead = None  # PARDISO's analysis reads the block structure only: it overlaps the blocks
@@ -486,13 +487,12 @@ def _build(
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
     system.base, system.analysis = base, ahead
     system.positions = np.asarray(packing.X, dtype=np.float64)
-    if route in ("amg", "cg", "block_cg"):  # the iterative routes: a certificate, or the probe
-        tp = time.perf_counter()
-        carried = _carried_forces(law, packing)  # a geometric stiffness enters
-        S = pair_stiffness(blocks, packing) if carried is None else None
-        system.why = contact_certificate(packing, S, carried)
-        system.certificate = "probe" if system.why else "contacts"
-        phases["certificate"] = time.perf_counter() - tp
+    tp = time.perf_counter()  # a certificate, or the probe (one more rhs, or a second solve)
+    carried = _carried_forces(law, packing)  # a geometric stiffness enters
+    S = pair_stiffness(blocks, packing) if carried is None else None
+    system.why = contact_certificate(packing, S, carried)
+    system.certificate = "probe" if system.why else "contacts"
+    phases["certificate"] = time.perf_counter() - tp
     tp = time.perf_counter()
     if route in ("cg", "block_cg"):
         system.op = pair_block_operator(blocks, packing.contacts, free, sc)

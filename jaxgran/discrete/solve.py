@@ -215,10 +215,10 @@ def solve_discrete(
             (``"unsupported"``), free dofs without stiffness and floppy particles (one that
             can move alone; ``"mechanism"``). Then a spectral check, a random probe load
             ``w`` (every dof in its own stiffness scale) solved with the same factor or
-            iteration (an iterative route skips it when the contact stiffnesses certify
-            K_ff regular, :func:`.checks.contact_certificate`: every ``S_c`` positive
-            definite, no carried forces; ``stats.info`` ends ``regular by: contacts``, else
-            ``regular by: probe``): a factor that fails, a probe answer more than ``MAX_GAIN`` times load
+            iteration (every route skips it when the contact stiffnesses certify K_ff
+            regular, :func:`.checks.contact_certificate`: every ``S_c`` positive definite,
+            no carried forces; ``stats.info`` ends ``regular by: contacts``, else ``regular
+            by: probe``): a factor that fails, a probe answer more than ``MAX_GAIN`` times load
             / stiffness, an iterative probe that breaks down, blows up or cannot reach
             :func:`probe_tolerance` (a singular K keeps ``w``'s null-space part in the
             residual), or a residual above 1e-8 (``"mechanism"``, naming the particles that
