@@ -22,7 +22,14 @@ from jaxgran.discrete import (
 )
 from jaxgran.discrete.amg import AMGSolver
 from jaxgran.discrete.assembly import contact_blocks
-from jaxgran.discrete.checks import CERTIFY_RATIO, MAX_GAIN, contact_certificate, pair_stiffness
+from jaxgran.discrete.checks import (
+    CERTIFY_RATIO,
+    MAX_GAIN,
+    contact_certificate,
+    law_certificate,
+    linear_law_certificate,
+    pair_stiffness,
+)
 from jaxgran.errors import SingularSystemError
 from jaxgran.law import LinearContactLaw, Prestressed
 from jaxgran.operators import pair_operator, tangent
@@ -128,6 +135,34 @@ def test_contact_certificate_on_hand_made_stiffnesses():
 
 
 @pytest.mark.parametrize("d", [2, 3])
+def test_the_linear_law_certificate_is_never_looser_than_the_matrix_one(d):
+    # from the constants alone (O(M)) against S_c read back from the blocks and Cholesky:
+    # the same verdict away from the ratio, and never a certificate the matrix test refuses
+    p, _ = _case(d)
+    M = p.num_contacts
+    rng = np.random.default_rng(2)
+    L2 = float(np.mean(np.asarray(p.radii))) ** 2
+    base = dict(kn=rng.uniform(0.5, 2.0, M), ks=rng.uniform(0.2, 1.0, M), G=0.05 * L2)
+    if d == 3:
+        base.update(kt=rng.uniform(0.2, 1.0, M), Gn=rng.uniform(0.02, 0.08, M) * L2)
+    top = (3 if d == 2 else 6) * float(base["kn"].max())  # k lambda_max: kn is the largest
+    verdicts = []
+    for mult in (0.05, 0.9, 1.1, 3.0, 1e3, 1e8):  # 0.05 k < 1: both refuse
+        ks = base["ks"].copy()
+        ks[5] = mult * CERTIFY_RATIO * top
+        law = LinearContactLaw(**{**base, "ks": ks})
+        blocks = contact_blocks(p, law)
+        fast = linear_law_certificate(p, law)
+        full = contact_certificate(p, pair_stiffness(blocks, p), None)
+        assert fast == law_certificate(p, law, blocks, None)
+        assert (fast == "") == (mult >= 1.0)  # the bound k lambda_max is the test's scale
+        assert fast == "" or "contact 5" in fast
+        assert full == "" or fast != ""  # never looser
+        verdicts.append((fast == "", full == ""))
+    assert verdicts[0] == (False, False) and verdicts[-1] == (True, True)
+
+
+@pytest.mark.parametrize("d", [2, 3])
 @pytest.mark.parametrize("route", ITERATIVE + FACTORS[1:], ids=_name)
 def test_certified_systems_skip_the_probe_and_keep_the_answer(d, route, probes, monkeypatch):
     p, f = _case(d)
@@ -136,7 +171,7 @@ def test_certified_systems_skip_the_probe_and_keep_the_answer(d, route, probes, 
         assert sol.stats.info.endswith("regular by: contacts")
         assert probes[0] == 0
         with monkeypatch.context() as m:  # the reference: SuperLU with the probe forced
-            m.setattr(prepared_system, "contact_certificate", lambda *a: "forced")
+            m.setattr(prepared_system, "law_certificate", lambda *a: "forced")
             ref = _solve(p, law, f, "direct")
         assert ref.stats.info.endswith("regular by: probe") and probes[0] == 1
         probes[0] = 0

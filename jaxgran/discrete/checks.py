@@ -17,6 +17,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..conventions import dof_labels, dofs_per_particle, levi_civita, rotation_dim
 from ..errors import ConvergenceError, SingularSystemError, fmt_ids
+from ..law import LinearContactLaw
 from ..packing import Packing
 from .stats import largest_entries
 
@@ -27,6 +28,8 @@ __all__ = [
     "MAX_RESIDUAL",
     "ZERO_STIFFNESS",
     "contact_certificate",
+    "law_certificate",
+    "linear_law_certificate",
     "probe_tolerance",
 ]
 
@@ -297,6 +300,48 @@ def contact_certificate(packing: Packing, S, Kg) -> str:
             f"contact {c}'s stiffness S_c has lambda_min {lam[c] / top:.3g} times the largest "
             f"contact's (below {CERTIFY_RATIO:g}; e.g. ks = 0 or G = 0)"
         )
+
+
+def linear_law_certificate(packing: Packing, law: LinearContactLaw) -> str:
+    """:func:`contact_certificate` of a :class:`~jaxgran.law.LinearContactLaw` from its
+    constants, no matrix: its ``S_c = blockdiag(K_c, G_c)``, ``K_c = kn n n^T + ks s s^T
+    (+ kt t t^T)`` and ``G_c`` alike (``G`` about z in 2D; ``Gn``, ``Gs``, ``Gt`` in 3D) in
+    each contact's orthonormal frame (eqns 3-6), so the eigenvalues of ``S~_c`` are the
+    constants (rotations in lengths of the mean radius L: ``G / L^2``). ``lambda_min`` is
+    their least per contact; ``k lambda_max >= ||S~_c||_inf`` stands in for the norm, so this
+    test never certifies what :func:`contact_certificate` would not. O(M) (at 1e6 disks a few
+    ms, against ~2.6 s for :func:`pair_stiffness` and the batched Cholesky test)."""
+    M, d = packing.num_contacts, packing.dim
+    if M == 0:
+        return ""
+    k = dofs_per_particle(d)
+    L2 = float(np.mean(np.asarray(packing.radii))) ** 2
+    names = ("kn", "ks", "Gt") if d == 2 else ("kn", "ks", "kt", "Gn", "Gs", "Gt")
+    vals = np.empty((len(names), M))
+    for i, f in enumerate(names):
+        vals[i] = np.asarray(getattr(law, f), dtype=np.float64) / (1.0 if f[0] == "k" else L2)
+    lam = vals.min(axis=0)
+    top = k * float(vals.max())
+    if not (np.isfinite(top) and top > 0.0):
+        return "no contact has a finite, positive stiffness"
+    c = int(np.argmin(lam))
+    if lam[c] >= CERTIFY_RATIO * top:
+        return ""
+    return (
+        f"contact {c}'s stiffness S_c has lambda_min {lam[c] / top:.3g} times k times the "
+        f"largest contact's lambda_max (below {CERTIFY_RATIO:g}; e.g. ks = 0 or G = 0)"
+    )
+
+
+def law_certificate(packing: Packing, law, blocks: np.ndarray, carried) -> str:
+    """:func:`contact_certificate` of ``law`` on ``packing``: from the constants of a
+    :class:`~jaxgran.law.LinearContactLaw` (:func:`linear_law_certificate`), else from the
+    ``S_c`` read back from the assembled contact blocks (M, 2k, 2k) (:func:`pair_stiffness`);
+    ``carried``: the reference's contact forces (None: no geometric stiffness)."""
+    if carried is None and type(law) is LinearContactLaw and isinstance(packing, Packing):
+        return linear_law_certificate(packing, law)
+    S = pair_stiffness(blocks, packing) if carried is None else None
+    return contact_certificate(packing, S, carried)
 
 
 def _probe_error(y: np.ndarray, d: int, gain: float, what: str) -> SingularSystemError:

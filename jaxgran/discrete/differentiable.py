@@ -39,8 +39,7 @@ from .checks import (
     _certify_iterative,
     _check_stiffness,
     _check_supports,
-    contact_certificate,
-    pair_stiffness,
+    law_certificate,
 )
 from .prepared import PreparedSolver, _prepared
 from .prepared_system import _carried_forces
@@ -297,8 +296,7 @@ def _check_jax_route(packing: Packing, law, constrained: np.ndarray, maxiter) ->
     free = ~constrained.reshape(-1)
     _check_stiffness(packing, blocks, diag, free)
     carried = _carried_forces(law, packing)  # a geometric stiffness enters
-    S = pair_stiffness(blocks, packing) if carried is None else None
-    if not contact_certificate(packing, S, carried):
+    if not law_certificate(packing, law, blocks, carried):
         return  # every S_c positive definite and the supports hold: K_ff is regular
 
     def probe(w, t, _cap):

@@ -44,8 +44,7 @@ from .checks import (
     _probe_error,
     _probe_gain,
     _probe_load,
-    contact_certificate,
-    pair_stiffness,
+    law_certificate,
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
 from .routes import _cached_block_pattern, _cached_pattern, _with
@@ -489,8 +488,7 @@ def _build(
     system.positions = np.asarray(packing.X, dtype=np.float64)
     tp = time.perf_counter()  # a certificate, or the probe (one more rhs, or a second solve)
     carried = _carried_forces(law, packing)  # a geometric stiffness enters
-    S = pair_stiffness(blocks, packing) if carried is None else None
-    system.why = contact_certificate(packing, S, carried)
+    system.why = law_certificate(packing, law, blocks, carried)
     system.certificate = "probe" if system.why else "contacts"
     phases["certificate"] = time.perf_counter() - tp
     tp = time.perf_counter()
