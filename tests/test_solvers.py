@@ -265,6 +265,10 @@ def test_missing_optional_package_raises_missing_dependency(monkeypatch):
         return real(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", fake)
+    real_spec = importlib.util.find_spec  # pypardiso is found, not imported (its import is slow)
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "pypardiso" else real_spec(n, *a)
+    )
     with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[amg\]"):
         get_solver("amg")
     with pytest.raises(MissingDependencyError, match=r"pip install jaxgran\[cholmod\]"):

@@ -4,9 +4,10 @@
 ``mtype=2`` (real SPD: the upper triangle in CSR, METIS nested-dissection ordering, a
 supernodal Cholesky factorization threaded with OpenMP on MKL's BLAS) and solves, with
 iterative refinement while the relative residual is above ``tol`` (as
-:class:`jaxgran.discrete.cholmod.CholmodSolver`). ``pypardiso`` is used only to find and
-load MKL's ``mkl_rt`` library and its ``pardiso`` entry point; the analysis (phase 11),
-numerical factorization (22), solves (33) and the release of the factor (-1) are called
+:class:`jaxgran.discrete.cholmod.CholmodSolver`). ``pypardiso`` is the dependency that
+installs MKL; its ``mkl_rt`` library is loaded from the environment's ``lib`` (or found as
+pypardiso finds it, a recursive search), and the analysis (phase 11), numerical
+factorization (22), solves (33) and the release of the factor (-1) are called
 here directly, with zero-based indices (``iparm[34] = 1``) so that the matrix is not copied.
 
 Singular systems: for ``mtype=2`` PARDISO stops with error -4 (a zero or negative pivot)
@@ -21,6 +22,11 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import functools
+import glob
+import importlib.util
+import os
+import site
+import sys
 import threading
 import time
 import weakref
@@ -55,22 +61,54 @@ ERRORS = {
 MTYPE_SPD = 2
 
 
-def _pypardiso():
-    try:
-        import pypardiso
-    except ImportError as exc:
+def _pypardiso() -> None:
+    """Raise MissingDependencyError unless pypardiso is installed (found, not imported:
+    importing it searches ``sys.prefix`` recursively for MKL, ~1 s)."""
+    if importlib.util.find_spec("pypardiso") is None:
         raise MissingDependencyError(
             "solver='pardiso' needs pypardiso (Intel MKL PARDISO): pip install "
             "jaxgran[pardiso] (or pip install pypardiso)"
-        ) from exc
-    return pypardiso
+        )
+
+
+def _mkl_candidates() -> list[str]:
+    """Where the ``mkl`` wheel puts ``mkl_rt`` (``PYPARDISO_MKL_RT`` first, as pypardiso):
+    ``lib/`` (Linux, macOS) or ``Library/bin`` (Windows) of the environment and the user
+    base, non-recursively, shortest names first."""
+    env = os.environ.get("PYPARDISO_MKL_RT")
+    found = [env] if env else []
+    for base in (sys.prefix, site.USER_BASE or ""):
+        for pat in ("lib/libmkl_rt.so*", "lib/libmkl_rt*.dylib", "Library/bin/mkl_rt*.dll"):
+            found += sorted(glob.glob(os.path.join(base, pat)), key=len)
+    return found
+
+
+@functools.lru_cache(maxsize=1)
+def _mkl() -> ctypes.CDLL:
+    """MKL's runtime library (loaded once): from :func:`_mkl_candidates`, else as pypardiso
+    finds it (a recursive search of the environment, its ``find_library`` first)."""
+    _pypardiso()
+    for path in _mkl_candidates():
+        try:
+            return ctypes.CDLL(path)
+        except OSError:
+            continue
+    import pypardiso  # noqa: PLC0415 (the slow search, only when the quick one fails)
+
+    return pypardiso.PyPardisoSolver().libmkl
 
 
 @functools.lru_cache(maxsize=1)
 def _entry():
-    """MKL's ``pardiso`` function with its argument types (as pypardiso declares them;
-    loaded once)."""
-    return _pypardiso().PyPardisoSolver()._mkl_pardiso
+    """MKL's ``pardiso`` function with its argument types (as pypardiso declares them)."""
+    f = _mkl().pardiso
+    i32 = ctypes.POINTER(ctypes.c_int32)
+    void = ctypes.POINTER(None)
+    # pt, maxfct, mnum, mtype, phase, n, a, ia, ja, perm, nrhs, iparm, msglvl, b, x, error
+    f.argtypes = [ctypes.POINTER(ctypes.c_int64), i32, i32, i32, i32, i32, void, i32, i32,
+                  i32, i32, i32, i32, void, void, i32]  # fmt: skip
+    f.restype = None
+    return f
 
 
 def _iparm(ordering: int, threads_nd: bool, vbsr: int) -> np.ndarray:

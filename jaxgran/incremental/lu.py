@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..discrete.pardiso import ERRORS, _entry, _pypardiso
+from ..discrete.pardiso import ERRORS, _entry, _mkl
 from ..discrete.pardiso import _call as _pardiso_call
 from ..discrete.pardiso import _release as _pardiso_release
 from ..errors import OptionError, SingularSystemError
@@ -81,7 +81,7 @@ class SuperLUFactor:
 @functools.lru_cache(maxsize=1)
 def _max_threads() -> int:
     """MKL's thread count (what PARDISO will use)."""
-    return int(_pypardiso().PyPardisoSolver().libmkl.MKL_Get_Max_Threads())
+    return int(_mkl().MKL_Get_Max_Threads())
 
 
 def _iparm(threads: int, mtype: int) -> np.ndarray:
