@@ -259,3 +259,23 @@ def test_solve_operator_of_a_singular_matrix_is_a_singular_system():
     A = SparseOperator(sp.csc_matrix(np.array([[1.0, 1.0], [1.0, 1.0]])))
     with pytest.raises(SingularSystemError):
         solve_operator(A, np.array([1.0, 0.0]), solver="direct")
+
+
+def test_the_floppy_check_determinants_equal_lapacks():
+    # the rule of Sarrus of the floppy-particle check against LU, on unit-diagonal PSD
+    # blocks down to rank 2 (the candidates below FLOPPY k^2 must be the same)
+    from jaxgran.discrete.checks import FLOPPY, _det
+
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((400, 3, 3))
+    c = rng.standard_normal((200, 2))
+    X[:200, :, 2] = np.einsum("nij,nj->ni", X[:200, :, :2], c)  # rank 2
+    A = X @ np.swapaxes(X, 1, 2)
+    s = 1.0 / np.sqrt(np.einsum("nii->ni", A))
+    A = A * s[:, :, None] * s[:, None, :]  # unit diagonal, eigenvalues in [0, 3]
+    ref = np.linalg.det(A)
+    assert np.abs(_det(A) - ref).max() <= 1e-14 * np.abs(ref).max()
+    assert ((_det(A) <= 9 * FLOPPY) == (ref <= 9 * FLOPPY)).all()
+    assert (_det(A[:200]) <= 9 * FLOPPY).all() and (_det(A[200:]) > 9 * FLOPPY).all()
+    B = rng.standard_normal((5, 6, 6))  # other sizes: LAPACK itself
+    assert np.array_equal(_det(B), np.linalg.det(B))

@@ -184,6 +184,17 @@ def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
     )
 
 
+def _det(A: np.ndarray) -> np.ndarray:
+    """Determinants of (N, k, k) matrices: the rule of Sarrus for k = 3 (6x cheaper than
+    LAPACK's LU per matrix at 1e6), ``np.linalg.det`` otherwise."""
+    if A.shape[1:] != (3, 3):
+        return np.linalg.det(A)
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
+    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
 def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, free) -> None:
     """Structural checks on K before any solve: free dofs without stiffness (the diagonal,
     relative to the largest of the same kind of dof) and floppy particles (a particle that
@@ -215,7 +226,7 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
     scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]
     # unit diagonal, PSD, eigenvalues in [0, k]: lambda_min >= det / k^(k-1), so only the
     # blocks with a small determinant need their eigenvalues
-    cand = np.nonzero(np.linalg.det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
+    cand = np.nonzero(_det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
     lam, vec = np.linalg.eigh(scaled[cand])
     floppy = cand[lam[:, 0] <= FLOPPY]
     if len(floppy):
