@@ -90,8 +90,14 @@ def branch_operator(d: int, dtype=jnp.float64) -> jax.Array:
 
 @float64
 def pair_blocks(D: jax.Array, S: jax.Array, Kg: jax.Array | None = None) -> jax.Array:
-    """Contact blocks ``D^T S D (+ L^T Kg L)`` (M, 2k, 2k) of the discrete stiffness."""
-    blocks = jnp.einsum("cai,cab,cbj->cij", D, S, D)
+    """Contact blocks ``D^T S D (+ L^T Kg L)`` (M, 2k, 2k) of the discrete stiffness
+    (D (M, k, 2k), S (M, k, k), Kg (M, d, d) or None). The contraction is written as 2k
+    broadcast products that XLA fuses into one pass over the contacts: as a batched
+    ``einsum`` it ran as M tiny matrix products, 1.1-1.3x slower at 1e6 disks and 1e5
+    spheres on a CPU (``benchmarks/README.md``, issue 15)."""
+    k = S.shape[-1]
+    SD = sum(S[:, :, b, None] * D[:, None, b, :] for b in range(k))  # (M, k, 2k)
+    blocks = sum(D[:, a, :, None] * SD[:, a, None, :] for a in range(k))
     if Kg is not None:
         L = branch_operator(D.shape[1] - rotation_dim_from_k(D.shape[1]), D.dtype)
         blocks = blocks + jnp.einsum("ai,cab,bj->cij", L, Kg, L)
