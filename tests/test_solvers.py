@@ -22,6 +22,7 @@ from jaxgran.discrete import (
     stiffness_pattern,
 )
 from jaxgran.discrete.amg import AMGSolver, rigid_body_modes, v_cycle
+from jaxgran.discrete.assembly import contact_blocks, particle_blocks, stiffness_diagonal
 from jaxgran.discrete.cholmod import CholmodSolver
 from jaxgran.errors import ConvergenceError, MissingDependencyError
 from jaxgran.law import LinearContactLaw
@@ -123,6 +124,16 @@ def test_bsr_assembly_equals_the_csr_assembly(d):
     assert np.array_equal(rows[bp.off_ba], b) and np.array_equal(bp.indices[bp.off_ba], a)
     with pytest.raises(ValueError, match="block_pattern"):
         assemble_bsr(block_pattern(_case(d)[0]), p, law)
+    # the particles' own blocks (the checks' and the BSR's diagonal): K's, summed once
+    blocks = contact_blocks(p, law)
+    own = particle_blocks(p, blocks)
+    N = p.num_particles
+    dense = K.toarray().reshape(N, k, N, k)[np.arange(N), :, np.arange(N), :]
+    assert np.abs(own - dense).max() <= 1e-14 * np.abs(dense).max()
+    diag = stiffness_diagonal(p, law, blocks=blocks).reshape(N, k)
+    assert np.abs(np.einsum("nii->ni", own) - diag).max() <= 1e-14 * np.abs(diag).max()
+    again = assemble_bsr(bp, p, law, blocks=blocks, own=own)
+    assert np.array_equal(again.data, Kb.data)
 
 
 @pytest.mark.parametrize("d", [2, 3])

@@ -431,37 +431,45 @@ def assemble_bsr(
     law: ContactLaw,
     *,
     blocks: np.ndarray | None = None,
+    own: np.ndarray | None = None,
 ) -> sp.bsr_matrix:
     """The global stiffness matrix K (n, n) as a scipy BSR matrix with ``(k, k)`` blocks,
     natural dof order (eqns 9-10); the same matrix as :func:`assemble` entry for entry.
 
     A contact's off-diagonal quadrants go to their own blocks unsummed (contacts are unique
-    pairs); only the diagonal blocks are sums, one ``np.bincount`` each side. ``blocks``
-    (M, 2k, 2k) may be passed if already computed."""
+    pairs); only the diagonal blocks are sums (:func:`particle_blocks`). ``blocks``
+    (M, 2k, 2k) and ``own`` (N, k, k), the particles' blocks of these contact blocks, may
+    be passed if already computed."""
     _check_pattern(pattern, packing)
     if blocks is None:
         blocks = contact_blocks(packing, law)
     N = packing.num_particles
     k = dofs_per_particle(packing.dim)
-    kk = k * k
     data = np.empty((pattern.num_blocks, k, k))
     data[pattern.off_ab] = blocks[:, :k, k:]
     data[pattern.off_ba] = blocks[:, k:, :k]
-    a, b = pattern.contacts[:, 0], pattern.contacts[:, 1]
-    ent = np.arange(kk)
-    diag = np.bincount(
-        (a[:, None] * kk + ent).reshape(-1),
-        weights=np.ascontiguousarray(blocks[:, :k, :k]).reshape(-1),
-        minlength=N * kk,
-    )
-    diag += np.bincount(
-        (b[:, None] * kk + ent).reshape(-1),
-        weights=np.ascontiguousarray(blocks[:, k:, k:]).reshape(-1),
-        minlength=N * kk,
-    )
-    data[pattern.diagonal] = diag.reshape(N, k, k)
+    data[pattern.diagonal] = particle_blocks(packing, blocks) if own is None else own
     n = N * k
     return sp.bsr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n))
+
+
+def particle_blocks(packing: Packing, blocks: np.ndarray) -> np.ndarray:
+    """(N, k, k) each particle's own block of K (eqns 9-10): the sum over its contacts of
+    the ``a-a`` or ``b-b`` quadrant of the contact blocks (M, 2k, 2k), one ``np.bincount``
+    a side (the diagonal blocks of :func:`assemble_bsr`; their diagonals are
+    :func:`stiffness_diagonal`'s, to round-off)."""
+    N, k = packing.num_particles, dofs_per_particle(packing.dim)
+    kk = k * k
+    con = np.asarray(packing.contacts)
+    ent = np.arange(kk)
+    own = np.zeros(N * kk)
+    for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
+        own += np.bincount(
+            (con[:, side, None] * kk + ent).reshape(-1),
+            weights=np.ascontiguousarray(blocks[:, sl, sl]).reshape(-1),
+            minlength=N * kk,
+        )
+    return own.reshape(N, k, k)
 
 
 @float64

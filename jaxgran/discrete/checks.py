@@ -19,6 +19,7 @@ from ..conventions import dof_labels, dofs_per_particle, levi_civita, rotation_d
 from ..errors import ConvergenceError, SingularSystemError, fmt_ids
 from ..law import LinearContactLaw
 from ..packing import Packing
+from .assembly import particle_blocks
 from .stats import largest_entries
 
 __all__ = [
@@ -195,10 +196,14 @@ def _det(A: np.ndarray) -> np.ndarray:
     return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
-def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, free) -> None:
+def _check_stiffness(
+    packing: Packing, blocks: np.ndarray, diag: np.ndarray, free, own: np.ndarray | None = None
+) -> None:
     """Structural checks on K before any solve: free dofs without stiffness (the diagonal,
     relative to the largest of the same kind of dof) and floppy particles (a particle that
-    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY)."""
+    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY).
+    ``own``: the particles' blocks (N, k, k) (:func:`.assembly.particle_blocks`), if
+    already summed."""
     N, d = packing.num_particles, packing.dim
     k = dofs_per_particle(d)
     if N == 0:
@@ -214,13 +219,8 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
         raise _mechanism_error(zero, d, "these free dofs have no stiffness")
     if len(blocks) == 0:
         return
-    con = np.asarray(packing.contacts)
-    M = len(con)
-    own = np.zeros((N, k * k))
-    for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
-        P = sp.csr_matrix((np.ones(M), (con[:, side], np.arange(M))), shape=(N, M))
-        own += P @ blocks[:, sl, sl].reshape(M, k * k)
-    own = own.reshape(N, k, k)
+    if own is None:
+        own = particle_blocks(packing, blocks)
     fr = free.reshape(N, k)
     sd = np.where(fr, 1.0 / np.sqrt(np.where(fr, np.abs(dg), 1.0)), 0.0)
     scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]

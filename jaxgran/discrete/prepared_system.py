@@ -33,7 +33,7 @@ from .assembly import (
     assemble,
     assemble_bsr,
     contact_blocks,
-    stiffness_diagonal,
+    particle_blocks,
     stiffness_pattern,
 )
 from .checks import (
@@ -255,6 +255,7 @@ class _System:
     certificate: str = "probe"
     why: str = ""
     load_gain: float = float("nan")  # the gain of the last load solve (certificate "contacts")
+    own: np.ndarray | None = None  # (N, k, k) K's diagonal blocks (:func:`particle_blocks`)
 
     @property
     def modes(self) -> np.ndarray | None:
@@ -345,7 +346,7 @@ def _masked_scaled(system: _System, packing: Packing, law) -> None:
     N, k = packing.num_particles, dofs_per_particle(packing.dim)
     pat = system.pattern
     if isinstance(pat, BlockPattern):
-        K = assemble_bsr(pat, packing, law, blocks=system.blocks)
+        K = assemble_bsr(pat, packing, law, blocks=system.blocks, own=system.own)
         sb = np.where(free, sc, 0.0).reshape(N, k)  # the scaling, 0 on the held dofs
         brows = pat.block_rows()
         data = sb[brows][:, :, None] * sb[pat.indices][:, None, :]
@@ -471,9 +472,10 @@ def _build(
         ahead = slv.analyse(_cached_block_pattern(packing)) if hasattr(slv, "analyse") else None
     t_ahead, tp = time.perf_counter() - tp, time.perf_counter()
     blocks = contact_blocks(packing, law)
-    diag = stiffness_diagonal(packing, law, blocks=blocks)
+    own = particle_blocks(packing, blocks)  # K's diagonal blocks: the checks', the BSR's
+    diag = np.ascontiguousarray(np.einsum("nii->ni", own)).reshape(-1)
     free = ~constrained.reshape(-1)
-    _check_stiffness(packing, blocks, diag, free)
+    _check_stiffness(packing, blocks, diag, free, own)
     sc = np.where(free, 1.0 / np.sqrt(np.where(free, diag, 1.0)), 1.0)
     phases["blocks"] = time.perf_counter() - tp
     base = None
@@ -484,6 +486,7 @@ def _build(
             base = slv if has else slv.with_packing(np.asarray(packing.X), d)
         slv = _with(base, near_null_space=base.near_null_space / sc[:, None])
     system = _System(route, slv, sc, free, blocks, contacts=np.asarray(packing.contacts))
+    system.own = own
     system.base, system.analysis = base, ahead
     system.positions = np.asarray(packing.X, dtype=np.float64)
     tp = time.perf_counter()  # a certificate, or the probe (one more rhs, or a second solve)
