@@ -11,12 +11,20 @@ With ``--spheres N`` instead (issue 15: the iterative route's certificate): whol
 centroid held, random self-equilibrated forces), alternating the contact-stiffness
 certificate (the default: no probe) with the spectral probe forced (the old route), and
 with ``AMGSolver(threads=2)``; CPU seconds (``time.process_time``, all threads) beside the
-wall, the phases, iterations and the largest difference of the answers.
+wall, the phases, iterations and the largest difference of the answers. The variants
+``compiled`` (``AMGSolver(smoother="compiled")``: the numba multicolour block Gauss-Seidel
+in two threads, numba's ``prange``), ``compiled_threads`` (the same, two Python threads a
+colour) and ``compiled_t2`` (``compiled`` with ``threads=2`` products) are the third pass of
+item 1; ``--disks N`` runs the same on ``large_random_disks(N)`` (2D). Every variant runs
+once first (numba's compile or cache load, the jitted pieces), then ``--reps`` times,
+alternating.
 
 Usage::
 
     python benchmarks/amg_threads.py --n 1e5
     OPENBLAS_NUM_THREADS=1 python benchmarks/amg_threads.py --spheres 1e5 --reps 1
+    OPENBLAS_NUM_THREADS=1 python benchmarks/amg_threads.py --spheres 1e5 --reps 2 \
+        --variants certificate,compiled,compiled_threads
 
 Writes ``benchmarks/results/amg_threads.json`` (``amg_spheres.json`` with ``--spheres``).
 """
@@ -52,14 +60,25 @@ def _median_time(fn, reps):
     return float(np.median(ts)), ts
 
 
+#: the AMGSolver options of each variant of the --spheres benchmark (module docstring)
+VARIANTS = {
+    "certificate": {},
+    "probe": {},
+    "threads2": {"threads": 2},
+    "compiled": {"smoother": "compiled"},
+    "compiled_threads": {"smoother": "compiled", "smoother_mode": "threads"},
+    "compiled_t2": {"smoother": "compiled", "threads": 2},
+}
+
+
 def _sphere_run(p, law, f, variant: str) -> dict:
     """One whole ``solve_discrete(solver="amg")``; variant ``"certificate"``, ``"probe"``
-    (the certificate switched off: the old route) or ``"threads2"`` (certificate, two
-    threads)."""
+    (the certificate switched off: the old route), ``"threads2"`` (certificate, two
+    threads) or a compiled smoother (:data:`VARIANTS`)."""
     real = _prepared_system.contact_certificate
     if variant == "probe":
         _prepared_system.contact_certificate = lambda *a: "switched off (benchmark baseline)"
-    slv = AMGSolver(tol=1e-8, threads=2 if variant == "threads2" else 1)
+    slv = AMGSolver(tol=1e-8, **VARIANTS[variant])
     marks = []  # (the phase reported next, CPU s): the CPU between two progress events
 
     def mark(ev):
@@ -94,40 +113,50 @@ def _sphere_run(p, law, f, variant: str) -> dict:
     }
 
 
-def spheres(n: int, reps: int, out: str, variants=("certificate", "probe", "threads2")) -> None:
-    """The ``--spheres`` benchmark (module docstring)."""
-    p = large_random_spheres(n, seed=0)
+def spheres(
+    n: int, reps: int, out: str, variants=("certificate", "probe", "threads2"), dim: int = 3
+) -> None:
+    """The ``--spheres`` benchmark (module docstring); ``dim=2``: disks."""
+    p = large_random_spheres(n, seed=0) if dim == 3 else large_random_disks(n, seed=0)
     law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)
-    f = np.random.default_rng(1).standard_normal((p.num_particles, 3))
+    f = np.random.default_rng(1).standard_normal((p.num_particles, dim))
     f -= f.mean(axis=0)
-    _sphere_run(p, law, f, "certificate")  # warm-up: the jitted pieces compile per shape
-    alternating = [v for v in variants if v != "threads2"]
-    rows = [_sphere_run(p, law, f, v) for _ in range(reps) for v in alternating]
-    if "threads2" in variants:
-        rows.append(_sphere_run(p, law, f, "threads2"))
+    warm = {}
+    for v in variants:  # warm-up: the jitted pieces compile per shape, numba loads its cache
+        t = time.perf_counter()
+        _sphere_run(p, law, f, v)
+        warm[v] = time.perf_counter() - t
+        print(f"warm-up {v}: {warm[v]:.1f} s wall")
+    rows = [_sphere_run(p, law, f, v) for _ in range(reps) for v in variants]
     u0 = rows[0]["u"]
     for r in rows:
         r["u_rel_diff"] = float(np.abs(r.pop("u") - u0).max() / np.abs(u0).max())
     med = {v: float(np.median([r["cpu_s"] for r in rows if r["variant"] == v])) for v in variants}
     load = os.getloadavg()
+    what = "spheres" if dim == 3 else "disks"
     for r in rows:
         ph = r["phases_s"]
         print(
-            f"{p.num_particles} spheres {r['variant']:>11}: CPU {r['cpu_s']:6.1f} s, wall "
+            f"{p.num_particles} {what} {r['variant']:>16}: CPU {r['cpu_s']:6.1f} s, wall "
             f"{r['wall_s']:6.1f} s, {r['iterations']} it, setup {ph.get('setup', 0):.1f} s, "
             f"solve {ph.get('solve', 0):.1f} s, probe {ph.get('probe', 0):.2f} s, "
             f"certificate {ph.get('certificate', 0):.2f} s, diff {r['u_rel_diff']:.1e}; "
             f"probe CPU {r['cpu_probe_s']:.2f} s"
         )
     ratio = med["certificate"] / med["probe"] if {"certificate", "probe"} <= set(med) else None
+    wmed = {v: float(np.median([r["wall_s"] for r in rows if r["variant"] == v])) for v in med}
     print(
         "median CPU: "
         + ", ".join(f"{v} {t:.1f} s" for v, t in med.items())
         + (f" (certificate / probe {ratio:.2f}x)" if ratio else "")
+        + "; median wall: "
+        + ", ".join(f"{v} {t:.1f} s" for v, t in wmed.items())
         + f"; load {load[0]:.1f}"
     )
     meta = {"machine": platform.platform(), "cpus": os.cpu_count(), "loadavg": load}
-    data = {"meta": meta, "particles": p.num_particles, "contacts": p.num_contacts}
+    data = {"meta": meta, "particles": p.num_particles, "contacts": p.num_contacts, "dim": dim}
+    data["warmup_wall_s"] = warm
+    data["median_wall_s"] = wmed
     RESULTS.mkdir(exist_ok=True)
     tmp = Path(out).with_suffix(".tmp")
     tmp.write_text(json.dumps({**data, "median_cpu_s": med, "rows": rows}, indent=1))
@@ -138,15 +167,19 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=float, default=1e5)
     ap.add_argument("--spheres", type=float, default=None)
+    ap.add_argument("--disks", type=float, default=None, help="as --spheres, in 2D")
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--out", default=None)
     ap.add_argument(
         "--variants", default="certificate,probe,threads2", help="with --spheres: which runs"
     )
     a = ap.parse_args(argv)
-    if a.spheres is not None:
-        out = a.out or str(RESULTS / "amg_spheres.json")
-        return spheres(int(a.spheres), a.reps, out, tuple(a.variants.split(",")))
+    if a.spheres is not None or a.disks is not None:
+        dim = 3 if a.spheres is not None else 2
+        name = "amg_spheres.json" if dim == 3 else "amg_disks.json"
+        out = a.out or str(RESULTS / name)
+        n = int(a.spheres if dim == 3 else a.disks)
+        return spheres(n, a.reps, out, tuple(a.variants.split(",")), dim)
     a.out = a.out or str(RESULTS / "amg_threads.json")
     p = large_random_disks(int(a.n), seed=0)
     law = LinearContactLaw(kn=1.0, ks=0.5, G=0.05)

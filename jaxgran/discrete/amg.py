@@ -22,7 +22,14 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConvergenceError, MissingDependencyError, SingularSystemError, fmt_ids
+from ..errors import (
+    ConvergenceError,
+    MissingDependencyError,
+    OptionError,
+    SingularSystemError,
+    fmt_ids,
+)
+from . import amg_kernels
 from .stats import SolveStats, _rel, largest_entries
 
 __all__ = ["AMGSolver", "rigid_body_modes", "v_cycle"]
@@ -199,6 +206,15 @@ class AMGSolver:
             restriction and prolongation) as this many row blocks in threads
             (:class:`RowSplit`; 1: one thread). ``benchmarks/README.md`` has the measured
             effect.
+        smoother: ``"pyamg"`` (default): pyamg's block Gauss-Seidel (``presmoother``,
+            ``postsmoother``); ``"compiled"``: after pyamg's setup, each BSR level's
+            smoothers become a compiled multicolour block Gauss-Seidel (forward colour
+            order before, reverse after: the V-cycle stays symmetric) in
+            ``smoother_threads`` threads (:class:`.amg_kernels.MulticolourGS`, numba: the
+            ``fast`` extra; :class:`MissingDependencyError` without it); ``"auto"``:
+            ``"compiled"`` where numba imports and the matrix is BSR, else ``"pyamg"``.
+        smoother_threads, smoother_mode: the compiled smoother's threads and how it runs
+            them (:data:`.amg_kernels.MODES`).
     """
 
     tol: float = 1e-10
@@ -217,7 +233,29 @@ class AMGSolver:
     name: str = "amg"
     xcap: float | None = None
     dofs_per_node: int = 1
+    smoother: str = "pyamg"
+    smoother_threads: int = 2
+    smoother_mode: str = "prange"
     needs_matrix = True
+
+    def _compiled_smoother(self, A: sp.spmatrix) -> bool:
+        """Whether :meth:`setup` installs the compiled smoother on the hierarchy of A."""
+        if self.smoother not in ("pyamg", "compiled", "auto"):
+            raise OptionError(
+                f"unknown smoother {self.smoother!r}: use 'pyamg', 'compiled' or 'auto'"
+            )
+        if self.smoother_mode not in amg_kernels.MODES:
+            raise OptionError(
+                f"unknown smoother_mode {self.smoother_mode!r}: use "
+                + " or ".join(repr(m) for m in amg_kernels.MODES)
+            )
+        if self.smoother == "compiled" and not amg_kernels.available():
+            raise MissingDependencyError(
+                "smoother='compiled' needs numba: pip install jaxgran[fast] (or pip install "
+                "numba), or use smoother='pyamg'"
+            )
+        bsr = A.format == "bsr" and A.blocksize[0] == A.blocksize[1] > 1
+        return self.smoother != "pyamg" and bsr and amg_kernels.available()
 
     def with_packing(self, positions: np.ndarray, dim: int) -> AMGSolver:
         """This solver with the block size and rigid-body modes of a packing."""
@@ -266,6 +304,8 @@ class AMGSolver:
             keep=keep or reuse is not None,
         )
         ml.coarse_solver = CoarseCholesky()
+        if self._compiled_smoother(ml.levels[0].A):
+            amg_kernels.install(ml, self.smoother_threads, self.smoother_mode)
         return ml
 
     def _cg(self, A, b, x0, ml, ex, cb, count):
