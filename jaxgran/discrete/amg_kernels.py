@@ -174,11 +174,13 @@ class MulticolourGS:
     a sweep gathers x and b into that order and scatters x back.
 
     sweep: ``"forward"`` (colours in order) or ``"backward"`` (reverse). threads: chunks a
-    colour is split into (1: serial; levels under :data:`PARALLEL_MIN_ROWS` block rows are
-    always serial). mode: :data:`MODES`. share: a :class:`MulticolourGS` of the same matrix
+    colour is split into (1: serial); levels under ``min_rows`` block rows are always
+    serial. mode: :data:`MODES`. share: a :class:`MulticolourGS` of the same matrix
     whose colouring and permuted arrays this one uses (a level's two smoothers)."""
 
-    def __init__(self, A, sweep="forward", threads=2, mode="prange", share=None):
+    def __init__(
+        self, A, sweep="forward", threads=2, mode="prange", share=None, min_rows=PARALLEL_MIN_ROWS
+    ):
         from pyamg.util.utils import get_block_diag
 
         self.k = k = A.blocksize[0]
@@ -190,7 +192,7 @@ class MulticolourGS:
             self.arrays = (*permuted(A, self.order), np.ascontiguousarray(dinv))
         else:
             self.order, self.cstart, self.arrays = share.order, share.cstart, share.arrays
-        self.threads = threads if self.nb >= PARALLEL_MIN_ROWS else 1
+        self.threads = threads if self.nb >= min_rows else 1
         self.mode = mode
         self._ex = ThreadPoolExecutor(1) if self.threads > 1 and mode == "threads" else None
 
@@ -239,7 +241,7 @@ class BSRProduct:
         return y.ravel()
 
 
-def install(ml, threads: int = 2, mode: str = "prange") -> list[int]:
+def install(ml, threads: int = 2, mode: str = "prange", min_rows=PARALLEL_MIN_ROWS) -> list[int]:
     """Replace the pre- and post-smoothers of every BSR level (square blocks) of the pyamg
     hierarchy ``ml`` but the coarsest by :class:`MulticolourGS` (forward before, backward
     after, one colouring a level); returns the number of colours of each level replaced."""
@@ -248,8 +250,8 @@ def install(ml, threads: int = 2, mode: str = "prange") -> list[int]:
         A = L.A
         if not (sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]):
             continue
-        pre = MulticolourGS(A, "forward", threads, mode)
+        pre = MulticolourGS(A, "forward", threads, mode, min_rows=min_rows)
         L.presmoother = pre
-        L.postsmoother = MulticolourGS(A, "backward", threads, mode, share=pre)
+        L.postsmoother = MulticolourGS(A, "backward", threads, mode, pre, min_rows)
         out.append(pre.ncolours)
     return out
