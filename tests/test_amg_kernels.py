@@ -48,22 +48,49 @@ def _loads(p, seed=1):
     return f - f.mean(axis=0)
 
 
+def _coupled(A):
+    """(row, column) block indices of A's stored off-diagonal blocks."""
+    rows = np.repeat(np.arange(A.shape[0] // A.blocksize[0]), np.diff(A.indptr))
+    off = rows != A.indices
+    return rows[off], A.indices[off]
+
+
+@pytest.mark.parametrize("parts", [2, 3])
 @pytest.mark.parametrize("d", [2, 3])
-def test_colouring_is_proper_and_covers_every_row(d):
+def test_sweep_order_runs_only_uncoupled_rows_at_once(d, parts):
+    """Every block row once; within a phase no two parts are coupled; within a boundary
+    phase (a colour) no two rows at all; phase 0 is each part's rows in natural order."""
     pytest.importorskip("numba", reason=NUMBA)
     A = _matrix(_packing(d))
     nb = A.shape[0] // A.blocksize[0]
-    order, cstart = amg_kernels.colouring(A)
-    assert np.array_equal(np.sort(order), np.arange(nb))  # every block row once
-    colour = np.empty(nb, dtype=np.int64)
-    for c in range(len(cstart) - 1):
-        colour[order[cstart[c] : cstart[c + 1]]] = c
-    assert np.all(np.diff(cstart) > 0)
-    rows = np.repeat(np.arange(nb), np.diff(A.indptr))
-    off = rows != A.indices
-    assert off.any() and np.all(colour[rows[off]] != colour[A.indices[off]])
-    # greedy: a row's colour is at most its number of neighbours
-    assert np.all(colour <= np.diff(A.indptr) - 1)
+    rows, cut = amg_kernels.sweep_order(A, parts)
+    assert np.array_equal(np.sort(rows), np.arange(nb)) and cut.shape[1] == parts + 1
+    assert cut[0, 0] == 0 and cut[-1, -1] == nb and np.all(cut[1:, 0] == cut[:-1, -1])
+    phase, part = np.empty(nb, dtype=np.int64), np.empty(nb, dtype=np.int64)
+    for q in range(cut.shape[0]):
+        for s in range(parts):
+            phase[rows[cut[q, s] : cut[q, s + 1]]], part[rows[cut[q, s] : cut[q, s + 1]]] = q, s
+    i, j = _coupled(A)
+    same = phase[i] == phase[j]
+    assert same.any() and np.all(part[i][same] == part[j][same])  # parts uncoupled
+    assert np.all(phase[i][same] == 0)  # a boundary colour: no two coupled rows
+    assert cut.shape[0] >= 3  # the boundary needs colours
+    for s in range(parts):
+        assert np.all(np.diff(rows[cut[0, s] : cut[0, s + 1]]) > 0)
+    # one part: lexicographic
+    rows1, cut1 = amg_kernels.sweep_order(A, 1)
+    assert np.array_equal(rows1, np.arange(nb)) and cut1.tolist() == [[0, nb]]
+
+
+def test_colouring_is_proper_and_covers_every_row():
+    pytest.importorskip("numba", reason=NUMBA)
+    A = _matrix(_packing(3))
+    G = amg_kernels._graph(A)
+    colour = amg_kernels.colouring(G)
+    assert colour.min() == 0 and colour.max() >= 1
+    i, j = _coupled(A)
+    assert np.all(colour[i] != colour[j])
+    assert np.all(colour <= np.diff(G.indptr) - 1)  # greedy: at most its neighbours
 
 
 def _reference_sweep(A, x, b, rows):
@@ -80,26 +107,27 @@ def _reference_sweep(A, x, b, rows):
 
 @pytest.mark.parametrize("mode", amg_kernels.MODES)
 @pytest.mark.parametrize("d", [2, 3])
-def test_compiled_sweep_is_block_gauss_seidel_in_colour_order(d, mode):
+def test_compiled_sweep_is_block_gauss_seidel_in_its_order(d, mode):
     pytest.importorskip("numba", reason=NUMBA)
     A = _matrix(_packing(d))
     rng = np.random.default_rng(2)
     b, x0 = rng.standard_normal(A.shape[0]), rng.standard_normal(A.shape[0])
     for sweep in ("forward", "backward"):
         # min_rows=0: the two-thread path even on this small matrix
-        gs = amg_kernels.MulticolourGS(A, sweep, threads=2, mode=mode, min_rows=0)
-        assert gs.threads == 2 and gs.ncolours >= 2
+        gs = amg_kernels.BlockGS(A, sweep, threads=2, mode=mode, min_rows=0)
+        assert gs.threads == 2 and gs.phases >= 3
         x = x0.copy()
         gs(A, x, b)
-        rows = gs.order if sweep == "forward" else _reverse_colours(gs.order, gs.cstart)
-        ref = _reference_sweep(A, x0, b, rows)
+        ref = _reference_sweep(A, x0, b, gs.rows if sweep == "forward" else gs.rows[::-1])
         assert np.abs(x - ref).max() <= 1e-13 * np.abs(ref).max()
+    # one thread: pyamg's lexicographic block Gauss-Seidel
+    from pyamg.relaxation.relaxation import block_gauss_seidel
 
-
-def _reverse_colours(order, cstart):
-    return np.concatenate(
-        [order[cstart[c] : cstart[c + 1]] for c in range(len(cstart) - 2, -1, -1)]
-    )
+    gs = amg_kernels.BlockGS(A, "backward", threads=1, mode=mode)
+    x, ref = x0.copy(), x0.copy()
+    gs(A, x, b)
+    block_gauss_seidel(A, ref, b, blocksize=A.blocksize[0], sweep="backward")
+    assert np.abs(x - ref).max() <= 1e-13 * np.abs(ref).max()
 
 
 @pytest.mark.parametrize("d", [2, 3])
@@ -110,17 +138,16 @@ def test_compiled_v_cycle_is_symmetric(d):
     slv = COMPILED.with_packing(np.asarray(p.positions), d)
     ml = slv.setup(A)
     assert len(ml.levels) >= 3
-    assert all(isinstance(L.presmoother, amg_kernels.MulticolourGS) for L in ml.levels[:-1])
-    for L in ml.levels[:-1]:  # the two-thread path on the small levels too
-        for s in (L.presmoother, L.postsmoother):
-            s.threads = 2
+    assert all(isinstance(L.presmoother, amg_kernels.BlockGS) for L in ml.levels[:-1])
+    amg_kernels.install(ml, 2, min_rows=0)  # the two-thread order on the small levels too
+    assert ml.levels[0].presmoother.threads == 2
     M = v_cycle(ml)
     rng = np.random.default_rng(3)
     x, y = rng.standard_normal((2, A.shape[0]))
     Mx, My = M @ x, M @ y
     assert abs(x @ My - y @ Mx) <= 1e-12 * np.linalg.norm(x) * np.linalg.norm(My)
     assert x @ Mx > 0 and y @ My > 0  # positive definite, as CG needs
-    # not pyamg's (lexicographic) cycle: the colour order is a different smoother
+    # not pyamg's (lexicographic) cycle: the two-part order is a different smoother
     ref = AMGSolver(max_coarse=30).with_packing(np.asarray(p.positions), d).setup(A)
     assert np.abs(v_cycle(ref) @ x - Mx).max() > 1e-6 * np.abs(Mx).max()
 
@@ -151,9 +178,11 @@ def test_changed_packing_gets_a_new_colouring():
     s1 = COMPILED.with_packing(np.asarray(p1.positions), 3)
     s2 = COMPILED.with_packing(np.asarray(p2.positions), 3)
     ml1, ml2 = s1.setup(A1, keep=True), s2.setup(A2, keep=True)
-    o2, c2 = amg_kernels.colouring(ml2.levels[0].A)
-    assert np.array_equal(ml2.levels[0].presmoother.order, o2)
-    assert np.array_equal(ml2.levels[0].presmoother.cstart, c2)
+    amg_kernels.install(ml1, 2, min_rows=0)
+    amg_kernels.install(ml2, 2, min_rows=0)
+    r2, c2 = amg_kernels.sweep_order(ml2.levels[0].A, 2)
+    assert np.array_equal(ml2.levels[0].presmoother.rows, r2)
+    assert np.array_equal(ml2.levels[0].presmoother.cut, c2)
     b = np.random.default_rng(4).standard_normal(A2.shape[0])
     x, st = s2.solve(SparseOperator(A2), b, hierarchy=ml2)
     assert st.residual <= 1e-10
@@ -206,7 +235,7 @@ def test_without_numba_auto_falls_back_and_compiled_raises(monkeypatch):
     slv = AMGSolver(max_coarse=30).with_packing(np.asarray(p.positions), 2)
     monkeypatch.setattr(amg_kernels, "available", lambda: False)  # as without numba
     ml = dataclasses.replace(slv, smoother="auto").setup(A)
-    assert not any(isinstance(L.presmoother, amg_kernels.MulticolourGS) for L in ml.levels[:-1])
+    assert not any(isinstance(L.presmoother, amg_kernels.BlockGS) for L in ml.levels[:-1])
     with pytest.raises(MissingDependencyError, match="numba"):
         dataclasses.replace(slv, smoother="compiled").setup(A)
     monkeypatch.undo()
@@ -216,4 +245,4 @@ def test_without_numba_auto_falls_back_and_compiled_raises(monkeypatch):
         dataclasses.replace(slv, smoother="auto", smoother_mode="omp").setup(A)
     if amg_kernels.available():  # auto with numba: the compiled smoother
         ml = dataclasses.replace(slv, smoother="auto").setup(A)
-        assert isinstance(ml.levels[0].presmoother, amg_kernels.MulticolourGS)
+        assert isinstance(ml.levels[0].presmoother, amg_kernels.BlockGS)

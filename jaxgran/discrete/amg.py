@@ -208,10 +208,11 @@ class AMGSolver:
             effect.
         smoother: ``"pyamg"`` (default): pyamg's block Gauss-Seidel (``presmoother``,
             ``postsmoother``); ``"compiled"``: after pyamg's setup, each BSR level's
-            smoothers become a compiled multicolour block Gauss-Seidel (forward colour
-            order before, reverse after: the V-cycle stays symmetric) in
-            ``smoother_threads`` threads (:class:`.amg_kernels.MulticolourGS`, numba: the
-            ``fast`` extra; :class:`MissingDependencyError` without it); ``"auto"``:
+            smoothers become a compiled block Gauss-Seidel in ``smoother_threads`` threads
+            (each thread's interior rows in natural order, the rows between them by
+            colours; forward before, the exact reverse after: the V-cycle stays symmetric;
+            :class:`.amg_kernels.BlockGS`, numba: the ``fast`` extra,
+            :class:`MissingDependencyError` without it); ``"auto"``:
             ``"compiled"`` where numba imports and the matrix is BSR, else ``"pyamg"``.
         smoother_threads, smoother_mode: the compiled smoother's threads and how it runs
             them (:data:`.amg_kernels.MODES`).

@@ -1,23 +1,29 @@
-"""Compiled (numba) multicolour block Gauss-Seidel smoother and BSR products for the AMG
+"""Compiled (numba) block Gauss-Seidel smoother, in threads, and BSR products for the AMG
 V-cycle of :class:`jaxgran.discrete.amg.AMGSolver` (``smoother="compiled"``). Optional:
 needs the ``fast`` extra (numba); use it only where :func:`available` says numba imports.
 
 Shapes: a level's matrix is BSR with ``nb`` block rows of ``(k, k)`` blocks (k = 3 in 2D,
-6 in 3D). Setup, once per level (:class:`MulticolourGS`): a greedy colouring of the block
-graph (two block rows coupled by a stored block, either way round, get different colours),
-the rows sorted by colour, and the (pseudo-)inverted diagonal blocks (pyamg's
-``get_block_diag``, the inverses its own block Gauss-Seidel uses). A sweep runs the colours
-one after the other; the rows of one colour are uncoupled, so they are updated at once,
-split into chunks over the threads: ``x_i += D_i^+ (b_i - sum_j A_ij x_j)``, the update of
-pyamg's block Gauss-Seidel. The forward sweep takes the colours in order, the backward
-sweep in reverse order: the backward sweep is the adjoint of the forward one, so a V-cycle
-with one before and one after the coarse correction stays symmetric (CG needs that).
+6 in 3D). The update of a block row is pyamg's block Gauss-Seidel's,
+``x_i += D_i^+ (b_i - sum_j A_ij x_j)`` (``D_i^+``: the pseudo-inverted diagonal block, from
+pyamg's ``get_block_diag``). The rows are visited in one fixed order (:func:`sweep_order`,
+set up once a level): the block rows are cut into ``parts`` ranges of about equal stored
+blocks; a row coupled (by a stored block, either way round) to another part's row is a
+*boundary* row, the others are *interior*. The sweep first runs the interior rows of every
+part in their natural order, the parts at once (they are uncoupled: an interior row reads
+only its own part's rows, and no boundary row changes meanwhile); then the boundary rows
+by colours (a greedy colouring of their graph), each colour's rows at once. The forward
+sweep is that order, the backward sweep the exact reverse: its adjoint, so a V-cycle with
+one before and one after the coarse correction stays symmetric (CG needs that). Interior
+rows are swept as pyamg sweeps all of them (natural order, cache-friendly); a level under
+``min_rows`` block rows is one part (pure lexicographic Gauss-Seidel, one thread).
 
-Two ways to use two cores (``mode``): ``"prange"`` (numba's ``parallel=True``: one call a
-sweep, numba's threading layer splits each colour) and ``"threads"`` (a ``nogil`` kernel
-called for each colour on each half of its rows, one half in a worker thread: one
-Python-level barrier a colour). ``benchmarks/README.md`` (issue 15, item 1, third pass)
-has the measured cost of each. Compiled with ``cache=True``, no fastmath.
+Two ways to run the parts on two cores (``mode``): ``"prange"`` (numba's
+``parallel=True``: one call a sweep, numba's threading layer runs the parts of each phase)
+and ``"threads"`` (a ``nogil`` kernel called for each phase on each part, the second part
+in a worker thread: one Python-level barrier a phase). ``benchmarks/README.md`` (issue 15,
+item 1, third pass) has the measured cost of each, and of the dropped first design
+(every row multicoloured: twice as slow a sweep at 1e5 spheres). Compiled with
+``cache=True``, no fastmath.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["MulticolourGS", "BSRProduct", "available", "colouring", "install"]
+__all__ = ["BSRProduct", "BlockGS", "available", "colouring", "install", "sweep_order"]
 
 #: levels with fewer block rows than this are swept in one thread (no parallel start-up)
 PARALLEL_MIN_ROWS = 4000
@@ -65,20 +71,22 @@ def _greedy(indptr, indices, colour, mark):  # pragma: no cover (compiled)
 
 
 def _sweep(
-    indptr, indices, data, dinv, x, b, cstart, q0, q1, backward, s0, s1, ns
+    indptr, indices, data, dinv, x, b, rows, cut, q0, q1, backward, s0, s1, kt
 ):  # pragma: no cover
-    """Colours q0..q1-1 (reversed: colour ``nc - 1 - q``) of a matrix whose block rows are
-    sorted by colour (colour c: rows ``cstart[c]:cstart[c + 1]``), each colour's rows split
-    into ``ns`` chunks of which s0..s1-1 are done here (``prange``: in parallel where
-    compiled with ``parallel=True``); x, b (nb, k), data (nnzb, k, k), dinv (nb, k, k)."""
-    nc = cstart.shape[0] - 1
-    k = dinv.shape[1]
-    for q in range(q0, q1):
-        c = nc - 1 - q if backward else q
-        lo, hi = cstart[c], cstart[c + 1]
+    """Phases q0..q1-1 (backward: phase ``nq - 1 - q``, each part's rows reversed) of the
+    order ``rows``; part s of phase q is ``rows[cut[q, s]:cut[q, s + 1]]``, parts s0..s1-1
+    are done here (``prange``: at once where compiled with ``parallel=True``). x, b (nb, k),
+    data (nnzb, k, k), dinv (nb, k, k); kt: a tuple of length k (its type carries k: the
+    block loops compile to constant trip counts)."""
+    nq = cut.shape[0]
+    k = len(kt)
+    for qq in range(q0, q1):
+        q = nq - 1 - qq if backward else qq
         for s in prange(s0, s1):
             r = np.empty(k)
-            for i in range(lo + (hi - lo) * s // ns, lo + (hi - lo) * (s + 1) // ns):
+            lo, hi = cut[q, s], cut[q, s + 1]
+            for tt in range(hi - lo):
+                i = rows[hi - 1 - tt] if backward else rows[lo + tt]
                 for a in range(k):
                     r[a] = b[i, a]
                 for p in range(indptr[i], indptr[i + 1]):
@@ -95,11 +103,11 @@ def _sweep(
                     x[i, a] += acc
 
 
-def _matvec(indptr, indices, data, x, y, s0, s1, ns):  # pragma: no cover (compiled)
+def _matvec(indptr, indices, data, x, y, s0, s1, ns, brt, bct):  # pragma: no cover (compiled)
     """y = A x for the block rows of chunks s0..s1-1 of ``ns``; data (nnzb, br, bc),
-    x (nbc, bc), y (nb, br)."""
+    x (nbc, bc), y (nb, br); brt, bct: tuples of lengths br, bc (as ``kt`` of _sweep)."""
     nb = indptr.shape[0] - 1
-    br, bc = data.shape[1], data.shape[2]
+    br, bc = len(brt), len(bct)
     for s in prange(s0, s1):
         for i in range(nb * s // ns, nb * (s + 1) // ns):
             for a in range(br):
@@ -137,46 +145,64 @@ def _variant(fn, parallel: bool, prange):
     return out
 
 
-def colouring(A: sp.bsr_matrix) -> tuple[np.ndarray, np.ndarray]:
-    """A greedy colouring of the block graph of A (the pattern of its stored blocks made
-    symmetric): ``colour`` (nb,) int64 with no two coupled block rows alike, rows in order
-    each taking the smallest colour free among its neighbours. Returns ``(order, cstart)``:
-    the block rows sorted by colour (stable), and (ncolours + 1,) offsets of each colour."""
+def _graph(A: sp.bsr_matrix) -> sp.csr_matrix:
+    """The block graph of A, made symmetric (nb, nb) CSR."""
     nb = A.shape[0] // A.blocksize[0]
     G = sp.csr_matrix((np.ones(len(A.indices)), A.indices, A.indptr), shape=(nb, nb))
-    G = (G + G.T).tocsr()
-    colour = np.full(nb, -1, dtype=np.int64)
-    mark = np.full(nb + 1, -1, dtype=np.int64)
+    return (G + G.T).tocsr()
+
+
+def colouring(G: sp.csr_matrix) -> np.ndarray:
+    """A greedy colouring of the symmetric graph G (n, n): colour (n,) int64, no two
+    coupled rows alike, rows in order each taking the smallest colour free among its
+    neighbours."""
+    n = G.shape[0]
+    colour = np.full(n, -1, dtype=np.int64)
+    mark = np.full(n + 1, -1, dtype=np.int64)
     _kernels(False)[0](G.indptr.astype(np.int64), G.indices.astype(np.int64), colour, mark)
-    order = np.argsort(colour, kind="stable").astype(np.int64)
-    cstart = np.concatenate([[0], np.cumsum(np.bincount(colour))]).astype(np.int64)
-    return order, cstart
+    return colour
 
 
-def permuted(A: sp.bsr_matrix, order: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The block rows and columns of the BSR matrix A in ``order`` (new block row t is old
-    ``order[t]``), as ``(indptr, indices, data)`` (int64, int64, (nnzb, br, bc) float64)
-    with sorted block indices."""
-    nb = A.shape[0] // A.blocksize[0]
-    slot = np.arange(1, len(A.indices) + 1, dtype=np.float64)  # 1-based: no zero is lost
-    G = sp.csr_matrix((slot, A.indices, A.indptr), shape=(nb, nb))[order][:, order]
-    G.sort_indices()
-    data = np.ascontiguousarray(A.data[G.data.astype(np.int64) - 1], dtype=np.float64)
-    return G.indptr.astype(np.int64), G.indices.astype(np.int64), data
+def sweep_order(A: sp.bsr_matrix, parts: int) -> tuple[np.ndarray, np.ndarray]:
+    """The order of a sweep on the BSR matrix A in ``parts`` parts (module docstring):
+    ``rows`` (nb,) int64, every block row once, and ``cut`` (phases, parts + 1) int64, part
+    s of phase q being ``rows[cut[q, s]:cut[q, s + 1]]``. Phase 0: each part's interior
+    rows in natural order; phase c + 1: the boundary rows of colour c, cut into ``parts``
+    pieces of about equal size. One part: ``rows = arange(nb)``, one phase."""
+    G = _graph(A)
+    nb = G.shape[0]
+    if parts == 1:
+        return np.arange(nb, dtype=np.int64), np.array([[0, nb]], dtype=np.int64)
+    ptr = G.indptr
+    ends = np.searchsorted(ptr, np.linspace(0, ptr[-1], parts + 1)).clip(0, nb)
+    ends[0], ends[-1] = 0, nb
+    part = np.repeat(np.arange(parts), np.diff(ends))
+    src = np.repeat(np.arange(nb), np.diff(ptr))
+    boundary = np.zeros(nb, dtype=bool)
+    boundary[src[part[src] != part[G.indices]]] = True
+    inner = [np.flatnonzero(~boundary[a:b]) + a for a, b in zip(ends[:-1], ends[1:], strict=True)]
+    bidx = np.flatnonzero(boundary)
+    colour = colouring(G[bidx][:, bidx]) if len(bidx) else np.zeros(0, dtype=np.int64)
+    bysort = bidx[np.argsort(colour, kind="stable")]
+    sizes = np.bincount(colour, minlength=1) if len(bidx) else np.zeros(0, dtype=np.int64)
+    cut = [np.concatenate([[0], np.cumsum([len(r) for r in inner])])]
+    start = cut[0][-1]
+    for n_c in sizes:
+        cut.append(start + (n_c * np.arange(parts + 1)) // parts)
+        start += n_c
+    rows = np.concatenate([*inner, bysort]).astype(np.int64)
+    return rows, np.array(cut, dtype=np.int64)
 
 
-class MulticolourGS:
-    """One multicolour block Gauss-Seidel sweep on the BSR level matrix ``A`` (module
-    docstring), as pyamg calls a smoother: ``smoother(A, x, b)`` updates x (n,) in place.
+class BlockGS:
+    """One block Gauss-Seidel sweep on the BSR level matrix ``A`` in the order of
+    :func:`sweep_order` (module docstring), as pyamg calls a smoother: ``smoother(A, x, b)``
+    updates x (n,) in place.
 
-    The matrix is kept with its block rows and columns sorted by colour (each colour's rows
-    contiguous, in their old order: the neighbours' entries stay near each other in memory);
-    a sweep gathers x and b into that order and scatters x back.
-
-    sweep: ``"forward"`` (colours in order) or ``"backward"`` (reverse). threads: chunks a
-    colour is split into (1: serial); levels under ``min_rows`` block rows are always
-    serial. mode: :data:`MODES`. share: a :class:`MulticolourGS` of the same matrix
-    whose colouring and permuted arrays this one uses (a level's two smoothers)."""
+    sweep: ``"forward"`` or ``"backward"`` (the exact reverse order). threads: the parts
+    (1: lexicographic, one thread); a level under ``min_rows`` block rows is one part.
+    mode: :data:`MODES`. share: a :class:`BlockGS` of the same matrix whose order and
+    inverses this one uses (a level's two smoothers)."""
 
     def __init__(
         self, A, sweep="forward", threads=2, mode="prange", share=None, min_rows=PARALLEL_MIN_ROWS
@@ -186,36 +212,36 @@ class MulticolourGS:
         self.k = k = A.blocksize[0]
         self.nb = A.shape[0] // k
         self.backward = sweep == "backward"
-        if share is None:
-            self.order, self.cstart = colouring(A)
-            dinv = get_block_diag(A, blocksize=k, inv_flag=True)[self.order]
-            self.arrays = (*permuted(A, self.order), np.ascontiguousarray(dinv))
-        else:
-            self.order, self.cstart, self.arrays = share.order, share.cstart, share.arrays
         self.threads = threads if self.nb >= min_rows else 1
+        if share is None:
+            self.rows, self.cut = sweep_order(A, self.threads)
+            dinv = np.ascontiguousarray(get_block_diag(A, blocksize=k, inv_flag=True))
+            data = np.ascontiguousarray(A.data, dtype=np.float64)
+            self.arrays = (A.indptr.astype(np.int64), A.indices.astype(np.int64), data, dinv)
+        else:
+            self.rows, self.cut, self.arrays = share.rows, share.cut, share.arrays
         self.mode = mode
         self._ex = ThreadPoolExecutor(1) if self.threads > 1 and mode == "threads" else None
 
     @property
-    def ncolours(self) -> int:
-        return len(self.cstart) - 1
+    def phases(self) -> int:
+        """1 (the interiors) + the boundary's colours."""
+        return self.cut.shape[0]
 
     def __call__(self, A, x: np.ndarray, b: np.ndarray) -> None:
         X = x.reshape(self.nb, self.k)
-        Xp = X[self.order]
-        Bp = np.asarray(b, dtype=np.float64).reshape(self.nb, self.k)[self.order]
-        nc, args = self.ncolours, (*self.arrays, Xp, Bp, self.cstart)
-        if self.threads == 1:
-            _kernels(False)[1](*args, 0, nc, self.backward, 0, 1, 1)
-        elif self.mode == "prange":
-            _kernels(True)[1](*args, 0, nc, self.backward, 0, self.threads, self.threads)
+        Bv = np.ascontiguousarray(b, dtype=np.float64).reshape(self.nb, self.k)
+        nq, args = self.phases, (*self.arrays, X, Bv, self.rows, self.cut)
+        kt, bw, th = (0,) * self.k, self.backward, self.threads
+        if th == 1 or self.mode == "prange":
+            _kernels(th > 1)[1](*args, 0, nq, bw, 0, th, kt)
         else:
             run = _kernels(False)[1]
-            for q in range(nc):
-                fut = self._ex.submit(run, *args, q, q + 1, self.backward, 1, 2, 2)
-                run(*args, q, q + 1, self.backward, 0, 1, 2)
-                fut.result()
-        X[self.order] = Xp
+            for q in range(nq):
+                futs = [self._ex.submit(run, *args, q, q + 1, bw, s, s + 1, kt) for s in (1,)]
+                run(*args, q, q + 1, bw, 0, 1, kt)
+                for f in futs:
+                    f.result()
         if not np.shares_memory(X, x):  # pragma: no cover (pyamg's x is contiguous)
             x[:] = X.ravel()
 
@@ -237,21 +263,22 @@ class BSRProduct:
         y = np.empty((self.shape[0] // self.br, self.br))
         V = np.ascontiguousarray(v, dtype=np.float64).reshape(-1, self.bc)
         par = self.threads > 1
-        _kernels(par)[2](*self.arrays, V, y, 0, self.threads, self.threads)
+        tup = (0,) * self.br, (0,) * self.bc
+        _kernels(par)[2](*self.arrays, V, y, 0, self.threads, self.threads, *tup)
         return y.ravel()
 
 
 def install(ml, threads: int = 2, mode: str = "prange", min_rows=PARALLEL_MIN_ROWS) -> list[int]:
     """Replace the pre- and post-smoothers of every BSR level (square blocks) of the pyamg
-    hierarchy ``ml`` but the coarsest by :class:`MulticolourGS` (forward before, backward
-    after, one colouring a level); returns the number of colours of each level replaced."""
+    hierarchy ``ml`` but the coarsest by :class:`BlockGS` (forward before, backward after,
+    one order a level); returns the phases of each level replaced (1: one thread)."""
     out = []
     for L in ml.levels[:-1]:
         A = L.A
         if not (sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]):
             continue
-        pre = MulticolourGS(A, "forward", threads, mode, min_rows=min_rows)
+        pre = BlockGS(A, "forward", threads, mode, min_rows=min_rows)
         L.presmoother = pre
-        L.postsmoother = MulticolourGS(A, "backward", threads, mode, pre, min_rows)
-        out.append(pre.ncolours)
+        L.postsmoother = BlockGS(A, "backward", threads, mode, pre, min_rows)
+        out.append(pre.phases)
     return out
