@@ -114,7 +114,7 @@ def test_compiled_sweep_is_block_gauss_seidel_in_its_order(d, mode):
     b, x0 = rng.standard_normal(A.shape[0]), rng.standard_normal(A.shape[0])
     for sweep in ("forward", "backward"):
         # min_rows=0: the two-thread path even on this small matrix
-        gs = amg_kernels.BlockGS(A, sweep, threads=2, mode=mode, min_rows=0)
+        gs = amg_kernels.BlockGS(A, sweep, threads=2, mode=mode, min_rows=0, max_boundary=1.0)
         assert gs.threads == 2 and gs.phases >= 3
         x = x0.copy()
         gs(A, x, b)
@@ -139,7 +139,9 @@ def test_compiled_v_cycle_is_symmetric(d):
     ml = slv.setup(A)
     assert len(ml.levels) >= 3
     assert all(isinstance(L.presmoother, amg_kernels.BlockGS) for L in ml.levels[:-1])
-    amg_kernels.install(ml, 2, min_rows=0)  # the two-thread order on the small levels too
+    amg_kernels.install(
+        ml, 2, min_rows=0, max_boundary=1.0
+    )  # the two-thread order on the small levels too
     assert ml.levels[0].presmoother.threads == 2
     M = v_cycle(ml)
     rng = np.random.default_rng(3)
@@ -178,8 +180,8 @@ def test_changed_packing_gets_a_new_colouring():
     s1 = COMPILED.with_packing(np.asarray(p1.positions), 3)
     s2 = COMPILED.with_packing(np.asarray(p2.positions), 3)
     ml1, ml2 = s1.setup(A1, keep=True), s2.setup(A2, keep=True)
-    amg_kernels.install(ml1, 2, min_rows=0)
-    amg_kernels.install(ml2, 2, min_rows=0)
+    amg_kernels.install(ml1, 2, min_rows=0, max_boundary=1.0)
+    amg_kernels.install(ml2, 2, min_rows=0, max_boundary=1.0)
     r2, c2 = amg_kernels.sweep_order(ml2.levels[0].A, 2)
     assert np.array_equal(ml2.levels[0].presmoother.rows, r2)
     assert np.array_equal(ml2.levels[0].presmoother.cut, c2)
@@ -246,3 +248,18 @@ def test_without_numba_auto_falls_back_and_compiled_raises(monkeypatch):
     if amg_kernels.available():  # auto with numba: the compiled smoother
         ml = dataclasses.replace(slv, smoother="auto").setup(A)
         assert isinstance(ml.levels[0].presmoother, amg_kernels.BlockGS)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_bsr_products_equal_scipys(threads):
+    """A level's A, and its prolongation P and restriction R (rectangular blocks)."""
+    pytest.importorskip("numba", reason=NUMBA)
+    p = _packing(3)
+    A = _matrix(p)
+    ml = COMPILED.with_packing(np.asarray(p.positions), 3).setup(A)
+    rng = np.random.default_rng(6)
+    for M in (A, ml.levels[0].P, ml.levels[0].R):
+        assert M.format == "bsr"
+        x = rng.standard_normal(M.shape[1])
+        y, ref = amg_kernels.BSRProduct(M, threads)(x), M @ x
+        assert np.abs(y - ref).max() <= 1e-13 * np.abs(M).max() * np.abs(x).sum()

@@ -129,15 +129,19 @@ class CoarseCholesky:
         return sla.cho_solve(F, b) if kind == "cholesky" else F @ b
 
 
-def _product(M: sp.spmatrix, executor, parts: int):
-    """``x -> M @ x``, split over threads when ``executor`` is given and M is large."""
+def _product(M: sp.spmatrix, executor, parts: int, compiled: int = 0):
+    """``x -> M @ x``, split over threads when ``executor`` is given and M is large;
+    ``compiled``: a large BSR M is multiplied by :class:`.amg_kernels.BSRProduct` in this
+    many threads instead (0: not)."""
+    if compiled and M.format == "bsr" and M.nnz >= THREAD_MIN_NNZ:
+        return amg_kernels.BSRProduct(M, compiled)
     if executor is None or parts < 2 or M.nnz < THREAD_MIN_NNZ:
         return M.dot
     split = RowSplit(M, parts)
     return lambda x: split.dot(x, executor)
 
 
-def v_cycle(ml, executor=None, parts: int = 2) -> spla.LinearOperator:
+def v_cycle(ml, executor=None, parts: int = 2, compiled: int = 0) -> spla.LinearOperator:
     """One V-cycle of the pyamg hierarchy ``ml`` from a zero initial guess, as a linear
     operator (the preconditioner of CG).
 
@@ -146,11 +150,15 @@ def v_cycle(ml, executor=None, parts: int = 2) -> spla.LinearOperator:
     pyamg's ``solve`` computes around it (``||b - A x||`` before and after, for its own
     stopping test): two fine-level products saved per CG iteration. With a thread
     ``executor`` the residual, restriction and prolongation products of the large levels
-    run as ``parts`` row blocks in its threads (:class:`RowSplit`); the smoothers stay
-    pyamg's (sequential)."""
+    run as ``parts`` row blocks in its threads (:class:`RowSplit`); ``compiled``: those of
+    large BSR matrices compiled, in this many threads (:func:`_product`). The smoothers are
+    the levels' own (pyamg's, or :func:`.amg_kernels.install`'s)."""
     levels = ml.levels
     last = len(levels) - 1
-    prods = [tuple(_product(M, executor, parts) for M in (L.A, L.R, L.P)) for L in levels[:last]]
+    prods = [
+        tuple(_product(M, executor, parts, compiled) for M in (L.A, L.R, L.P))
+        for L in levels[:last]
+    ]
 
     def cycle(lvl: int, b: np.ndarray) -> np.ndarray:
         if lvl == last:
@@ -214,6 +222,9 @@ class AMGSolver:
             :class:`.amg_kernels.BlockGS`, numba: the ``fast`` extra,
             :class:`MissingDependencyError` without it); ``"auto"``:
             ``"compiled"`` where numba imports and the matrix is BSR, else ``"pyamg"``.
+            With the compiled smoother the large BSR products (CG's, the V-cycle's
+            residual, restriction and prolongation) are compiled too, in
+            ``smoother_threads`` threads (:class:`.amg_kernels.BSRProduct`).
         smoother_threads, smoother_mode: the compiled smoother's threads and how it runs
             them (:data:`.amg_kernels.MODES`).
     """
@@ -313,8 +324,9 @@ class AMGSolver:
         """CG preconditioned by one V-cycle, restarted from the current x while the true
         residual misses tol (CG's recursive residual drifts from it on ill-conditioned
         systems); returns (x, true relative residual, blown up)."""
-        M = v_cycle(ml, ex, self.threads)
-        Amul = _product(A, ex, self.threads)
+        compiled = self.smoother_threads if self._compiled_smoother(A) else 0
+        M = v_cycle(ml, ex, self.threads, compiled)
+        Amul = _product(A, ex, self.threads, compiled)
         Aop = spla.LinearOperator(A.shape, matvec=lambda v: Amul(np.ravel(v)), dtype=A.dtype)
         bn = float(np.linalg.norm(b))
         x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)

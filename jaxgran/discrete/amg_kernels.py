@@ -39,6 +39,9 @@ __all__ = ["BSRProduct", "BlockGS", "available", "colouring", "install", "sweep_
 
 #: levels with fewer block rows than this are swept in one thread (no parallel start-up)
 PARALLEL_MIN_ROWS = 4000
+#: levels whose boundary rows are more than this fraction of their rows are swept in one
+#: thread (the coarse levels: many colours of few rows each)
+MAX_BOUNDARY = 0.1
 #: the two ways of using the threads (module docstring)
 MODES = ("prange", "threads")
 #: the loop the kernels split over threads; each build binds its own (:func:`_variant`)
@@ -200,12 +203,20 @@ class BlockGS:
     updates x (n,) in place.
 
     sweep: ``"forward"`` or ``"backward"`` (the exact reverse order). threads: the parts
-    (1: lexicographic, one thread); a level under ``min_rows`` block rows is one part.
+    (1: lexicographic, one thread); a level under ``min_rows`` block rows, or whose
+    boundary rows are more than ``max_boundary`` of its rows, is one part.
     mode: :data:`MODES`. share: a :class:`BlockGS` of the same matrix whose order and
     inverses this one uses (a level's two smoothers)."""
 
     def __init__(
-        self, A, sweep="forward", threads=2, mode="prange", share=None, min_rows=PARALLEL_MIN_ROWS
+        self,
+        A,
+        sweep="forward",
+        threads=2,
+        mode="prange",
+        share=None,
+        min_rows=PARALLEL_MIN_ROWS,
+        max_boundary=MAX_BOUNDARY,
     ):
         from pyamg.util.utils import get_block_diag
 
@@ -215,11 +226,15 @@ class BlockGS:
         self.threads = threads if self.nb >= min_rows else 1
         if share is None:
             self.rows, self.cut = sweep_order(A, self.threads)
+            if self.threads > 1 and self.cut[0, -1] < (1.0 - max_boundary) * self.nb:
+                self.threads = 1
+                self.rows, self.cut = sweep_order(A, 1)
             dinv = np.ascontiguousarray(get_block_diag(A, blocksize=k, inv_flag=True))
             data = np.ascontiguousarray(A.data, dtype=np.float64)
             self.arrays = (A.indptr.astype(np.int64), A.indices.astype(np.int64), data, dinv)
         else:
             self.rows, self.cut, self.arrays = share.rows, share.cut, share.arrays
+            self.threads = share.threads
         self.mode = mode
         self._ex = ThreadPoolExecutor(1) if self.threads > 1 and mode == "threads" else None
 
@@ -268,7 +283,13 @@ class BSRProduct:
         return y.ravel()
 
 
-def install(ml, threads: int = 2, mode: str = "prange", min_rows=PARALLEL_MIN_ROWS) -> list[int]:
+def install(
+    ml,
+    threads: int = 2,
+    mode: str = "prange",
+    min_rows=PARALLEL_MIN_ROWS,
+    max_boundary=MAX_BOUNDARY,
+) -> list[int]:
     """Replace the pre- and post-smoothers of every BSR level (square blocks) of the pyamg
     hierarchy ``ml`` but the coarsest by :class:`BlockGS` (forward before, backward after,
     one order a level); returns the phases of each level replaced (1: one thread)."""
@@ -277,8 +298,8 @@ def install(ml, threads: int = 2, mode: str = "prange", min_rows=PARALLEL_MIN_RO
         A = L.A
         if not (sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]):
             continue
-        pre = BlockGS(A, "forward", threads, mode, min_rows=min_rows)
+        pre = BlockGS(A, "forward", threads, mode, None, min_rows, max_boundary)
         L.presmoother = pre
-        L.postsmoother = BlockGS(A, "backward", threads, mode, pre, min_rows)
+        L.postsmoother = BlockGS(A, "backward", threads, mode, share=pre)
         out.append(pre.phases)
     return out
