@@ -10,12 +10,12 @@ With ``--spheres N`` instead (issue 15: the iterative route's certificate): whol
 ``solve_discrete(solver="amg", tol=1e-8)`` calls on ``large_random_spheres(N)`` (the
 centroid held, random self-equilibrated forces), alternating the contact-stiffness
 certificate (the default: no probe) with the spectral probe forced (the old route), and
-with ``AMGSolver(threads=2)``; CPU seconds (``time.process_time``, all threads) beside the
-wall, the phases, iterations and the largest difference of the answers. The variants
-``compiled`` (``AMGSolver(smoother="compiled")``: the numba multicolour block Gauss-Seidel
-in two threads, numba's ``prange``), ``compiled_threads`` (the same, two Python threads a
-colour) and ``compiled_t2`` (``compiled`` with ``threads=2`` products) are the third pass of
-item 1; ``--disks N`` runs the same on ``large_random_disks(N)`` (2D). Every variant runs
+with ``AMGSolver(threads=2)``, all three with pyamg's smoother; CPU seconds
+(``time.process_time``, all threads) beside the wall, the phases, iterations and the
+largest difference of the answers. The variants ``compiled``
+(``AMGSolver(smoother="compiled")``: the numba block Gauss-Seidel and BSR products in two
+threads, numba's ``prange``), ``compiled_threads`` (the same, two Python threads a phase)
+and ``compiled_t2`` (``compiled`` with ``threads=2``) are the third pass of item 1; ``--disks N`` runs the same on ``large_random_disks(N)`` (2D). Every variant runs
 once first (numba's compile or cache load, the jitted pieces), then ``--reps`` times,
 alternating.
 
@@ -62,9 +62,9 @@ def _median_time(fn, reps):
 
 #: the AMGSolver options of each variant of the --spheres benchmark (module docstring)
 VARIANTS = {
-    "certificate": {},
-    "probe": {},
-    "threads2": {"threads": 2},
+    "certificate": {"smoother": "pyamg"},
+    "probe": {"smoother": "pyamg"},
+    "threads2": {"threads": 2, "smoother": "pyamg"},
     "compiled": {"smoother": "compiled"},
     "compiled_threads": {"smoother": "compiled", "smoother_mode": "threads"},
     "compiled_t2": {"smoother": "compiled", "threads": 2},
@@ -195,7 +195,8 @@ def main(argv=None) -> None:
     rng = np.random.default_rng(1)
     b = A @ np.where(free, rng.standard_normal(N * k), 0.0)  # a consistent, smooth-enough load
     base = AMGSolver(tol=1e-8).with_packing(np.asarray(p.X), 2)
-    base = AMGSolver(tol=1e-8, block_size=3, near_null_space=base.near_null_space / sc[:, None])
+    nns = base.near_null_space / sc[:, None]
+    base = AMGSolver(tol=1e-8, block_size=3, near_null_space=nns, smoother="pyamg")
     t = time.perf_counter()
     ml = base.setup(A)
     t_setup = time.perf_counter() - t

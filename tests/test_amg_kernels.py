@@ -150,7 +150,9 @@ def test_compiled_v_cycle_is_symmetric(d):
     assert abs(x @ My - y @ Mx) <= 1e-12 * np.linalg.norm(x) * np.linalg.norm(My)
     assert x @ Mx > 0 and y @ My > 0  # positive definite, as CG needs
     # not pyamg's (lexicographic) cycle: the two-part order is a different smoother
-    ref = AMGSolver(max_coarse=30).with_packing(np.asarray(p.positions), d).setup(A)
+    ref = (
+        AMGSolver(max_coarse=30, smoother="pyamg").with_packing(np.asarray(p.positions), d).setup(A)
+    )
     assert np.abs(v_cycle(ref) @ x - Mx).max() > 1e-6 * np.abs(Mx).max()
 
 
@@ -165,7 +167,9 @@ def test_compiled_amg_cg_solves_a_packing_as_the_direct_solver(d):
     q_ref = np.concatenate([ref.u, ref.omega], axis=1)
     assert sol.stats.residual <= 1e-10
     assert np.linalg.norm(q - q_ref) <= 1e-7 * np.linalg.norm(q_ref)
-    base = solve_discrete(p, LAW, solver=AMGSolver(tol=1e-10, max_coarse=30), **kw)
+    base = solve_discrete(
+        p, LAW, solver=AMGSolver(tol=1e-10, max_coarse=30, smoother="pyamg"), **kw
+    )
     # multicolour and lexicographic Gauss-Seidel: about as many iterations
     assert abs(sol.stats.iterations - base.stats.iterations) <= 0.5 * base.stats.iterations
 
@@ -235,17 +239,23 @@ def test_without_numba_auto_falls_back_and_compiled_raises(monkeypatch):
     p = _packing(2)
     A = _matrix(p)
     slv = AMGSolver(max_coarse=30).with_packing(np.asarray(p.positions), 2)
+    monkeypatch.setattr(amg_kernels, "PARALLEL_MIN_ROWS", 0)  # auto: even this small one
     monkeypatch.setattr(amg_kernels, "available", lambda: False)  # as without numba
     ml = dataclasses.replace(slv, smoother="auto").setup(A)
     assert not any(isinstance(L.presmoother, amg_kernels.BlockGS) for L in ml.levels[:-1])
     with pytest.raises(MissingDependencyError, match="numba"):
         dataclasses.replace(slv, smoother="compiled").setup(A)
     monkeypatch.undo()
+    # auto on a small system (under PARALLEL_MIN_ROWS block rows): pyamg's smoother
+    ml = dataclasses.replace(slv, smoother="auto").setup(A)
+    assert not isinstance(ml.levels[0].presmoother, amg_kernels.BlockGS)
+    assert slv.smoother == "auto"  # the default
     with pytest.raises(OptionError, match="'pyamg', 'compiled' or 'auto'"):
         dataclasses.replace(slv, smoother="fast").setup(A)
     with pytest.raises(OptionError, match="smoother_mode"):
         dataclasses.replace(slv, smoother="auto", smoother_mode="omp").setup(A)
-    if amg_kernels.available():  # auto with numba: the compiled smoother
+    if amg_kernels.available():  # auto with numba on a large enough system: compiled
+        monkeypatch.setattr(amg_kernels, "PARALLEL_MIN_ROWS", 0)
         ml = dataclasses.replace(slv, smoother="auto").setup(A)
         assert isinstance(ml.levels[0].presmoother, amg_kernels.BlockGS)
 

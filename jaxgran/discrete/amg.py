@@ -214,17 +214,21 @@ class AMGSolver:
             restriction and prolongation) as this many row blocks in threads
             (:class:`RowSplit`; 1: one thread). ``benchmarks/README.md`` has the measured
             effect.
-        smoother: ``"pyamg"`` (default): pyamg's block Gauss-Seidel (``presmoother``,
-            ``postsmoother``); ``"compiled"``: after pyamg's setup, each BSR level's
-            smoothers become a compiled block Gauss-Seidel in ``smoother_threads`` threads
-            (each thread's interior rows in natural order, the rows between them by
-            colours; forward before, the exact reverse after: the V-cycle stays symmetric;
-            :class:`.amg_kernels.BlockGS`, numba: the ``fast`` extra,
-            :class:`MissingDependencyError` without it); ``"auto"``:
-            ``"compiled"`` where numba imports and the matrix is BSR, else ``"pyamg"``.
-            With the compiled smoother the large BSR products (CG's, the V-cycle's
-            residual, restriction and prolongation) are compiled too, in
-            ``smoother_threads`` threads (:class:`.amg_kernels.BSRProduct`).
+        smoother: ``"auto"`` (default): ``"compiled"`` where numba imports (the ``fast``
+            extra), the matrix is BSR and its block rows are at least
+            :data:`.amg_kernels.PARALLEL_MIN_ROWS` (4000; a smaller system keeps pyamg's
+            smoother and pays no compile or cache load), else ``"pyamg"``. ``"pyamg"``:
+            pyamg's block Gauss-Seidel (``presmoother``, ``postsmoother``). ``"compiled"``:
+            after pyamg's setup each BSR level's smoothers become a compiled block
+            Gauss-Seidel in ``smoother_threads`` threads (each thread's interior rows in
+            natural order, the rows between them by colours; forward before, the exact
+            reverse after: the V-cycle stays symmetric; :class:`.amg_kernels.BlockGS`),
+            :class:`MissingDependencyError` without numba. With the compiled smoother the
+            large BSR products (CG's, the V-cycle's residual, restriction and
+            prolongation) are compiled too, in ``smoother_threads`` threads
+            (:class:`.amg_kernels.BSRProduct`). 1e5 spheres: the CG phase 0.53x-0.95x
+            of pyamg's, with the same iterations (``benchmarks/README.md``, issue 15,
+            item 1, third pass).
         smoother_threads, smoother_mode: the compiled smoother's threads and how it runs
             them (:data:`.amg_kernels.MODES`).
     """
@@ -245,7 +249,7 @@ class AMGSolver:
     name: str = "amg"
     xcap: float | None = None
     dofs_per_node: int = 1
-    smoother: str = "pyamg"
+    smoother: str = "auto"
     smoother_threads: int = 2
     smoother_mode: str = "prange"
     needs_matrix = True
@@ -267,7 +271,10 @@ class AMGSolver:
                 "numba), or use smoother='pyamg'"
             )
         bsr = A.format == "bsr" and A.blocksize[0] == A.blocksize[1] > 1
-        return self.smoother != "pyamg" and bsr and amg_kernels.available()
+        if self.smoother == "auto":
+            big = bsr and A.shape[0] // A.blocksize[0] >= amg_kernels.PARALLEL_MIN_ROWS
+            return big and amg_kernels.available()
+        return self.smoother == "compiled" and bsr
 
     def with_packing(self, positions: np.ndarray, dim: int) -> AMGSolver:
         """This solver with the block size and rigid-body modes of a packing."""
