@@ -105,17 +105,17 @@ def _reference_sweep(A, x, b, rows):
     return X.ravel()
 
 
-@pytest.mark.parametrize("mode", amg_kernels.MODES)
+@pytest.mark.parametrize(("mode", "threads"), [("prange", 2), ("threads", 2), ("threads", 3)])
 @pytest.mark.parametrize("d", [2, 3])
-def test_compiled_sweep_is_block_gauss_seidel_in_its_order(d, mode):
+def test_compiled_sweep_is_block_gauss_seidel_in_its_order(d, mode, threads):
     pytest.importorskip("numba", reason=NUMBA)
     A = _matrix(_packing(d))
     rng = np.random.default_rng(2)
     b, x0 = rng.standard_normal(A.shape[0]), rng.standard_normal(A.shape[0])
     for sweep in ("forward", "backward"):
         # min_rows=0: the two-thread path even on this small matrix
-        gs = amg_kernels.BlockGS(A, sweep, threads=2, mode=mode, min_rows=0, max_boundary=1.0)
-        assert gs.threads == 2 and gs.phases >= 3
+        gs = amg_kernels.BlockGS(A, sweep, threads, mode, min_rows=0, max_boundary=1.0)
+        assert gs.threads == threads and gs.phases >= 3
         x = x0.copy()
         gs(A, x, b)
         ref = _reference_sweep(A, x0, b, gs.rows if sweep == "forward" else gs.rows[::-1])

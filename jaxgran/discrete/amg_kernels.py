@@ -19,8 +19,9 @@ rows are swept as pyamg sweeps all of them (natural order, cache-friendly); a le
 
 Two ways to run the parts on two cores (``mode``): ``"prange"`` (numba's
 ``parallel=True``: one call a sweep, numba's threading layer runs the parts of each phase)
-and ``"threads"`` (a ``nogil`` kernel called for each phase on each part, the second part
-in a worker thread: one Python-level barrier a phase). ``benchmarks/README.md`` (issue 15,
+and ``"threads"`` (a ``nogil`` kernel called for each phase on each part, all parts but
+the first in worker threads: one Python-level barrier a phase). The products
+(:class:`BSRProduct`) always use ``prange``. ``benchmarks/README.md`` (issue 15,
 item 1, third pass) has the measured cost of each, and of the dropped first design
 (every row multicoloured: twice as slow a sweep at 1e5 spheres). Compiled with
 ``cache=True``, no fastmath.
@@ -236,7 +237,8 @@ class BlockGS:
             self.rows, self.cut, self.arrays = share.rows, share.cut, share.arrays
             self.threads = share.threads
         self.mode = mode
-        self._ex = ThreadPoolExecutor(1) if self.threads > 1 and mode == "threads" else None
+        many = self.threads > 1 and mode == "threads"
+        self._ex = ThreadPoolExecutor(self.threads - 1) if many else None
 
     @property
     def phases(self) -> int:
@@ -253,7 +255,9 @@ class BlockGS:
         else:
             run = _kernels(False)[1]
             for q in range(nq):
-                futs = [self._ex.submit(run, *args, q, q + 1, bw, s, s + 1, kt) for s in (1,)]
+                futs = [
+                    self._ex.submit(run, *args, q, q + 1, bw, s, s + 1, kt) for s in range(1, th)
+                ]
                 run(*args, q, q + 1, bw, 0, 1, kt)
                 for f in futs:
                     f.result()
