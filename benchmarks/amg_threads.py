@@ -22,6 +22,7 @@ alternating.
 Usage::
 
     python benchmarks/amg_threads.py --n 1e5
+    OPENBLAS_NUM_THREADS=1 python benchmarks/amg_threads.py --n 1e6 --reps 1 --smoother compiled
     OPENBLAS_NUM_THREADS=1 python benchmarks/amg_threads.py --spheres 1e5 --reps 1
     OPENBLAS_NUM_THREADS=1 python benchmarks/amg_threads.py --spheres 1e5 --reps 2 \
         --variants certificate,compiled,compiled_threads
@@ -32,6 +33,7 @@ Writes ``benchmarks/results/amg_threads.json`` (``amg_spheres.json`` with ``--sp
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -171,6 +173,9 @@ def main(argv=None) -> None:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--out", default=None)
     ap.add_argument(
+        "--smoother", default="pyamg", help="without --spheres: also time AMGSolver(smoother=)"
+    )
+    ap.add_argument(
         "--variants", default="certificate,probe,threads2", help="with --spheres: which runs"
     )
     a = ap.parse_args(argv)
@@ -202,13 +207,20 @@ def main(argv=None) -> None:
     t_setup = time.perf_counter() - t
     op = SparseOperator(A)
     base.solve(op, b, hierarchy=ml)  # warm-up: pyamg builds the coarse solver lazily
-    res = {1: [], 2: []}
+    runs = {1: (base, ml), 2: (dataclasses.replace(base, threads=2), ml)}
+    if a.smoother != "pyamg":  # the compiled smoother on its own hierarchy (same aggregates)
+        comp = dataclasses.replace(base, smoother=a.smoother)
+        t = time.perf_counter()
+        ml_c = comp.setup(A)
+        t_setup_c = time.perf_counter() - t
+        comp.solve(op, b, hierarchy=ml_c)  # warm-up: numba's cache, the coarse factor
+        runs[a.smoother] = (comp, ml_c)
+    res = {th: [] for th in runs}
     sols, its = {}, {}
     for _ in range(a.reps):
-        for th in (1, 2):
-            slv = AMGSolver(**{**base.__dict__, "threads": th})
+        for th, (slv, hier) in runs.items():
             t = time.perf_counter()
-            x, st = slv.solve(op, b, hierarchy=ml)
+            x, st = slv.solve(op, b, hierarchy=hier)
             res[th].append(time.perf_counter() - t)
             sols[th], its[th] = x, st.iterations
     x = np.random.default_rng(2).standard_normal(A.shape[0])
@@ -229,6 +241,14 @@ def main(argv=None) -> None:
         "product_two_threads_s": t_two,
     }
     m1, m2 = float(np.median(res[1])), float(np.median(res[2]))
+    if a.smoother != "pyamg":
+        mc = float(np.median(res[a.smoother]))
+        dc = float(np.abs(sols[a.smoother] - sols[1]).max() / np.abs(sols[1]).max())
+        row.update(setup_compiled_s=t_setup_c, solve_compiled_s=res[a.smoother], diff_c=dc)
+        print(
+            f"smoother={a.smoother}: setup {t_setup_c:.2f} s (pyamg's {t_setup:.2f} s), AMG-CG "
+            f"{mc:.2f} s ({mc / m1:.2f}x threads=1), {its[a.smoother]} iterations, diff {dc:.1e}"
+        )
     print(
         f"{N} disks, load {os.getloadavg()[0]:.1f}: AMG-CG threads=1 {m1:.2f} s, threads=2 "
         f"{m2:.2f} s ({m2 / m1:.2f}x), iterations {its[1]}/{its[2]}, diff {diff:.1e}; "
