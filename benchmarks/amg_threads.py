@@ -198,7 +198,8 @@ def main(argv=None) -> None:
     S = sp.diags(sc * free)
     A = sp.bsr_matrix(S @ K @ S + sp.diags((~free).astype(float)), blocksize=(3, 3))
     rng = np.random.default_rng(1)
-    b = A @ np.where(free, rng.standard_normal(N * k), 0.0)  # a consistent, smooth-enough load
+    x_true = np.where(free, rng.standard_normal(N * k), 0.0)
+    b = A @ x_true  # a consistent, smooth-enough load
     base = AMGSolver(tol=1e-8).with_packing(np.asarray(p.X), 2)
     nns = base.near_null_space / sc[:, None]
     base = AMGSolver(tol=1e-8, block_size=3, near_null_space=nns, smoother="pyamg")
@@ -244,10 +245,15 @@ def main(argv=None) -> None:
     if a.smoother != "pyamg":
         mc = float(np.median(res[a.smoother]))
         dc = float(np.abs(sols[a.smoother] - sols[1]).max() / np.abs(sols[1]).max())
+        err = {
+            v: float(np.abs(sols[v] - x_true).max() / np.abs(x_true).max()) for v in (1, a.smoother)
+        }
         row.update(setup_compiled_s=t_setup_c, solve_compiled_s=res[a.smoother], diff_c=dc)
+        row["error_vs_x_true"] = err
         print(
             f"smoother={a.smoother}: setup {t_setup_c:.2f} s (pyamg's {t_setup:.2f} s), AMG-CG "
-            f"{mc:.2f} s ({mc / m1:.2f}x threads=1), {its[a.smoother]} iterations, diff {dc:.1e}"
+            f"{mc:.2f} s ({mc / m1:.2f}x threads=1), {its[a.smoother]} iterations, diff {dc:.1e}; "
+            f"error against the exact x: pyamg's {err[1]:.1e}, {a.smoother} {err[a.smoother]:.1e}"
         )
     print(
         f"{N} disks, load {os.getloadavg()[0]:.1f}: AMG-CG threads=1 {m1:.2f} s, threads=2 "
