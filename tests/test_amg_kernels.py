@@ -239,14 +239,14 @@ def test_without_numba_auto_falls_back_and_compiled_raises(monkeypatch):
     p = _packing(2)
     A = _matrix(p)
     slv = AMGSolver(max_coarse=30).with_packing(np.asarray(p.positions), 2)
-    monkeypatch.setattr(amg_kernels, "PARALLEL_MIN_ROWS", 0)  # auto: even this small one
+    monkeypatch.setattr(amg_kernels, "AUTO_MIN_ROWS", 0)  # auto: even this small one
     monkeypatch.setattr(amg_kernels, "available", lambda: False)  # as without numba
     ml = dataclasses.replace(slv, smoother="auto").setup(A)
     assert not any(isinstance(L.presmoother, amg_kernels.BlockGS) for L in ml.levels[:-1])
     with pytest.raises(MissingDependencyError, match="numba"):
         dataclasses.replace(slv, smoother="compiled").setup(A)
     monkeypatch.undo()
-    # auto on a small system (under PARALLEL_MIN_ROWS block rows): pyamg's smoother
+    # auto on a small system (under AUTO_MIN_ROWS block rows): pyamg's smoother
     ml = dataclasses.replace(slv, smoother="auto").setup(A)
     assert not isinstance(ml.levels[0].presmoother, amg_kernels.BlockGS)
     assert slv.smoother == "auto"  # the default
@@ -255,7 +255,7 @@ def test_without_numba_auto_falls_back_and_compiled_raises(monkeypatch):
     with pytest.raises(OptionError, match="smoother_mode"):
         dataclasses.replace(slv, smoother="auto", smoother_mode="omp").setup(A)
     if amg_kernels.available():  # auto with numba on a large enough system: compiled
-        monkeypatch.setattr(amg_kernels, "PARALLEL_MIN_ROWS", 0)
+        monkeypatch.setattr(amg_kernels, "AUTO_MIN_ROWS", 0)
         ml = dataclasses.replace(slv, smoother="auto").setup(A)
         assert isinstance(ml.levels[0].presmoother, amg_kernels.BlockGS)
 

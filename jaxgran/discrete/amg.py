@@ -216,7 +216,7 @@ class AMGSolver:
             effect.
         smoother: ``"auto"`` (default): ``"compiled"`` where numba imports (the ``fast``
             extra), the matrix is BSR and its block rows are at least
-            :data:`.amg_kernels.PARALLEL_MIN_ROWS` (4000; a smaller system keeps pyamg's
+            :data:`.amg_kernels.AUTO_MIN_ROWS` (50,000; a smaller system keeps pyamg's
             smoother and pays no compile or cache load), else ``"pyamg"``. ``"pyamg"``:
             pyamg's block Gauss-Seidel (``presmoother``, ``postsmoother``). ``"compiled"``:
             after pyamg's setup each BSR level's smoothers become a compiled block
@@ -272,7 +272,7 @@ class AMGSolver:
             )
         bsr = A.format == "bsr" and A.blocksize[0] == A.blocksize[1] > 1
         if self.smoother == "auto":
-            big = bsr and A.shape[0] // A.blocksize[0] >= amg_kernels.PARALLEL_MIN_ROWS
+            big = bsr and A.shape[0] // A.blocksize[0] >= amg_kernels.AUTO_MIN_ROWS
             return big and amg_kernels.available()
         return self.smoother == "compiled" and bsr
 

@@ -40,6 +40,10 @@ __all__ = ["BSRProduct", "BlockGS", "available", "colouring", "install", "sweep_
 
 #: levels with fewer block rows than this are swept in one thread (no parallel start-up)
 PARALLEL_MIN_ROWS = 4000
+#: ``AMGSolver(smoother="auto")`` takes the compiled path from this many fine-level block
+#: rows: numba's cache load and threading start-up (~0.7 s, once a process) is then below
+#: the gain of the first solve (0.5 s at 29,765 spheres, 1.2 s at 1e5 disks, loaded)
+AUTO_MIN_ROWS = 50_000
 #: levels whose boundary rows are more than this fraction of their rows are swept in one
 #: thread (the coarse levels: many colours of few rows each)
 MAX_BOUNDARY = 0.1
