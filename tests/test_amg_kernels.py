@@ -165,13 +165,14 @@ def test_compiled_amg_cg_solves_a_packing_as_the_direct_solver(d):
     sol = solve_discrete(p, LAW, solver=COMPILED, **kw)
     q = np.concatenate([sol.u, sol.omega], axis=1)
     q_ref = np.concatenate([ref.u, ref.omega], axis=1)
-    assert sol.stats.residual <= 1e-10
+    assert sol.stats.residual <= 1e-10 and "compiled smoother" in sol.stats.info
     assert np.linalg.norm(q - q_ref) <= 1e-7 * np.linalg.norm(q_ref)
     base = solve_discrete(
         p, LAW, solver=AMGSolver(tol=1e-10, max_coarse=30, smoother="pyamg"), **kw
     )
-    # multicolour and lexicographic Gauss-Seidel: about as many iterations
-    assert abs(sol.stats.iterations - base.stats.iterations) <= 0.5 * base.stats.iterations
+    assert "compiled smoother" not in base.stats.info
+    # lexicographic Gauss-Seidel either way here (one thread a level): as many iterations
+    assert abs(sol.stats.iterations - base.stats.iterations) <= 1
 
 
 def test_changed_packing_gets_a_new_colouring():

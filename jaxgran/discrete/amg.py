@@ -226,9 +226,10 @@ class AMGSolver:
             :class:`MissingDependencyError` without numba. With the compiled smoother the
             large BSR products (CG's, the V-cycle's residual, restriction and
             prolongation) are compiled too, in ``smoother_threads`` threads
-            (:class:`.amg_kernels.BSRProduct`). 1e5 spheres: the CG phase 0.53x-0.95x
-            of pyamg's, with the same iterations (``benchmarks/README.md``, issue 15,
-            item 1, third pass).
+            (:class:`.amg_kernels.BSRProduct`). 1e5 spheres: the CG phase 0.54x of
+            pyamg's with an idle second core, ~0.83x without, the same iterations
+            (``benchmarks/README.md``, issue 15, item 1, third pass). ``stats.info`` says
+            ``compiled smoother`` when it ran.
         smoother_threads, smoother_mode: the compiled smoother's threads and how it runs
             them (:data:`.amg_kernels.MODES`).
     """
@@ -404,7 +405,7 @@ class AMGSolver:
             wall_time=time.perf_counter() - t0,
             info=why
             or f"pyamg SA ({len(ml.levels)} levels, operator complexity "
-            f"{ml.operator_complexity():.2f}, setup {t_setup:.2f} s)",
+            f"{ml.operator_complexity():.2f}, setup {t_setup:.2f} s{_smoother_note(ml)})",
             phases=(("setup", t_setup), ("cg", time.perf_counter() - t0 - t_setup)),
         )
         if not ok and self.raise_on_failure:
@@ -427,6 +428,12 @@ class AMGSolver:
                 particles=parts if kk > 1 else (),
             )
         return x, stats
+
+
+def _smoother_note(ml) -> str:
+    """``", compiled smoother"`` when the hierarchy's fine level runs :class:`BlockGS`."""
+    pre = getattr(ml.levels[0], "presmoother", None)
+    return ", compiled smoother" if isinstance(pre, amg_kernels.BlockGS) else ""
 
 
 class _Blowup(Exception):
