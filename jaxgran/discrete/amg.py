@@ -22,7 +22,14 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ConvergenceError, MissingDependencyError, SingularSystemError, fmt_ids
+from ..errors import (
+    ConvergenceError,
+    MissingDependencyError,
+    OptionError,
+    SingularSystemError,
+    fmt_ids,
+)
+from . import amg_kernels
 from .stats import SolveStats, _rel, largest_entries
 
 __all__ = ["AMGSolver", "rigid_body_modes", "v_cycle"]
@@ -122,15 +129,19 @@ class CoarseCholesky:
         return sla.cho_solve(F, b) if kind == "cholesky" else F @ b
 
 
-def _product(M: sp.spmatrix, executor, parts: int):
-    """``x -> M @ x``, split over threads when ``executor`` is given and M is large."""
+def _product(M: sp.spmatrix, executor, parts: int, compiled: int = 0):
+    """``x -> M @ x``, split over threads when ``executor`` is given and M is large;
+    ``compiled``: a large BSR M is multiplied by :class:`.amg_kernels.BSRProduct` in this
+    many threads instead (0: not)."""
+    if compiled and M.format == "bsr" and M.nnz >= THREAD_MIN_NNZ:
+        return amg_kernels.BSRProduct(M, compiled)
     if executor is None or parts < 2 or M.nnz < THREAD_MIN_NNZ:
         return M.dot
     split = RowSplit(M, parts)
     return lambda x: split.dot(x, executor)
 
 
-def v_cycle(ml, executor=None, parts: int = 2) -> spla.LinearOperator:
+def v_cycle(ml, executor=None, parts: int = 2, compiled: int = 0) -> spla.LinearOperator:
     """One V-cycle of the pyamg hierarchy ``ml`` from a zero initial guess, as a linear
     operator (the preconditioner of CG).
 
@@ -139,11 +150,15 @@ def v_cycle(ml, executor=None, parts: int = 2) -> spla.LinearOperator:
     pyamg's ``solve`` computes around it (``||b - A x||`` before and after, for its own
     stopping test): two fine-level products saved per CG iteration. With a thread
     ``executor`` the residual, restriction and prolongation products of the large levels
-    run as ``parts`` row blocks in its threads (:class:`RowSplit`); the smoothers stay
-    pyamg's (sequential)."""
+    run as ``parts`` row blocks in its threads (:class:`RowSplit`); ``compiled``: those of
+    large BSR matrices compiled, in this many threads (:func:`_product`). The smoothers are
+    the levels' own (pyamg's, or :func:`.amg_kernels.install`'s)."""
     levels = ml.levels
     last = len(levels) - 1
-    prods = [tuple(_product(M, executor, parts) for M in (L.A, L.R, L.P)) for L in levels[:last]]
+    prods = [
+        tuple(_product(M, executor, parts, compiled) for M in (L.A, L.R, L.P))
+        for L in levels[:last]
+    ]
 
     def cycle(lvl: int, b: np.ndarray) -> np.ndarray:
         if lvl == last:
@@ -199,6 +214,24 @@ class AMGSolver:
             restriction and prolongation) as this many row blocks in threads
             (:class:`RowSplit`; 1: one thread). ``benchmarks/README.md`` has the measured
             effect.
+        smoother: ``"auto"`` (default): ``"compiled"`` where numba imports (the ``fast``
+            extra), the matrix is BSR and its block rows are at least
+            :data:`.amg_kernels.AUTO_MIN_ROWS` (50,000; a smaller system keeps pyamg's
+            smoother and pays no compile or cache load), else ``"pyamg"``. ``"pyamg"``:
+            pyamg's block Gauss-Seidel (``presmoother``, ``postsmoother``). ``"compiled"``:
+            after pyamg's setup each BSR level's smoothers become a compiled block
+            Gauss-Seidel in ``smoother_threads`` threads (each thread's interior rows in
+            natural order, the rows between them by colours; forward before, the exact
+            reverse after: the V-cycle stays symmetric; :class:`.amg_kernels.BlockGS`),
+            :class:`MissingDependencyError` without numba. With the compiled smoother the
+            large BSR products (CG's, the V-cycle's residual, restriction and
+            prolongation) are compiled too, in ``smoother_threads`` threads
+            (:class:`.amg_kernels.BSRProduct`). 1e5 spheres: the CG phase 0.54x of
+            pyamg's with an idle second core, ~0.83x without, the same iterations
+            (``benchmarks/README.md``, issue 15, item 1, third pass). ``stats.info`` says
+            ``compiled smoother`` when it ran.
+        smoother_threads, smoother_mode: the compiled smoother's threads and how it runs
+            them (:data:`.amg_kernels.MODES`).
     """
 
     tol: float = 1e-10
@@ -217,7 +250,32 @@ class AMGSolver:
     name: str = "amg"
     xcap: float | None = None
     dofs_per_node: int = 1
+    smoother: str = "auto"
+    smoother_threads: int = 2
+    smoother_mode: str = "prange"
     needs_matrix = True
+
+    def _compiled_smoother(self, A: sp.spmatrix) -> bool:
+        """Whether :meth:`setup` installs the compiled smoother on the hierarchy of A."""
+        if self.smoother not in ("pyamg", "compiled", "auto"):
+            raise OptionError(
+                f"unknown smoother {self.smoother!r}: use 'pyamg', 'compiled' or 'auto'"
+            )
+        if self.smoother_mode not in amg_kernels.MODES:
+            raise OptionError(
+                f"unknown smoother_mode {self.smoother_mode!r}: use "
+                + " or ".join(repr(m) for m in amg_kernels.MODES)
+            )
+        if self.smoother == "compiled" and not amg_kernels.available():
+            raise MissingDependencyError(
+                "smoother='compiled' needs numba: pip install jaxgran[fast] (or pip install "
+                "numba), or use smoother='pyamg'"
+            )
+        bsr = A.format == "bsr" and A.blocksize[0] == A.blocksize[1] > 1
+        if self.smoother == "auto":
+            big = bsr and A.shape[0] // A.blocksize[0] >= amg_kernels.AUTO_MIN_ROWS
+            return big and amg_kernels.available()
+        return self.smoother == "compiled" and bsr
 
     def with_packing(self, positions: np.ndarray, dim: int) -> AMGSolver:
         """This solver with the block size and rigid-body modes of a packing."""
@@ -266,14 +324,17 @@ class AMGSolver:
             keep=keep or reuse is not None,
         )
         ml.coarse_solver = CoarseCholesky()
+        if self._compiled_smoother(ml.levels[0].A):
+            amg_kernels.install(ml, self.smoother_threads, self.smoother_mode)
         return ml
 
     def _cg(self, A, b, x0, ml, ex, cb, count):
         """CG preconditioned by one V-cycle, restarted from the current x while the true
         residual misses tol (CG's recursive residual drifts from it on ill-conditioned
         systems); returns (x, true relative residual, blown up)."""
-        M = v_cycle(ml, ex, self.threads)
-        Amul = _product(A, ex, self.threads)
+        compiled = self.smoother_threads if self._compiled_smoother(A) else 0
+        M = v_cycle(ml, ex, self.threads, compiled)
+        Amul = _product(A, ex, self.threads, compiled)
         Aop = spla.LinearOperator(A.shape, matvec=lambda v: Amul(np.ravel(v)), dtype=A.dtype)
         bn = float(np.linalg.norm(b))
         x = np.zeros_like(b) if x0 is None else np.asarray(x0, dtype=np.float64)
@@ -344,7 +405,7 @@ class AMGSolver:
             wall_time=time.perf_counter() - t0,
             info=why
             or f"pyamg SA ({len(ml.levels)} levels, operator complexity "
-            f"{ml.operator_complexity():.2f}, setup {t_setup:.2f} s)",
+            f"{ml.operator_complexity():.2f}, setup {t_setup:.2f} s{_smoother_note(ml)})",
             phases=(("setup", t_setup), ("cg", time.perf_counter() - t0 - t_setup)),
         )
         if not ok and self.raise_on_failure:
@@ -367,6 +428,12 @@ class AMGSolver:
                 particles=parts if kk > 1 else (),
             )
         return x, stats
+
+
+def _smoother_note(ml) -> str:
+    """``", compiled smoother"`` when the hierarchy's fine level runs :class:`BlockGS`."""
+    pre = getattr(ml.levels[0], "presmoother", None)
+    return ", compiled smoother" if isinstance(pre, amg_kernels.BlockGS) else ""
 
 
 class _Blowup(Exception):
