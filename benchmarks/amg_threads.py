@@ -77,9 +77,9 @@ def _sphere_run(p, law, f, variant: str) -> dict:
     """One whole ``solve_discrete(solver="amg")``; variant ``"certificate"``, ``"probe"``
     (the certificate switched off: the old route), ``"threads2"`` (certificate, two
     threads) or a compiled smoother (:data:`VARIANTS`)."""
-    real = _prepared_system.contact_certificate
+    real = _prepared_system.law_certificate
     if variant == "probe":
-        _prepared_system.contact_certificate = lambda *a: "switched off (benchmark baseline)"
+        _prepared_system.law_certificate = lambda *a: "switched off (benchmark baseline)"
     slv = AMGSolver(tol=1e-8, **VARIANTS[variant])
     marks = []  # (the phase reported next, CPU s): the CPU between two progress events
 
@@ -93,7 +93,7 @@ def _sphere_run(p, law, f, variant: str) -> dict:
         )
         cpu, wall = time.process_time() - c, time.perf_counter() - t
     finally:
-        _prepared_system.contact_certificate = real
+        _prepared_system.law_certificate = real
     st = sol.stats
     # CPU segments: each starts at an event; the probe runs after the "solve" phase's end,
     # i.e. in the segment the progress report labels "post" (its end reports "solve")
