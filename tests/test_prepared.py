@@ -329,3 +329,42 @@ def test_progress_runs_through_the_handle():
     n = len(seen)
     prep.solve(-f, m, warn_imbalance=False)
     assert len(seen) == n
+
+
+def test_the_post_processing_compiled_ahead_is_the_one_the_solution_uses(monkeypatch, caplog):
+    # the thread started beside the factor compiles exactly what host_solution calls: the
+    # call then compiles no post-processing, and the answers are those of the compile-at-call
+    import logging
+
+    import jax
+
+    from jaxgran.discrete import routes
+    from jaxgran.discrete.assembly import _law_arrays
+
+    p = large_random_disks(57, seed=5)  # a shape no other test compiles
+    law = LinearContactLaw(kn=1.0, ks=0.4, G=0.05)
+    f = np.random.default_rng(3).standard_normal((p.num_particles, 2))
+    f -= f.mean(axis=0)
+    kw = dict(forces=f, solver="direct", warn_imbalance=False)
+
+    def post_compiles(run):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING), jax.log_compiles(True):
+            out = run()
+        return out, sum("Compiling jit(_post_impl)" in r.getMessage() for r in caplog.records)
+
+    monkeypatch.setattr(routes, "POST_AHEAD_MIN", 10**12)
+    assert routes.compile_post_ahead(p, _law_arrays(law, p.num_contacts)) is None
+    ref, n = post_compiles(lambda: solve_discrete(p, law, **kw))  # compiled at the call
+    assert n == 1
+    jax.clear_caches()
+    monkeypatch.setattr(routes, "POST_AHEAD_MIN", 0)
+    thread = routes.compile_post_ahead(p, _law_arrays(law, p.num_contacts))
+    thread.join()
+    sol, n = post_compiles(lambda: solve_discrete(p, law, **kw))
+    assert n == 0  # (its own thread's compile hits the cache too)
+    assert np.array_equal(sol.contact_forces, ref.contact_forces)
+    assert float(sol.energy_total) == float(ref.energy_total)
+    # a traced law (the differentiable route's tracing) is not compiled ahead
+    traced = jax.jit(lambda kn: routes.compile_post_ahead(p, law.replace(kn=kn)) is None)
+    assert traced(1.0)

@@ -51,6 +51,7 @@ from ..errors import LoadError, OptionError, PackingError, SingularSystemError, 
 from ..law import ContactLaw
 from ..packing import Packing
 from ..progress import reporter
+from .assembly import _law_arrays
 from .checks import MAX_GAIN, MAX_RESIDUAL, _check_supports, _xcap
 from .inputs import _parse_constraints, _parse_loads, load_imbalance
 from .prepared_system import (
@@ -65,6 +66,7 @@ from .prepared_system import (
     resolve,
     stiffness_spread,
 )
+from .routes import compile_post_ahead
 from .solution import DiscreteSolution, host_solution
 
 __all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]
@@ -417,6 +419,7 @@ def _prepared(
     differentiable route."""
     route = _route(slv)
     system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern)
+    compile_post_ahead(packing, _law_arrays(law, packing.num_contacts))  # beside the factor
     tp = time.perf_counter()
     if route not in ("cg", "block_cg"):
         _factor(system, packing)

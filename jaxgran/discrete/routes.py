@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..caching import ByKey, digest
-from ..conventions import dofs_per_particle
+from ..conventions import dofs_per_particle, rotation_dim
 from ..energy import contact_forces as _contact_forces
 from ..energy import energy_split, strain_energy
 from ..kinematics import split_dofs
@@ -120,6 +121,37 @@ def _post_impl(packing, law, u, omega):
 
 
 _post_jit = jax.jit(_post_impl)
+
+#: particles from which :func:`compile_post_ahead` compiles the post-processing in a thread
+#: (its compile, 0.6 s in 2D and 1.2 s in 3D, then overlaps the factor or AMG setup)
+POST_AHEAD_MIN = 20_000
+
+
+def _compile_post(packing: Packing, law_a) -> None:
+    try:
+        with jax.enable_x64(True):  # the config is thread-local: as the call will see it
+            N, d = packing.num_particles, packing.dim
+            spec = [jax.ShapeDtypeStruct((N, n), jnp.float64) for n in (d, rotation_dim(d))]
+            _post_jit.lower(packing, law_a, *spec).compile()
+    except Exception:  # noqa: BLE001 (a failure shows at the real call, which compiles again)
+        return
+
+
+def compile_post_ahead(packing: Packing, law_a) -> threading.Thread | None:
+    """Compile the post-processing (contact forces, couples and energies,
+    :func:`_post_impl`) for this packing's shapes in a background thread, so that it
+    overlaps the factorization or the AMG setup (XLA compiles without the GIL) and the
+    solution's post phase then finds it compiled; None below :data:`POST_AHEAD_MIN`
+    particles (compiled at the call, as before). ``law_a``: the law with per-contact
+    float64 arrays (:func:`.assembly._law_arrays`)."""
+    leaves = jax.tree_util.tree_leaves((packing, law_a))
+    if packing.num_particles < POST_AHEAD_MIN or any(
+        isinstance(x, jax.core.Tracer) for x in leaves
+    ):
+        return None
+    thread = threading.Thread(target=_compile_post, args=(packing, law_a), daemon=False)
+    thread.start()
+    return thread
 
 
 def pair_dofs(packing: Packing) -> jax.Array:
