@@ -34,6 +34,7 @@ Where jaxgran is about to run such a program on an unconfigured CPU backend it s
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 from collections.abc import MutableMapping
@@ -41,6 +42,7 @@ from collections.abc import MutableMapping
 from .errors import OptionError
 
 __all__ = [
+    "numba_available",
     "SCHEDULER_FLAG",
     "OPT_OUT_VARIABLE",
     "configure_xla_cpu",
@@ -131,4 +133,17 @@ def warn_if_unconfigured(where: str) -> bool:
         RuntimeWarning,
         stacklevel=3,
     )
+    return True
+
+
+@functools.cache
+def numba_available() -> bool:
+    """Whether numba imports (the ``fast`` extra): the compiled kernels of the jammer
+    (:mod:`jaxgran.packings.fire_kernels`) and of the AMG smoother
+    (:mod:`jaxgran.discrete.amg_kernels`) run only then (an installed numba that fails to
+    import, e.g. against another NumPy, counts as absent)."""
+    try:
+        import numba  # noqa: F401, PLC0415
+    except ImportError:
+        return False
     return True

@@ -36,6 +36,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.sparse as sp
 
+from ..runtime import numba_available as available
+
 __all__ = ["BSRProduct", "BlockGS", "available", "colouring", "install", "sweep_order"]
 
 #: levels with fewer block rows than this are swept in one thread (no parallel start-up)
@@ -51,16 +53,6 @@ MAX_BOUNDARY = 0.1
 MODES = ("prange", "threads")
 #: the loop the kernels split over threads; each build binds its own (:func:`_variant`)
 prange = range
-
-
-@functools.cache
-def available() -> bool:
-    """Whether numba imports (the ``fast`` extra)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def _greedy(indptr, indices, colour, mark):  # pragma: no cover (compiled)

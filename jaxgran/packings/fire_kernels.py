@@ -20,17 +20,9 @@ import functools
 
 import numpy as np
 
+from ..runtime import numba_available as available
+
 __all__ = ["available", "listed_pairs", "pair_forces"]
-
-
-@functools.cache
-def available() -> bool:
-    """Whether numba imports (the ``fast`` extra)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def _pairs_2d(X, i, j, shift, sig, k, lo, hi, plus, minus, h_out, want_h):  # pragma: no cover
