@@ -1,7 +1,7 @@
 """Singularity checks of the discrete method: rattlers, unsupported clusters, dofs without
 stiffness, floppy particles (before any solve) and the spectral probe (a random load solved
 with the same factor or iteration), and the contact certificate (:func:`contact_certificate`)
-that lets an iterative route skip the probe. Every route of
+that lets every route skip the probe. Every route of
 :func:`jaxgran.discrete.solve_discrete` and :func:`jaxgran.discrete.solve_displacements`
 runs them; each raises :class:`jaxgran.errors.SingularSystemError` naming the particles.
 Shapes: N particles, n = N k dofs, k = d + r."""
@@ -17,7 +17,9 @@ from scipy.sparse.csgraph import connected_components
 
 from ..conventions import dof_labels, dofs_per_particle, levi_civita, rotation_dim
 from ..errors import ConvergenceError, SingularSystemError, fmt_ids
+from ..law import LinearContactLaw
 from ..packing import Packing
+from .assembly import particle_blocks
 from .stats import largest_entries
 
 __all__ = [
@@ -27,6 +29,8 @@ __all__ = [
     "MAX_RESIDUAL",
     "ZERO_STIFFNESS",
     "contact_certificate",
+    "law_certificate",
+    "linear_law_certificate",
     "probe_tolerance",
 ]
 
@@ -181,10 +185,25 @@ def _mechanism_error(dofs: np.ndarray, d: int, why: str) -> SingularSystemError:
     )
 
 
-def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, free) -> None:
+def _det(A: np.ndarray) -> np.ndarray:
+    """Determinants of (N, k, k) matrices: the rule of Sarrus for k = 3 (6x cheaper than
+    LAPACK's LU per matrix at 1e6), ``np.linalg.det`` otherwise."""
+    if A.shape[1:] != (3, 3):
+        return np.linalg.det(A)
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
+    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+def _check_stiffness(
+    packing: Packing, blocks: np.ndarray, diag: np.ndarray, free, own: np.ndarray | None = None
+) -> None:
     """Structural checks on K before any solve: free dofs without stiffness (the diagonal,
     relative to the largest of the same kind of dof) and floppy particles (a particle that
-    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY)."""
+    can move alone: its own free block, Jacobi-scaled, has an eigenvalue below FLOPPY).
+    ``own``: the particles' blocks (N, k, k) (:func:`.assembly.particle_blocks`), if
+    already summed."""
     N, d = packing.num_particles, packing.dim
     k = dofs_per_particle(d)
     if N == 0:
@@ -200,19 +219,14 @@ def _check_stiffness(packing: Packing, blocks: np.ndarray, diag: np.ndarray, fre
         raise _mechanism_error(zero, d, "these free dofs have no stiffness")
     if len(blocks) == 0:
         return
-    con = np.asarray(packing.contacts)
-    M = len(con)
-    own = np.zeros((N, k * k))
-    for side, sl in ((0, slice(0, k)), (1, slice(k, 2 * k))):
-        P = sp.csr_matrix((np.ones(M), (con[:, side], np.arange(M))), shape=(N, M))
-        own += P @ blocks[:, sl, sl].reshape(M, k * k)
-    own = own.reshape(N, k, k)
+    if own is None:
+        own = particle_blocks(packing, blocks)
     fr = free.reshape(N, k)
     sd = np.where(fr, 1.0 / np.sqrt(np.where(fr, np.abs(dg), 1.0)), 0.0)
     scaled = own * sd[:, :, None] * sd[:, None, :] + np.eye(k) * (~fr)[:, :, None]
     # unit diagonal, PSD, eigenvalues in [0, k]: lambda_min >= det / k^(k-1), so only the
     # blocks with a small determinant need their eigenvalues
-    cand = np.nonzero(np.linalg.det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
+    cand = np.nonzero(_det(scaled) <= FLOPPY * float(k) ** (k - 1))[0]
     lam, vec = np.linalg.eigh(scaled[cand])
     floppy = cand[lam[:, 0] <= FLOPPY]
     if len(floppy):
@@ -253,7 +267,7 @@ def pair_stiffness(blocks: np.ndarray, packing: Packing) -> np.ndarray:
 def contact_certificate(packing: Packing, S, Kg) -> str:
     """Whether the contact stiffnesses alone certify ``K_ff`` regular, once the exact checks
     (:func:`_check_supports`, :func:`_check_stiffness`) have passed: ``""`` when they do,
-    else why not (an iterative route then runs the spectral probe).
+    else why not (the spectral probe then runs).
 
     The pair operator ``D_c`` maps ``[u_a, w_a, u_b, w_b]`` to ``z = (delta, theta)`` with
     rank k (``delta`` holds ``u_b``, ``theta = w_b - w_a``: its ``[u_b, w_b]`` columns are
@@ -297,6 +311,48 @@ def contact_certificate(packing: Packing, S, Kg) -> str:
             f"contact {c}'s stiffness S_c has lambda_min {lam[c] / top:.3g} times the largest "
             f"contact's (below {CERTIFY_RATIO:g}; e.g. ks = 0 or G = 0)"
         )
+
+
+def linear_law_certificate(packing: Packing, law: LinearContactLaw) -> str:
+    """:func:`contact_certificate` of a :class:`~jaxgran.law.LinearContactLaw` from its
+    constants, no matrix: its ``S_c = blockdiag(K_c, G_c)``, ``K_c = kn n n^T + ks s s^T
+    (+ kt t t^T)`` and ``G_c`` alike (``G`` about z in 2D; ``Gn``, ``Gs``, ``Gt`` in 3D) in
+    each contact's orthonormal frame (eqns 3-6), so the eigenvalues of ``S~_c`` are the
+    constants (rotations in lengths of the mean radius L: ``G / L^2``). ``lambda_min`` is
+    their least per contact; ``k lambda_max >= ||S~_c||_inf`` stands in for the norm, so this
+    test never certifies what :func:`contact_certificate` would not. O(M) (at 1e6 disks a few
+    ms, against ~2.6 s for :func:`pair_stiffness` and the batched Cholesky test)."""
+    M, d = packing.num_contacts, packing.dim
+    if M == 0:
+        return ""
+    k = dofs_per_particle(d)
+    L2 = float(np.mean(np.asarray(packing.radii))) ** 2
+    names = ("kn", "ks", "Gt") if d == 2 else ("kn", "ks", "kt", "Gn", "Gs", "Gt")
+    vals = np.empty((len(names), M))
+    for i, f in enumerate(names):
+        vals[i] = np.asarray(getattr(law, f), dtype=np.float64) / (1.0 if f[0] == "k" else L2)
+    lam = vals.min(axis=0)
+    top = k * float(vals.max())
+    if not (np.isfinite(top) and top > 0.0):
+        return "no contact has a finite, positive stiffness"
+    c = int(np.argmin(lam))
+    if lam[c] >= CERTIFY_RATIO * top:
+        return ""
+    return (
+        f"contact {c}'s stiffness S_c has lambda_min {lam[c] / top:.3g} times k times the "
+        f"largest contact's lambda_max (below {CERTIFY_RATIO:g}; e.g. ks = 0 or G = 0)"
+    )
+
+
+def law_certificate(packing: Packing, law, blocks: np.ndarray, carried) -> str:
+    """:func:`contact_certificate` of ``law`` on ``packing``: from the constants of a
+    :class:`~jaxgran.law.LinearContactLaw` (:func:`linear_law_certificate`), else from the
+    ``S_c`` read back from the assembled contact blocks (M, 2k, 2k) (:func:`pair_stiffness`);
+    ``carried``: the reference's contact forces (None: no geometric stiffness)."""
+    if carried is None and type(law) is LinearContactLaw and isinstance(packing, Packing):
+        return linear_law_certificate(packing, law)
+    S = pair_stiffness(blocks, packing) if carried is None else None
+    return contact_certificate(packing, S, carried)
 
 
 def _probe_error(y: np.ndarray, d: int, gain: float, what: str) -> SingularSystemError:
