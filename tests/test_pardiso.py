@@ -62,6 +62,41 @@ def test_pardiso_matches_superlu_through_solve_discrete(d):
 
 
 @needs_pardiso
+def test_pardiso_analysis_starts_before_the_input_checks(monkeypatch):
+    """solve_discrete and prepare start PARDISO's analysis before the input checks (it
+    overlaps them and the contact blocks) and the factor takes it; a failing check still
+    raises its own error."""
+    import jaxgran.discrete.prepared as prepared_mod
+    import jaxgran.discrete.solve as solve_mod
+    from jaxgran.discrete.pardiso import PardisoSolver
+
+    calls = []
+    analyse, check = PardisoSolver.analyse, solve_mod._check_supports
+
+    def record(name, f):
+        return lambda *a, **k: (calls.append(name), f(*a, **k))[1]
+
+    monkeypatch.setattr(PardisoSolver, "analyse", record("analyse", analyse))
+    monkeypatch.setattr(solve_mod, "_check_supports", record("checks", check))
+    monkeypatch.setattr(prepared_mod, "_check_supports", record("checks", check))
+    p, law, loads = _case(2)
+    kw = dict(forces=loads[:, :2], moments=loads[:, 2:], warn_imbalance=False)
+    sol = solve_discrete(p, law, solver="pardiso", **kw)
+    assert calls == ["analyse", "checks"] and "analysis ahead" in sol.stats.info
+    calls.clear()
+    a = prepare(p, law, solver="pardiso").solve(**kw)
+    assert calls == ["analyse", "checks"] and "analysis ahead" in a.stats.info
+    assert np.linalg.norm(_q(a) - _q(sol)) <= 1e-12 * np.linalg.norm(_q(sol))
+    # a disk far from the rest (a rattler): the support check raises, the analysis aside
+    X = np.vstack([np.asarray(p.positions), [[1e3, 1e3]]])
+    R = np.append(np.asarray(p.radii), 0.5)
+    lone = Packing.from_arrays(X, R, np.asarray(p.contacts))
+    more = np.vstack([loads[:, :2], [[1.0, 0.0]]])
+    with pytest.raises(SingularSystemError, match=r"\[150\] have no contact"):
+        solve_discrete(lone, law, forces=more, solver="pardiso", warn_imbalance=False)
+
+
+@needs_pardiso
 def test_pardiso_on_a_bare_matrix_and_several_right_hand_sides():
     from jaxgran.discrete.pardiso import PardisoSolver
 

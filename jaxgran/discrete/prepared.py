@@ -66,7 +66,7 @@ from .prepared_system import (
     resolve,
     stiffness_spread,
 )
-from .routes import compile_post_ahead
+from .routes import analysis_ahead, compile_post_ahead
 from .solution import DiscreteSolution, host_solution
 
 __all__ = ["REUSE_SPREAD", "PreparedSolver", "law_spread", "prepare", "stiffness_spread"]
@@ -411,14 +411,17 @@ def _prepared(
     fixed=None,
     prescribed=None,
     solver=None,
+    ahead=None,
 ):
     """The :class:`PreparedSolver` of a checked set-up (constrained (N, k), the solver
     instance ``slv``, made from the user's ``solver``): blocks, pattern, assembly, factor or
-    AMG setup, and a factor's probe. ``prescribed``: (the user's argument, values (N, k)).
-    Shared by :func:`prepare`, :func:`jaxgran.discrete.solve_discrete` and its
-    differentiable route."""
+    AMG setup, and a factor's probe. ``prescribed``: (the user's argument, values (N, k));
+    ``ahead``: the solver's analysis, started before the checks
+    (:func:`.routes.analysis_ahead`). Shared by :func:`prepare`,
+    :func:`jaxgran.discrete.solve_discrete` and its differentiable route."""
     route = _route(slv)
-    system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern)
+    system = _build(packing, law, constrained, slv, route, tol, phases, pattern=pattern,
+                    ahead=ahead)  # fmt: skip
     compile_post_ahead(packing, _law_arrays(law, packing.num_contacts))  # beside the factor
     tp = time.perf_counter()
     if route not in ("cg", "block_cg"):
@@ -482,9 +485,11 @@ def prepare(
     phases = _Phases(reporter(progress, f"prepare ({N} particles)"))
     phases.rep.phase("checks")
     law.check_size(M)
+    slv = _solver(solver, tol, N * dofs_per_particle(d), d)
+    ahead = analysis_ahead(packing, slv, pattern)  # PARDISO's, beside the checks and blocks
     constrained, values = _parse_constraints(packing, fixed, prescribed)
     _check_supports(packing, constrained)
     phases["checks"] = time.perf_counter() - t0
-    slv = _solver(solver, tol, N * dofs_per_particle(d), d)
     opts = dict(pattern=pattern, fixed=fixed, prescribed=(prescribed, values), solver=solver)
+    opts["ahead"] = ahead
     return _prepared(packing, law, constrained, slv, tol, phases, **opts)

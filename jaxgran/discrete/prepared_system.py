@@ -47,7 +47,7 @@ from .checks import (
     law_certificate,
 )
 from .gpu import BlockCGSolver, PairBlockOperator, pair_block_operator
-from .routes import _cached_block_pattern, _cached_pattern, _with
+from .routes import _cached_block_pattern, _cached_pattern, _with, analysis_ahead
 from .solvers import DirectSolver, SparseOperator, available, get_solver, on_accelerator
 from .stats import SolveStats, _rel, largest_entries
 
@@ -349,8 +349,10 @@ def _masked_scaled(system: _System, packing: Packing, law) -> None:
         K = assemble_bsr(pat, packing, law, blocks=system.blocks, own=system.own)
         sb = np.where(free, sc, 0.0).reshape(N, k)  # the scaling, 0 on the held dofs
         brows = pat.block_rows()
-        data = sb[brows][:, :, None] * sb[pat.indices][:, None, :]
-        data *= K.data
+        # K's blocks scaled by rows, then by columns (the CSR routes' order of products);
+        # np.take gathers the rows ~1.5x faster than fancy indexing at 1e6 disks
+        data = K.data * np.take(sb, brows, axis=0)[:, :, None]
+        data *= np.take(sb, pat.indices, axis=0)[:, None, :]
         held_p, held_j = np.nonzero(~free.reshape(N, k))
         data[pat.diagonal[held_p], held_j, held_j] = 1.0
         system.K, system.A = K, sp.bsr_matrix((data, K.indices, K.indptr), shape=K.shape)
@@ -460,16 +462,25 @@ def _usable_pattern(pattern, route: str, packing: Packing):
 
 
 def _build(
-    packing, law, constrained, slv, route, tol, phases, prev: _System | None = None, pattern=None
+    packing,
+    law,
+    constrained,
+    slv,
+    route,
+    tol,
+    phases,
+    prev: _System | None = None,
+    pattern=None,
+    ahead=None,
 ):
     """Blocks, checks, scaling, the contact certificate (which spares the probe), pattern
-    (reused from ``prev``), assembly, factor/setup."""
+    (reused from ``prev``), assembly, factor/setup. ``ahead``: the solver's analysis started
+    by the caller (:func:`.routes.analysis_ahead`); a fresh build starts it here otherwise
+    (an update may keep the old factor: none)."""
     d = packing.dim
     tp = time.perf_counter()
-    ahead = None  # PARDISO's analysis reads the block structure only: it overlaps the blocks
-    # (a fresh prepare only: an update may keep the old factor)
-    if prev is None and pattern is None and getattr(slv, "block_size", None):
-        ahead = slv.analyse(_cached_block_pattern(packing)) if hasattr(slv, "analyse") else None
+    if ahead is None and prev is None:  # it overlaps the blocks
+        ahead = analysis_ahead(packing, slv, pattern)
     t_ahead, tp = time.perf_counter() - tp, time.perf_counter()
     blocks = contact_blocks(packing, law)
     own = particle_blocks(packing, blocks)  # K's diagonal blocks: the checks', the BSR's

@@ -51,6 +51,7 @@ class HostSetup:
     pattern: StiffnessPattern | BlockPattern | None
     phases: dict
     tol: float = 1e-10
+    ahead: object = None  # the solver's analysis, started before the checks, or None
 
     @property
     def free(self) -> np.ndarray:
@@ -86,6 +87,19 @@ def _cached_pattern(packing: Packing) -> StiffnessPattern:
 def _cached_block_pattern(packing: Packing) -> BlockPattern:
     """The BSR pattern of ``packing`` (cached by content)."""
     return _bsr_pattern(_pattern_key(packing))
+
+
+def analysis_ahead(packing: Packing, slv, pattern=None):
+    """A solver's analysis of the packing's block structure, started now in a thread
+    (``slv.analyse``: PARDISO's ordering and symbolic factorization read the structure
+    only), or None when the solver has none or the user gave a pattern. Started before the
+    input checks and the contact blocks, which it overlaps; a check that fails leaves it to
+    finish in its thread and be released (it reads nothing the checks guard: the contacts
+    were checked when the packing was made)."""
+    if pattern is not None or not getattr(slv, "block_size", None):
+        return None
+    analyse = getattr(slv, "analyse", None)
+    return None if analyse is None else analyse(_cached_block_pattern(packing))
 
 
 # --------------------------------------------------------------------------- JAX pieces

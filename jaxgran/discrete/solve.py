@@ -48,7 +48,7 @@ from .inputs import (  # noqa: F401  (re-exported for callers of the old module)
 )
 from .prepared import _Phases, _prepared
 from .prepared_system import _solver
-from .routes import HostSetup, _fields_jit
+from .routes import HostSetup, _fields_jit, analysis_ahead
 from .solution import DiscreteSolution, LoadImbalance, LoadImbalanceWarning
 
 __all__ = [
@@ -119,6 +119,9 @@ def _prepare(packing, law, forces, moments, prescribed, fixed, solver, tol, patt
     with jax.ensure_compile_time_eval():
         _check_law(law, packing.num_contacts)
         traced = _has_tracer((law, forces, moments, prescribed))
+        n = packing.num_particles * (packing.dim + rotation_dim(packing.dim))
+        slv = _solver(solver, tol, n, packing.dim, traced)
+        ahead = None if traced else analysis_ahead(packing, slv, pattern)  # PARDISO's
         F_u, F_w = _loads(packing, forces, moments)
         if _has_tracer(prescribed):
             constrained, values = traced_constraints(packing, fixed, prescribed)
@@ -128,9 +131,7 @@ def _prepare(packing, law, forces, moments, prescribed, fixed, solver, tol, patt
         imbalance = load_imbalance(packing, F_u, F_w, warn, stacklevel=4)
         _check_supports(packing, constrained)  # rattlers and unsupported clusters (numpy only)
         phases["checks"] = time.perf_counter() - t_start
-        n = packing.num_particles * (packing.dim + rotation_dim(packing.dim))
-        slv = _solver(solver, tol, n, packing.dim, traced)
-        setup = HostSetup(packing, constrained, slv, pattern, phases, tol)
+        setup = HostSetup(packing, constrained, slv, pattern, phases, tol, ahead=ahead)
         xp = jnp if traced else np
         F = xp.concatenate([F_u, F_w], axis=1).reshape(-1)
         qc = xp.where(constrained, values, 0.0).reshape(-1)
@@ -262,5 +263,6 @@ def solve_discrete(
     if traced:
         q = host_dofs(setup, law, F, qc)
         return _traced_solution(packing, law, q, F, constrained, imbalance, phases)
-    prep = _prepared(packing, law, constrained, setup.slv, tol, phases, pattern=pattern)
+    prep = _prepared(packing, law, constrained, setup.slv, tol, phases, pattern=pattern,
+                     ahead=setup.ahead)  # fmt: skip
     return prep._solution(F, qc, imbalance, t_start, started=t_start)
