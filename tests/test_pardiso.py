@@ -168,15 +168,25 @@ def test_pardiso_upper_triangle_of_the_block_matrix_and_a_user_permutation():
     pattern = block_pattern(p)
     A = assemble_bsr(pattern, p, law)  # + a shift on the diagonal: positive definite
     A.data[pattern.diagonal] += 1e-3 * np.abs(A.data).max() * np.eye(3)
-    # the block-level map gives scipy's upper triangle of the same matrix, entry for entry
+    # the upper block triangle PARDISO reads (whole diagonal blocks, then the blocks right
+    # of them, columns sorted), entry for entry the blocks of A: with the transposes of the
+    # blocks right of the diagonal, the whole of A again
     data, indptr, indices = _bsr_upper(A)
-    U = sp.triu(sp.csr_matrix(A)).tocsr()
-    U.sort_indices()
-    assert np.array_equal(indptr, U.indptr) and np.array_equal(indices, U.indices)
-    assert np.array_equal(data, U.data)
+    N = p.num_particles
+    rows = np.repeat(np.arange(N), np.diff(indptr))
+    assert indptr.dtype == indices.dtype == np.int32 and len(indptr) == N + 1
+    assert (indices >= rows).all() and (indices[indptr[:-1]] == np.arange(N)).all()
+    inner = np.ones(len(indices), bool)
+    inner[indptr[:-1]] = False  # each row's first block
+    assert (np.diff(indices)[inner[1:]] > 0).all()  # sorted block columns in every row
+    U = sp.bsr_matrix((data.reshape(-1, 3, 3), indices, indptr), shape=A.shape).toarray()
+    D = sp.bsr_matrix((data.reshape(-1, 3, 3)[indptr[:-1]], np.arange(N), np.arange(N + 1)),
+                      shape=A.shape).toarray()  # fmt: skip
+    assert np.array_equal(U + U.T - D, A.toarray())
     b = loads.reshape(-1)
     x_ref = spla.spsolve(sp.csc_matrix(A), b)
     fact = PardisoFactorization(A)
+    assert fact.iparm[36] == 3 and fact.nnz >= len(data)  # BSR input, nnz(L) in entries
     assert np.linalg.norm(fact.solve(b) - x_ref) / np.linalg.norm(x_ref) < 1e-10
     # a geometric nested dissection as the user permutation (dofs of a particle together)
     order = nested_dissection(np.asarray(p.positions), np.asarray(p.contacts))

@@ -111,8 +111,9 @@ def _entry():
     return f
 
 
-def _iparm(ordering: int, threads_nd: bool, vbsr: int) -> np.ndarray:
-    """PARDISO's control array (zero-based here, iparm[i] = the manual's iparm(i+1))."""
+def _iparm(ordering: int, threads_nd: bool, vbsr: int, block: int = 0) -> np.ndarray:
+    """PARDISO's control array (zero-based here, iparm[i] = the manual's iparm(i+1));
+    ``block`` > 0: the matrix comes in BSR with (block, block) blocks."""
     ip = np.zeros(64, dtype=np.int32)
     ip[0] = 1  # no solver defaults: every value below is ours
     ip[1] = 3 if threads_nd else ordering  # 2: METIS nested dissection, 3: its OpenMP version
@@ -122,7 +123,9 @@ def _iparm(ordering: int, threads_nd: bool, vbsr: int) -> np.ndarray:
     ip[20] = 1  # Bunch-Kaufman pivoting (not used for mtype=2)
     ip[23] = 1  # two-level factorization (better threading)
     ip[34] = 1  # zero-based indices
-    ip[36] = -vbsr  # -t: convert to variable-block storage (threshold t %); 0: plain CSR
+    # k > 0: BSR input, (k, k) blocks; -t: CSR input converted to variable-block storage
+    # (threshold t %); 0: plain CSR
+    ip[36] = block if block > 0 else -vbsr
     return ip
 
 
@@ -190,42 +193,18 @@ def _upper(A: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _bsr_upper_map(indptr: np.ndarray, indices: np.ndarray, k: int):
-    """The upper-triangular scalar CSR of a BSR structure with ``(k, k)`` blocks (block
-    columns sorted in each block row, one diagonal block in every block row), computed at
-    the block level: ``(gather, indptr, indices)``, ``gather`` (nnz,) the position in the
-    BSR's flat ``data`` of each upper entry (int32 when it fits), ``indptr`` (n + 1,) and
-    ``indices`` (nnz,) int32. Scalar row ``I k + a`` holds the entries ``a..k-1`` of its diagonal
-    block, then for each block ``(I, J > I)`` in column order its ``k`` entries."""
+    """The upper block triangle of a BSR structure (block columns sorted in each block row,
+    one diagonal block in every block row), what PARDISO's BSR input (``iparm(37) = k``)
+    reads for a symmetric matrix: the diagonal blocks whole, then the blocks right of them.
+    ``(kept, indptr, indices)``: ``kept`` (nu,) the positions of those blocks in the BSR's
+    block list, ``indptr`` (N + 1,) and ``indices`` (nu,) int32 over block rows and
+    columns (``k`` is the block size, part of the cache key)."""
     N = len(indptr) - 1
-    brow = np.repeat(np.arange(N, dtype=np.int64), np.diff(indptr))
-    q = np.nonzero(indices >= brow)[0]  # kept blocks, by row then column: diagonal first
-    qrow, qcol = brow[q], indices[q].astype(np.int64)
-    up = np.bincount(qrow, minlength=N) - 1  # blocks right of the diagonal, per block row
-    ar = np.arange(k, dtype=np.int64)
-    row_len = (k - ar)[None, :] + k * up[:, None]  # (N, k)
-    uptr = np.zeros(N * k + 1, dtype=np.int64)
-    np.cumsum(row_len.reshape(-1), out=uptr[1:])
-    start = uptr[:-1].reshape(N, k)
-    first = np.zeros(N, dtype=np.int64)  # position in q of each row's diagonal block
-    np.cumsum(up[:-1] + 1, out=first[1:])
-    nnz = int(uptr[-1])
-    it = np.int32 if max(nnz, len(indices) * k * k) < np.iinfo(np.int32).max else np.int64
-    gather = np.empty(nnz, dtype=it)
-    uind = np.empty(nnz, dtype=np.int32)
-    # the diagonal blocks: entry (a, b >= a) at start[I, a] + (b - a)
-    ta, tb = np.triu_indices(k)
-    pos = start[:, ta] + (tb - ta)  # (N, k (k + 1) / 2)
-    gather[pos] = q[first][:, None] * (k * k) + (ta * k + tb)
-    uind[pos] = np.arange(N)[:, None] * k + tb
-    # the blocks right of the diagonal: entry (a, b) at start[I, a] + (k - a) + k (r - 1) + b
-    off = np.ones(len(q), dtype=bool)
-    off[first] = False
-    qo, ro, Io = q[off], (np.arange(len(q)) - first[qrow])[off] - 1, qrow[off]
-    base = (start[Io] + (k - ar)[None, :] + (k * ro)[:, None]).astype(it)  # (no, k)
-    pos = base[:, :, None] + ar.astype(it)[None, None, :]  # (no, k, k)
-    gather[pos] = (qo.astype(it) * (k * k))[:, None, None] + (ar[:, None] * k + ar).astype(it)
-    uind[pos] = (qcol[off].astype(np.int32) * k)[:, None, None] + ar.astype(np.int32)[None, None]
-    return gather, uptr.astype(np.int32), uind
+    brow = np.repeat(np.arange(N, dtype=np.int32), np.diff(indptr))
+    kept = np.flatnonzero(indices >= brow)  # by row then column: diagonal first
+    uptr = np.zeros(N + 1, dtype=np.int32)
+    np.cumsum(np.bincount(brow[kept], minlength=N), out=uptr[1:])
+    return kept, uptr, np.ascontiguousarray(indices[kept], dtype=np.int32)
 
 
 @functools.lru_cache(maxsize=2)
@@ -242,7 +221,8 @@ def _structure(indptr: np.ndarray, indices: np.ndarray, k: int) -> ByKey:
 def _bsr_upper(A: sp.bsr_matrix, structure: ByKey | None = None):
     """``(data, indptr, indices)`` of the upper triangle of a BSR matrix with square blocks
     (the structure's map cached by content, e.g. across the solves of one packing), or
-    None when a block row lacks its diagonal block."""
+    None when a block row lacks its diagonal block: the upper block triangle,
+    ``(data (nu k k,), indptr (N + 1,), indices (nu,))`` (:func:`_bsr_upper_map`)."""
     k = A.blocksize[0]
     A.sort_indices()
     indptr, indices = A.indptr, A.indices
@@ -250,8 +230,8 @@ def _bsr_upper(A: sp.bsr_matrix, structure: ByKey | None = None):
     brow = np.repeat(np.arange(N, dtype=indices.dtype), np.diff(indptr))
     if np.bincount(brow[indices == brow], minlength=N).min(initial=1) != 1:
         return None
-    gather, uptr, uind = _bsr_upper_cached(structure or _structure(indptr, indices, k))
-    data = np.ascontiguousarray(A.data, dtype=np.float64).reshape(-1)[gather]
+    kept, uptr, uind = _bsr_upper_cached(structure or _structure(indptr, indices, k))
+    data = np.ascontiguousarray(A.data, dtype=np.float64)[kept].reshape(-1)
     return data, uptr, uind
 
 
@@ -267,8 +247,9 @@ class PardisoAnalysis:
 
     def __init__(self, indptr, indices, k: int, *, ordering=2, threads_nd=False, vbsr=80):
         self.structure = _structure(np.asarray(indptr), np.asarray(indices), int(k))
-        self.n = (len(indptr) - 1) * int(k)
-        self.iparm = _iparm(ordering, threads_nd, vbsr)
+        self.k = int(k)
+        self.n = len(indptr) - 1  # PARDISO's n for BSR input: the block rows
+        self.iparm = _iparm(ordering, threads_nd, vbsr, block=self.k)
         self._pt = np.zeros(64, dtype=np.int64)
         self._entry = _entry()
         self._finalizer = weakref.finalize(self, _release, self._entry, self._pt, self.iparm,
@@ -283,7 +264,7 @@ class PardisoAnalysis:
             t0, c0 = time.perf_counter(), time.thread_time()
             _, uptr, uind = _bsr_upper_cached(self.structure)
             err = ctypes.c_int32(0)
-            zeros = np.zeros(len(uind))  # the structure only
+            zeros = np.zeros(len(uind) * self.k**2)  # the structure only
             _call(self._entry, self._pt, self.iparm, 11, self.n, zeros, uptr, uind,
                   np.zeros(1), np.zeros(1), 1, err)  # fmt: skip
             _check(err.value, 11)
@@ -307,15 +288,16 @@ class PardisoAnalysis:
 class PardisoFactorization:
     """``A = L L^T`` of a sparse SPD matrix A (n, n) by MKL PARDISO (``mtype=2``).
 
-    A: CSR/CSC/COO, or BSR with square blocks (what the block assembly gives: its upper
-    triangle is gathered through a map computed at the block level and cached by structure,
-    and the BSR is kept for the residuals). perm: an (n,) fill-reducing permutation (the
-    row of A placed at each position, ``iparm(5) = 1``) instead of METIS; PARDISO then
-    works on plain CSR (MKL 2026.2 crashes with variable-block storage and a user
-    permutation). A geometric nested dissection of the particles given this way fills 50 %
+    A: CSR/CSC/COO, or BSR with square blocks (what the block assembly gives): PARDISO
+    then reads its upper block triangle in BSR (``iparm(37) = k``, ``n`` the block rows),
+    gathered through a block-level map cached by structure, and the BSR is kept for the
+    residuals. perm: an (n,) fill-reducing permutation (the row of A placed at each
+    position, ``iparm(5) = 1``) instead of METIS; PARDISO then works on plain CSR (MKL
+    2026.2 crashes with variable-block storage and a user permutation). A geometric nested dissection of the particles given this way fills 50 %
     more than METIS on 1e5 disks (``benchmarks/README.md``, issue 15).
 
-    Attributes: ``A`` (the full matrix, CSR or BSR, for residuals), ``nnz`` (nonzeros of L),
+    Attributes: ``A`` (the full matrix, CSR or BSR, for residuals), ``nnz`` (nonzeros of L;
+    from BSR input, its (k, k) blocks times k^2),
     ``perturbed`` (PARDISO's count of perturbed pivots, 0 for an SPD factor), ``phases``
     (``(("analysis", s), ("factor", s))``), ``memory_kib`` (PARDISO's peak memory of the
     analysis and the factor's, ``iparm[14]`` and ``iparm[16]``).
@@ -334,22 +316,26 @@ class PardisoFactorization:
         entry = _entry()
         upper = None
         taken = None
-        if sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]:
+        block = 0  # the block size of PARDISO's BSR input, 0 for CSR
+        bsr = sp.issparse(A) and A.format == "bsr" and A.blocksize[0] == A.blocksize[1]
+        if bsr and perm is None:  # (a user permutation: plain CSR)
             structure = _structure(A.indptr, A.indices, A.blocksize[0])
-            if analysis is not None and structure == analysis.structure and perm is None:
+            if analysis is not None and structure == analysis.structure:
                 tw = time.perf_counter()
                 taken = analysis.take()  # waits for its thread (which made the map)
                 wait = time.perf_counter() - tw
             upper = _bsr_upper(A, structure)  # the BSR kept for the residuals
+            block = A.blocksize[0] if upper is not None else 0
         if upper is None:
             if taken is not None:  # (a block row without its diagonal block)
-                _release(entry, taken[0], taken[1], A.shape[0])
+                _release(entry, taken[0], taken[1], A.shape[0] // A.blocksize[0])
                 taken = None
             A = sp.csr_matrix(A)
             A.sort_indices()
             upper = _upper(A)
         self.A = A
         self.n = int(A.shape[0])
+        self._pn = self.n // max(block, 1)  # PARDISO's n: rows, or block rows of BSR input
         self._data, self._indptr, self._indices = upper
         if len(self._data) and (np.diff(self._indptr) == 0).any():
             row = int(np.nonzero(np.diff(self._indptr) == 0)[0][0])
@@ -360,16 +346,17 @@ class PardisoFactorization:
         self._perm = None
         if taken is not None:  # phase 11 done in the background on the structure
             self._pt, self.iparm, ana = taken
-            self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
         else:
-            self._pt, self.iparm = np.zeros(64, dtype=np.int64), _iparm(ordering, threads_nd, vbsr)
+            self._pt = np.zeros(64, dtype=np.int64)
+            self.iparm = _iparm(ordering, threads_nd, vbsr, block=block)
             if perm is not None:
                 self._perm = np.ascontiguousarray(perm, dtype=np.int32)
                 if self._perm.shape != (self.n,):
                     raise ValueError(f"perm must have shape ({self.n},), got {self._perm.shape}")
                 self.iparm[4] = 1  # the fill-reducing ordering is the user's (zero-based)
                 self.iparm[36] = 0  # MKL (2026.2) crashes with VBSR and a user permutation
-            self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self.n)
+        self._finalizer = weakref.finalize(self, _release, entry, self._pt, self.iparm, self._pn)
+        if taken is None:
             t0, c0 = time.perf_counter(), time.process_time()
             self._phase(11)
             ana = (time.perf_counter() - t0, time.process_time() - c0)
@@ -380,7 +367,7 @@ class PardisoFactorization:
         self.cpu_times = (("analysis", ana[1]), ("factor", fac[1]))
         #: seconds the factorization waited for an analysis run ahead (0: fully overlapped)
         self.analysis_wait = wait if taken is not None else None
-        self.nnz = int(self.iparm[17])
+        self.nnz = int(self.iparm[17]) * max(block, 1) ** 2
         self.perturbed = int(self.iparm[13])
         self.memory_kib = (int(self.iparm[14]), int(self.iparm[16]))
 
@@ -389,7 +376,7 @@ class PardisoFactorization:
         bb = np.zeros(1) if b is None else b
         x = np.zeros(1) if b is None else np.zeros_like(b)
         err = ctypes.c_int32(0)
-        _call(self._entry, self._pt, self.iparm, phase, self.n, self._data, self._indptr,
+        _call(self._entry, self._pt, self.iparm, phase, self._pn, self._data, self._indptr,
               self._indices, bb, x, nrhs, err, self._perm)  # fmt: skip
         _check(err.value, phase)
         return x
