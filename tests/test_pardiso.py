@@ -183,6 +183,13 @@ def test_pardiso_upper_triangle_of_the_block_matrix_and_a_user_permutation():
     D = sp.bsr_matrix((data.reshape(-1, 3, 3)[indptr[:-1]], np.arange(N), np.arange(N + 1)),
                       shape=A.shape).toarray()  # fmt: skip
     assert np.array_equal(U + U.T - D, A.toarray())
+    # a block row without its diagonal block: no upper block triangle (the CSR route,
+    # where the zero diagonal is a zero pivot)
+    B = np.arange(1.0, 10.0).reshape(3, 3)
+    hole = sp.bsr_matrix((np.stack([B, B.T, np.eye(3)]), [1, 0, 1], [0, 1, 3]), shape=(6, 6))
+    assert _bsr_upper(hole) is None
+    with pytest.raises(SingularSystemError):
+        PardisoFactorization(hole)
     b = loads.reshape(-1)
     x_ref = spla.spsolve(sp.csc_matrix(A), b)
     fact = PardisoFactorization(A)

@@ -1,8 +1,9 @@
 """Sparse Cholesky with Intel MKL PARDISO (optional: ``jaxgran[pardiso]``, i.e. ``pypardiso``).
 
 :class:`PardisoSolver` factors a symmetric positive definite matrix with PARDISO's
-``mtype=2`` (real SPD: the upper triangle in CSR, METIS nested-dissection ordering, a
-supernodal Cholesky factorization threaded with OpenMP on MKL's BLAS) and solves, with
+``mtype=2`` (real SPD: the upper triangle in CSR, or in BSR for the block assembly's
+matrices; METIS nested-dissection ordering; a supernodal Cholesky factorization threaded
+with OpenMP on MKL's BLAS) and solves, with
 iterative refinement while the relative residual is above ``tol`` (as
 :class:`jaxgran.discrete.cholmod.CholmodSolver`). ``pypardiso`` is the dependency that
 installs MKL; its ``mkl_rt`` library is loaded from the environment's ``lib`` (or found as
@@ -225,12 +226,10 @@ def _bsr_upper(A: sp.bsr_matrix, structure: ByKey | None = None):
     ``(data (nu k k,), indptr (N + 1,), indices (nu,))`` (:func:`_bsr_upper_map`)."""
     k = A.blocksize[0]
     A.sort_indices()
-    indptr, indices = A.indptr, A.indices
-    N = len(indptr) - 1
-    brow = np.repeat(np.arange(N, dtype=indices.dtype), np.diff(indptr))
-    if np.bincount(brow[indices == brow], minlength=N).min(initial=1) != 1:
+    kept, uptr, uind = _bsr_upper_cached(structure or _structure(A.indptr, A.indices, k))
+    N = len(uptr) - 1  # each block row's first upper block must be its diagonal one
+    if N and (np.diff(uptr).min() < 1 or (uind[uptr[:-1]] != np.arange(N)).any()):
         return None
-    kept, uptr, uind = _bsr_upper_cached(structure or _structure(indptr, indices, k))
     data = np.ascontiguousarray(A.data, dtype=np.float64)[kept].reshape(-1)
     return data, uptr, uind
 
@@ -293,8 +292,9 @@ class PardisoFactorization:
     gathered through a block-level map cached by structure, and the BSR is kept for the
     residuals. perm: an (n,) fill-reducing permutation (the row of A placed at each
     position, ``iparm(5) = 1``) instead of METIS; PARDISO then works on plain CSR (MKL
-    2026.2 crashes with variable-block storage and a user permutation). A geometric nested dissection of the particles given this way fills 50 %
-    more than METIS on 1e5 disks (``benchmarks/README.md``, issue 15).
+    2026.2 crashes with variable-block storage and a user permutation). A geometric nested
+    dissection of the particles given this way fills 50 % more than METIS on 1e5 disks
+    (``benchmarks/README.md``, issue 15).
 
     Attributes: ``A`` (the full matrix, CSR or BSR, for residuals), ``nnz`` (nonzeros of L;
     from BSR input, its (k, k) blocks times k^2),
@@ -402,14 +402,17 @@ class PardisoSolver:
             residual is above ``tol`` (refinement does not make the solve fail).
         tol: the residual below which refinement stops.
         ordering: PARDISO's fill-reducing ordering ``iparm(2)``: 2 METIS nested dissection
-            (default), 0 minimum degree.
+            (default), 0 minimum degree (which MKL replaces by METIS with the two-level
+            factorization used here).
         threads_nd: use the OpenMP version of METIS (``iparm(2) = 3``).
-        vbsr: PARDISO converts the matrix to its variable-block storage, rows whose
-            patterns agree to this percentage forming a block (``iparm(37) = -vbsr``; 0:
-            plain CSR). The particles' (k, k) blocks make these matrices blocky.
+        vbsr: a matrix that is not BSR: PARDISO converts it to its variable-block
+            storage, rows whose patterns agree to this percentage forming a block
+            (``iparm(37) = -vbsr``; 0: plain CSR).
         block_size: dofs per particle ``k``: :func:`jaxgran.discrete.solve_discrete` then
-            assembles the (faster, cached) block matrix, as for AMG, whose upper triangle
-            is gathered here (``get_solver("pardiso", dim=d)`` sets it).
+            assembles the (faster, cached) block matrix, as for AMG, and PARDISO reads its
+            upper block triangle in BSR (``iparm(37) = k``; ``get_solver("pardiso",
+            dim=d)`` sets it): 1e6 disks 14 % faster than the scalar upper triangle in
+            variable-block storage (``benchmarks/README.md``, issue 15).
     """
 
     refine: int = 2
